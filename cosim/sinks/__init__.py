@@ -9,6 +9,7 @@ that also produces pilot commands (the MAVLink bridge) is handed the runner's
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Protocol
 
 ROLE_LEADER = "leader"      # autonomous leader, paper colour red
@@ -66,13 +67,33 @@ class Event:
     data: dict[str, Any] = field(default_factory=dict)
 
 
+@dataclass(frozen=True)
+class RunInfo:
+    """What a sink may know about the run before the first tick."""
+
+    name: str                          # scenario name
+    out_dir: Path | None               # the run folder (None when nothing is written)
+    vehicle_ids: tuple[int, ...]       # 1..N
+    origin_lat_deg: float              # geodetic origin of the local ENU frame
+    origin_lon_deg: float
+    origin_alt_m: float                # MSL altitude of ENU up = 0
+    path: Any                          # cosim.mission.MissionPath: position(t), velocity(t)
+    spacing_m: float                   # formation spacing k
+    duration_s: float
+    fdm: str                           # "jsbsim" or "planar"
+    realtime: bool
+    altitude_layers_m: dict[int, float] = field(default_factory=dict)  # vehicle id -> ENU up
+    areas_of_interest: tuple[tuple[tuple[float, float], ...], ...] = ()  # ENU polygons (m)
+    scenario: Any = None               # the resolved cosim.scenario.Scenario
+
+
 class Sink(Protocol):
     """What the runner calls. All methods are called from the simulation thread."""
 
     rate_hz: float
 
-    def start(self, run: Any, pilot_queue: Any) -> None:
-        """Called once before the first tick with the run context (scenario, output folder)."""
+    def start(self, run: RunInfo, pilot_queue: Any) -> None:
+        """Called once before the first tick; ``pilot_queue`` is the runner's PilotQueue."""
 
     def on_tick(self, snapshot: Snapshot) -> None:
         """Called at ``rate_hz`` of simulation time."""
