@@ -12,7 +12,7 @@ does). Path time is simulation time: p(0) is the start of the path.
   turn at the first waypoint, and p(t + T) = p(t) with T = length / speed.
 
 The geometry is packed into one float64 array (:attr:`MissionPath.data`) that numba kernels
-evaluate exactly with :func:`path_eval` (binary search over segments, then a line or arc formula):
+evaluate exactly with :func:`path_state` (binary search over segments, then a line or arc formula):
 there is no spline approximation, so p and dp/dt are exact everywhere.
 
 Files (TOML, in ``mission_paths/``; see docs/advisor.md for the format)::
@@ -45,6 +45,7 @@ __all__ = [
     "geodetic_to_enu",
     "lawnmower_waypoints",
     "path_eval",
+    "path_state",
 ]
 
 # Layout of MissionPath.data: a header, then one row of _ROW floats per segment.
@@ -68,79 +69,76 @@ _LAWN_KEYS = {"width", "height", "spacing", "corner", "track_angle_deg"}
 
 
 @njit(cache=True, nogil=True)
-def path_eval(data, t, out):
-    """Evaluate the packed path at time ``t``: ``out[0:2] = p(t)``, ``out[2:4] = dp/dt(t)``.
+def path_state(data, off, t):
+    """p(t) and dp/dt(t) of the path packed at ``data[off:]``, as a tuple (no allocation).
 
     Parameters
     ----------
-    data : (8 + 8 S,) float64
-        :attr:`MissionPath.data`.
+    data : (off + 8 + 8 S,) float64
+        Array holding :attr:`MissionPath.data` from index ``off`` (kernels append the path
+        to their own parameters).
+    off : int
     t : float
         Path (= simulation) time, s.
-    out : (4,) float64
-        Written: east, north (m), east rate, north rate (m/s).
+
+    Returns
+    -------
+    (east, north, east rate, north rate) : m, m, m/s, m/s
     """
-    nseg = int(data[0])
-    length = data[1]
-    speed = data[2]
-    loop = data[3] > 0.5
+    nseg = int(data[off])
+    length = data[off + 1]
+    speed = data[off + 2]
+    loop = data[off + 3] > 0.5
     s = speed * t
     if loop:
         s = s - length * math.floor(s / length)
     elif s >= length:
         # past the end: hold the final point
-        r = _HEADER + _ROW * (nseg - 1)
-        _segment_point(data, r, data[r + 1], out)
-        out[2] = 0.0
-        out[3] = 0.0
-        return
+        r = off + _HEADER + _ROW * (nseg - 1)
+        px, py, _, _ = _segment_point(data, r, data[r + 1])
+        return px, py, 0.0, 0.0
     elif s < 0.0:
-        # before the start: extend the first leg backwards (first segment is a line or an arc
-        # leaving the first waypoint; its start tangent is what matters)
-        r = _HEADER
-        _segment_point(data, r, 0.0, out)
-        vx = out[2]
-        vy = out[3]
-        out[0] += vx * s
-        out[1] += vy * s
-        out[2] = vx * speed
-        out[3] = vy * speed
-        return
+        # before the start: extend the path backwards along its initial tangent
+        px, py, ux, uy = _segment_point(data, off + _HEADER, 0.0)
+        return px + ux * s, py + uy * s, ux * speed, uy * speed
     lo = 0
     hi = nseg - 1
     while lo < hi:  # last segment whose s0 <= s
         mid = (lo + hi + 1) // 2
-        if data[_HEADER + _ROW * mid] <= s:
+        if data[off + _HEADER + _ROW * mid] <= s:
             lo = mid
         else:
             hi = mid - 1
-    r = _HEADER + _ROW * lo
+    r = off + _HEADER + _ROW * lo
     u = s - data[r]
     if u > data[r + 1]:
         u = data[r + 1]
-    _segment_point(data, r, u, out)
-    out[2] *= speed
-    out[3] *= speed
+    px, py, ux, uy = _segment_point(data, r, u)
+    return px, py, ux * speed, uy * speed
 
 
 @njit(cache=True, nogil=True)
-def _segment_point(data, r, u, out):
-    """Point at arc length ``u`` into the segment at row offset ``r``; unit tangent in out[2:4]."""
+def path_eval(data, t, out):
+    """``out[0:2] = p(t)``, ``out[2:4] = dp/dt(t)`` for ``data`` = :attr:`MissionPath.data`."""
+    px, py, vx, vy = path_state(data, 0, t)
+    out[0] = px
+    out[1] = py
+    out[2] = vx
+    out[3] = vy
+
+
+@njit(cache=True, nogil=True)
+def _segment_point(data, r, u):
+    """Point at arc length ``u`` into the segment at row offset ``r``, and its unit tangent."""
     if data[r + 2] == _LINE:
-        out[0] = data[r + 3] + u * data[r + 5]
-        out[1] = data[r + 4] + u * data[r + 6]
-        out[2] = data[r + 5]
-        out[3] = data[r + 6]
-    else:
-        rad = data[r + 5]
-        sgn = data[r + 7]
-        th = data[r + 6] + sgn * u / rad
-        c = math.cos(th)
-        sn = math.sin(th)
-        out[0] = data[r + 3] + rad * c
-        out[1] = data[r + 4] + rad * sn
-        out[2] = -sgn * sn
-        out[3] = sgn * c
+        return (data[r + 3] + u * data[r + 5], data[r + 4] + u * data[r + 6],
+                data[r + 5], data[r + 6])
+    rad = data[r + 5]
+    sgn = data[r + 7]
+    th = data[r + 6] + sgn * u / rad
+    c = math.cos(th)
+    sn = math.sin(th)
+    return data[r + 3] + rad * c, data[r + 4] + rad * sn, -sgn * sn, sgn * c
 
 
 @njit(cache=True)

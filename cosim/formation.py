@@ -1,0 +1,566 @@
+"""Planar leader-follower formation model (paper §IV-A) and its cost (11), compiled with numba.
+
+N vehicles, planar state x = [e1, n1, ..., eN, nN] (ENU metres). In mode "vehicle l leads"
+
+    dx_l/dt = k_p (p(t) - x_l)
+    dx_i/dt = k_c sum_{j != i} (||x_i - x_j|| - k)(x_j - x_i)      for every follower i,
+
+and in mode "vehicle l pilot-flown" dx_l/dt = v (the pilot's planar velocity, held constant over
+a prediction window). The cost is L(x, t) = 1/2 ||C x - p(t)||^2 with C x the centroid.
+
+An optional smooth speed saturation ``speed_limit`` (off by default: the paper's model) maps
+each commanded velocity u of the formation law to u * V tanh(|u| / V) / |u|: identity for small
+speeds, never faster than V, infinitely differentiable. The pilot's velocity is not saturated.
+
+Mode numbering (the ``mode`` argument of the kernels): ``0 .. N-1`` = vehicle ``m + 1`` leads,
+``N .. 2N-1`` = vehicle ``m - N + 1`` pilot-flown. Use :meth:`FormationModel.mode` rather than
+the numbers.
+
+The kernels follow the compiled-kernel contract of :mod:`cosim.timing`; their ``data`` array is
+``[N, k, k_p, k_c, speed_limit (0 = off), v_pilot_e, v_pilot_n, 0, <MissionPath.data>]``.
+
+Default gains (for 20-25 m/s fixed-wing UAVs; derivation in docs/advisor.md):
+k = 60 m, k_p = 0.5 1/s, k_c = 0.03 1/(m s).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numba import njit
+
+from cosim.mission import MissionPath, path_state
+
+__all__ = [
+    "FormationModel",
+    "FormationParams",
+    "PlanarFleet",
+    "formation_velocity",
+]
+
+_OFF = 8  # the path data starts here in the kernels' data array
+_N, _K, _KP, _KC, _VMAX, _PVE, _PVN = range(7)
+
+
+@dataclass(frozen=True)
+class FormationParams:
+    """Gains of the leader-follower law (paper §IV-A) and the optional speed saturation.
+
+    Parameters
+    ----------
+    k : float
+        Desired spacing between every pair of vehicles, m (> 0).
+    k_p : float
+        Leader's proportional gain towards p(t), 1/s (> 0). A leader on a straight path at
+        speed V trails p(t) by V / k_p.
+    k_c : float
+        Follower consensus gain, 1/(m s) (> 0).
+    speed_limit : float or None
+        Smooth saturation speed V, m/s (None = off, the paper's model).
+    """
+
+    k: float = 60.0
+    k_p: float = 0.5
+    k_c: float = 0.03
+    speed_limit: float | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("k", "k_p", "k_c"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) \
+                    or v <= 0:
+                raise ValueError(f"FormationParams: {name} must be a finite number > 0, "
+                                 f"got {v!r}")
+        v = self.speed_limit
+        if v is not None and (isinstance(v, bool) or not isinstance(v, int | float)
+                              or not math.isfinite(v) or v <= 0):
+            raise ValueError(f"FormationParams: speed_limit must be None or a number > 0 m/s, "
+                             f"got {v!r}")
+
+
+# ---------------------------------------------------------------------------------------------
+# kernels (contract of cosim.timing: rhs, jac, cost, cost_grad, cost_hess, fxx, ft)
+
+
+@njit(cache=True, nogil=True)
+def _sat_factor(ux, uy, vmax):
+    """Return (g, h): sat(u) = g u and d sat/du = g I + h u u^T."""
+    r = math.sqrt(ux * ux + uy * uy)
+    q = r / vmax
+    if q < 1e-4:  # series of tanh(q)/q and of its derivative term
+        return 1.0 - q * q / 3.0, -2.0 / (3.0 * vmax * vmax)
+    th = math.tanh(q)
+    g = th / q
+    sech2 = 1.0 - th * th
+    return g, (sech2 - g) / (r * r)
+
+
+@njit(cache=True, nogil=True)
+def _raw_velocity(mode, x, t, data, i):
+    """Unsaturated commanded velocity of vehicle i (0-based) in ``mode``; (ue, un, is_pilot)."""
+    n = int(data[_N])
+    leader = mode if mode < n else mode - n
+    if i == leader:
+        if mode >= n:
+            return data[_PVE], data[_PVN], True
+        px, py, _, _ = path_state(data, _OFF, t)
+        kp = data[_KP]
+        return kp * (px - x[2 * i]), kp * (py - x[2 * i + 1]), False
+    k = data[_K]
+    xi = x[2 * i]
+    yi = x[2 * i + 1]
+    ax = 0.0
+    ay = 0.0
+    for j in range(n):
+        if j != i:
+            dx = x[2 * j] - xi
+            dy = x[2 * j + 1] - yi
+            w = math.sqrt(dx * dx + dy * dy) - k
+            ax += w * dx
+            ay += w * dy
+    kc = data[_KC]
+    return kc * ax, kc * ay, False
+
+
+@njit(cache=True, nogil=True)
+def formation_rhs(mode, x, t, data, out):
+    """``out[:] = f_mode(x, t)``: (2N,) planar velocities, m/s."""
+    n = int(data[_N])
+    vmax = data[_VMAX]
+    for i in range(n):
+        ux, uy, pilot = _raw_velocity(mode, x, t, data, i)
+        if vmax > 0.0 and not pilot:
+            g, _ = _sat_factor(ux, uy, vmax)
+            ux *= g
+            uy *= g
+        out[2 * i] = ux
+        out[2 * i + 1] = uy
+
+
+@njit(cache=True, nogil=True)
+def formation_jac(mode, x, t, data, out):
+    """``out = df_mode/dx``: (2N, 2N), 1/s."""
+    n = int(data[_N])
+    leader = mode if mode < n else mode - n
+    k = data[_K]
+    kc = data[_KC]
+    vmax = data[_VMAX]
+    out[:, :] = 0.0
+    for i in range(n):
+        # S = d sat / du at this vehicle's command (identity when saturation is off)
+        s00 = 1.0
+        s01 = 0.0
+        s11 = 1.0
+        if vmax > 0.0 and not (i == leader and mode >= n):
+            ux, uy, _ = _raw_velocity(mode, x, t, data, i)
+            g, h = _sat_factor(ux, uy, vmax)
+            s00 = g + h * ux * ux
+            s01 = h * ux * uy
+            s11 = g + h * uy * uy
+        a = 2 * i
+        if i == leader:
+            if mode < n:
+                kp = data[_KP]
+                out[a, a] = -kp * s00
+                out[a, a + 1] = -kp * s01
+                out[a + 1, a] = -kp * s01
+                out[a + 1, a + 1] = -kp * s11
+            continue
+        xi = x[a]
+        yi = x[a + 1]
+        for j in range(n):
+            if j == i:
+                continue
+            b = 2 * j
+            dx = x[b] - xi
+            dy = x[b + 1] - yi
+            d = math.sqrt(dx * dx + dy * dy)
+            w = d - k
+            # M = d/dr [(|r| - k) r] = w I + r r^T / |r|
+            if d > 1e-12:
+                m00 = w + dx * dx / d
+                m01 = dx * dy / d
+                m11 = w + dy * dy / d
+            else:
+                m00 = w
+                m01 = 0.0
+                m11 = w
+            # rows of S M, times k_c
+            c00 = kc * (s00 * m00 + s01 * m01)
+            c01 = kc * (s00 * m01 + s01 * m11)
+            c10 = kc * (s01 * m00 + s11 * m01)
+            c11 = kc * (s01 * m01 + s11 * m11)
+            out[a, b] += c00
+            out[a, b + 1] += c01
+            out[a + 1, b] += c10
+            out[a + 1, b + 1] += c11
+            out[a, a] -= c00
+            out[a, a + 1] -= c01
+            out[a + 1, a] -= c10
+            out[a + 1, a + 1] -= c11
+
+
+@njit(cache=True, nogil=True)
+def formation_fxx(mode, x, t, data, lam, u, v):
+    """``lam . f_xx[u, v]`` for the unsaturated model (the leader's law is linear in x).
+
+    Only valid with ``speed_limit`` off; :class:`FormationModel` does not hand it to the engine
+    otherwise (the engine then differences the Jacobian).
+    """
+    n = int(data[_N])
+    leader = mode if mode < n else mode - n
+    kc = data[_KC]
+    acc = 0.0
+    for i in range(n):
+        if i == leader:
+            continue
+        a = 2 * i
+        for j in range(n):
+            if j == i:
+                continue
+            b = 2 * j
+            rx = x[b] - x[a]
+            ry = x[b + 1] - x[a + 1]
+            d = math.sqrt(rx * rx + ry * ry)
+            if d < 1e-12:
+                continue
+            ax = u[b] - u[a]
+            ay = u[b + 1] - u[a + 1]
+            bx = v[b] - v[a]
+            by = v[b + 1] - v[a + 1]
+            ra = (rx * ax + ry * ay) / d
+            rb = (rx * bx + ry * by) / d
+            ab = (ax * bx + ay * by) / d
+            # d2/dr2 [(|r| - k) r][a, b] = (r.b/d) a + (r.a/d) b + (a.b/d) r - (r.a)(r.b)/d^3 r
+            gx = rb * ax + ra * bx + (ab - ra * rb / d) * rx
+            gy = rb * ay + ra * by + (ab - ra * rb / d) * ry
+            acc += kc * (lam[a] * gx + lam[a + 1] * gy)
+    return acc
+
+
+@njit(cache=True, nogil=True)
+def formation_ft(mode, x, t, data, out):
+    """``out = partial f_mode / partial t``: only the autonomous leader sees p(t) move."""
+    n = int(data[_N])
+    out[:] = 0.0
+    if mode >= n:
+        return
+    l = mode
+    kp = data[_KP]
+    _, _, vx, vy = path_state(data, _OFF, t)
+    dx = kp * vx
+    dy = kp * vy
+    vmax = data[_VMAX]
+    if vmax > 0.0:
+        ux, uy, _ = _raw_velocity(mode, x, t, data, l)
+        g, h = _sat_factor(ux, uy, vmax)
+        proj = h * (ux * dx + uy * dy)
+        dx, dy = g * dx + proj * ux, g * dy + proj * uy
+    out[2 * l] = dx
+    out[2 * l + 1] = dy
+
+
+@njit(cache=True, nogil=True)
+def _centroid_error(x, t, data):
+    n = int(data[_N])
+    cx = 0.0
+    cy = 0.0
+    for i in range(n):
+        cx += x[2 * i]
+        cy += x[2 * i + 1]
+    px, py, _, _ = path_state(data, _OFF, t)
+    return cx / n - px, cy / n - py, n
+
+
+@njit(cache=True, nogil=True)
+def formation_cost(x, t, data):
+    """L(x, t) = 1/2 ||C x - p(t)||^2, m^2."""
+    ex, ey, _ = _centroid_error(x, t, data)
+    return 0.5 * (ex * ex + ey * ey)
+
+
+@njit(cache=True, nogil=True)
+def formation_cost_grad(x, t, data, out):
+    """``out = L_x``: (2N,)."""
+    ex, ey, n = _centroid_error(x, t, data)
+    for i in range(n):
+        out[2 * i] = ex / n
+        out[2 * i + 1] = ey / n
+
+
+@njit(cache=True, nogil=True)
+def formation_cost_hess(x, t, data, out):
+    """``out = L_xx``: (2N, 2N), constant C^T C."""
+    n = int(data[_N])
+    w = 1.0 / (n * n)
+    out[:, :] = 0.0
+    for i in range(n):
+        for j in range(n):
+            out[2 * i, 2 * j] = w
+            out[2 * i + 1, 2 * j + 1] = w
+
+
+@njit(cache=True, nogil=True)
+def _rk4_fleet(mode, x, t, h, nsteps, data, k1, k2, k3, k4, tmp):
+    m = x.shape[0]
+    for _ in range(nsteps):
+        formation_rhs(mode, x, t, data, k1)
+        for q in range(m):
+            tmp[q] = x[q] + 0.5 * h * k1[q]
+        formation_rhs(mode, tmp, t + 0.5 * h, data, k2)
+        for q in range(m):
+            tmp[q] = x[q] + 0.5 * h * k2[q]
+        formation_rhs(mode, tmp, t + 0.5 * h, data, k3)
+        for q in range(m):
+            tmp[q] = x[q] + h * k3[q]
+        formation_rhs(mode, tmp, t + h, data, k4)
+        for q in range(m):
+            x[q] += h * (k1[q] + 2.0 * k2[q] + 2.0 * k3[q] + k4[q]) / 6.0
+        t += h
+
+
+# ---------------------------------------------------------------------------------------------
+# Python side
+
+
+def _check_positions(positions: Any, where: str) -> np.ndarray:
+    p = np.asarray(positions, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 2 or p.shape[0] < 2:
+        raise ValueError(f"{where}: positions must be an (N, 2) array with N >= 2, got shape "
+                         f"{p.shape}")
+    if not np.all(np.isfinite(p)):
+        raise ValueError(f"{where}: positions contain a non-finite value")
+    return p
+
+
+def _check_leader(leader: Any, n: int, where: str) -> int:
+    if isinstance(leader, bool) or not isinstance(leader, int | np.integer) or \
+            not 1 <= leader <= n:
+        raise ValueError(f"{where}: leader must be a vehicle id in 1..{n}, got {leader!r}")
+    return int(leader)
+
+
+def _check_pilot(pilot_velocity: Any, where: str) -> np.ndarray | None:
+    if pilot_velocity is None:
+        return None
+    v = np.asarray(pilot_velocity, dtype=np.float64)
+    if v.shape != (2,) or not np.all(np.isfinite(v)):
+        raise ValueError(f"{where}: pilot_velocity must be a finite (2,) ENU velocity in m/s, "
+                         f"got {pilot_velocity!r}")
+    return v
+
+
+class FormationModel:
+    """The formation of N vehicles as a switched system for :mod:`cosim.timing`.
+
+    Parameters
+    ----------
+    params : FormationParams
+    path : MissionPath
+    n_vehicles : int
+        N >= 2.
+
+    Attributes
+    ----------
+    data : (8 + len(path.data),) float64
+        The kernels' data array; :meth:`set_pilot_velocity` changes it in place.
+    n_states : int
+        2N.
+    n_modes : int
+        2N (N autonomous-leader modes, then N pilot-flown modes).
+    """
+
+    def __init__(self, params: FormationParams, path: MissionPath, n_vehicles: int):
+        if not isinstance(params, FormationParams):
+            raise ValueError(f"FormationModel: params must be FormationParams, got "
+                             f"{type(params).__name__}")
+        if not isinstance(path, MissionPath):
+            raise ValueError(f"FormationModel: path must be a MissionPath, got "
+                             f"{type(path).__name__}")
+        if isinstance(n_vehicles, bool) or not isinstance(n_vehicles, int | np.integer) or \
+                n_vehicles < 2:
+            raise ValueError(f"FormationModel: n_vehicles must be an integer >= 2, got "
+                             f"{n_vehicles!r}")
+        self.params = params
+        self.path = path
+        self.n_vehicles = int(n_vehicles)
+        self.n_states = 2 * self.n_vehicles
+        self.n_modes = 2 * self.n_vehicles
+        head = np.array([self.n_vehicles, params.k, params.k_p, params.k_c,
+                         params.speed_limit or 0.0, 0.0, 0.0, 0.0])
+        self.data = np.concatenate([head, path.data])
+
+    def mode(self, leader: int, pilot: bool = False) -> int:
+        """Mode index of "vehicle ``leader`` (id 1..N) leads", or of it being pilot-flown."""
+        leader = _check_leader(leader, self.n_vehicles, "FormationModel.mode")
+        return leader - 1 + (self.n_vehicles if pilot else 0)
+
+    def sequence(self, leaders: list[int], pilot_first: bool = False) -> list[int]:
+        """Mode sequence for the leader ids ``leaders``; the first may be pilot-flown.
+
+        Raises
+        ------
+        ValueError
+            If a leader id does not name one of the N vehicles.
+        """
+        out = []
+        for q, l in enumerate(leaders):
+            if isinstance(l, bool) or not isinstance(l, int | np.integer) or \
+                    not 1 <= l <= self.n_vehicles:
+                raise ValueError(f"leader sequence {list(leaders)}: entry {q + 1} ({l!r}) is "
+                                 f"not a vehicle id in 1..{self.n_vehicles}")
+            out.append(self.mode(int(l), pilot=pilot_first and q == 0))
+        return out
+
+    def set_pilot_velocity(self, v: Any) -> None:
+        """Set the pilot's planar velocity (2,) m/s used by the pilot-flown modes."""
+        v = _check_pilot(v, "FormationModel.set_pilot_velocity")
+        self.data[_PVE:_PVN + 1] = (0.0, 0.0) if v is None else v
+
+    # plain callables (tests and the generic engine path) ----------------------------------
+
+    def f(self, mode: int, x: np.ndarray, t: float) -> np.ndarray:
+        """f_mode(x, t): (2N,)."""
+        out = np.empty(self.n_states)
+        formation_rhs(mode, np.asarray(x, dtype=np.float64), float(t), self.data, out)
+        return out
+
+    def dfdx(self, mode: int, x: np.ndarray, t: float) -> np.ndarray:
+        """df_mode/dx: (2N, 2N)."""
+        out = np.empty((self.n_states, self.n_states))
+        formation_jac(mode, np.asarray(x, dtype=np.float64), float(t), self.data, out)
+        return out
+
+    def cost(self, x: np.ndarray, t: float) -> float:
+        """L(x, t), m^2."""
+        return float(formation_cost(np.asarray(x, dtype=np.float64), float(t), self.data))
+
+    def cost_grad(self, x: np.ndarray, t: float) -> np.ndarray:
+        """L_x: (2N,)."""
+        out = np.empty(self.n_states)
+        formation_cost_grad(np.asarray(x, dtype=np.float64), float(t), self.data, out)
+        return out
+
+    def cost_hess(self, x: np.ndarray, t: float) -> np.ndarray:
+        """L_xx: (2N, 2N)."""
+        out = np.empty((self.n_states, self.n_states))
+        formation_cost_hess(np.asarray(x, dtype=np.float64), float(t), self.data, out)
+        return out
+
+    def kernels(self) -> dict[str, Any]:
+        """The compiled kernels as keyword arguments for the engine (fxx only when exact)."""
+        kw: dict[str, Any] = dict(rhs=formation_rhs, jac=formation_jac, cost=formation_cost,
+                                  cost_grad=formation_cost_grad,
+                                  cost_hess=formation_cost_hess, ft=formation_ft)
+        kw["fxx"] = formation_fxx if self.params.speed_limit is None else None
+        return kw
+
+    def system(self) -> Any:
+        """A compiled :class:`cosim.timing.SwitchedSystem` over all 2N modes."""
+        from cosim.timing import SwitchedSystem
+
+        return SwitchedSystem.from_kernels(self.n_states, self.n_modes, data=self.data,
+                                           **self.kernels())
+
+    def plain_system(self) -> Any:
+        """The same system from plain Python callables (slow; for cross-checks)."""
+        from cosim.timing import Mode, SwitchedSystem
+
+        modes = [Mode(lambda x, t, m=m: self.f(m, x, t), lambda x, t, m=m: self.dfdx(m, x, t))
+                 for m in range(self.n_modes)]
+        return SwitchedSystem(modes=modes, cost=self.cost, cost_grad=self.cost_grad,
+                              cost_hess=self.cost_hess)
+
+
+def formation_velocity(positions: Any, t: float, leader: int, params: FormationParams,
+                       path: MissionPath, pilot_velocity: Any = None) -> np.ndarray:
+    """Commanded planar velocity of every vehicle for the current state.
+
+    Parameters
+    ----------
+    positions : (N, 2) float
+        Row i = vehicle i+1, ENU metres.
+    t : float
+        Simulation (= path) time, s.
+    leader : int
+        Leader's vehicle id (1..N).
+    params : FormationParams
+    path : MissionPath
+    pilot_velocity : (2,) float or None
+        When given, the leader is pilot-flown and commanded exactly this velocity (m/s).
+
+    Returns
+    -------
+    (N, 2) float64, ENU m/s.
+    """
+    p = _check_positions(positions, "formation_velocity")
+    model = FormationModel(params, path, p.shape[0])
+    mode = model.mode(_check_leader(leader, p.shape[0], "formation_velocity"),
+                      pilot=pilot_velocity is not None)
+    model.set_pilot_velocity(pilot_velocity)
+    return model.f(mode, p.ravel(), t).reshape(-1, 2)
+
+
+class PlanarFleet:
+    """The planar model as the "truth" of a simulation: integrates the formation itself.
+
+    Parameters
+    ----------
+    params : FormationParams
+    path : MissionPath
+    positions0 : (N, 2) float
+        Initial positions, ENU metres; row i = vehicle i+1.
+    t0 : float
+        Initial time, s.
+    max_step : float
+        Largest RK4 sub-step, s; :meth:`step` splits longer steps (the follower law is stiff
+        when vehicles are far apart).
+    """
+
+    def __init__(self, params: FormationParams, path: MissionPath, positions0: Any,
+                 t0: float = 0.0, max_step: float = 0.05):
+        p = _check_positions(positions0, "PlanarFleet")
+        if not (math.isfinite(max_step) and max_step > 0):
+            raise ValueError(f"PlanarFleet: max_step must be > 0 s, got {max_step!r}")
+        self.model = FormationModel(params, path, p.shape[0])
+        self._x = p.ravel().copy()
+        self.t = float(t0)
+        self.max_step = float(max_step)
+        m = self._x.shape[0]
+        self._buf = [np.empty(m) for _ in range(5)]
+
+    @property
+    def n_vehicles(self) -> int:
+        """N."""
+        return self.model.n_vehicles
+
+    @property
+    def positions(self) -> np.ndarray:
+        """Current positions (N, 2), ENU metres (a copy)."""
+        return self._x.reshape(-1, 2).copy()
+
+    def velocities(self, leader: int, pilot_velocity: Any = None) -> np.ndarray:
+        """Commanded velocities (N, 2) m/s at the current state."""
+        mode = self.model.mode(leader, pilot=pilot_velocity is not None)
+        self.model.set_pilot_velocity(pilot_velocity)
+        return self.model.f(mode, self._x, self.t).reshape(-1, 2)
+
+    def step(self, dt: float, leader: int, pilot_velocity: Any = None) -> np.ndarray:
+        """Advance by ``dt`` s with ``leader`` leading (pilot-flown at ``pilot_velocity``).
+
+        Returns the new positions (N, 2).
+        """
+        if not (math.isfinite(dt) and dt > 0):
+            raise ValueError(f"PlanarFleet.step: dt must be > 0 s, got {dt!r}")
+        mode = self.model.mode(leader, pilot=pilot_velocity is not None)
+        self.model.set_pilot_velocity(pilot_velocity)
+        nsteps = max(1, math.ceil(dt / self.max_step - 1e-9))
+        _rk4_fleet(mode, self._x, self.t, dt / nsteps, nsteps, self.model.data, *self._buf)
+        self.t += dt
+        if not np.all(np.isfinite(self._x)):
+            raise ValueError(f"PlanarFleet.step: the state became non-finite at t = "
+                             f"{self.t:.3f} s")
+        return self.positions

@@ -1,0 +1,154 @@
+"""Formation model: analytic derivatives against finite differences, the paper's triangle."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+
+from cosim.formation import (
+    FormationModel,
+    FormationParams,
+    PlanarFleet,
+    formation_ft,
+    formation_fxx,
+    formation_velocity,
+)
+from cosim.mission import MissionPath
+
+PATH = MissionPath.from_waypoints([(0, 0), (3000, 0), (3000, 2000), (0, 2000)], speed=22.0,
+                                  turn_radius=200.0)
+
+
+def _random_state(rng, n):
+    return rng.normal(0.0, 80.0, 2 * n) + np.repeat([[500.0, 100.0]], n, axis=0).ravel()
+
+
+@pytest.mark.parametrize("n", [2, 3, 5])
+@pytest.mark.parametrize("speed_limit", [None, 25.0])
+def test_jacobian_matches_central_differences(n, speed_limit):
+    rng = np.random.default_rng(n)
+    model = FormationModel(FormationParams(speed_limit=speed_limit), PATH, n)
+    model.set_pilot_velocity([5.0, -18.0])
+    h = 1e-5
+    for mode in range(model.n_modes):
+        x = _random_state(rng, n)
+        t = rng.uniform(0, 300)
+        jac = model.dfdx(mode, x, t)
+        fd = np.empty_like(jac)
+        for q in range(2 * n):
+            e = np.zeros(2 * n)
+            e[q] = h
+            fd[:, q] = (model.f(mode, x + e, t) - model.f(mode, x - e, t)) / (2 * h)
+        np.testing.assert_allclose(jac, fd, atol=1e-6, rtol=1e-6)
+
+
+def test_second_derivative_and_time_derivative():
+    rng = np.random.default_rng(7)
+    n = 4
+    model = FormationModel(FormationParams(), PATH, n)
+    h = 1e-5
+    for mode in range(model.n_modes):
+        x = _random_state(rng, n)
+        t = rng.uniform(0, 300)
+        lam, u, v = rng.normal(size=(3, 2 * n))
+        got = formation_fxx(mode, x, t, model.data, lam, u, v)
+        fd = lam @ (model.dfdx(mode, x + h * v, t) - model.dfdx(mode, x - h * v, t)) @ u / (2 * h)
+        assert got == pytest.approx(fd, rel=1e-6, abs=1e-8)
+    for speed_limit in (None, 25.0):
+        model = FormationModel(FormationParams(speed_limit=speed_limit), PATH, n)
+        out = np.empty(2 * n)
+        for mode in range(model.n_modes):
+            x = _random_state(rng, n)
+            t = 40.0 + 10 * mode  # straight legs and the first turn
+            formation_ft(mode, x, t, model.data, out)
+            fd = (model.f(mode, x, t + 1e-5) - model.f(mode, x, t - 1e-5)) / 2e-5
+            np.testing.assert_allclose(out, fd, atol=1e-6, rtol=1e-6)
+
+
+def test_cost_is_centroid_distance_and_its_derivatives():
+    rng = np.random.default_rng(3)
+    n = 3
+    model = FormationModel(FormationParams(), PATH, n)
+    x = _random_state(rng, n)
+    t = 55.0
+    c = x.reshape(-1, 2).mean(axis=0)
+    assert model.cost(x, t) == pytest.approx(0.5 * np.sum((c - PATH.position(t)) ** 2),
+                                             rel=1e-12)
+    h = 1e-4
+    fd = np.array([(model.cost(x + h * e, t) - model.cost(x - h * e, t)) / (2 * h)
+                   for e in np.eye(2 * n)])
+    np.testing.assert_allclose(model.cost_grad(x, t), fd, rtol=1e-7, atol=1e-9)
+    fdh = np.array([(model.cost_grad(x + h * e, t) - model.cost_grad(x - h * e, t)) / (2 * h)
+                    for e in np.eye(2 * n)])
+    np.testing.assert_allclose(model.cost_hess(x, t), fdh, rtol=1e-7, atol=1e-9)
+
+
+def test_formation_settles_into_triangle_and_keeps_pace():
+    """Issue 3 behaviour 1: every pairwise distance within 30 % of k, followers keep pace."""
+    params = FormationParams()
+    straight = MissionPath.from_waypoints([(0, 0), (20000, 0)], speed=22.0)
+    # a loose, lopsided start: the followers are 150-250 m from where they will settle
+    fleet = PlanarFleet(params, straight, [[0.0, 0.0], [-200.0, 150.0], [-100.0, -250.0]])
+    for _ in range(1200):  # 120 s at 10 Hz
+        fleet.step(0.1, leader=1)
+    pos = fleet.positions
+    d = [np.linalg.norm(pos[i] - pos[j]) for i, j in itertools.combinations(range(3), 2)]
+    assert all(abs(di - params.k) <= 0.3 * params.k for di in d), d
+    v = fleet.velocities(leader=1)
+    np.testing.assert_allclose(v, np.tile([22.0, 0.0], (3, 1)), atol=0.05)
+    # the leader trails p(t) by V / k_p; the followers sit behind it
+    np.testing.assert_allclose(pos[0], straight.position(fleet.t) - [22.0 / 0.5, 0.0], atol=0.5)
+    assert np.all(pos[1:, 0] < pos[0, 0] - 30.0)
+
+
+def test_speed_saturation_caps_every_command():
+    v_lim = 25.0
+    params = FormationParams(speed_limit=v_lim)
+    pos = np.array([[0.0, 0.0], [-900.0, 300.0], [-400.0, -500.0]])
+    raw = formation_velocity(pos, 0.0, 1, FormationParams(), PATH)
+    sat = formation_velocity(pos, 0.0, 1, params, PATH)
+    assert np.max(np.linalg.norm(raw, axis=1)) > 1000.0
+    assert np.max(np.linalg.norm(sat, axis=1)) <= v_lim * (1 + 1e-12)
+    # direction kept, small speeds nearly unchanged
+    raw, sat = raw[1:], sat[1:]  # the leader sits on p(0): zero command
+    cosines = np.sum(raw * sat, axis=1) / np.linalg.norm(raw, axis=1) / np.linalg.norm(sat, axis=1)
+    np.testing.assert_allclose(cosines, 1.0, atol=1e-12)
+    near = np.array([[0.0, 0.0], [-60.0, 35.0], [-60.0, -35.0]])
+    np.testing.assert_allclose(formation_velocity(near, 0.0, 1, params, PATH)[1:],
+                               formation_velocity(near, 0.0, 1, FormationParams(), PATH)[1:],
+                               rtol=0.01, atol=0.01)
+
+
+def test_pilot_mode_and_fleet_agree_with_velocity_function():
+    pos = np.array([[100.0, 20.0], [40.0, 50.0], [40.0, -10.0]])
+    v = formation_velocity(pos, 3.0, 2, FormationParams(), PATH, pilot_velocity=[-3.0, 20.0])
+    np.testing.assert_allclose(v[1], [-3.0, 20.0])
+    fleet = PlanarFleet(FormationParams(), PATH, pos, t0=3.0)
+    np.testing.assert_allclose(fleet.velocities(2, [-3.0, 20.0]), v)
+    # one tiny step moves each vehicle along its command
+    fleet.step(1e-3, 2, [-3.0, 20.0])
+    np.testing.assert_allclose((fleet.positions - pos) / 1e-3, v, rtol=0, atol=0.1)
+
+
+@pytest.mark.parametrize(("kwargs", "pattern"), [
+    (dict(k=0.0), "k must be"), (dict(k=-5.0), "k must be"), (dict(k_p=0.0), "k_p must be"),
+    (dict(k_c=float("nan")), "k_c must be"), (dict(speed_limit=0.0), "speed_limit must be"),
+])
+def test_bad_params(kwargs, pattern):
+    with pytest.raises(ValueError, match=pattern):
+        FormationParams(**kwargs)
+
+
+def test_bad_vehicle_ids():
+    model = FormationModel(FormationParams(), PATH, 3)
+    with pytest.raises(ValueError, match=r"leader must be a vehicle id in 1\.\.3, got 4"):
+        model.mode(4)
+    with pytest.raises(ValueError, match=r"entry 2 \(7\) is not a vehicle id in 1\.\.3"):
+        model.sequence([1, 7])
+    with pytest.raises(ValueError, match="positions must be an"):
+        PlanarFleet(FormationParams(), PATH, [[0.0, 0.0]])
+    with pytest.raises(ValueError, match=r"leader must be a vehicle id in 1\.\.3, got 0"):
+        formation_velocity(np.array([[0, 0], [1, 0], [0, 1]]), 0.0, 0,
+                           FormationParams(), PATH)
