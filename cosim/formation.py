@@ -9,8 +9,9 @@ and in mode "vehicle l pilot-flown" dx_l/dt = v (the pilot's planar velocity, he
 a prediction window). The cost is L(x, t) = 1/2 ||C x - p(t)||^2 with C x the centroid.
 
 An optional smooth speed saturation ``speed_limit`` (off by default: the paper's model) maps
-each commanded velocity u of the formation law to u * V tanh(|u| / V) / |u|: identity for small
-speeds, never faster than V, infinitely differentiable. The pilot's velocity is not saturated.
+each commanded velocity u of the formation law to u / (1 + (|u| / V)^8)^(1/8): within 1 % of the
+identity below 0.73 V, never faster than V, infinitely differentiable (a polynomial in u at 0).
+The pilot's velocity is not saturated.
 
 Mode numbering (the ``mode`` argument of the kernels): ``0 .. N-1`` = vehicle ``m + 1`` leads,
 ``N .. 2N-1`` = vehicle ``m - N + 1`` pilot-flown. Use :meth:`FormationModel.mode` rather than
@@ -41,6 +42,7 @@ __all__ = [
     "formation_velocity",
 ]
 
+_SAT_P = 8.0  # knee sharpness of the speed saturation (even, so sat is smooth at 0)
 _OFF = 8  # the path data starts here in the kernels' data array
 _N, _K, _KP, _KC, _VMAX, _PVE, _PVN = range(7)
 
@@ -87,15 +89,19 @@ class FormationParams:
 
 @njit(cache=True, nogil=True)
 def _sat_factor(ux, uy, vmax):
-    """Return (g, h): sat(u) = g u and d sat/du = g I + h u u^T."""
-    r = math.sqrt(ux * ux + uy * uy)
-    q = r / vmax
-    if q < 1e-4:  # series of tanh(q)/q and of its derivative term
-        return 1.0 - q * q / 3.0, -2.0 / (3.0 * vmax * vmax)
-    th = math.tanh(q)
-    g = th / q
-    sech2 = 1.0 - th * th
-    return g, (sech2 - g) / (r * r)
+    """Return (g, h): sat(u) = g u and d sat/du = g I + h u u^T.
+
+    g(r) = (1 + (r/V)^P)^(-1/P) with P = _SAT_P: |sat(u)| = r g(r) rises monotonically to V;
+    a polynomial in u near 0, so smooth; within 1 % of the identity up to 0.73 V.
+    """
+    r2 = (ux * ux + uy * uy) / (vmax * vmax)
+    q4 = r2 * r2
+    qp = q4 * q4  # (r/V)^8
+    base = 1.0 + qp
+    g = base ** (-1.0 / _SAT_P)
+    # h = g'(r) / r = -(r/V)^(P-2) / V^2 * base^(-1/P - 1)
+    h = -(q4 * r2) / (vmax * vmax) * g / base
+    return g, h
 
 
 @njit(cache=True, nogil=True)

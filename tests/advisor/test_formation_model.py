@@ -115,10 +115,12 @@ def test_speed_saturation_caps_every_command():
     raw, sat = raw[1:], sat[1:]  # the leader sits on p(0): zero command
     cosines = np.sum(raw * sat, axis=1) / np.linalg.norm(raw, axis=1) / np.linalg.norm(sat, axis=1)
     np.testing.assert_allclose(cosines, 1.0, atol=1e-12)
-    near = np.array([[0.0, 0.0], [-60.0, 35.0], [-60.0, -35.0]])
-    np.testing.assert_allclose(formation_velocity(near, 0.0, 1, params, PATH)[1:],
-                               formation_velocity(near, 0.0, 1, FormationParams(), PATH)[1:],
-                               rtol=0.01, atol=0.01)
+    # commands below 0.73 V are changed by less than 1 %
+    near = np.array([[0.0, 0.0], [-60.0, 30.0], [-60.0, -30.0]])
+    raw = formation_velocity(near, 0.0, 1, FormationParams(), PATH)[1:]
+    assert 5.0 < np.linalg.norm(raw[0]) < 0.73 * v_lim
+    np.testing.assert_allclose(formation_velocity(near, 0.0, 1, params, PATH)[1:], raw,
+                               rtol=0.01)
 
 
 def test_pilot_mode_and_fleet_agree_with_velocity_function():
