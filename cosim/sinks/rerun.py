@@ -1,0 +1,752 @@
+"""Rerun sink: live streams and ``.rrd`` recordings of a run (the only module importing rerun).
+
+What a viewer sees (entity paths, all on the ``sim_time`` timeline in simulated seconds):
+
+``world`` (3D, ENU metres, z up)
+    ``world/mission_path`` the whole path p(t) (static); ``world/target`` p(t) now;
+    ``world/centroid`` the formation centroid C x; ``world/areas_of_interest`` (static, red);
+    ``world/uav/{id}`` a transform (position, heading, pitch, bank) carrying ``body`` (boxes:
+    fuselage, wing, tail; role colour, label) and ``suggested`` (black wire box while the advisor
+    suggests this vehicle); ``world/trails/{id}`` a fading trail in the role colour;
+    ``world/advice/ghost/{stay|switch_to_j}`` each candidate's predicted trajectories over the
+    window, ``world/advice/centroid/...`` their predicted centroid, ``world/advice/path_window``
+    p(t) over the same window.
+``map`` (geospatial, drawn when the run has a finite geodetic origin)
+    ``map/mission_path``, ``map/areas_of_interest``, ``map/uav/{id}``, ``map/track/{id}``.
+``plots``
+    ``cost/L``, ``cost/stay``, ``cost/switch_to_{j}``, ``merit/{j}``, ``time_to_switch/{j}``,
+    ``spacing/{i}-{j}`` and ``spacing/k``, ``airspeed/{id}``, ``altitude/{id}``,
+    ``advisor/compute_time_ms``, ``advisor/iterations``.
+``events``
+    the text log (pilot actions, suggestions, leader changes, warnings, failures).
+
+Roles are coloured as in the paper (leader red, follower green, pilot-flown blue, suggested
+leader black, drawn as an outline so the role colour stays visible); plots use one fixed
+colour per vehicle. High-rate data is buffered and sent with ``send_columns`` about once per
+simulated second (and on close); rare data (role changes, events, suggestions) is logged as it
+happens.
+"""
+
+from __future__ import annotations
+
+import math
+import shutil
+import subprocess
+import sys
+import time
+import warnings
+from collections import deque
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from cosim.sinks import ROLE_FOLLOWER, ROLE_LEADER, ROLE_PILOT, Event, RunInfo, Snapshot
+
+__all__ = ["RerunSink", "build_blueprint", "enu_to_geodetic", "view"]
+
+TIMELINE = "sim_time"
+
+# Paper §V: leader red, followers green, pilot-flown blue, suggested leader black.
+ROLE_COLORS: dict[str, tuple[int, int, int, int]] = {
+    ROLE_LEADER: (220, 30, 30, 255),
+    ROLE_FOLLOWER: (30, 170, 60, 255),
+    ROLE_PILOT: (40, 90, 230, 255),
+}
+SUGGESTED_COLOR = (0, 0, 0, 255)
+AOI_COLOR = (230, 40, 40, 255)          # the paper's red polygon of Fig. 5
+PATH_COLOR = (150, 150, 150, 255)
+TARGET_COLOR = (255, 170, 0, 255)
+
+# Identity colours for plots, chosen away from the role colours so a plot line is never read as
+# a role (matplotlib "tab10" orange, purple, cyan, brown, pink, olive, grey, then repeat).
+VEHICLE_PALETTE = [
+    (255, 127, 14), (148, 103, 189), (23, 190, 207), (140, 86, 75),
+    (227, 119, 194), (188, 189, 34), (127, 127, 127),
+]
+
+_FLUSH_S = 10.0         # simulated seconds of samples per send_columns batch: each batch is a
+                        # chunk with ~1.4 kB of schema, so fewer, longer chunks keep files small
+_LIVE_FLUSH_WALL_S = 0.5  # with a viewer attached, also flush this often in wall time
+# Sizes below keep a recording near 10 kB per simulated second for 3 vehicles (docs/rerun.md).
+_TRAIL_HZ = 2.0         # trail rows per simulated second (each row is a whole trail)
+_TRAIL_S = 40.0         # trail length, s, one point per second plus the newest sample
+_TRAIL_SEGMENTS = 5     # alpha steps of the fading trail
+_TRACK_HZ = 0.5         # ground-track rows per simulated second on the map
+_TRACK_S = 300.0        # ground-track length on the map, s, one point per 5 s
+_GHOST_HZ = 1.0         # predicted trajectories drawn at most this often (the suggestion itself
+                        # and the advice time series are logged at every advisor update)
+_GHOST_POINTS = 32      # samples per predicted trajectory (decimated from the advisor's grid)
+_LINE_UI = rr.components.Radius.ui_points(1.5)
+_GHOST_UI = rr.components.Radius.ui_points(1.0)
+
+_EVENT_LEVELS = {"failure": rr.TextLogLevel.ERROR, "warning": rr.TextLogLevel.WARN,
+                 "run": rr.TextLogLevel.DEBUG}
+
+# WGS-84 (NIMA TR8350.2): semi-major axis and first eccentricity squared.
+_WGS84_A = 6378137.0
+_WGS84_E2 = 6.69437999014e-3
+
+
+def vehicle_color(vid: int) -> tuple[int, int, int]:
+    """Fixed identity colour of vehicle ``vid`` (1..N) for plots."""
+    return VEHICLE_PALETTE[(vid - 1) % len(VEHICLE_PALETTE)]
+
+
+def enu_to_geodetic(east_m: Any, north_m: Any, lat0_deg: float, lon0_deg: float
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """Latitude and longitude (deg) of local ENU points, tangent-plane approximation.
+
+    Uses the WGS-84 radii of curvature at the origin; the error grows with the square of the
+    distance (about 1 m at 10 km), far below what a map view shows. Vehicle positions are
+    logged from the simulator's own geodetic output; this serves static geometry only.
+
+    Parameters
+    ----------
+    east_m, north_m : array_like, (K,)
+        Local ENU coordinates, m.
+    lat0_deg, lon0_deg : float
+        Geodetic origin, deg.
+    """
+    lat0 = math.radians(lat0_deg)
+    s = math.sin(lat0)
+    w = math.sqrt(1.0 - _WGS84_E2 * s * s)
+    r_meridian = _WGS84_A * (1.0 - _WGS84_E2) / w**3
+    r_normal = _WGS84_A / w
+    lat = lat0_deg + np.degrees(np.asarray(north_m, dtype=float) / r_meridian)
+    lon = lon0_deg + np.degrees(np.asarray(east_m, dtype=float) / (r_normal * math.cos(lat0)))
+    return lat, lon
+
+
+def _quat_xyzw(heading: float, pitch: float, roll: float) -> tuple[float, float, float, float]:
+    """Rotation body (x forward, y left, z up) -> ENU as a quaternion (x, y, z, w).
+
+    heading is clockwise from north; the ENU yaw is counter-clockwise from east, so
+    yaw = pi/2 - heading. Nose up is a negative rotation about the body y (left) axis; right
+    wing down is a positive rotation about x. R = Rz(yaw) Ry(-pitch) Rx(roll).
+    """
+    cy, sy = math.cos(0.5 * (0.5 * math.pi - heading)), math.sin(0.5 * (0.5 * math.pi - heading))
+    cp, sp = math.cos(-0.5 * pitch), math.sin(-0.5 * pitch)
+    cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
+    w = cy * cp * cr + sy * sp * sr
+    x = cy * cp * sr - sy * sp * cr
+    y = cy * sp * cr + sy * cp * sr
+    z = sy * cp * cr - cy * sp * sr
+    return x, y, z, w
+
+
+def _sample_path(path: Any, times: np.ndarray) -> np.ndarray:
+    """p(t) at ``times`` as (K, 2); ``path.position`` is vectorised (cosim.mission.MissionPath)."""
+    pts = np.asarray(path.position(np.asarray(times, dtype=float)), dtype=float)
+    return pts.reshape(len(times), 2)
+
+
+def _plot_range(seconds: float | None) -> rrb.VisibleTimeRange:
+    start = (rrb.TimeRangeBoundary.infinite() if seconds is None
+             else rrb.TimeRangeBoundary.cursor_relative(seconds=-seconds))
+    return rrb.VisibleTimeRange(TIMELINE, start=start,
+                                end=rrb.TimeRangeBoundary.cursor_relative(seconds=0.0))
+
+
+def _has_map(run: RunInfo) -> bool:
+    return math.isfinite(run.origin_lat_deg) and math.isfinite(run.origin_lon_deg)
+
+
+def build_blueprint(run: RunInfo) -> rrb.Blueprint:
+    """The viewer layout for ``run``: 3D scene and events left, map and plots right.
+
+    One time-series view per quantity; advice plots show a trailing minute (their quantities
+    look a window ahead), flight plots two minutes, the cost plot the whole run so far.
+    """
+    short = min(60.0, run.duration_s) if run.duration_s > 0 else 60.0
+    medium = min(120.0, run.duration_s) if run.duration_s > 0 else 120.0
+
+    def plot(origin: str, name: str, seconds: float | None) -> rrb.TimeSeriesView:
+        return rrb.TimeSeriesView(origin=f"plots/{origin}", name=name,
+                                  time_ranges=[_plot_range(seconds)])
+
+    advice = rrb.Grid(
+        plot("cost", "Cost L(t) and predicted J (stay / switch)", None),
+        plot("merit", "Merit J_stay - J*_j", short),
+        plot("time_to_switch", "Time to switch tau*_j - t (s)", short),
+        plot("advisor", "Advisor compute time (ms), iterations", medium),
+        grid_columns=2, name="Advice",
+    )
+    flight = rrb.Grid(
+        plot("spacing", f"Pairwise spacing vs k = {run.spacing_m:g} m", medium),
+        plot("airspeed", "Airspeed (m/s)", medium),
+        plot("altitude", "Altitude MSL (m)", medium),
+        grid_columns=1, name="Flight",
+    )
+    scene = rrb.Spatial3DView(origin="world", name=f"{run.name}: formation (ENU, m)")
+    events = rrb.TextLogView(origin="events", name="Events")
+    right: list[Any] = []
+    if _has_map(run):
+        right.append(rrb.MapView(origin="map", name="Map"))
+    right.append(rrb.Tabs(advice, flight, name="Plots"))
+    shares = [2, 3] if len(right) == 2 else [1]
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Vertical(scene, events, row_shares=[3, 1]),
+            rrb.Vertical(*right, row_shares=shares),
+            column_shares=[3, 2],
+        ),
+        rrb.TimePanel(state="collapsed"),
+        collapse_panels=False,
+    )
+
+
+def _check_url(url: str) -> str:
+    if not isinstance(url, str) or not url.startswith(("rerun+http://", "rerun+https://",
+                                                        "rerun://")):
+        raise ValueError(f"RerunSink: connect_url {url!r} is not a Rerun gRPC URL "
+                         "(expected e.g. rerun+http://127.0.0.1:9876/proxy)")
+    return url
+
+
+def _rerun_executable() -> str | None:
+    here = Path(sys.executable).with_name("rerun")
+    return str(here) if here.exists() else shutil.which("rerun")
+
+
+class _Series:
+    """Buffer of (t, value) samples for one scalar entity, sent in columns."""
+
+    __slots__ = ("t", "v")
+
+    def __init__(self) -> None:
+        self.t: list[float] = []
+        self.v: list[float] = []
+
+
+class RerunSink:
+    """Rerun recording and/or live stream of a run; implements :class:`cosim.sinks.Sink`.
+
+    Parameters
+    ----------
+    rrd_path : Path or None
+        Write the recording to this ``.rrd`` file (its folder must exist at :meth:`start`).
+    spawn : bool
+        Start a local native viewer and stream to it.
+    connect_url : str or None
+        Stream to a running viewer or server, e.g. ``rerun+http://127.0.0.1:9876/proxy``.
+    serve : bool
+        Serve the stream over gRPC on localhost and a web viewer connected to it; the address
+        is printed to stderr and kept in :attr:`web_url`. Both live as long as the process.
+    rate_hz : float
+        Rate at which the runner calls :meth:`on_tick`, Hz of simulated time.
+
+    Notes
+    -----
+    Any number of outputs may be combined; at least one is required. :meth:`close` flushes
+    every buffer and finishes the file (footer included), so the recording verifies even when
+    the run was interrupted.
+    """
+
+    def __init__(self, rrd_path: Path | str | None, spawn: bool = False,
+                 connect_url: str | None = None, serve: bool = False, rate_hz: float = 10.0):
+        if not (isinstance(rate_hz, int | float) and math.isfinite(rate_hz) and rate_hz > 0):
+            raise ValueError(f"RerunSink: rate_hz must be a positive number, got {rate_hz!r}")
+        if rrd_path is None and not spawn and connect_url is None and not serve:
+            raise ValueError("RerunSink: nothing to write to: give rrd_path, spawn, "
+                             "connect_url or serve")
+        self.rrd_path = None if rrd_path is None else Path(rrd_path)
+        if self.rrd_path is not None and self.rrd_path.is_dir():
+            raise ValueError(f"RerunSink: rrd_path {self.rrd_path} is a directory")
+        self.spawn = bool(spawn)
+        self.connect_url = None if connect_url is None else _check_url(connect_url)
+        self.serve = bool(serve)
+        self.rate_hz = float(rate_hz)
+        self.grpc_url: str | None = None     # set by start() when serving
+        self.web_url: str | None = None
+        self.close_error: str | None = None  # what went wrong in close(), if anything
+        self._rec: rr.RecordingStream | None = None
+        self._closed = False
+
+    # ---------------------------------------------------------------- start
+    def start(self, run: RunInfo, pilot_queue: Any) -> None:
+        """Open the outputs, send the blueprint and the static scene for ``run``.
+
+        ``pilot_queue`` is not used: the viewer is read-only.
+        """
+        if self._rec is not None:
+            raise ValueError("RerunSink.start: already started")
+        if self.rrd_path is not None and not self.rrd_path.parent.is_dir():
+            raise ValueError(f"RerunSink: folder of rrd_path {self.rrd_path} does not exist")
+        if not run.vehicle_ids:
+            raise ValueError("RerunSink.start: run has no vehicles")
+        self._run = run
+        self._ids = tuple(int(v) for v in run.vehicle_ids)
+        self._index = {vid: i for i, vid in enumerate(self._ids)}
+        self._map = _has_map(run)
+        self._init_buffers()
+
+        rec = rr.RecordingStream("cosim", make_default=False, make_thread_default=False)
+        rec.set_log_time_enabled(False)    # one timeline, sim_time: the recording replays
+        rec.set_log_tick_enabled(False)    # on the simulation clock, not the wall clock
+        sinks: list[Any] = []
+        if self.rrd_path is not None:
+            sinks.append(rr.FileSink(str(self.rrd_path)))
+        if self.spawn:
+            port = 9876
+            rr.spawn(port=port, connect=False, executable_path=_rerun_executable(),
+                     recording=rec)
+            sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{port}/proxy"))
+        if self.connect_url is not None:
+            sinks.append(rr.GrpcSink(self.connect_url))
+        if self.serve:
+            port = 9876 if not self.spawn else 9877
+            sinks.append(rr.GrpcServerSink(bind_ip="127.0.0.1", port=port))
+        rec.set_sinks(*sinks)
+        self._rec = rec
+        if self.serve:
+            self.grpc_url = f"rerun+http://127.0.0.1:{port}/proxy"
+            rr.serve_web_viewer(open_browser=False, connect_to=self.grpc_url)
+            self.web_url = f"http://127.0.0.1:9090/?url={self.grpc_url}"
+            print(f"Rerun web viewer: {self.web_url}", file=sys.stderr)
+
+        rec.send_recording_name(run.name)
+        rec.send_blueprint(build_blueprint(run), make_active=True, make_default=True)
+        self._log_static(run)
+
+    def _init_buffers(self) -> None:
+        self._series: dict[str, _Series] = {}
+        self._ticks: list[tuple] = []            # one tuple per tick (atomic append)
+        self._trail = {vid: deque() for vid in self._ids}    # (t, e, n, u) at 1 Hz
+        self._track = {vid: deque() for vid in self._ids}    # (t, lat, lon) at 0.2 Hz
+        self._now: dict[int, tuple] = {}                      # latest (t, e, n, u, lat, lon)
+        self._roles: dict[int, str] = {}
+        self._suggested: int | None = None
+        self._ghost_keys: set[str] = set()
+        self._last_flush_t = -math.inf
+        self._last_flush_wall = -math.inf
+        self._live = self.spawn or self.serve or self.connect_url is not None
+        self._last_trail_t = -math.inf
+        self._last_track_t = -math.inf
+        self._last_ghost_t = -math.inf
+        self._last_t = 0.0
+        self._up = {vid: float(self._run.altitude_layers_m.get(vid, 0.0)) for vid in self._ids}
+
+    def _log_static(self, run: RunInfo) -> None:
+        rec = self._rec
+        rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        # The mission path at the mean altitude layer, so it runs through the formation.
+        layers = [run.altitude_layers_m[v] for v in self._ids if v in run.altitude_layers_m]
+        z = float(np.mean(layers)) if layers else 0.0
+        self._path_z = z
+        if run.path is not None and run.duration_s > 0:
+            n = int(min(4000, max(200, run.duration_s * 2)))
+            ts = np.linspace(0.0, run.duration_s, n)
+            p = _sample_path(run.path, ts)
+            rec.log("world/mission_path",
+                    rr.LineStrips3D([np.column_stack([p, np.full(n, z)])],
+                                    colors=[PATH_COLOR], radii=_LINE_UI,
+                                    labels=["mission path"], show_labels=False), static=True)
+            if self._map:
+                lat, lon = enu_to_geodetic(p[:, 0], p[:, 1], run.origin_lat_deg,
+                                           run.origin_lon_deg)
+                rec.log("map/mission_path",
+                        rr.GeoLineStrings(lat_lon=[np.column_stack([lat, lon])],
+                                          colors=[PATH_COLOR], radii=_LINE_UI), static=True)
+        if run.areas_of_interest:
+            polys = [np.asarray(a, dtype=float).reshape(-1, 2) for a in run.areas_of_interest]
+            closed = [np.vstack([q, q[:1]]) for q in polys]
+            rec.log("world/areas_of_interest",
+                    rr.LineStrips3D([np.column_stack([q, np.full(len(q), z)]) for q in closed],
+                                    colors=[AOI_COLOR], radii=rr.components.Radius.ui_points(2.5),
+                                    labels=["area of interest"] * len(closed)), static=True)
+            if self._map:
+                geo = [np.column_stack(enu_to_geodetic(q[:, 0], q[:, 1], run.origin_lat_deg,
+                                                       run.origin_lon_deg)) for q in closed]
+                rec.log("map/areas_of_interest",
+                        rr.GeoLineStrings(lat_lon=geo, colors=[AOI_COLOR],
+                                          radii=rr.components.Radius.ui_points(2.5)),
+                        static=True)
+        rec.log("world/target", rr.Points3D.from_fields(colors=[TARGET_COLOR],
+                                                        radii=rr.components.Radius.ui_points(5.0),
+                                                        labels=["p(t)"]), static=True)
+        rec.log("world/centroid", rr.Points3D.from_fields(colors=[(0, 0, 0, 255)],
+                                                          radii=rr.components.Radius.ui_points(3.0),
+                                                          labels=["C x"]), static=True)
+
+        # Bodies are drawn larger than life (span 0.35 k, at least 6 m) so that the formation
+        # reads at mission scale; the real airframe would be a few pixels.
+        span = max(6.0, 0.35 * run.spacing_m)
+        self._span = span
+        c = span / 2.0
+        centers = [(0.0, 0.0, 0.0), (0.05 * c, 0.0, 0.0), (-0.55 * c, 0.0, 0.0),
+                   (-0.55 * c, 0.0, 0.12 * c), (0.45 * c, 0.0, 0.0)]
+        halves = [(0.6 * c, 0.07 * c, 0.07 * c),       # fuselage
+                  (0.14 * c, c, 0.02 * c),             # wing
+                  (0.08 * c, 0.35 * c, 0.015 * c),     # tailplane
+                  (0.08 * c, 0.015 * c, 0.14 * c),     # fin
+                  (0.15 * c, 0.1 * c, 0.1 * c)]        # nose, to read the heading at a glance
+        for vid in self._ids:
+            base = f"world/uav/{vid}"
+            rec.log(f"{base}/body", rr.Boxes3D.from_fields(centers=centers, half_sizes=halves,
+                                                           fill_mode="solid"), static=True)
+            # Styling only: the mark's geometry is logged while a suggestion stands.
+            rec.log(f"{base}/suggested",
+                    rr.Boxes3D.from_fields(colors=[SUGGESTED_COLOR], fill_mode="majorwireframe",
+                                           radii=rr.components.Radius.ui_points(2.5)),
+                    static=True)
+            rec.log(f"world/trails/{vid}", rr.LineStrips3D.from_fields(radii=_LINE_UI),
+                    static=True)
+            if self._map:
+                rec.log(f"map/uav/{vid}", rr.GeoPoints.from_fields(
+                    radii=rr.components.Radius.ui_points(6.0)), static=True)
+                rec.log(f"map/track/{vid}", rr.GeoLineStrings.from_fields(radii=_LINE_UI),
+                        static=True)
+            rgb = vehicle_color(vid)
+            for q in ("airspeed", "altitude"):
+                rec.log(f"plots/{q}/{vid}", rr.SeriesLines(colors=[rgb], names=[f"UAV {vid}"]),
+                        static=True)
+            rec.log(f"plots/merit/{vid}", rr.SeriesLines(colors=[rgb], names=[f"merit {vid}"]),
+                    static=True)
+            rec.log(f"plots/time_to_switch/{vid}",
+                    rr.SeriesLines(colors=[rgb], names=[f"switch to {vid}"]), static=True)
+            rec.log(f"plots/cost/switch_to_{vid}",
+                    rr.SeriesLines(colors=[rgb], names=[f"J* switch to {vid}"]), static=True)
+        for i, a in enumerate(self._ids):
+            for b in self._ids[i + 1:]:
+                mix = tuple((x + y) // 2 for x, y in zip(vehicle_color(a), vehicle_color(b)))
+                rec.log(f"plots/spacing/{a}-{b}", rr.SeriesLines(colors=[mix],
+                                                                 names=[f"|x{a} - x{b}|"]),
+                        static=True)
+        rec.log("plots/spacing/k", rr.SeriesLines(colors=[(0, 0, 0)], names=["k"],
+                                                  widths=[2.0]), static=True)
+        rec.log("plots/cost/L", rr.SeriesLines(colors=[(0, 0, 0)], names=["L(t)"], widths=[2.0]),
+                static=True)
+        rec.log("plots/cost/stay", rr.SeriesLines(colors=[ROLE_COLORS[ROLE_LEADER][:3]],
+                                                  names=["J stay"], widths=[2.0]), static=True)
+        rec.log("plots/advisor/compute_time_ms",
+                rr.SeriesLines(colors=[(0, 0, 0)], names=["compute time (ms)"]), static=True)
+        rec.log("plots/advisor/iterations",
+                rr.SeriesLines(colors=[(120, 120, 120)], names=["iterations"]), static=True)
+
+    # ---------------------------------------------------------------- per tick
+    def _append(self, path: str, t: float, v: float) -> None:
+        s = self._series.get(path)
+        if s is None:
+            s = self._series[path] = _Series()
+        s.t.append(t)
+        s.v.append(v)
+
+    def on_tick(self, snapshot: Snapshot) -> None:
+        """Buffer the team's state at ``snapshot.t``; log role changes at once."""
+        rec = self._require()
+        t = float(snapshot.t)
+        self._last_t = t
+        rec.set_time(TIMELINE, duration=t)
+        n = len(snapshot.vehicles)
+        enu = np.empty((n, 3))
+        quats = []
+        geo = np.empty((n, 2))
+        ids = []
+        for i, v in enumerate(snapshot.vehicles):
+            vid = v.id
+            if vid not in self._index:
+                raise ValueError(f"RerunSink.on_tick: vehicle {vid} is not in the run's "
+                                 f"vehicle_ids {self._ids}")
+            ids.append(vid)
+            enu[i] = (v.east_m, v.north_m, v.up_m)
+            geo[i] = (v.lat_deg, v.lon_deg)
+            quats.append(_quat_xyzw(v.heading_rad, v.pitch_rad, v.roll_rad))
+            self._up[vid] = v.up_m
+            self._append(f"plots/airspeed/{vid}", t, v.airspeed_mps)
+            self._append(f"plots/altitude/{vid}", t, v.alt_m)
+            self._remember(vid, t, v.east_m, v.north_m, v.up_m, v.lat_deg, v.lon_deg)
+            if self._roles.get(vid) != v.role:
+                self._set_role(vid, v.role)
+        for i in range(n):
+            for j in range(i + 1, n):
+                d = math.hypot(enu[i, 0] - enu[j, 0], enu[i, 1] - enu[j, 1])
+                self._append(f"plots/spacing/{ids[i]}-{ids[j]}", t, d)
+        self._append("plots/spacing/k", t, self._run.spacing_m)
+        self._append("plots/cost/L", t, snapshot.cost)
+        centroid = enu.mean(axis=0)
+        self._ticks.append((t, tuple(ids), enu, tuple(quats), geo,
+                            (snapshot.path_east_m, snapshot.path_north_m), centroid))
+        if t >= self._last_trail_t + 1.0 / _TRAIL_HZ - 1e-9:
+            self._last_trail_t = t
+            self._log_trails(t)
+        if t >= self._last_flush_t + _FLUSH_S - 1e-9 or (
+                self._live and time.monotonic() >= self._last_flush_wall + _LIVE_FLUSH_WALL_S):
+            self._flush()
+            self._last_flush_t = t
+            self._last_flush_wall = time.monotonic()
+
+    def _set_role(self, vid: int, role: str) -> None:
+        if role not in ROLE_COLORS:
+            raise ValueError(f"RerunSink.on_tick: vehicle {vid} has unknown role {role!r}")
+        self._roles[vid] = role
+        self._rec.log(f"world/uav/{vid}/body",
+                      rr.Boxes3D.from_fields(colors=[ROLE_COLORS[role]],
+                                             labels=[f"{vid} {role}"] + [""] * 4,
+                                             show_labels=True))
+
+    def _remember(self, vid: int, t: float, e: float, n: float, u: float,
+                  lat: float, lon: float) -> None:
+        """Keep 1 Hz trail points and 0.2 Hz ground-track points of ``vid``."""
+        trail = self._trail[vid]
+        if not trail or t >= trail[-1][0] + 1.0 - 1e-9:
+            trail.append((t, e, n, u))
+            while trail[0][0] < t - _TRAIL_S:
+                trail.popleft()
+        self._now[vid] = (t, e, n, u, lat, lon)
+        if self._map and math.isfinite(lat) and math.isfinite(lon):
+            track = self._track[vid]
+            if not track or t >= track[-1][0] + 5.0 - 1e-9:
+                track.append((t, lat, lon))
+                while track[0][0] < t - _TRACK_S:
+                    track.popleft()
+
+    def _log_trails(self, t: float) -> None:
+        """Each trail row: the last _TRAIL_S s in _TRAIL_SEGMENTS strips of rising opacity."""
+        rec = self._rec
+        track_due = self._map and t >= self._last_track_t + 1.0 / _TRACK_HZ - 1e-9
+        if track_due:
+            self._last_track_t = t
+        for vid in self._ids:
+            now = self._now.get(vid)
+            if now is None:
+                continue
+            role_rgb = ROLE_COLORS[self._roles.get(vid, ROLE_FOLLOWER)][:3]
+            pts = [p[1:] for p in self._trail[vid]]
+            if pts[-1] != now[1:4]:
+                pts.append(now[1:4])
+            strips, colors = [], []
+            if len(pts) >= 2:
+                pts = np.asarray(pts)
+                edges = np.linspace(0, len(pts) - 1, _TRAIL_SEGMENTS + 1).round().astype(int)
+                for k in range(_TRAIL_SEGMENTS):
+                    a, b = edges[k], edges[k + 1]
+                    if b > a:
+                        strips.append(pts[a:b + 1])
+                        colors.append((*role_rgb, int(40 + 215 * (k + 1) / _TRAIL_SEGMENTS)))
+            rec.log(f"world/trails/{vid}", rr.LineStrips3D(strips, colors=colors or None))
+            if track_due:
+                geo = [p[1:] for p in self._track[vid]]
+                if math.isfinite(now[4]) and math.isfinite(now[5]):
+                    geo.append(now[4:6])
+                if len(geo) >= 2:
+                    rec.log(f"map/track/{vid}",
+                            rr.GeoLineStrings(lat_lon=[np.asarray(geo)], colors=[role_rgb]))
+
+    # ---------------------------------------------------------------- advice
+    def on_advice(self, t: float, suggestion: Any) -> None:
+        """Log the suggested-leader mark now; buffer the advice time series; draw the ghosts."""
+        rec = self._require()
+        t = float(t)
+        rec.set_time(TIMELINE, duration=t)
+        s = suggestion
+        best = None if s.best is None else int(s.best)
+        # The mark: logged at every update that makes a suggestion, cleared when it stops.
+        if self._suggested is not None and self._suggested != best:
+            rec.log(f"world/uav/{self._suggested}/suggested", rr.Clear(recursive=False))
+        if best is not None:
+            if best not in self._index:
+                raise ValueError(f"RerunSink.on_advice: suggested vehicle {best} is not in the "
+                                 f"run's vehicle_ids {self._ids}")
+            if s.switch_now:
+                text = f"switch to {best} now"
+            elif s.switch_in is not None:
+                text = f"switch to {best} in {s.switch_in:.1f} s"
+            else:
+                text = f"switch to {best}"
+            rec.log(f"world/uav/{best}/suggested",
+                    rr.Boxes3D.from_fields(centers=[(0.0, 0.0, 0.0)],
+                                           half_sizes=[(0.85 * self._span / 2,
+                                                        1.15 * self._span / 2,
+                                                        0.35 * self._span / 2)],
+                                           labels=[text], show_labels=True))
+        self._suggested = best
+
+        if s.stay_cost is not None and math.isfinite(s.stay_cost):
+            self._append("plots/cost/stay", t, float(s.stay_cost))
+        for j, c in (s.candidate_costs or {}).items():
+            if c is not None and math.isfinite(c):
+                self._append(f"plots/cost/switch_to_{int(j)}", t, float(c))
+        for j, m in (s.merits or {}).items():
+            if m is not None and math.isfinite(m):
+                self._append(f"plots/merit/{int(j)}", t, float(m))
+        for j, tau in (s.tau or {}).items():
+            if tau is not None and math.isfinite(tau) and int(j) != int(s.leader):
+                self._append(f"plots/time_to_switch/{int(j)}", t, float(tau) - t)
+        self._append("plots/advisor/compute_time_ms", t, 1e3 * float(s.compute_time))
+        self._append("plots/advisor/iterations", t, float(s.iterations))
+        preds = getattr(s, "predictions", None) or {}
+        if preds and t >= self._last_ghost_t + 1.0 / _GHOST_HZ - 1e-9:
+            self._last_ghost_t = t
+            self._log_ghosts(s, preds, best)
+
+    def _log_ghosts(self, s: Any, preds: dict, best: int | None) -> None:
+        rec = self._rec
+        keys = set()
+        window = None
+        for key, pred in preds.items():
+            stay = key == "stay" or (not isinstance(key, str) and int(key) == int(s.leader))
+            name = "stay" if stay else f"switch_to_{int(key)}"
+            keys.add(name)
+            times = np.asarray(pred.times, dtype=float)
+            pos = np.asarray(pred.positions, dtype=float)
+            if pos.ndim != 3 or pos.shape[0] != len(times) or pos.shape[2] != 2:
+                raise ValueError(f"RerunSink.on_advice: prediction {key!r} positions have shape "
+                                 f"{pos.shape}, expected (K, N, 2) with K = {len(times)}")
+            idx = np.unique(np.linspace(0, len(times) - 1, min(len(times), _GHOST_POINTS))
+                            .round().astype(int))
+            p = pos[idx]
+            strips = [np.column_stack([p[:, i, :], np.full(len(idx), self._up[vid])])
+                      for i, vid in enumerate(self._ids[:pos.shape[1]])]
+            if stay:
+                rgb = ROLE_COLORS[ROLE_PILOT if s.pilot_flown else ROLE_LEADER][:3]
+                alpha = 150
+            elif best is not None and int(key) == best:
+                rgb, alpha = SUGGESTED_COLOR[:3], 200
+            else:
+                rgb, alpha = (120, 120, 120), 110
+            rec.log(f"world/advice/ghost/{name}",
+                    rr.LineStrips3D(strips, colors=[(*rgb, alpha)], radii=_GHOST_UI,
+                                    labels=[name] + [""] * (len(strips) - 1), show_labels=False))
+            cen = p.mean(axis=1)
+            rec.log(f"world/advice/centroid/{name}",
+                    rr.LineStrips3D([np.column_stack([cen, np.full(len(idx), self._path_z)])],
+                                    colors=[(*rgb, 255)], radii=_LINE_UI))
+            if window is None and len(times) >= 2 and self._run.path is not None:
+                window = times[idx]
+        for gone in self._ghost_keys - keys:
+            rec.log(f"world/advice/ghost/{gone}", rr.Clear(recursive=False))
+            rec.log(f"world/advice/centroid/{gone}", rr.Clear(recursive=False))
+        self._ghost_keys = keys
+        if window is not None:
+            pw = _sample_path(self._run.path, window)
+            rec.log("world/advice/path_window",
+                    rr.LineStrips3D([np.column_stack([pw, np.full(len(pw), self._path_z)])],
+                                    colors=[TARGET_COLOR], radii=_GHOST_UI,
+                                    labels=["p(t) over the window"], show_labels=False))
+
+    # ---------------------------------------------------------------- events
+
+    def on_event(self, event: Event) -> None:
+        """Log ``event`` to the text log at once (events are rare)."""
+        rec = self._require()
+        rec.set_time(TIMELINE, duration=float(event.t))
+        who = f"[UAV {event.vehicle}] " if event.vehicle is not None else ""
+        level = _EVENT_LEVELS.get(event.kind, rr.TextLogLevel.INFO)
+        rec.log("events", rr.TextLog(f"{event.kind}: {who}{event.message}", level=level))
+
+    # ---------------------------------------------------------------- flush/close
+    def _flush(self) -> None:
+        """Send every buffered sample in columns and empty the buffers."""
+        rec = self._rec
+        ticks, self._ticks = self._ticks, []
+        series, self._series = self._series, {}
+        for path, s in series.items():
+            if s.t:
+                rec.send_columns(path, indexes=[rr.TimeColumn(TIMELINE, duration=s.t)],
+                                 columns=rr.Scalars.columns(scalars=s.v))
+        if not ticks:
+            return
+        times = [row[0] for row in ticks]
+        tcol = [rr.TimeColumn(TIMELINE, duration=times)]
+        for vid in self._ids:
+            rows = []
+            for row in ticks:
+                if vid in row[1]:
+                    i = row[1].index(vid)
+                    rows.append((row[0], row[2][i], row[3][i], row[4][i]))
+            if not rows:
+                continue
+            tv = [rr.TimeColumn(TIMELINE, duration=[r[0] for r in rows])]
+            rec.send_columns(f"world/uav/{vid}", indexes=tv, columns=rr.Transform3D.columns(
+                translation=np.array([r[1] for r in rows]),
+                quaternion=np.array([r[2] for r in rows])))
+            if self._map:
+                geo = np.array([r[3] for r in rows])
+                ok = np.all(np.isfinite(geo), axis=1)
+                if ok.any():
+                    rgba = np.array(ROLE_COLORS[self._roles.get(vid, ROLE_FOLLOWER)],
+                                    dtype=np.uint8)
+                    tg = [rr.TimeColumn(TIMELINE, duration=[r[0] for r, k in zip(rows, ok) if k])]
+                    rec.send_columns(f"map/uav/{vid}", indexes=tg, columns=rr.GeoPoints.columns(
+                        positions=geo[ok], colors=np.tile(rgba, (int(ok.sum()), 1))))
+        path_pts = np.array([[*row[5], self._path_z] for row in ticks])
+        rec.send_columns("world/target", indexes=tcol,
+                         columns=rr.Points3D.columns(positions=path_pts))
+        cen = np.array([row[6] for row in ticks])
+        rec.send_columns("world/centroid", indexes=tcol,
+                         columns=rr.Points3D.columns(positions=cen))
+
+    def close(self, summary: dict[str, Any]) -> None:
+        """Flush every buffer, log how the run ended and finish the file; never raises.
+
+        With ``serve`` the gRPC server stays up (for late viewers) until the process exits.
+        """
+        if self._closed or self._rec is None:
+            self._closed = True
+            return
+        self._closed = True
+        rec = self._rec
+        try:
+            try:
+                self._flush()
+                status = (summary or {}).get("status")
+                rec.set_time(TIMELINE, duration=self._last_t)
+                rec.log("events", rr.TextLog(f"run: ended ({status})" if status else
+                                             "run: ended", level=rr.TextLogLevel.INFO))
+            finally:
+                self._rec = None
+                rec.flush(timeout_sec=5.0)
+                if self.serve:
+                    self._served = rec     # dropping it would stop the server
+                else:
+                    rec.disconnect()       # finishes the .rrd (footer) and closes streams
+        except BaseException as exc:       # close must not raise, not even on a second Ctrl-C
+            self.close_error = f"{type(exc).__name__}: {exc}"
+            warnings.warn(f"RerunSink.close: {self.close_error}", RuntimeWarning, stacklevel=2)
+
+    def _require(self) -> rr.RecordingStream:
+        if self._rec is None:
+            raise ValueError("RerunSink: start() must be called first" if not self._closed
+                             else "RerunSink: already closed")
+        return self._rec
+
+
+def _decimate(t: np.ndarray, dt: float) -> np.ndarray:
+    """Indices of samples at least ``dt`` apart (time-bucketed), newest sample always kept."""
+    if len(t) == 0:
+        return np.zeros(0, dtype=int)
+    buckets = np.floor((t - t[0]) / dt)
+    keep = np.flatnonzero(np.r_[True, np.diff(buckets) > 0])
+    if keep[-1] != len(t) - 1:
+        keep = np.r_[keep, len(t) - 1]
+    return keep
+
+
+def view(path: Path | str, *, web: bool = False) -> int:
+    """Open a recording in the Rerun viewer and wait until it is closed.
+
+    Parameters
+    ----------
+    path : Path or str
+        A ``.rrd`` file, or a run folder holding ``recording.rrd``.
+    web : bool
+        Serve the web viewer on localhost instead of opening the native viewer.
+
+    Returns
+    -------
+    int
+        The viewer's exit code.
+    """
+    p = Path(path)
+    if p.is_dir():
+        p = p / "recording.rrd"
+    if not p.is_file():
+        raise ValueError(f"view: no recording at {p}")
+    exe = _rerun_executable()
+    cmd = [exe] if exe else [sys.executable, "-m", "rerun"]
+    if web:
+        cmd.append("--web-viewer")
+    return subprocess.call([*cmd, str(p)])
