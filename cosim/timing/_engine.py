@@ -1,0 +1,556 @@
+"""The numerical core: forward RK4, costate, Hessian, insertion gradient — written once.
+
+The functions below are *templates*: they call the model through the module-level names
+``rhs, jac, cost, cost_grad, cost_hess, fxx, ft`` (kernel signatures in the package docstring) and
+the flags ``HAS_FXX, HAS_FT``. :func:`bind` makes a copy of every template whose globals point at
+one concrete kernel set:
+
+* compiled kernels (numba dispatchers): the copies are jitted with ``cache=True, nogil=True``; the
+  kernels are inlined like any global jitted callee, and the copies get a qualified name derived
+  from the kernels' identity and source stamps, so numba's on-disk cache keeps one entry per kernel
+  set and a second process loads instead of compiling;
+* plain Python callables (wrapped in adapters with the same signatures): the copies run as plain
+  Python — the same source, slower.
+
+Why not pass the kernels as arguments: measured with numba 0.60-0.68, first-class function
+arguments with an explicit signature cache across processes but cost 15-70 us per call to unbox,
+and dispatcher-typed arguments are not found in the cache by a new process (it recompiles). Binding
+globals costs under 1 us per call and caches.
+
+Grid: the nodes ``t0 + k*step`` (the last node is ``tf``) merged with the switching times, so every
+``tau_i`` is a node (zero-length steps where switching times coincide with each other or a node).
+Status codes returned by the templates: 0 ok, 1 non-finite state or cost, 2 non-finite costate,
+3 non-finite Hessian; the accompanying time says where.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import os
+import sys
+import types as _pytypes
+
+import numpy as np
+
+# Placeholders so the module imports and linters see the names; bind() replaces them.
+rhs = jac = cost = cost_grad = cost_hess = fxx = ft = None
+HAS_FXX = False
+HAS_FT = False
+
+# Relative steps of the central differences used when a model gives no f_xx or f_t: about the
+# cube root of machine epsilon, which balances truncation and rounding error.
+FD_REL = 6e-6
+
+
+def _grid(seq, tau, t0, tf, step, T, modes, node_tau):
+    """Fill the grid T (nodes), modes (per step) and node_tau; return the number of steps K."""
+    M = tau.shape[0]
+    n_base = (tf - t0) / step
+    k_base = math.ceil(n_base - 1e-9 * n_base)
+    if k_base < 1:
+        k_base = 1
+    K = 0
+    i = 0
+    seg = 0
+    T[0] = t0
+    for k in range(1, k_base + 1):
+        b = t0 + k * step if k < k_base else tf
+        while i < M and tau[i] <= b:
+            K += 1
+            T[K] = tau[i]
+            node_tau[i] = K
+            modes[K - 1] = seq[seg]
+            seg += 1
+            i += 1
+        K += 1
+        T[K] = b
+        modes[K - 1] = seq[seg]
+    return K
+
+
+def _forward(x0, data, T, modes, K, X):
+    """RK4 of the state and of the running cost (as an extra state). Returns (status, J, t_bad)."""
+    n = x0.shape[0]
+    k1 = np.empty(n)
+    k2 = np.empty(n)
+    k3 = np.empty(n)
+    k4 = np.empty(n)
+    xs = np.empty(n)
+    for i in range(n):
+        X[0, i] = x0[i]
+    J = 0.0
+    for j in range(K):
+        t = T[j]
+        h = T[j + 1] - t
+        m = modes[j]
+        x = X[j]
+        xn = X[j + 1]
+        if h == 0.0:
+            for i in range(n):
+                xn[i] = x[i]
+            continue
+        rhs(m, x, t, data, k1)
+        l1 = cost(x, t, data)
+        for i in range(n):
+            xs[i] = x[i] + 0.5 * h * k1[i]
+        rhs(m, xs, t + 0.5 * h, data, k2)
+        l2 = cost(xs, t + 0.5 * h, data)
+        for i in range(n):
+            xs[i] = x[i] + 0.5 * h * k2[i]
+        rhs(m, xs, t + 0.5 * h, data, k3)
+        l3 = cost(xs, t + 0.5 * h, data)
+        for i in range(n):
+            xs[i] = x[i] + h * k3[i]
+        rhs(m, xs, t + h, data, k4)
+        l4 = cost(xs, t + h, data)
+        check = 0.0
+        for i in range(n):
+            xn[i] = x[i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+            check += xn[i]
+        dJ = h / 6.0 * (l1 + 2.0 * l2 + 2.0 * l3 + l4)
+        J += dJ
+        check += dJ
+        if not math.isfinite(check):
+            return 1, J, T[j + 1]
+    return 0, J, 0.0
+
+
+def _lam_rate(lam, A, Lx, out):
+    """out = -lam A - L_x (lam a row vector)."""
+    n = lam.shape[0]
+    for k in range(n):
+        s = Lx[k]
+        for i in range(n):
+            s += lam[i] * A[i, k]
+        out[k] = -s
+
+
+def _backward(seq, data, T, modes, K, X, XM, LAM, LAMM, node_tau, G):
+    """Costate by RK4 backward on the forward grid, Hermite midpoints, gradient lam(tau_i) D_i.
+
+    Returns (status, t_bad).
+    """
+    n = X.shape[1]
+    M = G.shape[0]
+    A0 = np.empty((n, n))
+    Am = np.empty((n, n))
+    A1 = np.empty((n, n))
+    Lx0 = np.empty(n)
+    Lxm = np.empty(n)
+    Lx1 = np.empty(n)
+    F0 = np.empty(n)
+    F1 = np.empty(n)
+    k1 = np.empty(n)
+    k2 = np.empty(n)
+    k3 = np.empty(n)
+    k4 = np.empty(n)
+    ys = np.empty(n)
+    for i in range(n):
+        LAM[K, i] = 0.0
+    # Values at the end node of step j carried over from step j+1 (same point, maybe same mode).
+    have_A1 = False
+    have_F1 = False
+    cost_grad(X[K], T[K], data, Lx1)
+    next_mode = -1
+    for j in range(K - 1, -1, -1):
+        t = T[j]
+        h = T[j + 1] - t
+        m = modes[j]
+        x = X[j]
+        xn = X[j + 1]
+        if m != next_mode:
+            have_A1 = False
+            have_F1 = False
+        if h == 0.0:
+            for i in range(n):
+                LAM[j, i] = LAM[j + 1, i]
+                LAMM[j, i] = LAM[j + 1, i]
+                XM[j, i] = x[i]
+            # Lx1 stays valid (same point); A1/F1 must be re-evaluated for the mode of step j-1.
+            have_A1 = False
+            have_F1 = False
+            next_mode = -1
+            continue
+        if not have_A1:
+            jac(m, xn, T[j + 1], data, A1)
+        if not have_F1:
+            rhs(m, xn, T[j + 1], data, F1)
+        rhs(m, x, t, data, F0)
+        tm = t + 0.5 * h
+        for i in range(n):
+            XM[j, i] = 0.5 * (x[i] + xn[i]) + 0.125 * h * (F0[i] - F1[i])
+        xm = XM[j]
+        jac(m, xm, tm, data, Am)
+        cost_grad(xm, tm, data, Lxm)
+        jac(m, x, t, data, A0)
+        cost_grad(x, t, data, Lx0)
+        y = LAM[j + 1]
+        _lam_rate(y, A1, Lx1, k1)
+        for i in range(n):
+            ys[i] = y[i] - 0.5 * h * k1[i]
+        _lam_rate(ys, Am, Lxm, k2)
+        for i in range(n):
+            ys[i] = y[i] - 0.5 * h * k2[i]
+        _lam_rate(ys, Am, Lxm, k3)
+        for i in range(n):
+            ys[i] = y[i] - h * k3[i]
+        _lam_rate(ys, A0, Lx0, k4)
+        check = 0.0
+        for i in range(n):
+            LAM[j, i] = y[i] - h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+            check += LAM[j, i]
+        if not math.isfinite(check):
+            return 2, t
+        # Hermite midpoint of the costate, for the Hessian quadrature.
+        _lam_rate(LAM[j], A0, Lx0, k4)
+        for i in range(n):
+            LAMM[j, i] = 0.5 * (LAM[j, i] + y[i]) + 0.125 * h * (k4[i] - k1[i])
+        # Step j's start values become step j-1's end values.
+        for i in range(n):
+            Lx1[i] = Lx0[i]
+            F1[i] = F0[i]
+            for k in range(n):
+                A1[i, k] = A0[i, k]
+        have_A1 = True
+        have_F1 = True
+        next_mode = m
+    fa = np.empty(n)
+    fb = np.empty(n)
+    for s in range(M):
+        j = node_tau[s]
+        rhs(seq[s], X[j], T[j], data, fa)
+        rhs(seq[s + 1], X[j], T[j], data, fb)
+        g = 0.0
+        for i in range(n):
+            g += LAM[j, i] * (fa[i] - fb[i])
+        G[s] = g
+    return 0, 0.0
+
+
+def _ft(m, x, t, data, out, w1, w2):
+    """Partial f_m / partial t: the model's, or a central difference."""
+    if HAS_FT:
+        ft(m, x, t, data, out)
+    else:
+        d = FD_REL * max(1.0, abs(t))
+        rhs(m, x, t + d, data, w1)
+        rhs(m, x, t - d, data, w2)
+        for i in range(x.shape[0]):
+            out[i] = (w1[i] - w2[i]) / (2.0 * d)
+
+
+def _phi(m, x, t, data, lam, S, na, P, Lxx, Jp, Jm, xp, Sb):
+    """P[a, b] = S_a' L_xx S_b + lam f_xx[S_a, S_b] for a, b < na (upper triangle and mirror)."""
+    n = x.shape[0]
+    cost_hess(x, t, data, Lxx)
+    for b in range(na):
+        for i in range(n):
+            Sb[i] = S[b, i]
+        if not HAS_FXX:
+            # lam f_xx[u, v] = lam (d/de) A(x + e v) u, by a central difference along v = S_b.
+            vmax = 0.0
+            xmax = 1.0
+            for i in range(n):
+                vmax = max(vmax, abs(Sb[i]))
+                xmax = max(xmax, abs(x[i]))
+            if vmax > 0.0:
+                e = FD_REL * xmax / vmax
+                for i in range(n):
+                    xp[i] = x[i] + e * Sb[i]
+                jac(m, xp, t, data, Jp)
+                for i in range(n):
+                    xp[i] = x[i] - e * Sb[i]
+                jac(m, xp, t, data, Jm)
+                for i in range(n):
+                    for k in range(n):
+                        Jp[i, k] = (Jp[i, k] - Jm[i, k]) / (2.0 * e)
+            else:
+                for i in range(n):
+                    for k in range(n):
+                        Jp[i, k] = 0.0
+        for a in range(b + 1):
+            s = 0.0
+            for i in range(n):
+                r = 0.0
+                for k in range(n):
+                    r += Lxx[i, k] * Sb[k]
+                s += S[a, i] * r
+            if HAS_FXX:
+                s += fxx(m, x, t, data, lam, S[a], Sb)
+            else:
+                for i in range(n):
+                    r = 0.0
+                    for k in range(n):
+                        r += Jp[i, k] * S[a, k]
+                    s += lam[i] * r
+            P[a, b] = s
+            P[b, a] = s
+
+
+def _matvec(A, v, out):
+    n = v.shape[0]
+    for i in range(n):
+        s = 0.0
+        for k in range(n):
+            s += A[i, k] * v[k]
+        out[i] = s
+
+
+def _hessian(seq, data, T, modes, K, X, XM, LAM, LAMM, node_tau, H):
+    """Exact Hessian by forward sensitivities S_i (DESIGN.md, "Hessian").
+
+    Returns (status, t_bad).
+    """
+    n = X.shape[1]
+    M = H.shape[0]
+    for a in range(M):
+        for b in range(M):
+            H[a, b] = 0.0
+    if M == 0:
+        return 0, 0.0
+    S = np.zeros((M, n))
+    Snew = np.zeros((M, n))
+    Smid = np.zeros((M, n))
+    A0 = np.empty((n, n))
+    Am = np.empty((n, n))
+    A1 = np.empty((n, n))
+    Ab = np.empty((n, n))
+    Lxx = np.empty((n, n))
+    Jp = np.empty((n, n))
+    Jm = np.empty((n, n))
+    P0 = np.zeros((M, M))
+    Pm = np.zeros((M, M))
+    P1 = np.zeros((M, M))
+    fa = np.empty(n)
+    fb = np.empty(n)
+    w1 = np.empty(n)
+    w2 = np.empty(n)
+    w3 = np.empty(n)
+    Lx = np.empty(n)
+    v = np.empty(n)
+    k1 = np.empty(n)
+    k2 = np.empty(n)
+    k3 = np.empty(n)
+    k4 = np.empty(n)
+    xp = np.empty(n)
+    Sb = np.empty(n)
+    na = 0
+    have_end = False  # A1/P1 of the previous step valid as this step's A0/P0
+    prev_mode = -1
+    for j in range(node_tau[0], K):
+        t = T[j]
+        x = X[j]
+        lam = LAM[j]
+        while na < M and node_tau[na] == j:
+            # Switch na: boundary terms, then S_na(tau+) = D.
+            a_ = seq[na]
+            b_ = seq[na + 1]
+            rhs(a_, x, t, data, fa)
+            rhs(b_, x, t, data, fb)
+            jac(a_, x, t, data, A0)
+            jac(b_, x, t, data, Ab)
+            cost_grad(x, t, data, Lx)
+            _ft(a_, x, t, data, w1, w2, w3)
+            _ft(b_, x, t, data, v, w2, w3)
+            hii = 0.0
+            for i in range(n):
+                D = fa[i] - fb[i]
+                r = Lx[i]
+                for k in range(n):
+                    r += lam[k] * Ab[k, i]
+                hii -= r * D
+                q = w1[i] - v[i]
+                for k in range(n):
+                    q += (A0[i, k] - Ab[i, k]) * fa[k]
+                hii += lam[i] * q
+            H[na, na] += hii
+            for s in range(na):
+                hs = 0.0
+                for i in range(n):
+                    r = 0.0
+                    for k in range(n):
+                        r += (A0[i, k] - Ab[i, k]) * S[s, k]
+                    hs += lam[i] * r
+                H[s, na] += hs
+            for i in range(n):
+                S[na, i] = fa[i] - fb[i]
+            na += 1
+            have_end = False
+        h = T[j + 1] - t
+        m = modes[j]
+        if h == 0.0:
+            have_end = False
+            continue
+        if m != prev_mode:
+            have_end = False
+        tm = t + 0.5 * h
+        xm = XM[j]
+        xn = X[j + 1]
+        if have_end:
+            for i in range(n):
+                for k in range(n):
+                    A0[i, k] = A1[i, k]
+            for a in range(na):
+                for b in range(na):
+                    P0[a, b] = P1[a, b]
+        else:
+            jac(m, x, t, data, A0)
+            _phi(m, x, t, data, lam, S, na, P0, Lxx, Jp, Jm, xp, Sb)
+        jac(m, xm, tm, data, Am)
+        jac(m, xn, T[j + 1], data, A1)
+        for s in range(na):
+            Ss = S[s]
+            _matvec(A0, Ss, k1)
+            for i in range(n):
+                w1[i] = Ss[i] + 0.5 * h * k1[i]
+            _matvec(Am, w1, k2)
+            for i in range(n):
+                w1[i] = Ss[i] + 0.5 * h * k2[i]
+            _matvec(Am, w1, k3)
+            for i in range(n):
+                w1[i] = Ss[i] + h * k3[i]
+            _matvec(A1, w1, k4)
+            for i in range(n):
+                Snew[s, i] = Ss[i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+            _matvec(A1, Snew[s], k4)
+            for i in range(n):
+                Smid[s, i] = 0.5 * (Ss[i] + Snew[s, i]) + 0.125 * h * (k1[i] - k4[i])
+        _phi(m, xm, tm, data, LAMM[j], Smid, na, Pm, Lxx, Jp, Jm, xp, Sb)
+        _phi(m, xn, T[j + 1], data, LAM[j + 1], Snew, na, P1, Lxx, Jp, Jm, xp, Sb)
+        # Simpson on the step (same order as RK4).
+        for a in range(na):
+            for b in range(a, na):
+                H[a, b] += h / 6.0 * (P0[a, b] + 4.0 * Pm[a, b] + P1[a, b])
+        for s in range(na):
+            for i in range(n):
+                S[s, i] = Snew[s, i]
+        have_end = True
+        prev_mode = m
+    check = 0.0
+    for a in range(M):
+        for b in range(a + 1, M):
+            H[b, a] = H[a, b]
+        for b in range(M):
+            check += H[a, b]
+    if not math.isfinite(check):
+        return 3, T[node_tau[0]]
+    return 0, 0.0
+
+
+def _evaluate(level, seq, tau, x0, t0, tf, step, data, T, modes, node_tau, X, XM, LAM, LAMM, G, H):
+    """One call: grid, forward, and (level >= 1) costate + gradient, (level >= 2) Hessian.
+
+    Returns (status, K, J, t_bad).
+    """
+    K = _grid(seq, tau, t0, tf, step, T, modes, node_tau)
+    status, J, t_bad = _forward(x0, data, T, modes, K, X)
+    if status != 0 or level < 1:
+        return status, K, J, t_bad
+    status, t_bad = _backward(seq, data, T, modes, K, X, XM, LAM, LAMM, node_tau, G)
+    if status != 0 or level < 2:
+        return status, K, J, t_bad
+    status, t_bad = _hessian(seq, data, T, modes, K, X, XM, LAM, LAMM, node_tau, H)
+    return status, K, J, t_bad
+
+
+def _derivs(level, seq, data, T, modes, K, X, XM, LAM, LAMM, node_tau, G, H):
+    """Costate/gradient (level 1) and Hessian (level 2) on an existing forward pass."""
+    if level == 1:
+        return _backward(seq, data, T, modes, K, X, XM, LAM, LAMM, node_tau, G)
+    return _hessian(seq, data, T, modes, K, X, XM, LAM, LAMM, node_tau, H)
+
+
+def _insertion(mode, data, T, modes, K, X, LAM, out):
+    """out[k] = lam(t_k) (f_mode - f_c)(x(t_k), t_k), c the mode running after node k."""
+    n = X.shape[1]
+    fj = np.empty(n)
+    fc = np.empty(n)
+    for k in range(K + 1):
+        c = modes[k] if k < K else modes[K - 1]
+        rhs(mode, X[k], T[k], data, fj)
+        rhs(c, X[k], T[k], data, fc)
+        s = 0.0
+        for i in range(n):
+            s += LAM[k, i] * (fj[i] - fc[i])
+        out[k] = s
+
+
+_TEMPLATES = (
+    "_grid",
+    "_forward",
+    "_lam_rate",
+    "_backward",
+    "_ft",
+    "_phi",
+    "_matvec",
+    "_hessian",
+    "_evaluate",
+    "_derivs",
+    "_insertion",
+)
+
+
+class Bound:
+    """The templates bound to one kernel set (attributes: evaluate, derivs, insertion)."""
+
+    def __init__(self, funcs: dict):
+        self.evaluate = funcs["_evaluate"]
+        self.derivs = funcs["_derivs"]
+        self.insertion = funcs["_insertion"]
+
+
+def _copy(fn, g, qualname):
+    new = _pytypes.FunctionType(fn.__code__, g, fn.__name__, fn.__defaults__, fn.__closure__)
+    new.__qualname__ = qualname
+    new.__module__ = fn.__module__
+    new.__doc__ = fn.__doc__
+    return new
+
+
+def _stamp(func) -> str:
+    """Identity of a kernel for the cache key: module, qualname, and its source file's stamp."""
+    py = getattr(func, "py_func", func)
+    mod = getattr(py, "__module__", "?")
+    qual = getattr(py, "__qualname__", repr(py))
+    path = getattr(getattr(py, "__code__", None), "co_filename", "")
+    try:
+        st = os.stat(path)
+        src = f"{st.st_mtime_ns}:{st.st_size}"
+    except OSError:
+        src = "nofile"
+    return f"{mod}:{qual}:{path}:{src}"
+
+
+def bind_python(kernels: dict) -> Bound:
+    """Bind the templates to Python adapters; they run uncompiled."""
+    g = dict(globals())
+    g.update(kernels)
+    funcs = {name: _copy(globals()[name], g, name) for name in _TEMPLATES}
+    g.update(funcs)
+    return Bound(funcs)
+
+
+_COMPILED: dict = {}
+
+
+def bind_compiled(kernels: dict) -> Bound:
+    """Bind the templates to numba kernels and jit them (cache=True). Memoised per kernel set."""
+    from numba import njit
+
+    key = tuple(sorted((k, _stamp(v) if callable(v) else repr(v)) for k, v in kernels.items()))
+    ident = tuple(sorted((k, id(v)) for k, v in kernels.items()))
+    got = _COMPILED.get(ident)
+    if got is not None:
+        return got
+    digest = hashlib.sha256(repr((key, _stamp(sys.modules[__name__]._grid))).encode())
+    tag = digest.hexdigest()[:16]
+    g = dict(globals())
+    g.update(kernels)
+    funcs = {}
+    for name in _TEMPLATES:
+        funcs[name] = njit(cache=True, nogil=True)(_copy(globals()[name], g, f"{name}_{tag}"))
+    g.update(funcs)
+    bound = Bound(funcs)
+    _COMPILED[ident] = bound
+    return bound

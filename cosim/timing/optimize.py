@@ -1,0 +1,475 @@
+"""Projected Newton steps (Algorithm 1), the offline solver and the receding-horizon tracker."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from cosim.timing.system import Evaluation, SwitchedSystem
+
+__all__ = [
+    "NewtonStep",
+    "OptimizeResult",
+    "RecedingHorizonTracker",
+    "TrackerUpdate",
+    "newton_direction",
+    "newton_step",
+    "optimize",
+]
+
+
+def _constraints(M: int):
+    """Rows a_k of the feasible set's constraints a_k . tau >= b_k, k = 0..M."""
+    A = np.zeros((M + 1, M))
+    if M == 0:
+        return A
+    A[0, 0] = 1.0
+    for k in range(1, M):
+        A[k, k] = 1.0
+        A[k, k - 1] = -1.0
+    A[M, M - 1] = -1.0
+    return A
+
+
+def _slacks(tau, lo, hi):
+    M = tau.size
+    s = np.empty(M + 1)
+    s[0] = tau[0] - lo
+    s[1:M] = np.diff(tau)
+    s[M] = hi - tau[-1]
+    return s
+
+
+def newton_direction(gradient, hessian, tau, lo, hi, *, tight_tol=None):
+    """Projected Newton direction on {lo <= tau_1 <= ... <= tau_M <= hi} (Algorithm 1, step 1).
+
+    Constraints that hold with equality and that the step would push outward are kept active
+    (switching times merged with each other or frozen at a bound); on the remaining free subspace
+    the Newton system is solved with the Hessian's eigenvalues floored at a positive value when
+    it is not positive definite, so the direction is always a descent direction.
+
+    Parameters
+    ----------
+    gradient : (M,)
+    hessian : (M, M)
+    tau : (M,) feasible switching times, s
+    lo, hi : float
+        Bounds of the window, s.
+
+    Returns
+    -------
+    direction : (M,)
+        The projected Newton direction h~ (s).
+    gamma : float
+        Largest c <= 1 with tau + c h~ feasible (Algorithm 1, step 2).
+    regularized : bool
+        True when the Hessian on the free subspace was not positive definite.
+    active : tuple of int
+        Active constraints: 0 is tau_1 >= lo, k is tau_{k+1} >= tau_k, M is tau_M <= hi.
+    """
+    g = np.asarray(gradient, dtype=float)
+    H = np.asarray(hessian, dtype=float)
+    tau = np.asarray(tau, dtype=float)
+    M = tau.size
+    if M == 0:
+        return np.zeros(0), 1.0, False, ()
+    H = 0.5 * (H + H.T)
+    A = _constraints(M)
+    slack = _slacks(tau, lo, hi)
+    if tight_tol is None:
+        tight_tol = 1e-12 * max(1.0, abs(hi - lo), abs(hi), abs(lo))
+    tight = [k for k in range(M + 1) if slack[k] <= tight_tol]
+    work = list(tight)
+    d = np.zeros(M)
+    regularized = False
+    for _ in range(4 * (M + 2)):
+        if work:
+            Aw = A[work]
+            # Null space of the active rows (orthonormal, via SVD).
+            _, sv, vt = np.linalg.svd(Aw)
+            rank = int(np.sum(sv > 1e-10))
+            Z = vt[rank:].T
+        else:
+            Z = np.eye(M)
+        if Z.shape[1] == 0:
+            d = np.zeros(M)
+            reg = False
+        else:
+            B = Z.T @ H @ Z
+            w, V = np.linalg.eigh(0.5 * (B + B.T))
+            scale = max(1.0, float(np.max(np.abs(w))))
+            floor = 1e-8 * scale
+            reg = bool(np.any(w <= floor))
+            w = np.maximum(np.abs(w), floor)
+            zg = Z.T @ g
+            d = -Z @ (V @ ((V.T @ zg) / w))
+        # A tight constraint left out of the working set must not be crossed.
+        viol = [(float(A[k] @ d), k) for k in tight if k not in work and A[k] @ d < -1e-14]
+        if viol:
+            work.append(min(viol)[1])
+            continue
+        if work:
+            r = g + H @ d
+            mu, *_ = np.linalg.lstsq(A[work].T, r, rcond=None)
+            kmin = int(np.argmin(mu))
+            if mu[kmin] < -1e-12 * max(1.0, float(np.max(np.abs(g)))):
+                work.pop(kmin)
+                continue
+        regularized = reg
+        break
+    ad = A @ d
+    gamma = 1.0
+    for k in range(M + 1):
+        if ad[k] < 0.0 and k not in work:
+            gamma = min(gamma, max(slack[k], 0.0) / -ad[k])
+    return d, float(gamma), regularized, tuple(sorted(work))
+
+
+@dataclass(frozen=True)
+class NewtonStep:
+    """One projected Newton step (Algorithm 1, steps 1-3).
+
+    Attributes
+    ----------
+    tau : (M,) the new switching times tau + gamma h~, s.
+    direction : (M,) the projected Newton direction h~, s.
+    gamma : float, the step length taken (largest feasible <= 1).
+    step_norm : float, max |gamma h~|, s.
+    regularized : bool, the Hessian was not positive definite on the free set.
+    active : tuple of int, active constraints (see ``newton_direction``).
+    evaluation : Evaluation at the old tau (cost, gradient, Hessian, trajectory).
+    """
+
+    tau: np.ndarray
+    direction: np.ndarray
+    gamma: float
+    step_norm: float
+    regularized: bool
+    active: tuple[int, ...]
+    evaluation: Evaluation
+
+
+def _project(tau, lo, hi):
+    """Nearest point of the feasible set in the max-norm sense used here: sort, then clip."""
+    return np.clip(np.sort(np.asarray(tau, dtype=float)), lo, hi)
+
+
+def newton_step(
+    system: SwitchedSystem,
+    sequence: Sequence[int],
+    tau,
+    x0,
+    t0: float,
+    tf: float,
+    step: float = 1e-3,
+) -> NewtonStep:
+    """One on-line step of Algorithm 1 on the horizon [t0, tf] (no line search).
+
+    ``tau`` must be feasible (sorted, inside [t0, tf]); an on-line caller whose window moved
+    past a switching time clips it first (``RecedingHorizonTracker`` does). The evaluation at
+    the old tau is returned with the step, so cost and trajectory come for free.
+    """
+    ev = system.evaluate(sequence, tau, x0, t0, tf, step, order=2)
+    d, gamma, reg, active = newton_direction(ev.gradient, ev.hessian, ev.tau, ev.t0, ev.tf)
+    new = ev.tau + gamma * d
+    new = _project(new, ev.t0, ev.tf)  # removes rounding outside the set
+    norm = float(np.max(np.abs(gamma * d))) if d.size else 0.0
+    return NewtonStep(
+        tau=new, direction=d, gamma=gamma, step_norm=norm, regularized=reg, active=active,
+        evaluation=ev,
+    )  # fmt: skip
+
+
+@dataclass(frozen=True)
+class OptimizeResult:
+    """Result of :func:`optimize` (shaped like ``scipy.optimize.OptimizeResult``).
+
+    Attributes
+    ----------
+    tau : (M,) optimal switching times, s.
+    cost : float, J(tau).
+    gradient : (M,) dJ/dtau at tau.
+    hessian : (M, M) d2J/dtau2 at tau.
+    iterations : int, Newton iterations (also ``nit``).
+    converged : bool (also ``success``).
+    status : int, 0 converged, 1 iteration limit, 2 line search failed.
+    message : str
+    nfev, njev, nhev : int, forward, costate and Hessian passes used.
+    evaluation : Evaluation at tau.
+    """
+
+    tau: np.ndarray
+    cost: float
+    gradient: np.ndarray
+    hessian: np.ndarray
+    iterations: int
+    converged: bool
+    status: int
+    message: str
+    nfev: int
+    njev: int
+    nhev: int
+    evaluation: Evaluation
+
+    @property
+    def success(self) -> bool:
+        return self.converged
+
+    @property
+    def nit(self) -> int:
+        return self.iterations
+
+    @property
+    def x(self) -> np.ndarray:
+        return self.tau
+
+    @property
+    def fun(self) -> float:
+        return self.cost
+
+
+def optimize(
+    system: SwitchedSystem,
+    sequence: Sequence[int],
+    x0,
+    t0: float,
+    tf: float,
+    tau0=None,
+    step: float = 1e-3,
+    tol: float = 1e-8,
+    *,
+    max_iter: int = 100,
+) -> OptimizeResult:
+    """Optimal switching times by projected Newton with an Armijo line search (phase 1 offline).
+
+    Parameters
+    ----------
+    system : SwitchedSystem
+    sequence : sequence of int (M+1,)
+    x0 : (n,) state at t0
+    t0, tf : float, horizon, s
+    tau0 : (M,), optional
+        Start; default evenly spaced in (t0, tf). Unsorted or out-of-range starts are rejected.
+    step : float, RK4 step, s
+    tol : float
+        Converged when the projected Newton step is below ``tol`` seconds (max-norm).
+    max_iter : int
+
+    Returns
+    -------
+    OptimizeResult
+        Non-convergence is reported in ``status``/``message``, not raised.
+    """
+    if not (isinstance(tol, (int, float)) and tol > 0 and math.isfinite(tol)):
+        raise ValueError(f"tol must be a positive number, got {tol!r}")
+    if not (isinstance(max_iter, (int, np.integer)) and max_iter >= 0):
+        raise ValueError(f"max_iter must be a non-negative integer, got {max_iter!r}")
+    M = len(sequence) - 1 if hasattr(sequence, "__len__") else -1
+    if tau0 is None and M >= 0:
+        tau0 = t0 + (tf - t0) * np.arange(1, M + 1) / (M + 1) if M > 0 else np.zeros(0)
+    counts0 = (system.nfev, system.njev, system.nhev)
+    ev = system.evaluate(sequence, tau0, x0, t0, tf, step, order=2)
+    tau = ev.tau
+    status, message = 1, f"iteration limit ({max_iter}) reached"
+    it = 0
+    while True:
+        d, gamma_max, _, _ = newton_direction(ev.gradient, ev.hessian, tau, t0, tf)
+        if d.size == 0 or float(np.max(np.abs(d))) <= tol:
+            status, message = 0, "converged: projected Newton step below tol"
+            break
+        if it >= max_iter:
+            break
+        it += 1
+        slope = float(ev.gradient @ d)
+        gamma = gamma_max
+        accepted = None
+        for _ in range(40):
+            trial = _project(tau + gamma * d, t0, tf)
+            evt = system.evaluate(sequence, trial, x0, t0, tf, step, order=0)
+            if evt.cost <= ev.cost + 1e-4 * gamma * slope:
+                accepted = trial
+                break
+            if float(np.max(np.abs(gamma * d))) <= 0.01 * tol:
+                break
+            gamma *= 0.5
+        if accepted is None:
+            # No decrease is possible along d at a resolution finer than tol: at the optimum to
+            # within rounding of the cost, or the model is inconsistent there.
+            if float(np.max(np.abs(gamma_max * d))) <= 1e3 * tol:
+                status, message = 0, "converged: no further decrease at the scale of tol"
+            else:
+                status, message = 2, "line search failed to decrease the cost"
+            break
+        tau = accepted
+        ev = system.evaluate(sequence, tau, x0, t0, tf, step, order=2)
+    return OptimizeResult(
+        tau=ev.tau.copy(),
+        cost=ev.cost,
+        gradient=ev.gradient,
+        hessian=ev.hessian,
+        iterations=it,
+        converged=status == 0,
+        status=status,
+        message=message,
+        nfev=system.nfev - counts0[0],
+        njev=system.njev - counts0[1],
+        nhev=system.nhev - counts0[2],
+        evaluation=ev,
+    )
+
+
+@dataclass(frozen=True)
+class TrackerUpdate:
+    """What one tracker update produced.
+
+    Attributes
+    ----------
+    t : float, current time, s.
+    tau : (M,) switching times after the update, s.
+    phase : int, 1 (converging on [t, T]) or 2 (sliding window [t, t + T_s]).
+    window : (float, float), the horizon used for this update, s.
+    cost : float, predicted cost over the window at the old tau.
+    step_norm : float, max |h| of the step taken, s.
+    switch_due : bool, the first switching time has reached t (suggest switching now).
+    entered_phase2 : bool, phase 1 converged at this update.
+    restarted : bool, phase 1 ran out of horizon without converging and was restarted.
+    evaluation : Evaluation over the window at the old tau (predicted trajectory, costate).
+    """
+
+    t: float
+    tau: np.ndarray
+    phase: int
+    window: tuple[float, float]
+    cost: float
+    step_norm: float
+    switch_due: bool
+    entered_phase2: bool
+    restarted: bool
+    evaluation: Evaluation
+
+
+class RecedingHorizonTracker:
+    """Algorithm 2 with its phase-1 start (paper §III-A): tau(t) kept locally optimal on-line.
+
+    Phase 1 (after :meth:`reset` at clock t_r): one projected Newton step per update on the
+    horizon [t, T] with T = t_r + ``horizon``, until the step is below ``tol``. Then, at t0 =
+    the current time, T_s = T - t0 and phase 2 takes one step per update on [t, t + T_s].
+
+    ``update(t, x)`` takes the current time and state; the paper's step at t uses the window
+    starting at t + dt with the predicted state there, which is this update called at t + dt
+    with the state then. A switching time that the window start has passed is clipped to t;
+    ``switch_due`` reports it.
+
+    Parameters
+    ----------
+    system : SwitchedSystem
+    sequence : sequence of int (M+1,), the first entry the running mode.
+    horizon : float, T - t_r, s.
+    step : float, RK4 step, s.
+    tol : float, phase-1 convergence threshold on the Newton step, s.
+    """
+
+    def __init__(
+        self,
+        system: SwitchedSystem,
+        sequence: Sequence[int],
+        horizon: float,
+        *,
+        step: float = 1e-3,
+        tol: float = 1e-6,
+    ):
+        if not (isinstance(horizon, (int, float)) and math.isfinite(horizon) and horizon > 0):
+            raise ValueError(f"horizon must be a positive number of seconds, got {horizon!r}")
+        if not (isinstance(step, (int, float)) and math.isfinite(step) and step > 0):
+            raise ValueError(f"step must be > 0, got {step!r}")
+        if not (isinstance(tol, (int, float)) and math.isfinite(tol) and tol > 0):
+            raise ValueError(f"tol must be > 0, got {tol!r}")
+        seq = [int(s) for s in sequence]
+        if not seq:
+            raise ValueError("sequence must name at least one mode")
+        self.system = system
+        self.sequence = seq
+        self.horizon = float(horizon)
+        self.step = float(step)
+        self.tol = float(tol)
+        self.phase = 0
+        self.tau = np.zeros(len(seq) - 1)
+        self.T_end = math.nan
+        self.T_s = math.nan
+        self.t0 = math.nan
+        self.t = math.nan
+
+    def reset(self, t: float, tau0=None, sequence: Sequence[int] | None = None) -> None:
+        """Restart phase 1 at clock ``t`` (pilot action), optionally with a new sequence/tau0."""
+        if not math.isfinite(t):
+            raise ValueError(f"t must be finite, got {t!r}")
+        if sequence is not None:
+            seq = [int(s) for s in sequence]
+            if not seq:
+                raise ValueError("sequence must name at least one mode")
+            self.sequence = seq
+        M = len(self.sequence) - 1
+        self.T_end = float(t) + self.horizon
+        if tau0 is None:
+            tau0 = t + self.horizon * np.arange(1, M + 1) / (M + 1)
+        tau0 = np.asarray(tau0, dtype=float).reshape(-1)
+        if tau0.size != M:
+            raise ValueError(f"tau0 has {tau0.size} entries, the sequence needs {M}")
+        self.tau = _project(tau0, t, self.T_end)
+        self.phase = 1
+        self.t = float(t)
+        self.t0 = math.nan
+        self.T_s = math.nan
+
+    def window(self, t: float) -> tuple[float, float]:
+        """The horizon an update at time t uses, s."""
+        if self.phase == 1:
+            return float(t), self.T_end
+        return float(t), float(t) + self.T_s
+
+    def update(self, t: float, x) -> TrackerUpdate:
+        """One step at time t with state x (n,); returns the new tau and whether a switch is due."""
+        if self.phase == 0:
+            raise ValueError("call reset(t) before update()")
+        if not math.isfinite(t) or t < self.t:
+            raise ValueError(f"t must be finite and not earlier than the last update {self.t}")
+        restarted = False
+        lo, hi = self.window(t)
+        if self.phase == 1 and hi - lo < 2 * self.step:
+            # Phase 1 used up its horizon without converging: start it again from here.
+            self.T_end = float(t) + self.horizon
+            lo, hi = self.window(t)
+            restarted = True
+        tau = _project(self.tau, lo, hi)
+        st = newton_step(self.system, self.sequence, tau, x, lo, hi, self.step)
+        self.tau = st.tau
+        self.t = float(t)
+        entered = False
+        if self.phase == 1 and st.step_norm <= self.tol:
+            self.phase = 2
+            self.t0 = float(t)
+            self.T_s = self.T_end - self.t0
+            entered = True
+        due = bool(self.tau.size and self.tau[0] - t <= max(self.tol, 1e-9))
+        return TrackerUpdate(
+            t=float(t),
+            tau=self.tau.copy(),
+            phase=1 if (self.phase == 1 or entered) else 2,
+            window=(lo, hi),
+            cost=st.evaluation.cost,
+            step_norm=st.step_norm,
+            switch_due=due,
+            entered_phase2=entered,
+            restarted=restarted,
+            evaluation=st.evaluation,
+        )
+
+    def switch_taken(self) -> None:
+        """The pilot switched to the next mode: drop the first switching time and mode."""
+        if len(self.sequence) < 2:
+            raise ValueError("no switching time left to take")
+        self.sequence = self.sequence[1:]
+        self.tau = self.tau[1:].copy()

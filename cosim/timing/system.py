@@ -1,0 +1,534 @@
+"""Switched systems, their evaluation (cost, gradient, Hessian) and the evaluation record."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from cosim.timing import _engine
+
+__all__ = ["Evaluation", "Mode", "SwitchedSystem"]
+
+
+@dataclass(frozen=True)
+class Mode:
+    """One mode of a switched system, dx/dt = f(x, t).
+
+    Parameters
+    ----------
+    f : callable
+        ``f(x, t) -> (n,)``, the vector field.
+    dfdx : callable
+        ``dfdx(x, t) -> (n, n)``, its Jacobian.
+    fxx : callable, optional
+        ``fxx(x, t, lam, u, v) -> float``, the contraction ``lam . f_xx[u, v]`` (all (n,)).
+        Without it the engine takes a central difference of ``dfdx``.
+    ft : callable, optional
+        ``ft(x, t) -> (n,)``, the partial derivative in t. Without it: a central difference of f.
+    """
+
+    f: Callable
+    dfdx: Callable
+    fxx: Callable | None = None
+    ft: Callable | None = None
+
+    def __post_init__(self):
+        for name in ("f", "dfdx"):
+            if not callable(getattr(self, name)):
+                raise ValueError(f"Mode.{name} must be callable")
+        for name in ("fxx", "ft"):
+            v = getattr(self, name)
+            if v is not None and not callable(v):
+                raise ValueError(f"Mode.{name} must be callable or None")
+
+
+@dataclass(frozen=True, eq=False)
+class Evaluation:
+    """Cost and derivatives of one switching-time vector (returned by ``SwitchedSystem.evaluate``).
+
+    Attributes
+    ----------
+    cost : float
+        J(tau), the integral of L over [t0, tf].
+    gradient : ndarray (M,) or None
+        dJ/dtau (None when not requested).
+    hessian : ndarray (M, M) or None
+        d2J/dtau2 (None when not requested).
+    times : ndarray (K+1,)
+        Grid nodes, s; every switching time is a node.
+    states : ndarray (K+1, n)
+        x at the nodes.
+    costate : ndarray (K+1, n) or None
+        lam at the nodes (with the gradient).
+    modes : ndarray (K,) of int
+        Mode active on each grid step.
+    sequence, tau, x0, t0, tf, step
+        The inputs.
+    """
+
+    cost: float
+    gradient: np.ndarray | None
+    hessian: np.ndarray | None
+    times: np.ndarray
+    states: np.ndarray
+    costate: np.ndarray | None
+    modes: np.ndarray
+    sequence: tuple[int, ...]
+    tau: np.ndarray
+    x0: np.ndarray
+    t0: float
+    tf: float
+    step: float
+    _system: SwitchedSystem = field(repr=False)
+
+    def insertion_gradient(self, mode: int) -> np.ndarray:
+        """Mode-insertion gradient d(s) = lam(s) (f_mode - f_c)(x(s), s) at the grid nodes.
+
+        Negative values mark times where inserting ``mode`` for a short while into the running
+        mode c lowers the cost. Needs the costate (evaluate with ``order >= 1``).
+
+        Returns
+        -------
+        ndarray (K+1,), at ``self.times``.
+        """
+        if self.costate is None:
+            raise ValueError("insertion_gradient needs the costate: evaluate with order >= 1")
+        return self._system._insertion(self, mode)
+
+    def best_insertion(self, mode: int) -> tuple[float, float]:
+        """(s, d(s)) at the minimum of the insertion gradient of ``mode`` over the horizon."""
+        d = self.insertion_gradient(mode)
+        k = int(np.argmin(d))
+        return float(self.times[k]), float(d[k])
+
+
+def _as_vector_fn(fn, n, what):
+    def call(x, t):
+        v = np.asarray(fn(x, t), dtype=float)
+        if v.shape != (n,):
+            raise ValueError(f"{what} returned shape {v.shape}, expected ({n},)")
+        return v
+
+    return call
+
+
+class SwitchedSystem:
+    """A switched system dx/dt = f_{a(t)}(x, t) with running cost L(x, t).
+
+    Parameters
+    ----------
+    modes : sequence of Mode
+        The modes; a mode sequence refers to them by index.
+    cost : callable
+        ``L(x, t) -> float``.
+    cost_grad : callable
+        ``L_x(x, t) -> (n,)``.
+    cost_hess : callable, optional
+        ``L_xx(x, t) -> (n, n)``; without it a central difference of ``cost_grad``.
+
+    Notes
+    -----
+    Buffers are allocated once per problem shape and the last forward pass is kept, so asking for
+    cost, gradient and Hessian at the same point costs one forward and one backward pass.
+    ``nfev`` counts forward passes, ``njev`` costate passes, ``nhev`` Hessian passes.
+    Use :meth:`from_kernels` for the compiled fast path.
+    """
+
+    def __init__(
+        self,
+        modes: Sequence[Mode],
+        cost: Callable,
+        cost_grad: Callable,
+        cost_hess: Callable | None = None,
+    ):
+        modes = tuple(modes)
+        if not modes:
+            raise ValueError("SwitchedSystem needs at least one mode")
+        for i, m in enumerate(modes):
+            if not isinstance(m, Mode):
+                raise ValueError(f"modes[{i}] is {type(m).__name__}, expected Mode")
+        for name, fn in (("cost", cost), ("cost_grad", cost_grad)):
+            if not callable(fn):
+                raise ValueError(f"{name} must be callable")
+        if cost_hess is not None and not callable(cost_hess):
+            raise ValueError("cost_hess must be callable or None")
+        self.modes = modes
+        self.n_modes = len(modes)
+        self.n_states: int | None = None
+        self._py = (cost, cost_grad, cost_hess)
+        self._bound: _engine.Bound | None = None
+        self._compiled = False
+        self.data = np.zeros(1)
+        self._init_state()
+
+    def _init_state(self):
+        self._buffers: dict = {}
+        self._last = None
+        self.nfev = 0
+        self.njev = 0
+        self.nhev = 0
+
+    @classmethod
+    def from_kernels(
+        cls,
+        n_states: int,
+        n_modes: int,
+        *,
+        rhs,
+        jac,
+        cost,
+        cost_grad,
+        cost_hess,
+        fxx=None,
+        ft=None,
+        data: np.ndarray | None = None,
+    ) -> SwitchedSystem:
+        """The compiled fast path: a system from numba ``@njit`` kernels.
+
+        Kernel signatures (``f8[:]`` is a float64 1-D array, ``data`` the array given here)::
+
+            rhs(mode, x, t, data, out)        out[:] = f_mode(x, t)
+            jac(mode, x, t, data, out)        out[:, :] = df_mode/dx
+            cost(x, t, data) -> float         L(x, t)
+            cost_grad(x, t, data, out)        out[:] = L_x
+            cost_hess(x, t, data, out)        out[:, :] = L_xx
+            fxx(mode, x, t, data, lam, u, v) -> float   lam . f_xx[u, v]   (optional)
+            ft(mode, x, t, data, out)         out[:] = partial f_mode / partial t (optional)
+
+        ``data`` (1-D float64) is read by the kernels on every evaluation; the caller may change
+        its contents in place between evaluations (it must keep the same array object).
+        Compilation happens at the first evaluation and is cached on disk (``cache=True``).
+        """
+        self = cls.__new__(cls)
+        n_states = int(n_states)
+        n_modes = int(n_modes)
+        if n_states < 1:
+            raise ValueError(f"n_states must be >= 1, got {n_states}")
+        if n_modes < 1:
+            raise ValueError(f"n_modes must be >= 1, got {n_modes}")
+        kernels = {
+            "rhs": rhs,
+            "jac": jac,
+            "cost": cost,
+            "cost_grad": cost_grad,
+            "cost_hess": cost_hess,
+        }
+        for name, k in kernels.items():
+            if not hasattr(k, "py_func"):
+                raise ValueError(f"{name} must be a numba @njit function, got {type(k).__name__}")
+        for name, k in (("fxx", fxx), ("ft", ft)):
+            if k is not None and not hasattr(k, "py_func"):
+                raise ValueError(f"{name} must be a numba @njit function or None")
+        if data is None:
+            data = np.zeros(1)
+        if not (isinstance(data, np.ndarray) and data.dtype == np.float64 and data.ndim == 1):
+            raise ValueError("data must be a 1-D float64 numpy array")
+        if data.size == 0:
+            raise ValueError("data must have at least one element (numba needs a typed array)")
+        kernels["fxx"] = fxx if fxx is not None else _no_fxx()
+        kernels["ft"] = ft if ft is not None else _no_ft()
+        kernels["HAS_FXX"] = fxx is not None
+        kernels["HAS_FT"] = ft is not None
+        self.modes = ()
+        self.n_modes = n_modes
+        self.n_states = n_states
+        self._kernels = kernels
+        self._bound = None
+        self._compiled = True
+        self.data = data
+        self._init_state()
+        return self
+
+    # -- binding ---------------------------------------------------------------------------
+
+    def _engine(self) -> _engine.Bound:
+        if self._bound is None:
+            if self._compiled:
+                self._bound = _engine.bind_compiled(self._kernels)
+            else:
+                self._bound = _engine.bind_python(self._adapters(self.n_states))
+        return self._bound
+
+    def _adapters(self, n: int) -> dict:
+        modes = self.modes
+        L, Lx, Lxx = self._py
+        fs = [_as_vector_fn(m.f, n, f"mode {i} f") for i, m in enumerate(modes)]
+
+        def rhs(mode, x, t, data, out):
+            out[:] = fs[mode](x, t)
+
+        def jac(mode, x, t, data, out):
+            v = np.asarray(modes[mode].dfdx(x, t), dtype=float)
+            if v.shape != (n, n):
+                raise ValueError(f"mode {mode} dfdx returned shape {v.shape}, expected ({n}, {n})")
+            out[:, :] = v
+
+        def cost(x, t, data):
+            return float(L(x, t))
+
+        lx = _as_vector_fn(Lx, n, "cost_grad")
+
+        def cost_grad(x, t, data, out):
+            out[:] = lx(x, t)
+
+        if Lxx is not None:
+
+            def cost_hess(x, t, data, out):
+                v = np.asarray(Lxx(x, t), dtype=float)
+                if v.shape != (n, n):
+                    raise ValueError(f"cost_hess returned shape {v.shape}, expected ({n}, {n})")
+                out[:, :] = v
+
+        else:
+
+            def cost_hess(x, t, data, out):
+                # Central difference of L_x, symmetrised.
+                scale = _engine.FD_REL * max(1.0, float(np.max(np.abs(x))))
+                for k in range(n):
+                    xp = np.array(x, dtype=float)
+                    xp[k] += scale
+                    gp = lx(xp, t)
+                    xp[k] -= 2 * scale
+                    gm = lx(xp, t)
+                    out[:, k] = (gp - gm) / (2 * scale)
+                out[:, :] = 0.5 * (out + out.T)
+
+        has_fxx = all(m.fxx is not None for m in modes)
+        has_ft = all(m.ft is not None for m in modes)
+
+        def fxx(mode, x, t, data, lam, u, v):
+            return float(modes[mode].fxx(x, t, lam, u, v))
+
+        ftv = [
+            _as_vector_fn(m.ft, n, f"mode {i} ft") if m.ft else None for i, m in enumerate(modes)
+        ]
+
+        def ft(mode, x, t, data, out):
+            out[:] = ftv[mode](x, t)
+
+        return {
+            "rhs": rhs,
+            "jac": jac,
+            "cost": cost,
+            "cost_grad": cost_grad,
+            "cost_hess": cost_hess,
+            "fxx": fxx,
+            "ft": ft,
+            "HAS_FXX": has_fxx,
+            "HAS_FT": has_ft,
+        }
+
+    # -- validation ------------------------------------------------------------------------
+
+    def check(self, sequence, tau, x0, t0, tf, step):
+        """Validate and normalise inputs.
+
+        Returns (seq int64 (M+1,), tau (M,), x0 (n,), t0, tf, step).
+        """
+        try:
+            seq = np.array(sequence, dtype=np.int64).reshape(-1)
+        except (TypeError, ValueError, OverflowError):
+            raise ValueError(f"sequence must be a list of mode indices, got {sequence!r}") from None
+        if seq.size == 0:
+            raise ValueError("sequence must name at least one mode")
+        if np.any(np.asarray(sequence, dtype=float).reshape(-1) != seq):
+            raise ValueError(f"sequence must hold integer mode indices, got {sequence!r}")
+        bad = [int(s) for s in seq if s < 0 or s >= self.n_modes]
+        if bad:
+            raise ValueError(
+                f"sequence refers to mode {bad[0]}, but the system has modes 0..{self.n_modes - 1}"
+            )
+        for name, v in (("t0", t0), ("tf", tf), ("step", step)):
+            if not isinstance(v, (int, float, np.integer, np.floating)) or not math.isfinite(v):
+                raise ValueError(f"{name} must be a finite number, got {v!r}")
+        t0, tf, step = float(t0), float(tf), float(step)
+        if step <= 0:
+            raise ValueError(f"step must be > 0, got {step}")
+        if not tf > t0:
+            raise ValueError(f"tf must be greater than t0, got t0={t0}, tf={tf}")
+        M = seq.size - 1
+        tau = np.array(tau if tau is not None else [], dtype=float).reshape(-1)
+        if tau.size != M:
+            raise ValueError(
+                f"tau has {tau.size} entries, but a sequence of {seq.size} modes needs {M}"
+            )
+        if not np.all(np.isfinite(tau)):
+            raise ValueError(f"tau must be finite, got {tau}")
+        if M and (tau[0] < t0 or tau[-1] > tf):
+            i = int(np.argmax((tau < t0) | (tau > tf)))
+            raise ValueError(f"tau[{i}] = {tau[i]} is outside [t0, tf] = [{t0}, {tf}]")
+        if M > 1 and np.any(np.diff(tau) < 0):
+            i = int(np.argmax(np.diff(tau) < 0))
+            raise ValueError(
+                f"tau must be sorted: tau[{i}] = {tau[i]} > tau[{i + 1}] = {tau[i + 1]}"
+            )
+        x0 = np.array(x0, dtype=float).reshape(-1) if np.ndim(x0) <= 1 else np.asarray(x0)
+        if x0.ndim != 1:
+            raise ValueError(f"x0 must be 1-D, got shape {np.shape(x0)}")
+        if self.n_states is None:
+            self.n_states = x0.size
+        if x0.size != self.n_states:
+            raise ValueError(f"x0 has {x0.size} entries, the system has {self.n_states} states")
+        if not np.all(np.isfinite(x0)):
+            raise ValueError(f"x0 must be finite, got {x0}")
+        return seq, tau, x0, t0, tf, step
+
+    # -- evaluation ------------------------------------------------------------------------
+
+    def _buf(self, n, M, kmax):
+        key = (n, M)
+        b = self._buffers.get(key)
+        if b is None or b["T"].shape[0] < kmax + 1:
+            cap = kmax + 1
+            b = {
+                "T": np.empty(cap),
+                "modes": np.empty(max(cap - 1, 1), dtype=np.int64),
+                "node_tau": np.zeros(max(M, 1), dtype=np.int64)[:M],
+                "X": np.empty((cap, n)),
+                "XM": np.empty((max(cap - 1, 1), n)),
+                "LAM": np.empty((cap, n)),
+                "LAMM": np.empty((max(cap - 1, 1), n)),
+                "G": np.empty(M),
+                "H": np.empty((M, M)),
+            }
+            self._buffers[key] = b
+        return b
+
+    def evaluate(
+        self,
+        sequence: Sequence[int],
+        tau,
+        x0,
+        t0: float,
+        tf: float,
+        step: float = 1e-3,
+        *,
+        order: int = 2,
+    ) -> Evaluation:
+        """Cost, gradient and Hessian of J(tau) for a mode sequence.
+
+        Parameters
+        ----------
+        sequence : sequence of int (M+1,)
+            Mode indices a_1..a_{M+1}.
+        tau : array_like (M,)
+            Switching times, t0 <= tau_1 <= ... <= tau_M <= tf, s.
+        x0 : array_like (n,)
+            State at t0.
+        t0, tf : float
+            Horizon, s.
+        step : float
+            RK4 step, s (the step containing a switching time is split there).
+        order : {0, 1, 2}
+            0: cost only; 1: + gradient and costate; 2: + Hessian.
+
+        Raises
+        ------
+        ValueError
+            Bad input, or a non-finite state, cost or costate during integration (with the time).
+        """
+        if order not in (0, 1, 2):
+            raise ValueError(f"order must be 0, 1 or 2, got {order!r}")
+        seq, tau, x0, t0, tf, step = self.check(sequence, tau, x0, t0, tf, step)
+        n = x0.size
+        M = tau.size
+        n_base = (tf - t0) / step
+        kmax = max(math.ceil(n_base - 1e-9 * n_base), 1) + M
+        key = (seq.tobytes(), tau.tobytes(), x0.tobytes(), t0, tf, step, self.data.tobytes())
+        b = self._buf(n, M, kmax)
+        eng = self._engine()
+        last = self._last
+        if last is not None and last["key"] == key and last["buf"] is b:
+            K, J, level = last["K"], last["J"], last["level"]
+            while level < order:
+                level += 1
+                status, t_bad = eng.derivs(
+                    level, seq, self.data, b["T"], b["modes"], K, b["X"], b["XM"], b["LAM"],
+                    b["LAMM"], b["node_tau"], b["G"], b["H"],
+                )  # fmt: skip
+                self._count(level)
+                if status:
+                    self._last = None
+                    self._fail(status, t_bad, b, K)
+                last["level"] = level
+        else:
+            self._last = None
+            status, K, J, t_bad = eng.evaluate(
+                order, seq, tau, x0, t0, tf, step, self.data, b["T"], b["modes"], b["node_tau"],
+                b["X"], b["XM"], b["LAM"], b["LAMM"], b["G"], b["H"],
+            )  # fmt: skip
+            self.nfev += 1
+            for level in range(1, order + 1):
+                self._count(level)
+            if status:
+                self._fail(status, t_bad, b, K)
+            self._last = {"key": key, "buf": b, "K": K, "J": J, "level": order}
+        return Evaluation(
+            cost=float(J),
+            gradient=b["G"].copy() if order >= 1 else None,
+            hessian=b["H"].copy() if order >= 2 else None,
+            times=b["T"][: K + 1].copy(),
+            states=b["X"][: K + 1].copy(),
+            costate=b["LAM"][: K + 1].copy() if order >= 1 else None,
+            modes=b["modes"][:K].copy(),
+            sequence=tuple(int(s) for s in seq),
+            tau=tau,
+            x0=x0,
+            t0=t0,
+            tf=tf,
+            step=step,
+            _system=self,
+        )
+
+    def _count(self, level):
+        if level == 1:
+            self.njev += 1
+        elif level == 2:
+            self.nhev += 1
+
+    def _fail(self, status, t_bad, b, K):
+        what = {1: "state or cost", 2: "costate", 3: "Hessian"}[int(status)]
+        raise ValueError(f"non-finite {what} during integration at t = {t_bad:.9g} s")
+
+    def _insertion(self, ev: Evaluation, mode: int) -> np.ndarray:
+        mode = int(mode)
+        if not 0 <= mode < self.n_modes:
+            raise ValueError(f"mode {mode} does not exist (modes 0..{self.n_modes - 1})")
+        out = np.empty(ev.times.size)
+        self._engine().insertion(
+            mode, self.data, ev.times, np.ascontiguousarray(ev.modes), ev.times.size - 1,
+            ev.states, ev.costate, out,
+        )  # fmt: skip
+        return out
+
+
+_DUMMIES: dict = {}
+
+
+def _no_fxx():
+    """A typed stand-in for an absent fxx kernel (never called: HAS_FXX is False)."""
+    if "fxx" not in _DUMMIES:
+        from numba import njit
+
+        @njit(cache=True, nogil=True)
+        def no_fxx(mode, x, t, data, lam, u, v):
+            return 0.0
+
+        _DUMMIES["fxx"] = no_fxx
+    return _DUMMIES["fxx"]
+
+
+def _no_ft():
+    """A typed stand-in for an absent ft kernel (never called: HAS_FT is False)."""
+    if "ft" not in _DUMMIES:
+        from numba import njit
+
+        @njit(cache=True, nogil=True)
+        def no_ft(mode, x, t, data, out):
+            out[0] = 0.0
+
+        _DUMMIES["ft"] = no_ft
+    return _DUMMIES["ft"]
