@@ -1,21 +1,379 @@
-"""The `cosim` command. Thin: it parses arguments, loads a scenario and calls the runner."""
+"""The `cosim` command. Thin: it parses arguments, loads a scenario and calls the runner.
+
+Exit codes: 0 the run completed, 1 the flight failed (crash, stall) or the run hit an error,
+2 bad input (scenario, overrides, flags), 130 interrupted by Ctrl-C.
+"""
 
 from __future__ import annotations
 
 import argparse
 import sys
+from datetime import datetime
+from pathlib import Path
 
 from cosim import __version__
+
+DEFAULT_MAVLINK_URL = "udpout:127.0.0.1:14550"
+
+
+class _BadInput(Exception):
+    """A problem with what the user gave us: printed as one line, exit code 2."""
+
+
+def _add_run_flags(p: argparse.ArgumentParser, replay: bool = False) -> None:
+    p.add_argument("--out", metavar="DIR", type=Path,
+                   help="run folder (default: runs/<scenario>-<timestamp>/"
+                        + (" inside RUN_DIR)" if replay else ")"))
+    p.add_argument("--realtime", action="store_true",
+                   help="pace the simulation to the wall clock (live ground stations, a "
+                        "human pilot); reports when it cannot keep up")
+    p.add_argument("--quiet", "-q", action="store_true",
+                   help="no progress bar and no result line")
+    p.add_argument("--no-png", action="store_true", help="do not draw summary.png")
+    rr = p.add_argument_group("Rerun recording and viewer")
+    rr.add_argument("--rrd", metavar="FILE", type=Path,
+                    help="write the Rerun recording here (default: recording.rrd in the run "
+                         "folder)")
+    rr.add_argument("--no-rrd", action="store_true", help="do not write a Rerun recording")
+    rr.add_argument("--spawn", action="store_true", help="open a local Rerun viewer, live")
+    rr.add_argument("--connect", metavar="URL", help="stream to a running Rerun viewer")
+    rr.add_argument("--serve", action="store_true",
+                    help="serve a Rerun web viewer on localhost and print its address")
+    if replay:
+        return
+    mv = p.add_argument_group("MAVLink ground stations")
+    mv.add_argument("--mavlink", metavar="URL", nargs="?", action="append",
+                    const=DEFAULT_MAVLINK_URL,
+                    help=f"show the team to ground stations over MAVLink and take pilot "
+                         f"commands from them (repeatable; default URL {DEFAULT_MAVLINK_URL})")
+    mv.add_argument("--mavlink-key", metavar="PASSPHRASE|FILE",
+                    help="MAVLink 2 signing: only signed control messages are accepted")
+    mv.add_argument("--gcs-sysid", metavar="N", type=int, default=None,
+                    help="system id of the pilot's ground station (default 255)")
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="cosim",
         description="Fly a team of JSBSim UAVs with a switching-time leader-selection advisor.",
-    )
+        epilog="Exit codes: 0 ok, 1 the flight failed, 2 bad input, 130 interrupted.")
     parser.add_argument("--version", action="version", version=f"cosim {__version__}")
-    parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+
+    p = sub.add_parser("run", help="fly a scenario end to end and write a run folder",
+                       description="Fly SCENARIO (a built-in name or a TOML file; default "
+                                   "survey) and write telemetry, advisor tables, events, "
+                                   "the resolved scenario, summary.json and summary.png.")
+    p.add_argument("scenario", nargs="?", default="survey", metavar="SCENARIO",
+                   help="built-in scenario name (see `cosim list`) or a scenario file")
+    p.add_argument("--set", dest="overrides", metavar="KEY=VALUE", action="append",
+                   default=[], help="override a scenario key, e.g. --set duration=60 "
+                                    "--set aircraft.0.model=aerosonde (repeatable)")
+    p.add_argument("--fdm", choices=("jsbsim", "planar"),
+                   help="truth model (overrides the scenario's fdm)")
+    _add_run_flags(p)
+
+    sub.add_parser("list", help="list built-in scenarios, mission paths and aircraft",
+                   description="List the built-in scenarios, mission paths and aircraft.")
+
+    p = sub.add_parser("show", help="print a built-in scenario's TOML (to copy and edit)",
+                       description="Print a built-in scenario's TOML file.")
+    p.add_argument("name", metavar="NAME")
+
+    p = sub.add_parser("validate", help="check a scenario file without flying it",
+                       description="Validate a scenario file (and overrides); prints OK or "
+                                   "one line naming the problem (exit 2).")
+    p.add_argument("file", metavar="FILE")
+    p.add_argument("--set", dest="overrides", metavar="KEY=VALUE", action="append",
+                   default=[], help="override a key before validating (repeatable)")
+
+    p = sub.add_parser("replay", help="fly a run again from its folder, exactly",
+                       description="Re-fly RUN_DIR from its scenario.toml and recorded pilot "
+                                   "commands and check that the telemetry is identical "
+                                   "(exit 1 if it is not).")
+    p.add_argument("run_dir", metavar="RUN_DIR", type=Path)
+    _add_run_flags(p, replay=True)
+
+    p = sub.add_parser("view", help="open a run's Rerun recording",
+                       description="Open RUN_DIR/recording.rrd (or an .rrd file) in the Rerun "
+                                   "viewer.")
+    p.add_argument("target", metavar="RUN_DIR_OR_RRD", type=Path)
+    p.add_argument("--web", action="store_true", help="use the web viewer")
+
+    p = sub.add_parser("report", help="redraw a run folder's summary.png",
+                       description="Redraw summary.png from RUN_DIR's tables.")
+    p.add_argument("run_dir", metavar="RUN_DIR", type=Path)
+
+    try:  # the sweep command lives in cosim.sweep (another part of the project)
+        from cosim.sweep import add_parser as _add_sweep
+    except ImportError:
+        _add_sweep = None
+    if _add_sweep is not None:
+        _add_sweep(sub)
     return parser
+
+
+# ------------------------------------------------------------------------------------------
+
+
+def _err(msg: str) -> None:
+    print(f"cosim: error: {msg}", file=sys.stderr)
+
+
+def _default_out(name: str) -> Path:
+    stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
+    base = Path("runs") / f"{name}-{stamp}"
+    out, i = base, 1
+    while out.exists():
+        i += 1
+        out = base.with_name(f"{base.name}-{i}")
+    return out
+
+
+def _check_out(out: Path) -> None:
+    if out.exists() and not out.is_dir():
+        raise _BadInput(f"--out {out}: exists and is not a folder")
+    if out.is_dir() and any((out / f).exists() for f in ("summary.json", "telemetry.parquet",
+                                                         "events.jsonl")):
+        raise _BadInput(f"--out {out}: already holds a run; choose another folder")
+
+
+def _sinks(args: argparse.Namespace, out: Path, rate_hz: float) -> tuple[list, list]:
+    """Rerun and MAVLink sinks from the flags; modules are imported only when needed."""
+    sinks: list = []
+    notes: list[str] = []
+    explicit_rr = bool(args.rrd or args.spawn or args.connect or args.serve)
+    if args.no_rrd and args.rrd:
+        raise _BadInput("--rrd and --no-rrd contradict each other")
+    if not args.no_rrd or explicit_rr:
+        try:
+            from cosim.sinks.rerun import RerunSink
+        except ImportError as exc:
+            if explicit_rr:
+                raise _BadInput(f"Rerun output is not available: {exc}") from None
+            notes.append(f"no Rerun recording (cosim.sinks.rerun unavailable: {exc})")
+        else:
+            rrd = None if args.no_rrd else (args.rrd if args.rrd else out / "recording.rrd")
+            if rrd is not None and args.rrd is not None:
+                args.rrd.parent.mkdir(parents=True, exist_ok=True)
+            try:
+                sinks.append(RerunSink(rrd, spawn=args.spawn, connect_url=args.connect,
+                                       serve=args.serve, rate_hz=rate_hz))
+            except ValueError as exc:
+                raise _BadInput(str(exc)) from None
+    urls = getattr(args, "mavlink", None)
+    if urls or getattr(args, "mavlink_key", None) or getattr(args, "gcs_sysid", None) is not None:
+        if not urls:
+            raise _BadInput("--mavlink-key and --gcs-sysid need --mavlink")
+        try:
+            from cosim.sinks.mavlink import MavlinkBridge
+        except ImportError as exc:
+            raise _BadInput(f"MAVLink output is not available: {exc}") from None
+        key = None
+        if args.mavlink_key:
+            try:
+                from cosim.sinks.mavlink_frames import load_signing_key
+
+                key = load_signing_key(args.mavlink_key)
+            except ImportError as exc:
+                raise _BadInput(f"MAVLink signing is not available: {exc}") from None
+            except (ValueError, OSError) as exc:
+                raise _BadInput(f"--mavlink-key: {exc}") from None
+        sysid = 255 if args.gcs_sysid is None else args.gcs_sysid
+        if not 1 <= sysid <= 255:
+            raise _BadInput(f"--gcs-sysid {sysid}: expected 1..255")
+        try:
+            sinks.append(MavlinkBridge(list(urls), signing_key=key, gcs_sysid=sysid))
+        except ValueError as exc:
+            raise _BadInput(f"--mavlink: {exc}") from None
+    return sinks, notes
+
+
+class _ProgressBar:
+    """A rich progress bar on stderr when it is a terminal; nothing otherwise."""
+
+    def __init__(self, enabled: bool, duration: float):
+        self.enabled = enabled and sys.stderr.isatty()
+        self._p = None
+        if self.enabled:
+            from rich.console import Console
+            from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+            self._p = Progress(TextColumn("[bold]t = {task.completed:7.1f} s"), BarColumn(),
+                               TextColumn("{task.fields[info]}"), TimeElapsedColumn(),
+                               console=Console(stderr=True), transient=True)
+            self._task = self._p.add_task("run", total=duration, info="")
+
+    def __enter__(self):
+        if self._p is not None:
+            self._p.start()
+        return self
+
+    def __exit__(self, *exc):
+        if self._p is not None:
+            self._p.stop()
+
+    def __call__(self, pr) -> None:
+        if self._p is None:
+            return
+        lead = f"leader {pr.leader}{' (pilot)' if pr.pilot_flown else ''}"
+        self._p.update(self._task, completed=pr.t,
+                       info=f"x{pr.realtime_factor:5.1f} real time  {lead}  {pr.suggestion}")
+
+
+def _fly(args: argparse.Namespace, sc, out: Path, pilot_commands=None) -> tuple[int, object]:
+    from cosim.runner import build
+
+    _check_out(out)
+    sinks, notes = _sinks(args, out, sc.rates.output_hz)
+    if not args.quiet:
+        for n in notes:
+            print(f"cosim: note: {n}", file=sys.stderr)
+    try:
+        cosim = build(sc, out_dir=out, sinks=sinks, realtime=args.realtime,
+                      plot=not args.no_png, pilot_commands=pilot_commands,
+                      progress=None)
+    except ValueError as exc:
+        raise _BadInput(str(exc)) from None
+    bar = _ProgressBar(not args.quiet, sc.duration)
+    cosim.progress = bar if bar.enabled else None
+    with bar:
+        result = cosim.run()
+    if result.status == "error" and cosim._error is not None:
+        import traceback
+
+        traceback.print_exception(cosim._error, file=sys.stderr)
+    if not args.quiet or result.exit_code:
+        s = result.summary
+        line = (f"{result.status}: {result.message}; cost integral "
+                f"{s['cost_integral_m2s']:.4g} m^2 s, {s['suggestions']} suggestions "
+                f"({s['suggestions_accepted']} accepted), {s['leader_changes']} leader changes, "
+                f"x{(s['realtime_factor'] or 0):.1f} real time -> {out}")
+        print(line, file=sys.stderr if result.exit_code else sys.stdout)
+    return result.exit_code, result
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from cosim.scenario import ScenarioError, load_scenario
+
+    overrides = list(args.overrides)
+    if args.fdm:
+        overrides.append(f"fdm={args.fdm}")
+    try:
+        sc = load_scenario(args.scenario, overrides)
+    except ScenarioError as exc:
+        raise _BadInput(str(exc)) from None
+    out = args.out if args.out is not None else _default_out(sc.name)
+    code, _ = _fly(args, sc, out)
+    return code
+
+
+def _cmd_replay(args: argparse.Namespace) -> int:
+    import pyarrow.parquet as pq
+
+    from cosim.scenario import ScenarioError, load_scenario
+    from cosim.sinks.tables import read_pilot_commands, tables_identical
+
+    run_dir = args.run_dir
+    if not (run_dir / "scenario.toml").is_file():
+        raise _BadInput(f"{run_dir}: not a cosim run folder (no scenario.toml)")
+    try:
+        sc = load_scenario(run_dir / "scenario.toml")
+        commands = read_pilot_commands(run_dir)
+    except (ScenarioError, ValueError) as exc:
+        raise _BadInput(str(exc)) from None
+    out = args.out if args.out is not None else run_dir / f"replay-{datetime.now():%Y%m%d-%H%M%S}"
+    code, _ = _fly(args, sc, out, pilot_commands=commands)
+    ref_file = run_dir / "telemetry.parquet"
+    if not ref_file.is_file():
+        print(f"cosim: note: {run_dir} has no telemetry.parquet to compare with", file=sys.stderr)
+        return code
+    ref = pq.read_table(ref_file)
+    new = pq.read_table(out / "telemetry.parquet")
+    if new.num_rows < ref.num_rows and code:
+        ref = ref.slice(0, new.num_rows)  # the replay stopped early: compare what it flew
+    same, why = tables_identical(ref, new)
+    if same:
+        print(f"replay: telemetry identical to {run_dir} ({new.num_rows} rows) -> {out}")
+        return code
+    print(f"replay: telemetry DIFFERS from {run_dir}: {why}", file=sys.stderr)
+    return code or 1
+
+
+def _cmd_list(args: argparse.Namespace) -> int:
+    import tomllib
+
+    from cosim.resources import aircraft_dir, mission_paths_dir
+    from cosim.scenario import builtin_scenarios
+
+    print("Scenarios (cosim run NAME; cosim show NAME):")
+    for name, f in builtin_scenarios().items():
+        try:
+            desc = tomllib.loads(f.read_text(encoding="utf-8")).get("description", "")
+        except (OSError, tomllib.TOMLDecodeError):
+            desc = "(unreadable)"
+        print(f"  {name:22s} {desc}")
+    print("Mission paths (mission.path = NAME):")
+    try:
+        for f in sorted(mission_paths_dir().glob("*.toml")):
+            try:
+                desc = tomllib.loads(f.read_text(encoding="utf-8")).get("description", "")
+            except (OSError, tomllib.TOMLDecodeError):
+                desc = "(unreadable)"
+            print(f"  {f.stem:22s} {desc}")
+    except FileNotFoundError as exc:
+        print(f"  ({exc})")
+    print("Aircraft (aircraft.N.model = NAME):")
+    try:
+        for d in sorted(p for p in aircraft_dir().iterdir() if p.is_dir()):
+            print(f"  {d.name}")
+    except FileNotFoundError as exc:
+        print(f"  ({exc})")
+    return 0
+
+
+def _cmd_show(args: argparse.Namespace) -> int:
+    from cosim.scenario import builtin_scenarios
+
+    b = builtin_scenarios()
+    if args.name not in b:
+        raise _BadInput(f"show: no built-in scenario {args.name!r} (built-in: "
+                        f"{', '.join(b)})")
+    sys.stdout.write(b[args.name].read_text(encoding="utf-8"))
+    return 0
+
+
+def _cmd_validate(args: argparse.Namespace) -> int:
+    from cosim.scenario import ScenarioError, load_scenario
+
+    try:
+        sc = load_scenario(args.file, list(args.overrides))
+    except ScenarioError as exc:
+        raise _BadInput(str(exc)) from None
+    print(f"OK: {sc.name}: {sc.n_vehicles} UAVs, {sc.duration:g} s, fdm {sc.fdm}, "
+          f"{len(sc.pilot.actions)} pilot actions"
+          + (", advice-following pilot" if sc.pilot.advice else ""))
+    return 0
+
+
+def _cmd_view(args: argparse.Namespace) -> int:
+    try:
+        from cosim.sinks.rerun import view
+    except ImportError as exc:
+        raise _BadInput(f"the Rerun viewer is not available: {exc}") from None
+    try:
+        return view(args.target, web=args.web)
+    except ValueError as exc:
+        raise _BadInput(str(exc)) from None
+
+
+def _cmd_report(args: argparse.Namespace) -> int:
+    from cosim.report import summary_png
+
+    if not (args.run_dir / "telemetry.parquet").is_file():
+        raise _BadInput(f"{args.run_dir}: no telemetry.parquet")
+    print(summary_png(args.run_dir))
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -24,4 +382,21 @@ def main(argv: list[str] | None = None) -> int:
     if args.command is None:
         parser.print_help(sys.stderr)
         return 2
-    return 0
+    handlers = {"run": _cmd_run, "list": _cmd_list, "show": _cmd_show,
+                "validate": _cmd_validate, "replay": _cmd_replay, "view": _cmd_view,
+                "report": _cmd_report}
+    handler = handlers.get(args.command)
+    if handler is None:  # a subcommand that registered its own handler (cosim sweep)
+        func = getattr(args, "func", None)
+        if func is None:
+            parser.print_help(sys.stderr)
+            return 2
+        return int(func(args) or 0)
+    try:
+        return handler(args)
+    except _BadInput as exc:
+        _err(str(exc))
+        return 2
+    except KeyboardInterrupt:
+        _err("interrupted")
+        return 130

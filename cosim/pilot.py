@@ -88,3 +88,129 @@ class PilotQueue:
                 out.append(self._q.get_nowait())
             except queue.Empty:
                 return out
+
+
+# ------------------------------------------------------------------------------------------
+# Command records (for pilot_commands.jsonl and replay)
+
+_COMMAND_TYPES: dict[str, type] = {
+    c.__name__: c for c in (SelectLeader, TakeManual, ManualVelocity, ManualHeadingSpeed, Release)
+}
+
+
+def command_to_dict(command: PilotCommand) -> dict:
+    """A JSON-ready record of ``command``: ``{"command": type name, **fields}``."""
+    from dataclasses import asdict
+
+    if type(command) not in _COMMAND_TYPES.values():
+        raise ValueError(f"not a pilot command: {command!r}")
+    return {"command": type(command).__name__, **asdict(command)}
+
+
+def command_from_dict(record: dict) -> PilotCommand:
+    """Inverse of :func:`command_to_dict`.
+
+    Raises
+    ------
+    ValueError
+        Unknown command name or fields.
+    """
+    rec = dict(record)
+    name = rec.pop("command", None)
+    cls = _COMMAND_TYPES.get(name)  # type: ignore[arg-type]
+    if cls is None:
+        raise ValueError(f"unknown pilot command {name!r} (known: {', '.join(_COMMAND_TYPES)})")
+    try:
+        return cls(**rec)
+    except TypeError as exc:
+        raise ValueError(f"pilot command {name}: {exc}") from None
+
+
+# ------------------------------------------------------------------------------------------
+# Scripted sources: both only put commands into the runner's PilotQueue
+
+
+class ScriptedPilot:
+    """A timeline of pilot commands, released into the queue when simulation time reaches them.
+
+    Parameters
+    ----------
+    timeline : sequence of (t, PilotCommand)
+        Times in s since scenario start, non-decreasing.
+
+    The runner calls :meth:`poll` on its clock; a command at ``t`` goes in at the first poll
+    with simulation time >= t (times are compared with a 1e-9 s tolerance so that a time that
+    equals a tick, such as one recorded by a previous run, fires on exactly that tick).
+    """
+
+    _EPS = 1e-9
+
+    def __init__(self, timeline):
+        items = [(float(t), c) for t, c in timeline]
+        times = [t for t, _ in items]
+        if times != sorted(times):
+            raise ValueError("ScriptedPilot: timeline times must be non-decreasing")
+        for t, c in items:
+            if not t >= 0.0:
+                raise ValueError(f"ScriptedPilot: time {t!r} must be >= 0")
+            if type(c) not in _COMMAND_TYPES.values():
+                raise ValueError(f"ScriptedPilot: not a pilot command: {c!r}")
+        self._items = items
+        self._next = 0
+
+    def poll(self, t: float, pilot_queue: PilotQueue) -> int:
+        """Queue every command due at simulation time ``t``; returns how many."""
+        n = 0
+        while self._next < len(self._items) and self._items[self._next][0] <= t + self._EPS:
+            pilot_queue.put(self._items[self._next][1])
+            self._next += 1
+            n += 1
+        return n
+
+    @property
+    def pending(self) -> int:
+        """Commands not yet released."""
+        return len(self._items) - self._next
+
+
+class AdviceFollowingPilot:
+    """A pilot who accepts every "switch now" suggestion after a reaction delay.
+
+    Parameters
+    ----------
+    reaction_delay_s : float
+        Time between the suggestion becoming "switch now" and the pilot's SelectLeader, s.
+
+    The pilot does not second-guess: the decision is taken when the suggestion is seen and
+    carried out ``reaction_delay_s`` later, unless the leader has meanwhile changed or the
+    pilot is flying the leader by hand (then advice is ignored, as a busy pilot would).
+    Suggestions that refer to a leader other than the current one (stale results of an update
+    started before a leader change) are ignored.
+    """
+
+    def __init__(self, reaction_delay_s: float = 2.0):
+        if not (isinstance(reaction_delay_s, int | float) and reaction_delay_s >= 0.0):
+            raise ValueError(f"reaction_delay_s must be >= 0 s, got {reaction_delay_s!r}")
+        self.reaction_delay_s = float(reaction_delay_s)
+        self._pending: tuple[float, int, int] | None = None  # (due t, vehicle, leader then)
+
+    def observe(self, t: float, suggestion, leader: int, pilot_flown: bool) -> None:
+        """See the advisor's published ``suggestion`` at simulation time ``t``."""
+        if pilot_flown or self._pending is not None:
+            return
+        if getattr(suggestion, "leader", leader) != leader:
+            return
+        best = getattr(suggestion, "best", None)
+        if getattr(suggestion, "switch_now", False) and best is not None and best != leader:
+            self._pending = (t + self.reaction_delay_s, int(best), leader)
+
+    def poll(self, t: float, pilot_queue: PilotQueue, leader: int, pilot_flown: bool) -> int:
+        """Queue the decided switch once its reaction delay has passed; returns 0 or 1."""
+        if self._pending is None or t + 1e-9 < self._pending[0]:
+            return 0
+        _, vehicle, leader_then = self._pending
+        self._pending = None
+        if pilot_flown or leader != leader_then or vehicle == leader:
+            return 0
+        pilot_queue.put(SelectLeader(vehicle, source="advice"))
+        return 1

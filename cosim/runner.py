@@ -1,0 +1,776 @@
+"""The co-simulation: one lockstep clock, every component at a declared rate.
+
+:func:`build` turns a :class:`~cosim.scenario.Scenario` into a :class:`CoSimulation`; its
+:meth:`~CoSimulation.run` flies it and returns a :class:`RunResult`. The runner owns an integer
+tick count, ``t = tick / fdm_hz``; every other rate divides the FDM rate (checked when the
+scenario is validated and again here). One tick, in order:
+
+1. at advisor rate: publish the suggestion computed from the previous advisor snapshot
+   (a fixed latency of one advisor period, whether or not the update ran in a worker thread,
+   so runs are deterministic), events for it, and the advice-following pilot sees it;
+2. at guidance rate: pilot sources put due commands into the one :class:`PilotQueue`; the
+   queue is drained, each command applied, stamped with ``t`` and recorded; planar positions
+   -> formation law (the pilot's velocity for a pilot-flown leader) -> guidance -> autopilot
+   setpoints (jsbsim) or one step of the planar model (planar); failures are checked;
+3. at advisor rate: a new advisor update starts on a snapshot (positions, leader, pilot
+   velocity) at ``t``;
+4. at output rate: sinks get a :class:`~cosim.sinks.Snapshot`;
+5. the FDMs step to ``t + dt`` (jsbsim backend).
+
+Ctrl-C (KeyboardInterrupt) or a failure ends the loop; sinks are always closed, so the files
+written so far are complete, and the summary says how the run ended.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cosim.pilot import (
+    AdviceFollowingPilot,
+    ManualHeadingSpeed,
+    ManualVelocity,
+    PilotCommand,
+    PilotQueue,
+    Release,
+    ScriptedPilot,
+    SelectLeader,
+    TakeManual,
+)
+from cosim.scenario import (
+    HeadingSpeedAction,
+    ReleaseAction,
+    Scenario,
+    SelectLeaderAction,
+    TakeManualAction,
+    VelocityAction,
+    mission_file,
+)
+from cosim.sinks import (
+    ROLE_FOLLOWER,
+    ROLE_LEADER,
+    ROLE_PILOT,
+    Event,
+    RunInfo,
+    Snapshot,
+    VehicleSample,
+)
+
+__all__ = [
+    "EXIT_BAD_INPUT",
+    "EXIT_FAILED",
+    "EXIT_INTERRUPTED",
+    "EXIT_OK",
+    "CoSimulation",
+    "Progress",
+    "RunResult",
+    "build",
+    "build_mission",
+    "run",
+    "scripted_timeline",
+]
+
+EXIT_OK = 0
+EXIT_FAILED = 1
+EXIT_BAD_INPUT = 2
+EXIT_INTERRUPTED = 130   # 128 + SIGINT, the shell convention
+
+_WGS84_A = 6378137.0
+_WGS84_E2 = 6.69437999014e-3
+
+
+@dataclass(frozen=True)
+class Progress:
+    """What a progress display is told, a few times per wall-clock second."""
+
+    t: float                 # simulation time, s
+    duration: float          # planned duration, s
+    realtime_factor: float   # simulated s per wall s so far
+    leader: int
+    pilot_flown: bool
+    suggestion: str          # "switch to 2 in 4.1 s", "switch to 2 now", "stay", ""
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """How a run ended (SciPy-like: ``success``, ``status``, ``message``) and its summary.
+
+    Attributes
+    ----------
+    status : str
+        "completed", "failed" (a flight failure), "interrupted" (Ctrl-C) or "error".
+    exit_code : int
+        0, 1 (failed or error), 130 (interrupted).
+    summary : dict
+        The content of summary.json.
+    out_dir : Path or None
+    """
+
+    status: str
+    exit_code: int
+    message: str
+    summary: dict[str, Any]
+    out_dir: Path | None
+
+    @property
+    def success(self) -> bool:
+        return self.status == "completed"
+
+
+def _enu_to_geodetic(east: float, north: float, up: float,
+                     origin: tuple[float, float, float]) -> tuple[float, float, float]:
+    # Local tangent-plane inverse with the WGS84 radii of curvature at the origin; over the few
+    # km of a mission the error is far below a metre (used by the planar backend only).
+    lat0, lon0, alt0 = origin
+    la = math.radians(lat0)
+    s = math.sin(la)
+    w = math.sqrt(1.0 - _WGS84_E2 * s * s)
+    r_n = _WGS84_A / w                              # prime vertical
+    r_m = _WGS84_A * (1.0 - _WGS84_E2) / w ** 3     # meridian
+    lat = lat0 + math.degrees(north / (r_m + alt0))
+    lon = lon0 + math.degrees(east / ((r_n + alt0) * math.cos(la)))
+    return lat, lon, alt0 + up
+
+
+def build_mission(sc: Scenario):
+    """The scenario's :class:`cosim.mission.MissionPath` (speed override applied)."""
+    from cosim.mission import MissionPath
+
+    origin = (sc.origin.lat_deg, sc.origin.lon_deg, sc.origin.alt_m)
+    if sc.mission.waypoints is not None:
+        return MissionPath.from_waypoints([list(p) for p in sc.mission.waypoints],
+                                          speed=sc.mission.speed_mps, name=sc.name)
+    f = mission_file(sc)
+    if f is None:
+        raise ValueError(f"mission.path: no mission path {sc.mission.path!r}")
+    path = MissionPath.from_file(f, origin=origin)
+    if sc.mission.speed_mps is not None and sc.mission.speed_mps != path.speed:
+        path = MissionPath.from_waypoints(path.waypoints, speed=sc.mission.speed_mps,
+                                          turn_radius=path.turn_radius, loop=path.loop,
+                                          name=path.name)
+    return path
+
+
+def scripted_timeline(sc: Scenario) -> list[tuple[float, PilotCommand]]:
+    """The scenario's pilot actions as (t, command) pairs."""
+    out: list[tuple[float, PilotCommand]] = []
+    for a in sc.pilot.actions:
+        if isinstance(a, SelectLeaderAction):
+            out.append((a.t, SelectLeader(a.vehicle)))
+        elif isinstance(a, TakeManualAction):
+            out.append((a.t, TakeManual()))
+        elif isinstance(a, VelocityAction):
+            out.append((a.t, ManualVelocity(a.east_mps, a.north_mps)))
+        elif isinstance(a, HeadingSpeedAction):
+            out.append((a.t, ManualHeadingSpeed(math.radians(a.heading_deg), a.speed_mps)))
+        elif isinstance(a, ReleaseAction):
+            out.append((a.t, Release()))
+    return out
+
+
+def _ratio(fdm_hz: float, rate: float, what: str) -> int:
+    r = fdm_hz / rate
+    n = round(r)
+    if n < 1 or abs(r - n) > 1e-9 * r:
+        raise ValueError(f"{what} = {rate:g} Hz must divide the FDM rate {fdm_hz:g} Hz")
+    return n
+
+
+# ------------------------------------------------------------------------------------------
+# Truth backends: both give planar positions and full vehicle samples on the runner's clock
+
+
+class _PlanarTruth:
+    """The paper's planar model as truth (cosim.formation.PlanarFleet), stepped at the
+    guidance rate; aircraft attitude is not modelled (roll and pitch are 0)."""
+
+    name = "planar"
+
+    def __init__(self, sc: Scenario, params, path, dt_guidance: float):
+        from cosim.formation import PlanarFleet
+
+        pos0 = np.array([[a.east_m, a.north_m] for a in sorted(sc.aircraft, key=lambda a: a.id)])
+        self._fleet = PlanarFleet(params, path, pos0)
+        self._dt = dt_guidance
+        self._vel = np.zeros_like(pos0)
+        for i, a in enumerate(sorted(sc.aircraft, key=lambda a: a.id)):
+            h = math.radians(a.heading_deg)
+            self._vel[i] = (a.airspeed_mps * math.sin(h), a.airspeed_mps * math.cos(h))
+        self._layers = [a.altitude_m for a in sorted(sc.aircraft, key=lambda a: a.id)]
+        self._origin = (sc.origin.lat_deg, sc.origin.lon_deg, sc.origin.alt_m)
+
+    def positions(self) -> np.ndarray:
+        return np.array(self._fleet.positions, dtype=np.float64).reshape(-1, 2)
+
+    def guide(self, t: float, leader: int, pilot_velocity, velocities) -> None:
+        before = self.positions()
+        self._fleet.step(self._dt, leader, pilot_velocity=pilot_velocity)
+        self._vel = (self.positions() - before) / self._dt
+
+    def step_fdm(self) -> None:
+        pass  # the planar model advances in guide()
+
+    def failures(self) -> list:
+        return []
+
+    def samples(self, roles: Sequence[str]) -> tuple[VehicleSample, ...]:
+        pos = self.positions()
+        out = []
+        for i in range(pos.shape[0]):
+            ve, vn = float(self._vel[i, 0]), float(self._vel[i, 1])
+            lat, lon, alt = _enu_to_geodetic(pos[i, 0], pos[i, 1], self._layers[i], self._origin)
+            speed = math.hypot(ve, vn)
+            out.append(VehicleSample(
+                id=i + 1, role=roles[i], east_m=float(pos[i, 0]), north_m=float(pos[i, 1]),
+                up_m=self._layers[i], lat_deg=lat, lon_deg=lon, alt_m=alt, ve_mps=ve,
+                vn_mps=vn, vu_mps=0.0, roll_rad=0.0, pitch_rad=0.0,
+                heading_rad=math.atan2(ve, vn) % (2 * math.pi), airspeed_mps=speed,
+                groundspeed_mps=speed, cmd_heading_rad=math.nan, cmd_airspeed_mps=math.nan,
+                cmd_altitude_m=math.nan))
+        return tuple(out)
+
+
+class _JsbsimTruth:
+    """JSBSim aircraft (cosim.aircraft.UAV) flown by cosim.guidance from the formation law."""
+
+    name = "jsbsim"
+
+    def __init__(self, sc: Scenario, fdm_hz: float):
+        from cosim.aircraft import UAV, AirStart, Atmosphere, GeoOrigin
+        from cosim.guidance import Guidance, GuidanceConfig
+
+        origin = GeoOrigin(sc.origin.lat_deg, sc.origin.lon_deg, sc.origin.alt_m)
+        w = sc.wind
+        self._uavs = []
+        self._guidance = []
+        self._layers = []
+        self._cmd = []
+        for a in sorted(sc.aircraft, key=lambda a: a.id):
+            atmosphere = Atmosphere(
+                wind_east_mps=w.east_mps, wind_north_mps=w.north_mps,
+                turbulence=w.turbulence,
+                seed=int(sc.seed + (a.id if w.per_vehicle else 0)) % 2**32)
+            start = AirStart(east_m=a.east_m, north_m=a.north_m, up_m=a.altitude_m,
+                             heading_rad=math.radians(a.heading_deg),
+                             airspeed_mps=a.airspeed_mps)
+            self._uavs.append(UAV(a.id, a.model, origin, start, fdm_hz, atmosphere))
+            self._guidance.append(Guidance(GuidanceConfig()))
+            self._layers.append(a.altitude_m)
+            self._cmd.append((math.radians(a.heading_deg), a.airspeed_mps, a.altitude_m))
+        self._states = [u.state() for u in self._uavs]
+        self._n_failures = 0
+
+    def positions(self) -> np.ndarray:
+        return np.array([[s.east_m, s.north_m] for s in self._states], dtype=np.float64)
+
+    def guide(self, t: float, leader: int, pilot_velocity, velocities) -> None:
+        for i, (uav, g) in enumerate(zip(self._uavs, self._guidance)):
+            sp = g.command(velocities[i], self._states[i], self._layers[i])
+            uav.set_setpoints(sp.heading_rad, sp.altitude_m, sp.airspeed_mps)
+            self._cmd[i] = (sp.heading_rad, sp.airspeed_mps, sp.altitude_m)
+
+    def step_fdm(self) -> None:
+        for u in self._uavs:
+            u.step()
+
+    def refresh(self) -> None:
+        self._states = [u.state() for u in self._uavs]
+
+    def failures(self) -> list:
+        out = []
+        for u in self._uavs:
+            out.extend(u.failures())
+        new = out[self._n_failures:]
+        self._n_failures = len(out)
+        return new
+
+    def samples(self, roles: Sequence[str]) -> tuple[VehicleSample, ...]:
+        out = []
+        for i, s in enumerate(self._states):
+            ch, ca, calt = self._cmd[i]
+            out.append(VehicleSample(
+                id=i + 1, role=roles[i], east_m=s.east_m, north_m=s.north_m, up_m=s.up_m,
+                lat_deg=s.lat_deg, lon_deg=s.lon_deg, alt_m=s.alt_m, ve_mps=s.ve_mps,
+                vn_mps=s.vn_mps, vu_mps=s.vu_mps, roll_rad=s.roll_rad, pitch_rad=s.pitch_rad,
+                heading_rad=s.heading_rad, airspeed_mps=s.airspeed_mps,
+                groundspeed_mps=s.groundspeed_mps, cmd_heading_rad=ch, cmd_airspeed_mps=ca,
+                cmd_altitude_m=calt))
+        return tuple(out)
+
+
+# ------------------------------------------------------------------------------------------
+
+
+@dataclass
+class _Stats:
+    cost_integral: float = 0.0
+    cost_max: float = 0.0
+    spacing_sum: float = 0.0
+    spacing_max: float = 0.0
+    spacing_n: int = 0
+    leader_changes: int = 0
+    manual_takes: int = 0
+    compute: list[float] = field(default_factory=list)
+    episodes: list[dict] = field(default_factory=list)   # "switch now" suggestions
+    changes: list[tuple[float, int, str]] = field(default_factory=list)
+    timing: dict[str, float] = field(default_factory=lambda: {
+        "fdm_s": 0.0, "guidance_s": 0.0, "advisor_main_thread_s": 0.0, "outputs_s": 0.0})
+    behind_s: float = 0.0
+    failures: list[dict] = field(default_factory=list)
+
+
+def _suggestion_text(s: Any) -> str:
+    if s is None:
+        return ""
+    best = getattr(s, "best", None)
+    if best is None:
+        return "stay"
+    if getattr(s, "switch_now", False):
+        return f"switch to {best} now"
+    return f"switch to {best} in {getattr(s, 'switch_in', math.nan):.1f} s"
+
+
+class CoSimulation:
+    """A built co-simulation; call :meth:`run` once. Build with :func:`build`."""
+
+    def __init__(self, sc: Scenario, *, out_dir: Path | None, sinks: Sequence[Any],
+                 realtime: bool, pilot_commands: Sequence[tuple[float, PilotCommand]] | None,
+                 progress: Callable[[Progress], None] | None, external_sources: Sequence = ()):
+        from cosim.formation import FormationParams, formation_velocity
+
+        self.scenario = sc
+        self.out_dir = out_dir
+        self.realtime = bool(realtime)
+        self.fdm_hz = float(sc.rates.fdm_hz)
+        self.dt = 1.0 / self.fdm_hz
+        self.n_guid = _ratio(self.fdm_hz, sc.rates.guidance_hz, "rates.guidance_hz")
+        self.n_adv = _ratio(self.fdm_hz, sc.rates.advisor_hz, "rates.advisor_hz")
+        self.n_out = _ratio(self.fdm_hz, sc.rates.output_hz, "rates.output_hz")
+        self._out_periods = sorted({self.n_out} | {
+            _ratio(self.fdm_hz, float(s.rate_hz), f"{type(s).__name__}.rate_hz") for s in sinks})
+        self._error: BaseException | None = None
+        self.n_ticks = round(sc.duration * self.fdm_hz)
+        self.n_vehicles = sc.n_vehicles
+        self.path = build_mission(sc)
+        self.params = FormationParams(k=sc.formation.k, k_p=sc.formation.k_p,
+                                      k_c=sc.formation.k_c)
+        self._formation_velocity = formation_velocity
+        self.sinks = list(sinks)
+        self.queue = PilotQueue()
+        replay = pilot_commands is not None
+        # In a replay the recorded commands are the only pilot: the scenario's timeline and
+        # advice policy already produced them.
+        timeline = list(pilot_commands) if replay else scripted_timeline(sc)
+        self.script = ScriptedPilot(timeline)
+        self.advice_pilot = (AdviceFollowingPilot(sc.pilot.advice.reaction_delay_s)
+                             if (sc.pilot.advice is not None and not replay) else None)
+        self.external_sources = list(external_sources)
+        self.progress = progress
+        self.leader = sc.formation.initial_leader
+        self.pilot_flown = False
+        self.pilot_velocity = np.zeros(2)
+        self.advisor = None
+        if sc.advisor.enabled:
+            from cosim.advisor import Advisor, AdvisorConfig
+
+            kw: dict[str, Any] = {"window": sc.advisor.window_s, "step": sc.advisor.step_s}
+            fields = getattr(AdvisorConfig, "__dataclass_fields__", {})
+            optional = {"switches": sc.advisor.switches,
+                        "merit_threshold": sc.advisor.merit_threshold}
+            if sc.advisor.phase1_horizon_s is not None:
+                optional["horizon"] = sc.advisor.phase1_horizon_s
+            for name, value in optional.items():
+                if name not in fields:
+                    raise ValueError(f"advisor.{name}: this advisor (AdvisorConfig) has no "
+                                     f"such setting")
+                kw[name] = value
+            self.advisor = Advisor(self.params, self.path, AdvisorConfig(**kw))
+        self.info = RunInfo(
+            name=sc.name, out_dir=out_dir, vehicle_ids=tuple(range(1, self.n_vehicles + 1)),
+            origin_lat_deg=sc.origin.lat_deg, origin_lon_deg=sc.origin.lon_deg,
+            origin_alt_m=sc.origin.alt_m, path=self.path, spacing_m=sc.formation.k,
+            duration_s=sc.duration, fdm=sc.fdm, realtime=self.realtime,
+            altitude_layers_m={a.id: a.altitude_m for a in sc.aircraft},
+            areas_of_interest=tuple(tuple(ar.vertices) for ar in sc.areas_of_interest),
+            scenario=sc)
+        if sc.fdm == "planar":
+            self.truth: Any = _PlanarTruth(sc, self.params, self.path,
+                                           self.n_guid / self.fdm_hz)
+        else:
+            self.truth = _JsbsimTruth(sc, self.fdm_hz)
+        self._ran = False
+
+    # -- events ------------------------------------------------------------------------------
+    def _emit(self, t: float, kind: str, message: str, vehicle: int | None = None,
+              **data: Any) -> None:
+        ev = Event(t=float(t), kind=kind, message=message, vehicle=vehicle, data=data)
+        for s in self.sinks:
+            s.on_event(ev)
+
+    def _roles(self) -> list[str]:
+        lead_role = ROLE_PILOT if self.pilot_flown else ROLE_LEADER
+        return [lead_role if i + 1 == self.leader else ROLE_FOLLOWER
+                for i in range(self.n_vehicles)]
+
+    # -- pilot commands ----------------------------------------------------------------------
+    def _apply(self, t: float, tick: int, cmd: PilotCommand, stats: _Stats) -> None:
+        from cosim.pilot import command_to_dict
+
+        rec = command_to_dict(cmd)
+        applied = True
+        note = ""
+        if isinstance(cmd, SelectLeader):
+            if not 1 <= cmd.vehicle <= self.n_vehicles:
+                applied, note = False, f"no vehicle {cmd.vehicle}"
+            elif cmd.vehicle == self.leader and not self.pilot_flown:
+                applied, note = False, f"vehicle {cmd.vehicle} already leads"
+            else:
+                old = self.leader
+                self.leader = cmd.vehicle
+                self.pilot_flown = False
+                if old != cmd.vehicle:
+                    stats.leader_changes += 1
+                    stats.changes.append((t, cmd.vehicle, cmd.source))
+                    self._emit(t, "leader_change", f"vehicle {cmd.vehicle} leads (was {old}; "
+                               f"{cmd.source})", vehicle=cmd.vehicle, previous=old,
+                               source=cmd.source)
+        elif isinstance(cmd, TakeManual):
+            if self.pilot_flown:
+                applied, note = False, "already flying the leader"
+            else:
+                self.pilot_flown = True
+                stats.manual_takes += 1
+                # Until the first stick input the leader holds its current velocity.
+                samples = self.truth.samples(self._roles())
+                s = samples[self.leader - 1]
+                self.pilot_velocity = np.array([s.ve_mps, s.vn_mps])
+        elif isinstance(cmd, ManualVelocity | ManualHeadingSpeed):
+            if not self.pilot_flown:
+                applied, note = False, "the pilot is not flying the leader (take_manual first)"
+            elif isinstance(cmd, ManualVelocity):
+                self.pilot_velocity = np.array([cmd.east_mps, cmd.north_mps], dtype=float)
+            else:
+                self.pilot_velocity = cmd.speed_mps * np.array(
+                    [math.sin(cmd.heading_rad), math.cos(cmd.heading_rad)])
+            if not np.all(np.isfinite(self.pilot_velocity)):
+                self.pilot_velocity = np.zeros(2)
+                applied, note = False, "non-finite velocity"
+        elif isinstance(cmd, Release):
+            if not self.pilot_flown:
+                applied, note = False, "the pilot is not flying the leader"
+            else:
+                self.pilot_flown = False
+        msg = f"{type(cmd).__name__} from {cmd.source}" + ("" if applied else f" ignored: {note}")
+        self._emit(t, "pilot", msg, vehicle=self.leader, tick=tick, applied=applied,
+                   command=rec)
+
+    # -- the loop ----------------------------------------------------------------------------
+    def run(self) -> RunResult:
+        """Fly the scenario; always closes the sinks. Call once."""
+        if self._ran:
+            raise RuntimeError("a CoSimulation runs once; build another")
+        self._ran = True
+        sc = self.scenario
+        stats = _Stats()
+        status, message = "completed", f"flew {sc.duration:g} s"
+        executor = None
+        tick = 0
+        pending = None          # (future or result, t of snapshot)
+        published = None
+        last_best: Any = ("init",)
+        last_now = False
+        wall0 = time.perf_counter()
+        last_progress = -1.0
+        last_behind_warn = -math.inf
+        k = sc.formation.k
+        for s in self.sinks:
+            s.start(self.info, self.queue)
+        for src in self.external_sources:
+            src.start(self.info, self.queue)
+        try:
+            if self.advisor is not None and sc.advisor.threaded:
+                from concurrent.futures import ThreadPoolExecutor
+
+                executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="cosim-advisor")
+            self._emit(0.0, "run", f"start {sc.name}: {self.n_vehicles} UAVs, fdm {sc.fdm}, "
+                                   f"{sc.duration:g} s", fdm=sc.fdm, seed=sc.seed)
+            for i, act in enumerate(sc.pilot.actions):
+                if act.t > sc.duration:
+                    self._emit(0.0, "warning", f"pilot.actions.{i} ({act.action} at "
+                               f"{act.t:g} s) is after the end ({sc.duration:g} s): never "
+                               f"happens")
+            prev_cost = None
+            dt_g = self.n_guid * self.dt
+            velocities = np.zeros((self.n_vehicles, 2))
+            while True:
+                t = tick * self.dt
+                # 1. publish the advisor result started one advisor period ago
+                if tick % self.n_adv == 0 and pending is not None:
+                    w0 = time.perf_counter()
+                    fut, _t_snap = pending
+                    sug = fut.result() if executor is not None else fut
+                    pending = None
+                    stats.timing["advisor_main_thread_s"] += time.perf_counter() - w0
+                    published = sug
+                    stats.compute.append(float(getattr(sug, "compute_time", math.nan)))
+                    for s in self.sinks:
+                        s.on_advice(t, sug)
+                    fresh = getattr(sug, "leader", self.leader) == self.leader
+                    best = getattr(sug, "best", None)
+                    now = bool(getattr(sug, "switch_now", False)) and best is not None
+                    if fresh and best != last_best:
+                        self._emit(t, "suggestion", _suggestion_text(sug), vehicle=best,
+                                   merits={str(kk): float(v) for kk, v in
+                                           getattr(sug, "merits", {}).items()},
+                                   switch_in=float(getattr(sug, "switch_in", math.nan)
+                                                   if best is not None else math.nan))
+                        last_best = best
+                    if fresh and now and not last_now:
+                        stats.episodes.append({"t": t, "vehicle": best, "leader": self.leader})
+                        self._emit(t, "switch_now", f"switch to {best} now", vehicle=best,
+                                   leader=self.leader)
+                    last_now = now and fresh
+                    if self.advice_pilot is not None:
+                        self.advice_pilot.observe(t, sug, self.leader, self.pilot_flown)
+                # 2. pilot commands and guidance
+                if tick % self.n_guid == 0:
+                    g0 = time.perf_counter()
+                    self.script.poll(t, self.queue)
+                    if self.advice_pilot is not None:
+                        self.advice_pilot.poll(t, self.queue, self.leader, self.pilot_flown)
+                    leader_before, manual_before = self.leader, self.pilot_flown
+                    for cmd in self.queue.drain():
+                        self._apply(t, tick, cmd, stats)
+                    if (self.leader, self.pilot_flown) != (leader_before, manual_before):
+                        last_best, last_now = ("init",), False
+                    if isinstance(self.truth, _JsbsimTruth):
+                        self.truth.refresh()
+                    pos = self.truth.positions()
+                    centroid = pos.mean(axis=0)
+                    p = self.path.position(t)
+                    cost = 0.5 * float(np.sum((centroid - p) ** 2))
+                    if prev_cost is not None:
+                        stats.cost_integral += 0.5 * (prev_cost + cost) * dt_g
+                    prev_cost = cost
+                    stats.cost_max = max(stats.cost_max, cost)
+                    d = np.linalg.norm(pos[:, None, :] - pos[None, :, :], axis=-1)
+                    np.fill_diagonal(d, np.inf)
+                    nn_err = np.abs(d.min(axis=1) - k)
+                    stats.spacing_sum += float(nn_err.mean())
+                    stats.spacing_max = max(stats.spacing_max, float(nn_err.max()))
+                    stats.spacing_n += 1
+                    if tick < self.n_ticks:
+                        pv = self.pilot_velocity.copy() if self.pilot_flown else None
+                        velocities = np.asarray(self._formation_velocity(
+                            pos, t, self.leader, self.params, self.path, pilot_velocity=pv))
+                        self.truth.guide(t, self.leader, pv, velocities)
+                    fails = self.truth.failures()
+                    stats.timing["guidance_s"] += time.perf_counter() - g0
+                    if fails:
+                        for f in fails:
+                            rec = {"t": float(getattr(f, "t", t)),
+                                   "vehicle": getattr(f, "vehicle", None),
+                                   "kind": str(getattr(f, "kind", "failure")),
+                                   "message": str(getattr(f, "message", f))}
+                            stats.failures.append(rec)
+                            self._emit(rec["t"], "failure", rec["message"],
+                                       vehicle=rec["vehicle"], failure=rec["kind"])
+                        status = "failed"
+                        message = (f"flight failed at t = {t:.2f} s: vehicle "
+                                   f"{stats.failures[0]['vehicle']}: "
+                                   f"{stats.failures[0]['message']}")
+                        self._output(t, cost, stats)
+                        break
+                    if self.realtime:
+                        lag = (time.perf_counter() - wall0) - t
+                        if lag < 0:
+                            time.sleep(-lag)
+                        elif lag > 0.25:
+                            stats.behind_s = max(stats.behind_s, lag)
+                            if t - last_behind_warn >= 10.0:
+                                last_behind_warn = t
+                                self._emit(t, "warning", f"cannot keep up with real time: "
+                                                         f"{lag:.2f} s behind", lag_s=lag)
+                    if self.progress is not None:
+                        wall = time.perf_counter() - wall0
+                        if wall - last_progress >= 0.2 or tick >= self.n_ticks:
+                            last_progress = wall
+                            self.progress(Progress(
+                                t=t, duration=sc.duration,
+                                realtime_factor=t / wall if wall > 0 else math.inf,
+                                leader=self.leader, pilot_flown=self.pilot_flown,
+                                suggestion=_suggestion_text(published)))
+                # 3. start the next advisor update on a snapshot at t
+                if (self.advisor is not None and tick % self.n_adv == 0
+                        and tick < self.n_ticks):
+                    w0 = time.perf_counter()
+                    snap = self.truth.positions().copy()
+                    pv = self.pilot_velocity.copy() if self.pilot_flown else None
+                    if executor is not None:
+                        fut = executor.submit(self.advisor.update, t, snap, self.leader,
+                                              pilot_velocity=pv)
+                    else:
+                        fut = self.advisor.update(t, snap, self.leader, pilot_velocity=pv)
+                    pending = (fut, t)
+                    stats.timing["advisor_main_thread_s"] += time.perf_counter() - w0
+                # 4. outputs
+                if any(tick % n == 0 for n in self._out_periods):
+                    if tick % self.n_guid and isinstance(self.truth, _JsbsimTruth):
+                        self.truth.refresh()
+                    self._output(t, prev_cost if prev_cost is not None else math.nan, stats)
+                if tick >= self.n_ticks:
+                    break
+                # 5. physics
+                f0 = time.perf_counter()
+                self.truth.step_fdm()
+                stats.timing["fdm_s"] += time.perf_counter() - f0
+                tick += 1
+        except KeyboardInterrupt:
+            status = "interrupted"
+            message = f"interrupted by the user at t = {tick * self.dt:.2f} s"
+        except Exception as exc:  # a bug or an unexpected library error: end cleanly, say so
+            status = "error"
+            message = f"{type(exc).__name__}: {exc}"
+            self._error = exc
+        finally:
+            if executor is not None:
+                executor.shutdown(wait=True, cancel_futures=True)
+            wall = time.perf_counter() - wall0
+            t_end = tick * self.dt
+            summary = self._summary(status, message, t_end, wall, stats, published)
+            try:
+                self._emit(t_end, "run", f"end: {status}: {message}", status=status)
+            except Exception:
+                pass
+            for s in self.sinks:
+                try:
+                    s.close(summary)
+                except Exception as exc:
+                    summary.setdefault("sink_errors", []).append(
+                        f"{type(s).__name__}: {type(exc).__name__}: {exc}")
+            for src in self.external_sources:
+                try:
+                    src.close(summary)
+                except Exception:
+                    pass
+        code = {"completed": EXIT_OK, "failed": EXIT_FAILED, "interrupted": EXIT_INTERRUPTED,
+                "error": EXIT_FAILED}[status]
+        return RunResult(status=status, exit_code=code, message=message, summary=summary,
+                         out_dir=self.out_dir)
+
+    def _output(self, t: float, cost: float, stats: _Stats) -> None:
+        o0 = time.perf_counter()
+        p = self.path.position(t)
+        snap = Snapshot(t=t, vehicles=self.truth.samples(self._roles()), leader=self.leader,
+                        pilot_flown=self.pilot_flown, cost=float(cost),
+                        path_east_m=float(p[0]), path_north_m=float(p[1]))
+        tick = round(t * self.fdm_hz)
+        for s in self.sinks:
+            if tick % round(self.fdm_hz / s.rate_hz) == 0:
+                s.on_tick(snap)
+        stats.timing["outputs_s"] += time.perf_counter() - o0
+
+    def _summary(self, status: str, message: str, t_end: float, wall: float, stats: _Stats,
+                 published: Any) -> dict[str, Any]:
+        sc = self.scenario
+        comp = np.array([c for c in stats.compute if math.isfinite(c)])
+        # A "switch now" episode is accepted when the next leader change after it goes to the
+        # suggested vehicle (before the next episode starts).
+        accepted = []
+        for i, ep in enumerate(stats.episodes):
+            t_next = stats.episodes[i + 1]["t"] if i + 1 < len(stats.episodes) else math.inf
+            for t_c, v, _src in stats.changes:
+                if ep["t"] <= t_c < t_next + 1e-9:
+                    if v == ep["vehicle"]:
+                        accepted.append(t_c - ep["t"])
+                    break
+        return {
+            "scenario": sc.name,
+            "status": status,
+            "message": message,
+            "exit_code": {"completed": 0, "failed": 1, "interrupted": 130, "error": 1}[status],
+            "fdm": sc.fdm,
+            "seed": sc.seed,
+            "vehicles": self.n_vehicles,
+            "duration_planned_s": sc.duration,
+            "duration_flown_s": t_end,
+            "wall_time_s": wall,
+            "realtime_factor": t_end / wall if wall > 0 else None,
+            "realtime": self.realtime,
+            "max_behind_realtime_s": stats.behind_s,
+            "cost_integral_m2s": stats.cost_integral,
+            "cost_max_m2": stats.cost_max,
+            "spacing_k_m": sc.formation.k,
+            "spacing_error_mean_m": (stats.spacing_sum / stats.spacing_n
+                                     if stats.spacing_n else None),
+            "spacing_error_max_m": stats.spacing_max if stats.spacing_n else None,
+            "suggestions": len(stats.episodes),
+            "suggestions_accepted": len(accepted),
+            "acceptance_delay_s": {
+                "mean": float(np.mean(accepted)) if accepted else None,
+                "max": float(np.max(accepted)) if accepted else None},
+            "leader_changes": stats.leader_changes,
+            "manual_control_periods": stats.manual_takes,
+            "final_leader": self.leader,
+            "advisor_updates": len(stats.compute),
+            "advisor_compute_s": {
+                "median": float(np.median(comp)) if comp.size else None,
+                "p99": float(np.percentile(comp, 99)) if comp.size else None,
+                "max": float(comp.max()) if comp.size else None},
+            "wall_breakdown_s": dict(stats.timing),
+            "failures": stats.failures,
+            "pilot_commands_dropped": self.queue.dropped,
+            "final_suggestion": _suggestion_text(published),
+        }
+
+
+def build(sc: Scenario, *, out_dir: Path | None = None, sinks: Sequence[Any] | None = None,
+          tables: bool = True, plot: bool = True, realtime: bool = False,
+          pilot_commands: Sequence[tuple[float, PilotCommand]] | None = None,
+          progress: Callable[[Progress], None] | None = None,
+          external_sources: Sequence[Any] = ()) -> CoSimulation:
+    """Build the whole co-simulation from a scenario.
+
+    Parameters
+    ----------
+    sc : Scenario
+    out_dir : Path, optional
+        Run folder; created if missing. None: nothing is written (``tables`` is then off).
+    sinks : sequence of Sink, optional
+        Extra sinks (Rerun, MAVLink); they are called before the tables sink.
+    tables : bool
+        Write telemetry.parquet, advisor.parquet, events.jsonl, pilot_commands.jsonl,
+        scenario.toml and summary.json into ``out_dir``.
+    plot : bool
+        Also write summary.png (needs ``tables``).
+    realtime : bool
+        Pace the loop to the wall clock.
+    pilot_commands : sequence of (t, PilotCommand), optional
+        Replay: these recorded commands replace the scenario's pilot (timeline and advice).
+    progress : callable, optional
+        Called with a :class:`Progress` a few times per second.
+
+    Raises
+    ------
+    ValueError
+        Bad input (rates that do not divide the FDM rate, unknown models, bad mission path).
+    """
+    all_sinks = list(sinks or [])
+    if out_dir is not None and tables:
+        from cosim.sinks.tables import TablesSink
+
+        all_sinks.append(TablesSink(Path(out_dir), rate_hz=sc.rates.output_hz, plot=plot))
+    return CoSimulation(sc, out_dir=Path(out_dir) if out_dir is not None else None,
+                        sinks=all_sinks, realtime=realtime, pilot_commands=pilot_commands,
+                        progress=progress, external_sources=external_sources)
+
+
+def run(scenario: Scenario, **kwargs: Any) -> RunResult:
+    """``build(scenario, **kwargs).run()``."""
+    return build(scenario, **kwargs).run()

@@ -1,0 +1,270 @@
+"""The run folder's tables: telemetry.parquet, advisor.parquet, events.jsonl, summary.json.
+
+:class:`TablesSink` implements the :class:`cosim.sinks.Sink` protocol. Events and pilot commands
+are appended line by line (flushed, so they survive any ending); the Parquet tables are written
+at :meth:`~TablesSink.close` to a temporary name and renamed, so a table is either complete or
+absent. summary.png follows, and summary.json is written last: a folder with summary.json is a
+finished run (whatever its status), one without it is not.
+
+Columns
+-------
+telemetry.parquet, one row per output tick and vehicle:
+    t_s, id, role, leader, pilot_flown, east_m, north_m, up_m, lat_deg, lon_deg, alt_m, ve_mps,
+    vn_mps, vu_mps, groundspeed_mps, airspeed_mps, heading_rad, roll_rad, pitch_rad,
+    cmd_heading_rad, cmd_airspeed_mps, cmd_altitude_m, cost_m2, path_east_m, path_north_m
+advisor.parquet, one row per published advisor update:
+    t_s (publication time), t_snapshot_s (state the update saw), leader, pilot_flown, phase,
+    best (0 = stay), switch_in_s, switch_now, stay_cost, iterations, compute_time_s, and per
+    vehicle ``merit_<id>`` and ``tau_<id>`` (absolute switching time, s; NaN for the leader)
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from pathlib import Path
+from typing import Any
+
+__all__ = ["TablesSink", "read_pilot_commands"]
+
+_TELEMETRY_FIELDS = (
+    "east_m", "north_m", "up_m", "lat_deg", "lon_deg", "alt_m", "ve_mps", "vn_mps", "vu_mps",
+    "groundspeed_mps", "airspeed_mps", "heading_rad", "roll_rad", "pitch_rad",
+    "cmd_heading_rad", "cmd_airspeed_mps", "cmd_altitude_m",
+)
+
+
+def _json_default(o: Any) -> Any:
+    try:
+        import numpy as np
+
+        if isinstance(o, np.generic):
+            return o.item()
+        if isinstance(o, np.ndarray):
+            return o.tolist()
+    except ImportError:  # pragma: no cover
+        pass
+    if isinstance(o, Path):
+        return str(o)
+    return repr(o)
+
+
+def _finite_or_none(x: Any) -> Any:
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, dict):
+        return {k: _finite_or_none(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_finite_or_none(v) for v in x]
+    return x
+
+
+def _per_vehicle(value: Any, vid: int) -> float:
+    """``value`` may be a {id: x} mapping or a sequence indexed by id - 1."""
+    if value is None:
+        return math.nan
+    try:
+        if isinstance(value, dict):
+            v = value.get(vid, value.get(str(vid)))
+        else:
+            v = value[vid - 1]
+        return math.nan if v is None else float(v)
+    except (IndexError, KeyError, TypeError, ValueError):
+        return math.nan
+
+
+class TablesSink:
+    """Writes a run's tables into ``out_dir``.
+
+    Parameters
+    ----------
+    out_dir : Path
+        The run folder (created if missing).
+    rate_hz : float
+        Telemetry rate, Hz (must divide the FDM rate; the runner checks).
+    plot : bool
+        Write summary.png (cosim.report) before summary.json.
+    """
+
+    def __init__(self, out_dir: Path, rate_hz: float = 10.0, plot: bool = True):
+        if not (isinstance(rate_hz, int | float) and rate_hz > 0):
+            raise ValueError(f"TablesSink: rate_hz must be > 0, got {rate_hz!r}")
+        self.out_dir = Path(out_dir)
+        self.rate_hz = float(rate_hz)
+        self.plot = bool(plot)
+        self._tel: dict[str, list] = {}
+        self._adv: list[dict[str, Any]] = []
+        self._ids: tuple[int, ...] = ()
+        self._events = None
+        self._commands = None
+        self._info = None
+
+    # -- Sink protocol -----------------------------------------------------------------------
+    def start(self, run: Any, pilot_queue: Any) -> None:
+        self._info = run
+        self._ids = tuple(run.vehicle_ids)
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        for stale in ("summary.json", "summary.png"):
+            (self.out_dir / stale).unlink(missing_ok=True)
+        if run.scenario is not None:
+            from cosim.scenario import dump_toml
+
+            (self.out_dir / "scenario.toml").write_text(dump_toml(run.scenario),
+                                                        encoding="utf-8")
+        self._events = open(self.out_dir / "events.jsonl", "w", encoding="utf-8")
+        self._commands = open(self.out_dir / "pilot_commands.jsonl", "w",
+                              encoding="utf-8")
+        cols = ["t_s", "id", "role", "leader", "pilot_flown", *_TELEMETRY_FIELDS,
+                "cost_m2", "path_east_m", "path_north_m"]
+        self._tel = {c: [] for c in cols}
+
+    def on_tick(self, snapshot: Any) -> None:
+        tel = self._tel
+        for v in snapshot.vehicles:
+            tel["t_s"].append(snapshot.t)
+            tel["id"].append(v.id)
+            tel["role"].append(v.role)
+            tel["leader"].append(snapshot.leader)
+            tel["pilot_flown"].append(snapshot.pilot_flown)
+            for f in _TELEMETRY_FIELDS:
+                tel[f].append(float(getattr(v, f)))
+            tel["cost_m2"].append(snapshot.cost)
+            tel["path_east_m"].append(snapshot.path_east_m)
+            tel["path_north_m"].append(snapshot.path_north_m)
+
+    def on_advice(self, t: float, suggestion: Any) -> None:
+        s = suggestion
+        best = getattr(s, "best", None)
+        row: dict[str, Any] = {
+            "t_s": float(t),
+            "t_snapshot_s": float(getattr(s, "t", math.nan)),
+            "leader": int(getattr(s, "leader", 0) or 0),
+            "pilot_flown": bool(getattr(s, "pilot_flown", False)),
+            "phase": int(getattr(s, "phase", 0) or 0),
+            "best": int(best) if best is not None else 0,
+            "switch_in_s": float(getattr(s, "switch_in", math.nan))
+            if best is not None else math.nan,
+            "switch_now": bool(getattr(s, "switch_now", False)),
+            "stay_cost": float(getattr(s, "stay_cost", math.nan)),
+            "iterations": int(getattr(s, "iterations", 0) or 0),
+            "compute_time_s": float(getattr(s, "compute_time", math.nan)),
+        }
+        merits = getattr(s, "merits", None)
+        tau = getattr(s, "tau", None)
+        for vid in self._ids:
+            row[f"merit_{vid}"] = _per_vehicle(merits, vid)
+            row[f"tau_{vid}"] = _per_vehicle(tau, vid)
+        self._adv.append(row)
+
+    def on_event(self, event: Any) -> None:
+        if self._events is None:
+            return
+        rec = {"t": event.t, "kind": event.kind, "vehicle": event.vehicle,
+               "message": event.message, **({"data": event.data} if event.data else {})}
+        self._events.write(json.dumps(_finite_or_none(rec), default=_json_default) + "\n")
+        self._events.flush()
+        if event.kind == "pilot" and "command" in event.data and self._commands is not None:
+            cmd = {"t": event.t, "tick": event.data.get("tick"), **event.data["command"]}
+            self._commands.write(json.dumps(_finite_or_none(cmd), default=_json_default) + "\n")
+            self._commands.flush()
+
+    def close(self, summary: dict[str, Any]) -> None:
+        errors: list[str] = []
+        for fh in (self._events, self._commands):
+            if fh is not None:
+                fh.close()
+        self._events = self._commands = None
+        try:
+            self._write_parquet("telemetry.parquet", self._tel)
+            cols: dict[str, list] = {}
+            keys = list(self._adv[0]) if self._adv else [
+                "t_s", "t_snapshot_s", "leader", "pilot_flown", "phase", "best", "switch_in_s",
+                "switch_now", "stay_cost", "iterations", "compute_time_s"]
+            for k in keys:
+                cols[k] = [r[k] for r in self._adv]
+            self._write_parquet("advisor.parquet", cols)
+        except Exception as exc:
+            errors.append(f"tables: {type(exc).__name__}: {exc}")
+        if self.plot:
+            try:
+                from cosim.report import summary_png
+
+                summary_png(self.out_dir)
+            except Exception as exc:
+                errors.append(f"summary.png: {type(exc).__name__}: {exc}")
+        if errors:
+            summary = {**summary, "output_errors": errors}
+        tmp = self.out_dir / "summary.json.tmp"
+        tmp.write_text(json.dumps(_finite_or_none(summary), indent=2, default=_json_default)
+                       + "\n", encoding="utf-8")
+        os.replace(tmp, self.out_dir / "summary.json")
+
+    # -----------------------------------------------------------------------------------------
+    def _write_parquet(self, name: str, cols: dict[str, list]) -> None:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        types = {"id": pa.int32(), "leader": pa.int32(), "best": pa.int32(),
+                 "phase": pa.int8(), "iterations": pa.int32(), "role": pa.string(),
+                 "pilot_flown": pa.bool_(), "switch_now": pa.bool_()}
+        arrays = {k: pa.array(v, type=types.get(k, pa.float64())) for k, v in cols.items()}
+        table = pa.table(arrays)
+        tmp = self.out_dir / (name + ".tmp")
+        pq.write_table(table, tmp)
+        os.replace(tmp, self.out_dir / name)
+
+
+def read_pilot_commands(run_dir: Path) -> list[tuple[float, Any]]:
+    """The pilot commands a run recorded, as (t, PilotCommand) for replay.
+
+    Raises
+    ------
+    ValueError
+        Missing or malformed pilot_commands.jsonl (names the file and line).
+    """
+    from cosim.pilot import command_from_dict
+
+    f = Path(run_dir) / "pilot_commands.jsonl"
+    if not f.is_file():
+        raise ValueError(f"{f}: no pilot_commands.jsonl (not a cosim run folder?)")
+    out = []
+    for i, line in enumerate(f.read_text(encoding="utf-8").splitlines(), 1):
+        if not line.strip():
+            continue
+        try:
+            rec = json.loads(line)
+            t = float(rec.pop("t"))
+            rec.pop("tick", None)
+            out.append((t, command_from_dict(rec)))
+        except (ValueError, KeyError, TypeError) as exc:
+            raise ValueError(f"{f}:{i}: bad pilot command record: {exc}") from None
+    return out
+
+
+def tables_identical(a: Any, b: Any) -> tuple[bool, str]:
+    """Compare two telemetry tables column by column, bit for bit (NaN equals NaN).
+
+    Returns
+    -------
+    (bool, str)
+        Whether they are identical, and the first difference when not.
+    """
+    import numpy as np
+
+    if a.column_names != b.column_names:
+        return False, f"columns differ: {a.column_names} vs {b.column_names}"
+    if a.num_rows != b.num_rows:
+        return False, f"{a.num_rows} vs {b.num_rows} rows"
+    for name in a.column_names:
+        x = a.column(name).to_numpy(zero_copy_only=False)
+        y = b.column(name).to_numpy(zero_copy_only=False)
+        if x.dtype.kind == "f":
+            same = np.array_equal(x, y, equal_nan=True)
+        else:
+            same = bool(np.all(x == y))
+        if not same:
+            bad = np.flatnonzero(~((x == y) | (x != x) & (y != y)))
+            i = int(bad[0]) if bad.size else 0
+            return False, f"column {name!r} differs first at row {i}: {x[i]!r} vs {y[i]!r}"
+    return True, ""
