@@ -1,0 +1,831 @@
+"""One JSBSim fixed-wing UAV: load, air-start trimmed, autopilot setpoints in, state out.
+
+This is the only cosim module that imports :mod:`jsbsim`. JSBSim works in feet, degrees
+and its own NED/geodetic frames; everything that leaves this module is SI in the
+scenario's local ENU frame (east, north, up metres about a geodetic origin).
+
+The aircraft models live in :func:`cosim.resources.aircraft_dir`, one folder per model,
+with the JSBSim definition, its ``systems/`` (actuators, propulsion, autopilot) and an
+``envelope.toml`` holding the flight envelope measured by ``tools/envelope.py``.
+
+Frames and conventions
+----------------------
+* Position: ENU about the origin, from exact WGS84 geodetic -> ECEF -> ENU.
+* Altitudes: ``alt_msl_m`` is JSBSim's altitude above the WGS84 ellipsoid, taken as mean
+  sea level. ``GeoOrigin.alt_m`` is the ENU origin's altitude and the (flat) terrain
+  elevation. Altitude setpoints are metres above the origin's altitude (``alt_msl -
+  origin.alt_m``); over a few km this differs from ENU up by the Earth's curvature
+  (0.08 m at 1 km).
+* Velocity: the vehicle's local-level (east, north, up) velocity over ground; its axes
+  differ from the origin's ENU axes by the angle subtended at the Earth's centre
+  (1.6e-4 rad per km), which we neglect.
+* Heading: true heading, radians clockwise from north, in [0, 2 pi).
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field, fields
+from functools import cache
+from pathlib import Path
+
+from cosim.resources import aircraft_dir
+
+__all__ = [
+    "FAILURE_KINDS",
+    "TURBULENCE_LEVELS",
+    "UAV",
+    "AirStart",
+    "AircraftState",
+    "Atmosphere",
+    "Failure",
+    "GeoOrigin",
+    "ModelEnvelope",
+    "TrimResult",
+    "available_models",
+    "model_envelope",
+]
+
+# --- unit conversions (the JSBSim edge) ------------------------------------------------------
+_FT = 0.3048                       # m per ft
+_KT = 1852.0 / 3600.0              # m/s per knot
+_DEG = math.pi / 180.0
+
+# --- WGS84 ------------------------------------------------------------------------------------
+_WGS84_A = 6378137.0
+_WGS84_F = 1.0 / 298.257223563
+_WGS84_E2 = _WGS84_F * (2.0 - _WGS84_F)
+
+# --- JSBSim property names; the suffix names the unit -----------------------------------------
+P_LAT_GEOD_DEG = "position/lat-geod-deg"
+P_LON_DEG = "position/long-gc-deg"
+P_ALT_SL_FT = "position/h-sl-ft"
+P_AGL_FT = "position/h-agl-ft"
+P_V_NORTH_FPS = "velocities/v-north-fps"
+P_V_EAST_FPS = "velocities/v-east-fps"
+P_V_DOWN_FPS = "velocities/v-down-fps"
+P_PHI_RAD = "attitude/phi-rad"
+P_THETA_RAD = "attitude/theta-rad"
+P_PSI_RAD = "attitude/psi-rad"
+P_VT_FPS = "velocities/vt-fps"
+P_ALPHA_RAD = "aero/alpha-rad"
+P_BETA_RAD = "aero/beta-rad"
+P_P_RADPS = "velocities/p-rad_sec"
+P_Q_RADPS = "velocities/q-rad_sec"
+P_R_RADPS = "velocities/r-rad_sec"
+P_THROTTLE_NORM = "fcs/throttle-pos-norm"
+P_ELEVATOR_RAD = "fcs/elevator-pos-rad"
+P_AILERON_RAD = "fcs/aileron-pos-rad"
+P_RUDDER_RAD = "fcs/rudder-pos-rad"
+P_UDOT_FPS2 = "accelerations/udot-ft_sec2"
+P_WDOT_FPS2 = "accelerations/wdot-ft_sec2"
+P_QDOT_RADPS2 = "accelerations/qdot-rad_sec2"
+P_SIM_TIME_S = "simulation/sim-time-sec"
+# autopilot interface (aircraft/<model>/systems/<model>-autopilot.xml)
+P_AP_ENABLED = "ap/enabled"
+P_AP_ALT_SP_M = "ap/altitude-setpoint-m"
+P_AP_HDG_SP_DEG = "ap/heading-setpoint-deg"
+P_AP_IAS_SP_MPS = "ap/airspeed-setpoint-mps"
+P_AP_ELEV_TRIM_RAD = "ap/elevator-trim-rad"
+P_AP_THR_TRIM_NORM = "ap/throttle-trim-norm"
+P_AP_BANK_LIMIT_RAD = "ap/bank-limit-rad"
+# manual inputs, used by the trim
+P_ELEVATOR_CMD_NORM = "fcs/elevator-cmd-norm"
+P_AILERON_CMD_NORM = "fcs/aileron-cmd-norm"
+P_RUDDER_CMD_NORM = "fcs/rudder-cmd-norm"
+P_THROTTLE_CMD_NORM = "fcs/throttle-cmd-norm"
+# atmosphere (NED wind; Milspec turbulence)
+P_WIND_NORTH_FPS = "atmosphere/wind-north-fps"
+P_WIND_EAST_FPS = "atmosphere/wind-east-fps"
+P_WIND_DOWN_FPS = "atmosphere/wind-down-fps"
+P_TURB_TYPE = "atmosphere/turb-type"
+P_TURB_W20_FPS = "atmosphere/turbulence/milspec/windspeed_at_20ft_AGL-fps"
+P_TURB_SEVERITY = "atmosphere/turbulence/milspec/severity"
+P_RANDOM_SEED = "simulation/randomseed"
+# initial conditions
+P_IC_LAT_GEOD_DEG = "ic/lat-geod-deg"
+P_IC_LON_DEG = "ic/long-gc-deg"
+P_IC_ALT_SL_FT = "ic/h-sl-ft"
+P_IC_TERRAIN_FT = "ic/terrain-elevation-ft"
+P_IC_VT_FPS = "ic/vt-fps"
+P_IC_ALPHA_RAD = "ic/alpha-rad"
+P_IC_BETA_RAD = "ic/beta-rad"
+P_IC_GAMMA_RAD = "ic/gamma-rad"
+P_IC_PHI_RAD = "ic/phi-rad"
+P_IC_PSI_RAD = "ic/psi-true-rad"
+P_IC_P_RADPS = "ic/p-rad_sec"
+P_IC_Q_RADPS = "ic/q-rad_sec"
+P_IC_R_RADPS = "ic/r-rad_sec"
+
+_TURB_MILSPEC = 3  # JSBSim FGWinds::ttMilspec (Dryden form of MIL-F-8785C / MIL-HDBK-1797)
+
+#: Named turbulence levels -> (wind speed at 20 ft AGL [m/s], probability-of-exceedance index).
+#: MIL-F-8785C low-altitude model: W20 = 15 / 30 / 45 kt for light / moderate / severe;
+#: JSBSim's high-altitude severity index 3 / 4 / 6 (exceedance 1e-2 / 1e-3 / 1e-5).
+TURBULENCE_LEVELS: dict[str, tuple[float, int]] = {
+    "none": (0.0, 0),
+    "light": (15.0 * _KT, 3),
+    "moderate": (30.0 * _KT, 4),
+    "severe": (45.0 * _KT, 6),
+}
+
+FAILURE_KINDS = ("nan", "ground", "stall", "overspeed")
+
+
+def _check_keywords(cls, kwargs):
+    names = {f.name for f in fields(cls)}
+    unknown = sorted(set(kwargs) - names)
+    if unknown:
+        raise TypeError(f"{cls.__name__}: unknown field(s) {unknown}; known: {sorted(names)}")
+
+
+def _finite(where: str, **values: float) -> None:
+    for name, v in values.items():
+        if not isinstance(v, int | float) or isinstance(v, bool) or not math.isfinite(v):
+            raise ValueError(f"{where}: {name} must be a finite number, got {v!r}")
+
+
+# --- records ----------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class GeoOrigin:
+    """Geodetic origin of the scenario's local ENU frame.
+
+    Parameters
+    ----------
+    lat_deg, lon_deg : float
+        Geodetic latitude [-90, 90] and longitude [-180, 180], degrees (WGS84).
+    alt_m : float
+        Altitude of ENU 0 above mean sea level, m. The terrain is flat at this altitude.
+    """
+
+    lat_deg: float
+    lon_deg: float
+    alt_m: float = 0.0
+
+    def __post_init__(self):
+        _finite("GeoOrigin", lat_deg=self.lat_deg, lon_deg=self.lon_deg, alt_m=self.alt_m)
+        if not -89.0 <= self.lat_deg <= 89.0:
+            raise ValueError(f"GeoOrigin: lat_deg={self.lat_deg} outside [-89, 89]")
+        if not -180.0 <= self.lon_deg <= 180.0:
+            raise ValueError(f"GeoOrigin: lon_deg={self.lon_deg} outside [-180, 180]")
+        if not -500.0 <= self.alt_m <= 9000.0:
+            raise ValueError(f"GeoOrigin: alt_m={self.alt_m} outside [-500, 9000] m")
+
+    def enu_to_geodetic(self, east_m: float, north_m: float, up_m: float):
+        """(east, north, up) m -> (lat_deg, lon_deg, alt_m above the ellipsoid)."""
+        x, y, z = _enu_to_ecef(self, east_m, north_m, up_m)
+        return _ecef_to_geodetic(x, y, z)
+
+    def geodetic_to_enu(self, lat_deg: float, lon_deg: float, alt_m: float):
+        """(lat_deg, lon_deg, alt_m) -> (east, north, up) m about this origin."""
+        return _ecef_to_enu(self, *_geodetic_to_ecef(lat_deg, lon_deg, alt_m))
+
+
+@dataclass(frozen=True)
+class AirStart:
+    """Where and how a UAV starts: in the air, trimmed for straight and level flight.
+
+    Parameters
+    ----------
+    east_m, north_m : float
+        Horizontal position in the origin's ENU frame, m.
+    alt_m : float
+        Altitude above the origin (and the terrain), m; must clear the ground.
+    heading_rad : float
+        True heading, rad clockwise from north.
+    airspeed_mps : float
+        True airspeed, m/s; between the model's stall speed and its V_ne.
+    """
+
+    east_m: float
+    north_m: float
+    alt_m: float
+    heading_rad: float
+    airspeed_mps: float
+
+    def __post_init__(self):
+        _finite("AirStart", east_m=self.east_m, north_m=self.north_m, alt_m=self.alt_m,
+                heading_rad=self.heading_rad, airspeed_mps=self.airspeed_mps)
+
+
+@dataclass(frozen=True)
+class Atmosphere:
+    """Wind and turbulence of a scenario (ISA standard atmosphere otherwise).
+
+    Parameters
+    ----------
+    wind_east_mps, wind_north_mps : float
+        Steady horizontal wind, the velocity of the air mass (where it blows *to*), m/s.
+    turbulence : str or float
+        "none", "light", "moderate", "severe" (MIL-F-8785C, see ``TURBULENCE_LEVELS``), or
+        a number: the wind speed at 20 ft (6.1 m) AGL in m/s that sets the low-altitude
+        turbulence intensity (0 = none; the severity index follows the named level it
+        reaches). JSBSim's Milspec (Dryden) model.
+    seed : int
+        Seed of JSBSim's turbulence random generator; same seed -> same gusts.
+    """
+
+    wind_east_mps: float = 0.0
+    wind_north_mps: float = 0.0
+    turbulence: str | float = "none"
+    seed: int = 0
+
+    def __post_init__(self):
+        _finite("Atmosphere", wind_east_mps=self.wind_east_mps,
+                wind_north_mps=self.wind_north_mps)
+        if isinstance(self.turbulence, str):
+            if self.turbulence not in TURBULENCE_LEVELS:
+                raise ValueError(f"Atmosphere: turbulence={self.turbulence!r} is not one of "
+                                 f"{sorted(TURBULENCE_LEVELS)} or a number (m/s)")
+        else:
+            _finite("Atmosphere", turbulence=self.turbulence)
+            if not 0.0 <= self.turbulence <= 40.0:
+                raise ValueError(f"Atmosphere: turbulence={self.turbulence} m/s outside [0, 40]")
+        if not isinstance(self.seed, int) or isinstance(self.seed, bool) or self.seed < 0:
+            raise ValueError(f"Atmosphere: seed must be a non-negative int, got {self.seed!r}")
+
+    def turbulence_params(self) -> tuple[float, int]:
+        """(W20 wind speed [m/s], JSBSim severity index) of the turbulence setting."""
+        if isinstance(self.turbulence, str):
+            return TURBULENCE_LEVELS[self.turbulence]
+        w20 = float(self.turbulence)
+        severity = 0
+        for level_w20, level_sev in TURBULENCE_LEVELS.values():
+            if w20 > 0.0 and (w20 >= level_w20 or severity == 0):
+                severity = max(severity, level_sev)
+        return w20, severity
+
+
+@dataclass(frozen=True)
+class AircraftState:
+    """State of one UAV at sim time ``t``, SI units, local ENU.
+
+    Attributes
+    ----------
+    t : float
+        FDM simulation time, s.
+    vehicle : int
+        Vehicle id (1..N).
+    east_m, north_m, up_m : float
+        Position in the origin's ENU frame, m.
+    lat_deg, lon_deg, alt_msl_m : float
+        Geodetic position (WGS84), altitude above mean sea level, m.
+    alt_m : float
+        Altitude above the origin's altitude, m (the setpoint's reference).
+    ve_mps, vn_mps, vu_mps : float
+        Velocity over ground (east, north, up), m/s.
+    roll_rad, pitch_rad, heading_rad : float
+        Euler angles; heading true, clockwise from north, in [0, 2 pi).
+    airspeed_mps, groundspeed_mps : float
+        True airspeed and horizontal ground speed, m/s.
+    alpha_rad, beta_rad : float
+        Angle of attack and sideslip, rad.
+    throttle : float
+        Throttle position, 0..1.
+    p_radps, q_radps, r_radps : float
+        Body angular rates, rad/s.
+    elevator_rad, aileron_rad, rudder_rad : float
+        Control surface positions, rad (positive: nose down, right wing down, nose left).
+    """
+
+    t: float
+    vehicle: int
+    east_m: float
+    north_m: float
+    up_m: float
+    lat_deg: float
+    lon_deg: float
+    alt_msl_m: float
+    alt_m: float
+    ve_mps: float
+    vn_mps: float
+    vu_mps: float
+    roll_rad: float
+    pitch_rad: float
+    heading_rad: float
+    airspeed_mps: float
+    groundspeed_mps: float
+    alpha_rad: float
+    beta_rad: float
+    throttle: float
+    p_radps: float
+    q_radps: float
+    r_radps: float
+    elevator_rad: float
+    aileron_rad: float
+    rudder_rad: float
+
+    @property
+    def position_en(self) -> tuple[float, float]:
+        """Planar position (east, north), m."""
+        return (self.east_m, self.north_m)
+
+    @property
+    def velocity_en(self) -> tuple[float, float]:
+        """Planar velocity over ground (east, north), m/s."""
+        return (self.ve_mps, self.vn_mps)
+
+
+@dataclass(frozen=True)
+class Failure:
+    """A failure event: ``kind`` is one of "nan", "ground", "stall", "overspeed"."""
+
+    t: float
+    vehicle: int
+    kind: str
+    message: str
+
+
+@dataclass(frozen=True)
+class ModelEnvelope:
+    """Flight envelope of a model, measured by ``tools/envelope.py`` (``envelope.toml``).
+
+    Attributes
+    ----------
+    v_stall_mps : float
+        1 g stall speed (lowest trimmable level-flight airspeed), m/s.
+    v_min_mps, v_max_mps : float
+        Airspeed band that guidance commands, m/s.
+    v_cruise_mps : float
+        Nominal cruise airspeed, m/s.
+    v_ne_mps : float
+        Never-exceed airspeed; above it an "overspeed" failure is reported, m/s.
+    alpha_stall_rad : float
+        Angle of attack beyond which a "stall" failure is reported, rad.
+    bank_limit_rad : float
+        Autopilot bank limit, rad.
+    climb_rate_mps : float
+        Autopilot climb/sink rate limit, m/s.
+    min_turn_radius_m : float
+        Turn radius at the bank limit at v_cruise, m.
+    """
+
+    v_stall_mps: float
+    v_min_mps: float
+    v_max_mps: float
+    v_cruise_mps: float
+    v_ne_mps: float
+    alpha_stall_rad: float
+    bank_limit_rad: float
+    climb_rate_mps: float
+    min_turn_radius_m: float
+
+
+@dataclass(frozen=True)
+class TrimResult:
+    """Straight-and-level trim found by :meth:`UAV` at start (SciPy-like result)."""
+
+    success: bool
+    message: str
+    nfev: int
+    alpha_rad: float
+    elevator_rad: float
+    throttle: float
+    residual: tuple[float, float, float] = field(default=(0.0, 0.0, 0.0))
+
+
+# --- model lookup -----------------------------------------------------------------------------
+
+def available_models() -> list[str]:
+    """Names of the aircraft models shipped in :func:`cosim.resources.aircraft_dir`."""
+    root = aircraft_dir()
+    return sorted(p.name for p in root.iterdir() if (p / f"{p.name}.xml").is_file())
+
+
+def _model_dir(model: str) -> Path:
+    names = available_models()
+    if model not in names:
+        raise ValueError(f"unknown aircraft model {model!r}; available: {', '.join(names)}")
+    return aircraft_dir() / model
+
+
+@cache
+def model_envelope(model: str = "aerosonde") -> ModelEnvelope:
+    """Measured flight envelope of ``model`` (from its ``envelope.toml``).
+
+    Raises
+    ------
+    ValueError
+        Unknown model, or an envelope file with missing/unknown keys.
+    """
+    path = _model_dir(model) / "envelope.toml"
+    with path.open("rb") as fh:
+        data = tomllib.load(fh)
+    env = data.get("envelope", {})
+    names = {f.name for f in fields(ModelEnvelope)}
+    if set(env) != names:
+        raise ValueError(f"{path}: [envelope] keys {sorted(env)} differ from {sorted(names)}")
+    return ModelEnvelope(**{k: float(v) for k, v in env.items()})
+
+
+# --- geodesy (exact WGS84) --------------------------------------------------------------------
+
+def _geodetic_to_ecef(lat_deg, lon_deg, h):
+    lat, lon = lat_deg * _DEG, lon_deg * _DEG
+    s, c = math.sin(lat), math.cos(lat)
+    n = _WGS84_A / math.sqrt(1.0 - _WGS84_E2 * s * s)
+    return ((n + h) * c * math.cos(lon), (n + h) * c * math.sin(lon),
+            (n * (1.0 - _WGS84_E2) + h) * s)
+
+
+def _ecef_to_geodetic(x, y, z):
+    lon = math.atan2(y, x)
+    p = math.hypot(x, y)
+    lat = math.atan2(z, p * (1.0 - _WGS84_E2))
+    for _ in range(5):  # converges to < 1e-12 rad in 3 iterations near the surface
+        s = math.sin(lat)
+        n = _WGS84_A / math.sqrt(1.0 - _WGS84_E2 * s * s)
+        h = p / math.cos(lat) - n
+        lat = math.atan2(z, p * (1.0 - _WGS84_E2 * n / (n + h)))
+    s = math.sin(lat)
+    n = _WGS84_A / math.sqrt(1.0 - _WGS84_E2 * s * s)
+    h = p / math.cos(lat) - n
+    return lat / _DEG, lon / _DEG, h
+
+
+@cache
+def _enu_basis(origin: GeoOrigin):
+    lat, lon = origin.lat_deg * _DEG, origin.lon_deg * _DEG
+    sl, cl, so, co = math.sin(lat), math.cos(lat), math.sin(lon), math.cos(lon)
+    e = (-so, co, 0.0)
+    n = (-sl * co, -sl * so, cl)
+    u = (cl * co, cl * so, sl)
+    return _geodetic_to_ecef(origin.lat_deg, origin.lon_deg, origin.alt_m), e, n, u
+
+
+def _ecef_to_enu(origin, x, y, z):
+    (x0, y0, z0), e, n, u = _enu_basis(origin)
+    dx, dy, dz = x - x0, y - y0, z - z0
+    return (e[0] * dx + e[1] * dy,
+            n[0] * dx + n[1] * dy + n[2] * dz,
+            u[0] * dx + u[1] * dy + u[2] * dz)
+
+
+def _enu_to_ecef(origin, east, north, up):
+    (x0, y0, z0), e, n, u = _enu_basis(origin)
+    return (x0 + e[0] * east + n[0] * north + u[0] * up,
+            y0 + e[1] * east + n[1] * north + u[1] * up,
+            z0 + n[2] * north + u[2] * up)
+
+
+# --- the vehicle ------------------------------------------------------------------------------
+
+def _new_fdm(model_dir: Path):
+    import jsbsim  # the only import of jsbsim in cosim; deferred so importing cosim is cheap
+
+    # Silence JSBSim's console output (banner, model echo, trim chatter): debug level 0 is
+    # global in JSBSim and must be set before the executive is constructed.
+    jsbsim.FGJSBBase().debug_lvl = 0
+    fdm = jsbsim.FGFDMExec(None)
+    fdm.set_debug_level(0)
+    root = model_dir.parent
+    fdm.set_aircraft_path(str(root))
+    fdm.set_engine_path(str(model_dir / "engine"))
+    fdm.set_systems_path(str(model_dir / "systems"))
+    if not fdm.load_model(model_dir.name):
+        raise RuntimeError(f"JSBSim failed to load aircraft model {model_dir}")
+    return fdm
+
+
+class UAV:
+    """One JSBSim UAV flying its model's autopilot.
+
+    Parameters
+    ----------
+    vehicle_id : int
+        Vehicle id, 1..N.
+    model : str
+        Aircraft model, one of :func:`available_models`.
+    origin : GeoOrigin
+        Geodetic origin of the scenario's ENU frame (and flat-terrain elevation).
+    start : AirStart
+        Air start; the aircraft is trimmed for straight and level flight there.
+    fdm_rate_hz : float
+        FDM (and autopilot) rate, Hz; 60..1000.
+    atmosphere : Atmosphere
+        Wind, turbulence and its seed.
+
+    Notes
+    -----
+    After construction the autopilot holds the start's heading, altitude and airspeed.
+    A "nan" or "ground" failure terminates the flight: :meth:`step` then returns False
+    without advancing and :meth:`state` stays at the last valid state. "stall" and
+    "overspeed" are reported when entered (again after leaving them) and flight goes on.
+    """
+
+    def __init__(self, vehicle_id: int = 1, model: str = "aerosonde", *,
+                 origin: GeoOrigin, start: AirStart, fdm_rate_hz: float = 120.0,
+                 atmosphere: Atmosphere | None = None):
+        if not isinstance(vehicle_id, int) or isinstance(vehicle_id, bool) or vehicle_id < 1:
+            raise ValueError(f"UAV: vehicle_id must be an int >= 1, got {vehicle_id!r}")
+        if not isinstance(origin, GeoOrigin):
+            raise ValueError(f"UAV {vehicle_id}: origin must be a GeoOrigin, got {origin!r}")
+        if not isinstance(start, AirStart):
+            raise ValueError(f"UAV {vehicle_id}: start must be an AirStart, got {start!r}")
+        atmosphere = Atmosphere() if atmosphere is None else atmosphere
+        if not isinstance(atmosphere, Atmosphere):
+            raise ValueError(f"UAV {vehicle_id}: atmosphere must be an Atmosphere")
+        _finite(f"UAV {vehicle_id}", fdm_rate_hz=fdm_rate_hz)
+        if not 60.0 <= fdm_rate_hz <= 1000.0:
+            raise ValueError(f"UAV {vehicle_id}: fdm_rate_hz={fdm_rate_hz} outside [60, 1000]")
+        model_dir = _model_dir(model)
+        env = model_envelope(model)
+        if start.alt_m < 5.0:
+            raise ValueError(f"UAV {vehicle_id}: air start alt_m={start.alt_m:g} m is below "
+                             f"ground or too close to it (need >= 5 m above the origin)")
+        if not env.v_stall_mps < start.airspeed_mps <= env.v_ne_mps:
+            raise ValueError(f"UAV {vehicle_id}: air start airspeed {start.airspeed_mps:g} m/s "
+                             f"outside ({env.v_stall_mps:g}, {env.v_ne_mps:g}] m/s "
+                             f"(stall speed .. V_ne of {model!r})")
+
+        self.vehicle_id = vehicle_id
+        self.model = model
+        self.origin = origin
+        self.start = start
+        self.atmosphere = atmosphere
+        self.envelope = env
+        self.fdm_rate_hz = float(fdm_rate_hz)
+        self._fdm = _new_fdm(model_dir)
+        self._fdm.set_dt(1.0 / self.fdm_rate_hz)
+        pm = self._fdm.get_property_manager()
+
+        def node(name):
+            n = pm.get_node(name, False)
+            if n is None:  # JSBSim would silently create a mistyped property: refuse
+                raise RuntimeError(f"model {model!r} lacks JSBSim property {name!r}")
+            return n
+
+        self._node = node
+        # state read once per state() call, in this order
+        self._state_nodes = [node(p) for p in (
+            P_SIM_TIME_S, P_LAT_GEOD_DEG, P_LON_DEG, P_ALT_SL_FT, P_V_EAST_FPS, P_V_NORTH_FPS,
+            P_V_DOWN_FPS, P_PHI_RAD, P_THETA_RAD, P_PSI_RAD, P_VT_FPS, P_ALPHA_RAD, P_BETA_RAD,
+            P_THROTTLE_NORM, P_P_RADPS, P_Q_RADPS, P_R_RADPS, P_ELEVATOR_RAD, P_AILERON_RAD,
+            P_RUDDER_RAD)]
+        self._n_time = node(P_SIM_TIME_S)
+        self._n_alpha = node(P_ALPHA_RAD)
+        self._n_agl = node(P_AGL_FT)
+        self._n_vt = node(P_VT_FPS)
+        self._n_alt_sp = node(P_AP_ALT_SP_M)
+        self._n_hdg_sp = node(P_AP_HDG_SP_DEG)
+        self._n_spd_sp = node(P_AP_IAS_SP_MPS)
+        self._setpoints = (math.nan, math.nan, math.nan)
+
+        self._configure_atmosphere()
+        self.trim = self._trim_and_start()
+        if not self.trim.success:
+            raise RuntimeError(f"UAV {vehicle_id}: trim at {start.airspeed_mps:g} m/s failed: "
+                               f"{self.trim.message}")
+        self._pending: list[Failure] = []
+        self._terminated: Failure | None = None
+        self._in_stall = False
+        self._in_overspeed = False
+        self._last_state = self._read_state()
+        self.set_setpoints(heading_rad=start.heading_rad, altitude_m=start.alt_m,
+                           airspeed_mps=start.airspeed_mps)
+
+    # -- setup ---------------------------------------------------------------------------------
+    def _configure_atmosphere(self):
+        fdm, atm = self._fdm, self.atmosphere
+        fdm[P_WIND_NORTH_FPS] = atm.wind_north_mps / _FT
+        fdm[P_WIND_EAST_FPS] = atm.wind_east_mps / _FT
+        fdm[P_WIND_DOWN_FPS] = 0.0
+        w20, severity = atm.turbulence_params()
+        fdm[P_RANDOM_SEED] = atm.seed
+        if w20 > 0.0:
+            fdm[P_TURB_TYPE] = _TURB_MILSPEC
+            fdm[P_TURB_W20_FPS] = w20 / _FT
+            fdm[P_TURB_SEVERITY] = severity
+        else:
+            fdm[P_TURB_TYPE] = 0
+
+    def _set_ic(self, alpha, elevator, throttle):
+        fdm, s, o = self._fdm, self.start, self.origin
+        lat, lon, h = o.enu_to_geodetic(s.east_m, s.north_m, s.alt_m)
+        fdm[P_IC_TERRAIN_FT] = o.alt_m / _FT
+        fdm[P_IC_LAT_GEOD_DEG] = lat
+        fdm[P_IC_LON_DEG] = lon
+        fdm[P_IC_ALT_SL_FT] = h / _FT
+        fdm[P_IC_PSI_RAD] = s.heading_rad % (2.0 * math.pi)
+        fdm[P_IC_PHI_RAD] = 0.0
+        fdm[P_IC_P_RADPS] = fdm[P_IC_Q_RADPS] = fdm[P_IC_R_RADPS] = 0.0
+        # Airspeed triad relative to the air mass: JSBSim subtracts the wind for us.
+        fdm[P_IC_VT_FPS] = s.airspeed_mps / _FT
+        fdm[P_IC_BETA_RAD] = 0.0
+        fdm[P_IC_ALPHA_RAD] = alpha
+        fdm[P_IC_GAMMA_RAD] = 0.0
+        fdm[P_ELEVATOR_CMD_NORM] = elevator / 0.4363
+        fdm[P_AILERON_CMD_NORM] = 0.0
+        fdm[P_RUDDER_CMD_NORM] = 0.0
+        fdm[P_THROTTLE_CMD_NORM] = throttle
+        fdm[P_AP_ELEV_TRIM_RAD] = elevator
+        fdm[P_AP_THR_TRIM_NORM] = throttle
+        # the autopilot starts holding the start condition
+        fdm[P_AP_HDG_SP_DEG] = (s.heading_rad % (2.0 * math.pi)) / _DEG
+        fdm[P_AP_ALT_SP_M] = o.alt_m + s.alt_m
+        fdm[P_AP_IAS_SP_MPS] = s.airspeed_mps
+        if not fdm.run_ic():
+            raise RuntimeError(f"UAV {self.vehicle_id}: JSBSim run_ic failed")
+
+    def _trim_and_start(self) -> TrimResult:
+        """Newton trim of (alpha, elevator, throttle) for udot = wdot = qdot = 0 at gamma = 0.
+
+        The derivatives come from JSBSim itself (run_ic evaluates the model without
+        integrating), so the trim is exact for whatever the XML says.
+        """
+        import numpy as np
+
+        fdm = self._fdm
+        fdm[P_AP_ENABLED] = 0  # surfaces follow the fcs/*-cmd-norm inputs while trimming
+        # JSBSim's trim status makes actuators and filters take their input at once (no
+        # lag or rate limit between the guessed controls and the evaluated derivatives).
+        fdm.set_trim_status(True)
+        scale = np.array([_FT, _FT, 1.0])
+
+        def residual(x):
+            self._set_ic(*x)
+            return np.array([fdm[P_UDOT_FPS2], fdm[P_WDOT_FPS2], fdm[P_QDOT_RADPS2]]) * scale
+
+        x = np.array([0.05, 0.0, 0.5])
+        lo, hi = np.array([-0.2, -0.43, 0.0]), np.array([0.45, 0.43, 1.0])
+        nfev, message, success = 0, "maximum iterations reached", False
+        for _ in range(30):
+            r = residual(x)
+            nfev += 1
+            if not np.all(np.isfinite(r)):
+                message = "model returned NaN"
+                break
+            if np.max(np.abs(r)) < 1e-7:
+                success, message = True, "converged"
+                break
+            jac = np.empty((3, 3))
+            for j, h in enumerate((1e-5, 1e-5, 1e-5)):
+                xp = x.copy()
+                xp[j] += h
+                jac[:, j] = (residual(xp) - r) / h
+                nfev += 1
+            try:
+                dx = np.linalg.solve(jac, -r)
+            except np.linalg.LinAlgError:
+                message = "singular trim Jacobian"
+                break
+            x = np.clip(x + dx, lo, hi)
+        if success and (x[2] >= hi[2] - 1e-9 or np.any(np.abs(x[1]) >= hi[1] - 1e-9)):
+            success, message = False, "trim needs a control beyond its limit"
+        r = residual(x) if success else r
+        # hand over to the autopilot with the trim as its feed-forward
+        fdm[P_AP_ENABLED] = 1
+        self._set_ic(*x)
+        fdm.set_trim_status(False)
+        return TrimResult(success=success, message=message, nfev=nfev, alpha_rad=float(x[0]),
+                          elevator_rad=float(x[1]), throttle=float(x[2]),
+                          residual=tuple(float(v) for v in r))
+
+    # -- public API ----------------------------------------------------------------------------
+    @property
+    def t(self) -> float:
+        """FDM simulation time, s."""
+        return self._n_time.get_double_value()
+
+    @property
+    def dt(self) -> float:
+        """FDM step, s."""
+        return 1.0 / self.fdm_rate_hz
+
+    @property
+    def terminated(self) -> Failure | None:
+        """The failure ("nan" or "ground") that ended the flight, or None while flying."""
+        return self._terminated
+
+    def set_setpoints(self, heading_rad: float | None = None, altitude_m: float | None = None,
+                      airspeed_mps: float | None = None) -> None:
+        """Set the autopilot's setpoints; ``None`` keeps a setpoint as it is.
+
+        Parameters
+        ----------
+        heading_rad : float, optional
+            True heading, rad clockwise from north (any real; wrapped).
+        altitude_m : float, optional
+            Altitude above the origin's altitude, m (> 0).
+        airspeed_mps : float, optional
+            True airspeed, m/s (> 0). Not clamped here: guidance keeps it in the envelope.
+        """
+        hdg, alt, spd = self._setpoints
+        if heading_rad is not None:
+            _finite(f"UAV {self.vehicle_id} setpoints", heading_rad=heading_rad)
+            hdg = heading_rad % (2.0 * math.pi)
+        if altitude_m is not None:
+            _finite(f"UAV {self.vehicle_id} setpoints", altitude_m=altitude_m)
+            if altitude_m <= 0.0:
+                raise ValueError(f"UAV {self.vehicle_id}: altitude setpoint {altitude_m:g} m "
+                                 f"is not above the ground")
+            alt = altitude_m
+        if airspeed_mps is not None:
+            _finite(f"UAV {self.vehicle_id} setpoints", airspeed_mps=airspeed_mps)
+            if airspeed_mps <= 0.0:
+                raise ValueError(f"UAV {self.vehicle_id}: airspeed setpoint {airspeed_mps:g} "
+                                 f"m/s must be positive")
+            spd = airspeed_mps
+        old = self._setpoints
+        if hdg != old[0]:
+            self._n_hdg_sp.set_double_value(hdg / _DEG)
+        if alt != old[1]:
+            self._n_alt_sp.set_double_value(self.origin.alt_m + alt)
+        if spd != old[2]:
+            self._n_spd_sp.set_double_value(spd)
+        self._setpoints = (hdg, alt, spd)
+
+    @property
+    def setpoints(self) -> tuple[float, float, float]:
+        """Current (heading_rad, altitude_m above origin, airspeed_mps) setpoints."""
+        return self._setpoints
+
+    def step(self) -> bool:
+        """Advance one FDM step (1 / fdm_rate_hz s). Returns False once terminated."""
+        if self._terminated is not None:
+            return False
+        self._fdm.run()
+        alpha = self._n_alpha.get_double_value()
+        agl = self._n_agl.get_double_value()
+        vt = self._n_vt.get_double_value()
+        if alpha != alpha or agl != agl or vt != vt:  # NaN
+            self._fail("nan", "FDM state became NaN", terminate=True)
+            return False
+        if agl * _FT < 0.3:
+            self._fail("ground", f"ground contact at {self._last_known_position()}",
+                       terminate=True)
+            return False
+        env = self.envelope
+        stalled = abs(alpha) > env.alpha_stall_rad
+        if stalled and not self._in_stall:
+            self._fail("stall", f"alpha {alpha / _DEG:.1f} deg beyond the stall limit "
+                                f"{env.alpha_stall_rad / _DEG:.1f} deg at airspeed "
+                                f"{vt * _FT:.1f} m/s")
+        self._in_stall = stalled
+        over = vt * _FT > env.v_ne_mps
+        if over and not self._in_overspeed:
+            self._fail("overspeed", f"airspeed {vt * _FT:.1f} m/s beyond V_ne "
+                                    f"{env.v_ne_mps:g} m/s")
+        self._in_overspeed = over
+        return True
+
+    def run(self, duration_s: float) -> bool:
+        """Step for ``duration_s`` seconds (rounded to whole FDM steps). False if terminated."""
+        _finite(f"UAV {self.vehicle_id}.run", duration_s=duration_s)
+        for _ in range(round(duration_s * self.fdm_rate_hz)):
+            if not self.step():
+                return False
+        return True
+
+    def state(self) -> AircraftState:
+        """Current state (the last valid one after termination)."""
+        if self._terminated is None:
+            self._last_state = self._read_state()
+        return self._last_state
+
+    def failures(self) -> list[Failure]:
+        """Failures detected since the previous call, oldest first."""
+        out, self._pending = self._pending, []
+        return out
+
+    def get_property(self, name: str) -> float:
+        """Read an existing JSBSim property (JSBSim units), e.g. for diagnostics."""
+        return self._node(name).get_double_value()
+
+    def set_property(self, name: str, value: float) -> None:
+        """Write an existing JSBSim property (JSBSim units); unknown names are refused."""
+        _finite(f"UAV {self.vehicle_id}.set_property", value=value)
+        self._node(name).set_double_value(float(value))
+
+    # -- internals -----------------------------------------------------------------------------
+    def _read_state(self) -> AircraftState:
+        (t, lat, lon, h_ft, ve, vn, vd, phi, theta, psi, vt, alpha, beta, thr, p, q, r,
+         de, da, dr) = [n.get_double_value() for n in self._state_nodes]
+        h = h_ft * _FT
+        e, n, u = self.origin.geodetic_to_enu(lat, lon, h)
+        ve, vn = ve * _FT, vn * _FT
+        return AircraftState(
+            t=t, vehicle=self.vehicle_id, east_m=e, north_m=n, up_m=u, lat_deg=lat,
+            lon_deg=lon, alt_msl_m=h, alt_m=h - self.origin.alt_m, ve_mps=ve, vn_mps=vn,
+            vu_mps=-vd * _FT, roll_rad=phi, pitch_rad=theta,
+            heading_rad=psi % (2.0 * math.pi), airspeed_mps=vt * _FT,
+            groundspeed_mps=math.hypot(ve, vn), alpha_rad=alpha, beta_rad=beta,
+            throttle=thr, p_radps=p, q_radps=q, r_radps=r, elevator_rad=de,
+            aileron_rad=da, rudder_rad=dr)
+
+    def _last_known_position(self) -> str:
+        s = self._read_state()
+        return f"east {s.east_m:.1f} m, north {s.north_m:.1f} m"
+
+    def _fail(self, kind: str, message: str, terminate: bool = False) -> None:
+        f = Failure(t=self.t, vehicle=self.vehicle_id, kind=kind,
+                    message=f"vehicle {self.vehicle_id}: {message}")
+        self._pending.append(f)
+        if terminate:
+            self._terminated = f
+
+    def __repr__(self) -> str:
+        return (f"UAV(vehicle_id={self.vehicle_id}, model={self.model!r}, t={self.t:.3f}, "
+                f"terminated={self._terminated is not None})")
