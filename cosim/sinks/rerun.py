@@ -67,8 +67,9 @@ VEHICLE_PALETTE = [
     (227, 119, 194), (188, 189, 34), (127, 127, 127),
 ]
 
-_FLUSH_S = 10.0         # simulated seconds of samples per send_columns batch: each batch is a
-                        # chunk with ~1.4 kB of schema, so fewer, longer chunks keep files small
+_FLUSH_S = 20.0         # simulated seconds of samples per send_columns batch: each batch is a
+                        # chunk with ~1.4 kB of schema and a fixed cost per call, so fewer,
+                        # longer chunks keep files small and logging cheap
 _LIVE_FLUSH_WALL_S = 0.5  # with a viewer attached, also flush this often in wall time
 # Sizes below keep a recording near 10 kB per simulated second for 3 vehicles (docs/rerun.md).
 _TRAIL_HZ = 2.0         # trail rows per simulated second (each row is a whole trail)
@@ -221,6 +222,24 @@ class _Series:
         self.v: list[float] = []
 
 
+class _Rows:
+    """Buffer of rows for one batch entity: per row a time and zero or more instances."""
+
+    __slots__ = ("colors", "items", "lengths", "t")
+
+    def __init__(self) -> None:
+        self.t: list[float] = []
+        self.items: list[Any] = []       # flattened instances (strips or labels)
+        self.colors: list[Any] = []      # one per instance
+        self.lengths: list[int] = []
+
+    def add(self, t: float, items: list, colors: list) -> None:
+        self.t.append(t)
+        self.items.extend(items)
+        self.colors.extend(colors)
+        self.lengths.append(len(items))
+
+
 class RerunSink:
     """Rerun recording and/or live stream of a run; implements :class:`cosim.sinks.Sink`.
 
@@ -318,6 +337,9 @@ class RerunSink:
         self._track = {vid: deque() for vid in self._ids}    # (t, lat, lon) at 0.2 Hz
         self._now: dict[int, tuple] = {}                      # latest (t, e, n, u, lat, lon)
         self._roles: dict[int, str] = {}
+        self._rows: dict[str, _Rows] = {}        # batched strips (trails, ghosts, tracks)
+        self._styled: set[str] = set()
+        self._marks: dict[int, _Rows] = {}       # suggested-leader marks (labels)
         self._suggested: int | None = None
         self._ghost_keys: set[str] = set()
         self._last_flush_t = -math.inf
@@ -392,13 +414,9 @@ class RerunSink:
                     rr.Boxes3D.from_fields(colors=[SUGGESTED_COLOR], fill_mode="majorwireframe",
                                            radii=rr.components.Radius.ui_points(2.5)),
                     static=True)
-            rec.log(f"world/trails/{vid}", rr.LineStrips3D.from_fields(radii=_LINE_UI),
-                    static=True)
             if self._map:
                 rec.log(f"map/uav/{vid}", rr.GeoPoints.from_fields(
                     radii=rr.components.Radius.ui_points(6.0)), static=True)
-                rec.log(f"map/track/{vid}", rr.GeoLineStrings.from_fields(radii=_LINE_UI),
-                        static=True)
             rgb = vehicle_color(vid)
             for q in ("airspeed", "altitude"):
                 rec.log(f"plots/{q}/{vid}", rr.SeriesLines(colors=[rgb], names=[f"UAV {vid}"]),
@@ -433,6 +451,18 @@ class RerunSink:
             s = self._series[path] = _Series()
         s.t.append(t)
         s.v.append(v)
+
+    def _add_rows(self, path: str, t: float, items: list, colors: list) -> None:
+        r = self._rows.get(path)
+        if r is None:
+            r = self._rows[path] = _Rows()
+        r.add(t, items, colors)
+
+    def _add_mark(self, vid: int, t: float, label: str | None) -> None:
+        r = self._marks.get(vid)
+        if r is None:
+            r = self._marks[vid] = _Rows()
+        r.add(t, [] if label is None else [label], [])
 
     def on_tick(self, snapshot: Snapshot) -> None:
         """Buffer the team's state at ``snapshot.t``; log role changes at once."""
@@ -505,7 +535,6 @@ class RerunSink:
 
     def _log_trails(self, t: float) -> None:
         """Each trail row: the last _TRAIL_S s in _TRAIL_SEGMENTS strips of rising opacity."""
-        rec = self._rec
         track_due = self._map and t >= self._last_track_t + 1.0 / _TRACK_HZ - 1e-9
         if track_due:
             self._last_track_t = t
@@ -526,14 +555,13 @@ class RerunSink:
                     if b > a:
                         strips.append(pts[a:b + 1])
                         colors.append((*role_rgb, int(40 + 215 * (k + 1) / _TRAIL_SEGMENTS)))
-            rec.log(f"world/trails/{vid}", rr.LineStrips3D(strips, colors=colors or None))
+            self._add_rows(f"world/trails/{vid}", t, strips, colors)
             if track_due:
                 geo = [p[1:] for p in self._track[vid]]
                 if math.isfinite(now[4]) and math.isfinite(now[5]):
                     geo.append(now[4:6])
                 if len(geo) >= 2:
-                    rec.log(f"map/track/{vid}",
-                            rr.GeoLineStrings(lat_lon=[np.asarray(geo)], colors=[role_rgb]))
+                    self._add_rows(f"map/track/{vid}", t, [np.asarray(geo)], [(*role_rgb, 255)])
 
     # ---------------------------------------------------------------- advice
     def on_advice(self, t: float, suggestion: Any) -> None:
@@ -543,9 +571,10 @@ class RerunSink:
         rec.set_time(TIMELINE, duration=t)
         s = suggestion
         best = None if s.best is None else int(s.best)
-        # The mark: logged at every update that makes a suggestion, cleared when it stops.
+        # The mark: a row at every update that makes a suggestion, an empty row (no box) at the
+        # first update that no longer does.
         if self._suggested is not None and self._suggested != best:
-            rec.log(f"world/uav/{self._suggested}/suggested", rr.Clear(recursive=False))
+            self._add_mark(self._suggested, t, None)
         if best is not None:
             if best not in self._index:
                 raise ValueError(f"RerunSink.on_advice: suggested vehicle {best} is not in the "
@@ -556,12 +585,7 @@ class RerunSink:
                 text = f"switch to {best} in {s.switch_in:.1f} s"
             else:
                 text = f"switch to {best}"
-            rec.log(f"world/uav/{best}/suggested",
-                    rr.Boxes3D.from_fields(centers=[(0.0, 0.0, 0.0)],
-                                           half_sizes=[(0.85 * self._span / 2,
-                                                        1.15 * self._span / 2,
-                                                        0.35 * self._span / 2)],
-                                           labels=[text], show_labels=True))
+            self._add_mark(best, t, text)
         self._suggested = best
 
         if s.stay_cost is not None and math.isfinite(s.stay_cost):
@@ -583,7 +607,7 @@ class RerunSink:
             self._log_ghosts(s, preds, best)
 
     def _log_ghosts(self, s: Any, preds: dict, best: int | None) -> None:
-        rec = self._rec
+        t = float(s.t)
         keys = set()
         window = None
         for key, pred in preds.items():
@@ -607,25 +631,23 @@ class RerunSink:
                 rgb, alpha = SUGGESTED_COLOR[:3], 200
             else:
                 rgb, alpha = (120, 120, 120), 110
-            rec.log(f"world/advice/ghost/{name}",
-                    rr.LineStrips3D(strips, colors=[(*rgb, alpha)], radii=_GHOST_UI,
-                                    labels=[name] + [""] * (len(strips) - 1), show_labels=False))
+            self._add_rows(f"world/advice/ghost/{name}", t, strips,
+                           [(*rgb, alpha)] * len(strips))
             cen = p.mean(axis=1)
-            rec.log(f"world/advice/centroid/{name}",
-                    rr.LineStrips3D([np.column_stack([cen, np.full(len(idx), self._path_z)])],
-                                    colors=[(*rgb, 255)], radii=_LINE_UI))
+            self._add_rows(f"world/advice/centroid/{name}", t,
+                           [np.column_stack([cen, np.full(len(idx), self._path_z)])],
+                           [(*rgb, 255)])
             if window is None and len(times) >= 2 and self._run.path is not None:
                 window = times[idx]
         for gone in self._ghost_keys - keys:
-            rec.log(f"world/advice/ghost/{gone}", rr.Clear(recursive=False))
-            rec.log(f"world/advice/centroid/{gone}", rr.Clear(recursive=False))
+            self._add_rows(f"world/advice/ghost/{gone}", t, [], [])
+            self._add_rows(f"world/advice/centroid/{gone}", t, [], [])
         self._ghost_keys = keys
         if window is not None:
             pw = _sample_path(self._run.path, window)
-            rec.log("world/advice/path_window",
-                    rr.LineStrips3D([np.column_stack([pw, np.full(len(pw), self._path_z)])],
-                                    colors=[TARGET_COLOR], radii=_GHOST_UI,
-                                    labels=["p(t) over the window"], show_labels=False))
+            self._add_rows("world/advice/path_window", t,
+                           [np.column_stack([pw, np.full(len(pw), self._path_z)])],
+                           [TARGET_COLOR])
 
     # ---------------------------------------------------------------- events
 
@@ -647,6 +669,31 @@ class RerunSink:
             if s.t:
                 rec.send_columns(path, indexes=[rr.TimeColumn(TIMELINE, duration=s.t)],
                                  columns=rr.Scalars.columns(scalars=s.v))
+        rows, self._rows = self._rows, {}
+        for path, r in rows.items():
+            if not r.t:
+                continue
+            if path not in self._styled:     # static styling, once per entity
+                self._styled.add(path)
+                radii = _GHOST_UI if path.startswith("world/advice/ghost") else _LINE_UI
+                rec.log(path, (rr.GeoLineStrings if path.startswith("map/") else
+                               rr.LineStrips3D).from_fields(radii=radii), static=True)
+            idx = [rr.TimeColumn(TIMELINE, duration=r.t)]
+            colors = np.asarray(r.colors, dtype=np.uint8).reshape(-1, 4)
+            if path.startswith("map/"):
+                cols = rr.GeoLineStrings.columns(line_strings=r.items, colors=colors)
+            else:
+                cols = rr.LineStrips3D.columns(strips=r.items, colors=colors)
+            rec.send_columns(path, indexes=idx, columns=cols.partition(r.lengths))
+        marks, self._marks = self._marks, {}
+        half = (0.85 * self._span / 2, 1.15 * self._span / 2, 0.35 * self._span / 2)
+        for vid, r in marks.items():
+            n = len(r.items)
+            cols = rr.Boxes3D.columns(half_sizes=[half] * n, centers=[(0.0, 0.0, 0.0)] * n,
+                                      labels=r.items, show_labels=[True] * n)
+            rec.send_columns(f"world/uav/{vid}/suggested",
+                             indexes=[rr.TimeColumn(TIMELINE, duration=r.t)],
+                             columns=cols.partition(r.lengths))
         if not ticks:
             return
         times = [row[0] for row in ticks]

@@ -85,14 +85,18 @@ def test_transforms_follow_vehicles(recorded):
 def test_suggested_marks_exactly_at_suggestions(recorded):
     _, sent, chunks = recorded
     for vid in (1, 2, 3):
-        t_mark, _ = _temporal(chunks, f"/world/uav/{vid}/suggested", "Boxes3D:half_sizes")
+        t, boxes = _temporal(chunks, f"/world/uav/{vid}/suggested", "Boxes3D:half_sizes")
+        t_mark = [tt for tt, b in zip(t, boxes) if len(b) == 1]
         want = [t for t, best in sent["suggestions"] if best == vid]
         np.testing.assert_allclose(t_mark, want, atol=1e-6)
-        # Each run of suggestions ends with a clear at the first update without it.
-        t_clear, _ = _temporal(chunks, f"/world/uav/{vid}/suggested", "Clear:is_recursive")
+        # Each run of suggestions ends with an empty row (no box) at the first update without.
+        t_clear = [tt for tt, b in zip(t, boxes) if len(b) == 0]
         ends = [t for (t, b), (_, b0) in zip(sent["suggestions"][1:], sent["suggestions"][:-1])
                 if b0 == vid and b != vid]
         np.testing.assert_allclose(t_clear, ends, atol=1e-6)
+        assert len(t) == len(t_mark) + len(t_clear)
+        _, labels = _temporal(chunks, f"/world/uav/{vid}/suggested", "Boxes3D:labels")
+        assert all(x == [] or x[0].startswith(f"switch to {vid}") for x in labels)
     assert any(best == 2 for _, best in sent["suggestions"])
     assert any(best == 3 for _, best in sent["suggestions"])
 
