@@ -118,6 +118,8 @@ P_IC_P_RADPS = "ic/p-rad_sec"
 P_IC_Q_RADPS = "ic/q-rad_sec"
 P_IC_R_RADPS = "ic/r-rad_sec"
 
+# Elevator deflection limit of the shipped models' actuators (fcs/elevator-cmd-norm = 1).
+_ELEVATOR_LIMIT_RAD = 0.5236
 _TURB_MILSPEC = 3  # JSBSim FGWinds::ttMilspec (Dryden form of MIL-F-8785C / MIL-HDBK-1797)
 
 #: Named turbulence levels -> (wind speed at 20 ft AGL [m/s], probability-of-exceedance index).
@@ -616,7 +618,7 @@ class UAV:
         fdm[P_IC_BETA_RAD] = 0.0
         fdm[P_IC_ALPHA_RAD] = alpha
         fdm[P_IC_GAMMA_RAD] = 0.0
-        fdm[P_ELEVATOR_CMD_NORM] = elevator / 0.4363
+        fdm[P_ELEVATOR_CMD_NORM] = elevator / _ELEVATOR_LIMIT_RAD
         fdm[P_AILERON_CMD_NORM] = 0.0
         fdm[P_RUDDER_CMD_NORM] = 0.0
         fdm[P_THROTTLE_CMD_NORM] = throttle
@@ -649,7 +651,8 @@ class UAV:
             return np.array([fdm[P_UDOT_FPS2], fdm[P_WDOT_FPS2], fdm[P_QDOT_RADPS2]]) * scale
 
         x = np.array([0.05, 0.0, 0.5])
-        lo, hi = np.array([-0.2, -0.43, 0.0]), np.array([0.45, 0.43, 1.0])
+        lo = np.array([-0.2, -_ELEVATOR_LIMIT_RAD, 0.0])
+        hi = np.array([0.45, _ELEVATOR_LIMIT_RAD, 1.0])
         nfev, message, success = 0, "maximum iterations reached", False
         for _ in range(30):
             r = residual(x)

@@ -11,7 +11,7 @@
   Sign convention of [B&M]: positive elevator = trailing edge down (nose down), positive
   aileron = right wing down, positive rudder = nose left.
 
-  Deflection limits (25 deg) and servo model (rate limit 5 rad/s, first-order lag 25 rad/s)
+  Deflection limits (elevator 30 deg, ailerons and rudder 25 deg) and servo model (rate limit 5 rad/s, first-order lag 25 rad/s)
   are our choice for a small-UAV hobby servo; the throttle lag (10 rad/s) stands for the
   motor's spin-up, which the quasi-static propulsion model otherwise omits.
 -->
@@ -21,7 +21,7 @@
   <channel name="surfaces">
     <pure_gain name="fcs/elevator-manual-rad">
       <input>fcs/elevator-cmd-norm</input>
-      <gain>0.4363</gain>
+      <gain>0.5236</gain>
     </pure_gain>
     <switch name="fcs/elevator-demand-rad">
       <default value="ap/elevator-cmd-rad"/>
@@ -31,7 +31,7 @@
       <input>fcs/elevator-demand-rad</input>
       <lag>25</lag>
       <rate_limit>5</rate_limit>
-      <clipto> <min>-0.4363</min> <max>0.4363</max> </clipto>
+      <clipto> <min>-0.5236</min> <max>0.5236</max> </clipto>
       <output>fcs/elevator-pos-rad</output>
     </actuator>
 

@@ -190,8 +190,8 @@
       <default value="0"/>
       <test value="-1"> ap/enabled LT 0.5 </test>
       <test logic="OR" value="1">
-        ap/elevator-unclipped-rad GT 0.4363
-        ap/elevator-unclipped-rad LT -0.4363
+        ap/elevator-unclipped-rad GT 0.5236
+        ap/elevator-unclipped-rad LT -0.5236
       </test>
     </switch>
     <pid name="ap/elevator-integral-rad">
@@ -224,7 +224,7 @@
     <pure_gain name="ap/elevator-cmd-rad">
       <input>ap/elevator-unclipped-rad</input>
       <gain>1</gain>
-      <clipto> <min>-0.4363</min> <max>0.4363</max> </clipto>
+      <clipto> <min>-0.5236</min> <max>0.5236</max> </clipto>
     </pure_gain>
 
     <fcs_function name="ap/airspeed-error-mps">

@@ -1,0 +1,254 @@
+"""Guidance: a holonomic planar velocity command -> heading, airspeed and altitude setpoints.
+
+The formation law (paper §IV) and the pilot command planar velocities as if the vehicles
+were holonomic points. A fixed-wing aircraft cannot hover, stop or turn on the spot, so
+guidance maps a commanded ground velocity ``v = (ve, vn)`` to what the autopilot can fly:
+
+* **Heading** = direction of the air-relative velocity ``v - w`` (``w`` the wind; the wind
+  triangle, so that the *ground* track follows ``v``). In calm air that is the direction
+  of ``v`` itself.
+* **Airspeed** = ``|v - w|`` clamped to ``[v_min, v_max]``. A command **below V_min**
+  (including zero: "stop here") is flown at V_min in the commanded direction; the vehicle
+  overshoots and the formation law pulls it back, i.e. it loiters about the point instead
+  of stalling. Above V_max the speed is capped.
+* **Small commands**: when ``|v - w| < v_small`` the direction is meaningless (formation
+  followers near equilibrium produce tiny, noisy vectors), so the heading is *held*: the
+  last heading commanded from a well-defined vector, or the ``heading_hint_rad`` passed in
+  (e.g. the leader's or the path's heading), or at first the aircraft's own heading. The
+  speed is then V_min. Between ``v_small`` and ``2 v_small`` the held and the commanded
+  headings are blended, so the setpoint does not jump when a command grows out of the
+  noise.
+* **Commands behind the aircraft** (heading error beyond ``behind_rad``, default 90 deg):
+  the aircraft turns back at V_min (tightest turn radius ``V_min^2 / (g tan(bank limit))``);
+  the turn rate is bounded by the autopilot's bank limit. The setpoint handed to the
+  autopilot leads the current heading by at most ``max_lead_rad`` in the turn direction,
+  and the turn direction is latched while the error stays beyond ``latch_rad`` (150 deg),
+  so a command almost exactly behind does not flip the turn left-right-left.
+* **Altitude** = the vehicle's own layer, passed in by the caller (vehicles fly separated
+  altitude layers; the planar model ignores altitude).
+
+One :class:`Guidance` per vehicle: it holds that vehicle's held heading and latched turn.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+__all__ = ["Guidance", "GuidanceConfig", "Setpoints"]
+
+_TWO_PI = 2.0 * math.pi
+
+
+def _wrap_pi(a: float) -> float:
+    """Angle wrapped to (-pi, pi]."""
+    a = math.fmod(a + math.pi, _TWO_PI)
+    if a <= 0.0:
+        a += _TWO_PI
+    return a - math.pi
+
+
+def _num(where: str, name: str, v) -> float:
+    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+        raise ValueError(f"{where}: {name} must be a finite number, got {v!r}")
+    return float(v)
+
+
+@dataclass(frozen=True)
+class GuidanceConfig:
+    """Guidance parameters. ``None`` speeds come from the model's measured envelope.
+
+    Parameters
+    ----------
+    model : str
+        Aircraft model whose envelope (``cosim.aircraft.model_envelope``) fills the
+        ``None`` fields.
+    v_min, v_max : float or None
+        Commanded airspeed band, m/s.
+    v_small : float
+        Air-relative command magnitude below which the direction is undefined and the
+        heading is held, m/s.
+    behind_rad : float
+        Heading error beyond which a command counts as "behind": fly it at V_min, rad.
+    latch_rad : float
+        Heading error beyond which the turn direction is kept, rad.
+    max_lead_rad : float
+        Largest heading-setpoint lead over the current heading in a turn, rad.
+    wind_compensation : bool
+        Fly the wind triangle (heading of ``v - w``, airspeed ``|v - w|``). The wind is
+        the ``wind_en`` argument of :meth:`Guidance.command` or, if that is None, the
+        state's ground velocity minus its air velocity along the heading.
+    """
+
+    model: str = "aerosonde"
+    v_min: float | None = None
+    v_max: float | None = None
+    v_small: float = 1.0
+    behind_rad: float = math.pi / 2
+    latch_rad: float = math.radians(150.0)
+    max_lead_rad: float = math.radians(60.0)
+    wind_compensation: bool = True
+
+    def __post_init__(self):
+        if self.v_min is None or self.v_max is None:
+            from cosim.aircraft import model_envelope  # reads the model's envelope.toml
+
+            env = model_envelope(self.model)
+            if self.v_min is None:
+                object.__setattr__(self, "v_min", env.v_min_mps)
+            if self.v_max is None:
+                object.__setattr__(self, "v_max", env.v_max_mps)
+        where = "GuidanceConfig"
+        for name in ("v_min", "v_max", "v_small", "behind_rad", "latch_rad", "max_lead_rad"):
+            _num(where, name, getattr(self, name))
+        if not 0.0 < self.v_min < self.v_max:
+            raise ValueError(f"{where}: need 0 < v_min < v_max, got v_min={self.v_min}, "
+                             f"v_max={self.v_max}")
+        if self.v_small <= 0.0:
+            raise ValueError(f"{where}: v_small={self.v_small} must be positive")
+        if not 0.0 < self.behind_rad <= self.latch_rad < math.pi:
+            raise ValueError(f"{where}: need 0 < behind_rad <= latch_rad < pi")
+        if not 0.0 < self.max_lead_rad <= math.pi / 2:
+            raise ValueError(f"{where}: max_lead_rad={self.max_lead_rad} outside (0, pi/2]")
+        if not isinstance(self.wind_compensation, bool):
+            raise ValueError(f"{where}: wind_compensation must be a bool")
+
+
+@dataclass(frozen=True)
+class Setpoints:
+    """Autopilot setpoints from one guidance call.
+
+    Attributes
+    ----------
+    heading_rad : float
+        True heading setpoint, rad clockwise from north, in [0, 2 pi).
+    airspeed_mps : float
+        True airspeed setpoint, m/s, within [v_min, v_max].
+    altitude_m : float
+        Altitude setpoint above the origin, m.
+    limited : str
+        "" (speed as commanded), "v_min" or "v_max" (clamped).
+    heading_held : bool
+        The command was too small to define a direction; heading held.
+    turning_back : bool
+        The command points behind the aircraft (turn back at V_min).
+    """
+
+    heading_rad: float
+    airspeed_mps: float
+    altitude_m: float
+    limited: str = ""
+    heading_held: bool = False
+    turning_back: bool = False
+
+
+class Guidance:
+    """Velocity-command guidance for one vehicle (see the module docstring).
+
+    Parameters
+    ----------
+    config : GuidanceConfig, optional
+        Parameters; defaults from the aerosonde model's envelope.
+    """
+
+    def __init__(self, config: GuidanceConfig | None = None):
+        self.config = GuidanceConfig() if config is None else config
+        if not isinstance(self.config, GuidanceConfig):
+            raise ValueError(f"Guidance: config must be a GuidanceConfig, got {config!r}")
+        self._held_heading: float | None = None
+        self._turn_sign = 0.0
+
+    def reset(self) -> None:
+        """Forget the held heading and the latched turn direction."""
+        self._held_heading = None
+        self._turn_sign = 0.0
+
+    def command(self, velocity_en, state, altitude_m: float, *, wind_en=None,
+                heading_hint_rad: float | None = None) -> Setpoints:
+        """Setpoints that fly the planar ground-velocity command ``velocity_en``.
+
+        Parameters
+        ----------
+        velocity_en : (2,) sequence of float
+            Commanded ground velocity (east, north), m/s.
+        state : AircraftState
+            The vehicle's current state (uses heading_rad, airspeed_mps, ve_mps, vn_mps).
+        altitude_m : float
+            The vehicle's altitude layer above the origin, m (> 0).
+        wind_en : (2,) sequence of float, optional
+            Known wind (east, north), m/s; None estimates it from ``state``.
+        heading_hint_rad : float, optional
+            Heading to hold when the command is too small to define one (e.g. the
+            leader's or the path's heading); otherwise the last defined heading is held.
+
+        Returns
+        -------
+        Setpoints
+        """
+        cfg = self.config
+        where = "Guidance.command"
+        try:
+            ve, vn = velocity_en
+        except (TypeError, ValueError):
+            raise ValueError(f"{where}: velocity_en must be a pair (ve, vn), got "
+                             f"{velocity_en!r}") from None
+        ve, vn = _num(where, "velocity_en[0]", ve), _num(where, "velocity_en[1]", vn)
+        altitude_m = _num(where, "altitude_m", altitude_m)
+        if altitude_m <= 0.0:
+            raise ValueError(f"{where}: altitude_m={altitude_m} must be above the ground")
+        psi = state.heading_rad
+
+        if cfg.wind_compensation:
+            if wind_en is None:
+                # wind = ground velocity - air velocity (sideslip neglected)
+                we = state.ve_mps - state.airspeed_mps * math.sin(psi)
+                wn = state.vn_mps - state.airspeed_mps * math.cos(psi)
+            else:
+                we, wn = (_num(where, "wind_en[i]", w) for w in wind_en)
+            ae, an = ve - we, vn - wn
+        else:
+            ae, an = ve, vn
+        speed = math.hypot(ae, an)
+
+        # held heading: hint, else the last defined heading, else where the nose points
+        if heading_hint_rad is not None:
+            held = _num(where, "heading_hint_rad", heading_hint_rad)
+        elif self._held_heading is not None:
+            held = self._held_heading
+        else:
+            held = psi
+        if speed < cfg.v_small:
+            target = held
+            heading_held = True
+        else:
+            direction = math.atan2(ae, an)
+            w = min(1.0, speed / cfg.v_small - 1.0)  # 0 at v_small, 1 from 2 v_small
+            target = held + w * _wrap_pi(direction - held)
+            heading_held = False
+            if w >= 1.0:
+                self._held_heading = direction % _TWO_PI
+
+        err = _wrap_pi(target - psi)
+        if abs(err) > cfg.latch_rad and self._turn_sign != 0.0:
+            # keep turning the way we started; err measured that way round
+            if math.copysign(1.0, err) != self._turn_sign:
+                err += self._turn_sign * _TWO_PI
+        elif abs(err) > cfg.behind_rad:
+            self._turn_sign = math.copysign(1.0, err)
+        else:
+            self._turn_sign = 0.0
+        turning_back = abs(err) > cfg.behind_rad
+        lead = max(-cfg.max_lead_rad, min(cfg.max_lead_rad, err))
+        heading_sp = (psi + lead) if turning_back else target
+
+        limited = ""
+        if turning_back or heading_held or speed <= cfg.v_min:
+            airspeed = cfg.v_min
+            limited = "v_min" if (speed < cfg.v_min or turning_back or heading_held) else ""
+        elif speed > cfg.v_max:
+            airspeed, limited = cfg.v_max, "v_max"
+        else:
+            airspeed = speed
+        return Setpoints(heading_rad=heading_sp % _TWO_PI, airspeed_mps=airspeed,
+                         altitude_m=altitude_m, limited=limited, heading_held=heading_held,
+                         turning_back=turning_back)
