@@ -40,6 +40,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pyarrow as pa
 import rerun as rr
 import rerun.blueprint as rrb
 
@@ -149,6 +150,27 @@ def _plot_range(seconds: float | None) -> rrb.VisibleTimeRange:
              else rrb.TimeRangeBoundary.cursor_relative(seconds=-seconds))
     return rrb.VisibleTimeRange(TIMELINE, start=start,
                                 end=rrb.TimeRangeBoundary.cursor_relative(seconds=0.0))
+
+
+def _tcol(times: Any) -> rr.TimeColumn:
+    """sim_time column; nanoseconds rounded as set_time does (rerun truncates float arrays)."""
+    ns = np.round(np.asarray(times, dtype=float) * 1e9).astype(np.int64)
+    return rr.TimeColumn(TIMELINE, duration=ns.astype("timedelta64[ns]"))
+
+
+def _strips_array(strips: list, geo: bool) -> pa.Array:
+    """Arrow array of line strips in one go (rerun converts strip by strip, ~50 us each)."""
+    if geo:
+        dtype, ftype = rr.components.GeoLineStringBatch._ARROW_DATATYPE, np.float64
+    else:
+        dtype, ftype = rr.components.LineStrip3DBatch._ARROW_DATATYPE, np.float32
+    lengths = np.fromiter((len(x) for x in strips), dtype=np.int32, count=len(strips))
+    offsets = np.zeros(len(strips) + 1, dtype=np.int32)
+    np.cumsum(lengths, out=offsets[1:])
+    flat = (np.concatenate([np.asarray(x, dtype=ftype).reshape(-1) for x in strips])
+            if strips else np.zeros(0, dtype=ftype))
+    inner = pa.FixedSizeListArray.from_arrays(pa.array(flat), type=dtype.value_type)
+    return pa.ListArray.from_arrays(pa.array(offsets), inner, type=dtype)
 
 
 def _has_map(run: RunInfo) -> bool:
@@ -667,7 +689,7 @@ class RerunSink:
         series, self._series = self._series, {}
         for path, s in series.items():
             if s.t:
-                rec.send_columns(path, indexes=[rr.TimeColumn(TIMELINE, duration=s.t)],
+                rec.send_columns(path, indexes=[_tcol(s.t)],
                                  columns=rr.Scalars.columns(scalars=s.v))
         rows, self._rows = self._rows, {}
         for path, r in rows.items():
@@ -678,12 +700,14 @@ class RerunSink:
                 radii = _GHOST_UI if path.startswith("world/advice/ghost") else _LINE_UI
                 rec.log(path, (rr.GeoLineStrings if path.startswith("map/") else
                                rr.LineStrips3D).from_fields(radii=radii), static=True)
-            idx = [rr.TimeColumn(TIMELINE, duration=r.t)]
+            idx = [_tcol(r.t)]
             colors = np.asarray(r.colors, dtype=np.uint8).reshape(-1, 4)
             if path.startswith("map/"):
-                cols = rr.GeoLineStrings.columns(line_strings=r.items, colors=colors)
+                cols = rr.GeoLineStrings.columns(line_strings=_strips_array(r.items, True),
+                                                 colors=colors)
             else:
-                cols = rr.LineStrips3D.columns(strips=r.items, colors=colors)
+                cols = rr.LineStrips3D.columns(strips=_strips_array(r.items, False),
+                                               colors=colors)
             rec.send_columns(path, indexes=idx, columns=cols.partition(r.lengths))
         marks, self._marks = self._marks, {}
         half = (0.85 * self._span / 2, 1.15 * self._span / 2, 0.35 * self._span / 2)
@@ -692,12 +716,12 @@ class RerunSink:
             cols = rr.Boxes3D.columns(half_sizes=[half] * n, centers=[(0.0, 0.0, 0.0)] * n,
                                       labels=r.items, show_labels=[True] * n)
             rec.send_columns(f"world/uav/{vid}/suggested",
-                             indexes=[rr.TimeColumn(TIMELINE, duration=r.t)],
+                             indexes=[_tcol(r.t)],
                              columns=cols.partition(r.lengths))
         if not ticks:
             return
         times = [row[0] for row in ticks]
-        tcol = [rr.TimeColumn(TIMELINE, duration=times)]
+        tcol = [_tcol(times)]
         for vid in self._ids:
             rows = []
             for row in ticks:
@@ -706,7 +730,7 @@ class RerunSink:
                     rows.append((row[0], row[2][i], row[3][i], row[4][i]))
             if not rows:
                 continue
-            tv = [rr.TimeColumn(TIMELINE, duration=[r[0] for r in rows])]
+            tv = [_tcol([r[0] for r in rows])]
             rec.send_columns(f"world/uav/{vid}", indexes=tv, columns=rr.Transform3D.columns(
                 translation=np.array([r[1] for r in rows]),
                 quaternion=np.array([r[2] for r in rows])))
@@ -716,7 +740,7 @@ class RerunSink:
                 if ok.any():
                     rgba = np.array(ROLE_COLORS[self._roles.get(vid, ROLE_FOLLOWER)],
                                     dtype=np.uint8)
-                    tg = [rr.TimeColumn(TIMELINE, duration=[r[0] for r, k in zip(rows, ok) if k])]
+                    tg = [_tcol([r[0] for r, k in zip(rows, ok) if k])]
                     rec.send_columns(f"map/uav/{vid}", indexes=tg, columns=rr.GeoPoints.columns(
                         positions=geo[ok], colors=np.tile(rgba, (int(ok.sum()), 1))))
         path_pts = np.array([[*row[5], self._path_z] for row in ticks])
