@@ -109,6 +109,11 @@ P_IC_LON_DEG = "ic/long-gc-deg"
 P_IC_ALT_SL_FT = "ic/h-sl-ft"
 P_IC_TERRAIN_FT = "ic/terrain-elevation-ft"
 P_IC_VT_FPS = "ic/vt-fps"
+P_IC_WIND_MAG_FPS = "ic/vw-mag-fps"
+P_IC_VN_FPS = "ic/vn-fps"
+P_IC_VE_FPS = "ic/ve-fps"
+P_IC_WIND_DIR_DEG = "ic/vw-dir-deg"
+P_IC_WIND_DOWN_FPS = "ic/vw-down-fps"
 P_IC_ALPHA_RAD = "ic/alpha-rad"
 P_IC_BETA_RAD = "ic/beta-rad"
 P_IC_GAMMA_RAD = "ic/gamma-rad"
@@ -194,7 +199,8 @@ class AirStart:
     east_m, north_m : float
         Horizontal position in the origin's ENU frame, m.
     alt_m : float
-        Altitude above the origin (and the terrain), m; must clear the ground.
+        Altitude above the origin's altitude (= above the flat terrain), m, the same
+        reference as the altitude setpoints; must clear the ground.
     heading_rad : float
         True heading, rad clockwise from north.
     airspeed_mps : float
@@ -590,10 +596,9 @@ class UAV:
 
     # -- setup ---------------------------------------------------------------------------------
     def _configure_atmosphere(self):
+        # the steady wind is part of the initial conditions (run_ic resets FGWinds' wind
+        # to the IC's), see _set_ic
         fdm, atm = self._fdm, self.atmosphere
-        fdm[P_WIND_NORTH_FPS] = atm.wind_north_mps / _FT
-        fdm[P_WIND_EAST_FPS] = atm.wind_east_mps / _FT
-        fdm[P_WIND_DOWN_FPS] = 0.0
         w20, severity = atm.turbulence_params()
         fdm[P_RANDOM_SEED] = atm.seed
         if w20 > 0.0:
@@ -603,9 +608,26 @@ class UAV:
         else:
             fdm[P_TURB_TYPE] = 0
 
-    def _set_ic(self, alpha, elevator, throttle):
+    def _add_wind_ic(self):
+        """Ground velocity += wind, then declare the wind: the air-relative triad returns.
+
+        JSBSim's ic/vw-north-fps and ic/vw-east-fps setters do not take, and setting the
+        wind before the airspeed leaves an inconsistent IC; this order keeps airspeed,
+        alpha and beta exactly (the tests check it).
+        """
+        fdm, atm = self._fdm, self.atmosphere
+        if atm.wind_east_mps == 0.0 and atm.wind_north_mps == 0.0:
+            return
+        fdm[P_IC_VN_FPS] = fdm[P_IC_VN_FPS] + atm.wind_north_mps / _FT
+        fdm[P_IC_VE_FPS] = fdm[P_IC_VE_FPS] + atm.wind_east_mps / _FT
+        fdm[P_IC_WIND_MAG_FPS] = math.hypot(atm.wind_east_mps, atm.wind_north_mps) / _FT
+        # the direction the air moves towards, degrees clockwise from north
+        fdm[P_IC_WIND_DIR_DEG] = math.degrees(math.atan2(atm.wind_east_mps, atm.wind_north_mps))
+
+    def _set_ic(self, alpha, elevator, throttle, wind=False):
         fdm, s, o = self._fdm, self.start, self.origin
-        lat, lon, h = o.enu_to_geodetic(s.east_m, s.north_m, s.alt_m)
+        lat, lon, _ = o.enu_to_geodetic(s.east_m, s.north_m, s.alt_m)
+        h = o.alt_m + s.alt_m  # altitude above the origin's, as the setpoints
         fdm[P_IC_TERRAIN_FT] = o.alt_m / _FT
         fdm[P_IC_LAT_GEOD_DEG] = lat
         fdm[P_IC_LON_DEG] = lon
@@ -613,11 +635,15 @@ class UAV:
         fdm[P_IC_PSI_RAD] = s.heading_rad % (2.0 * math.pi)
         fdm[P_IC_PHI_RAD] = 0.0
         fdm[P_IC_P_RADPS] = fdm[P_IC_Q_RADPS] = fdm[P_IC_R_RADPS] = 0.0
-        # Airspeed triad relative to the air mass: JSBSim subtracts the wind for us.
+        # The airspeed triad in calm air; the wind is added at the end (see _add_wind_ic).
+        fdm[P_IC_WIND_MAG_FPS] = 0.0
+        fdm[P_IC_WIND_DOWN_FPS] = 0.0
         fdm[P_IC_VT_FPS] = s.airspeed_mps / _FT
         fdm[P_IC_BETA_RAD] = 0.0
         fdm[P_IC_ALPHA_RAD] = alpha
         fdm[P_IC_GAMMA_RAD] = 0.0
+        if wind:
+            self._add_wind_ic()
         fdm[P_ELEVATOR_CMD_NORM] = elevator / _ELEVATOR_LIMIT_RAD
         fdm[P_AILERON_CMD_NORM] = 0.0
         fdm[P_RUDDER_CMD_NORM] = 0.0
@@ -680,7 +706,7 @@ class UAV:
         r = residual(x) if success else r
         # hand over to the autopilot with the trim as its feed-forward
         fdm[P_AP_ENABLED] = 1
-        self._set_ic(*x)
+        self._set_ic(*x, wind=True)
         fdm.set_trim_status(False)
         return TrimResult(success=success, message=message, nfev=nfev, alpha_rad=float(x[0]),
                           elevator_rad=float(x[1]), throttle=float(x[2]),
