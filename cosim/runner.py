@@ -219,6 +219,9 @@ class _PlanarTruth:
     def failures(self) -> list:
         return []
 
+    def terminated(self) -> bool:
+        return False
+
     def samples(self, roles: Sequence[str]) -> tuple[VehicleSample, ...]:
         pos = self.positions()
         out = []
@@ -256,10 +259,11 @@ class _JsbsimTruth:
                 wind_east_mps=w.east_mps, wind_north_mps=w.north_mps,
                 turbulence=w.turbulence,
                 seed=int(sc.seed + (a.id if w.per_vehicle else 0)) % 2**32)
-            start = AirStart(east_m=a.east_m, north_m=a.north_m, up_m=a.altitude_m,
+            start = AirStart(east_m=a.east_m, north_m=a.north_m, alt_m=a.altitude_m,
                              heading_rad=math.radians(a.heading_deg),
                              airspeed_mps=a.airspeed_mps)
-            self._uavs.append(UAV(a.id, a.model, origin, start, fdm_hz, atmosphere))
+            self._uavs.append(UAV(a.id, a.model, origin=origin, start=start,
+                                  fdm_rate_hz=fdm_hz, atmosphere=atmosphere))
             self._guidance.append(Guidance(GuidanceConfig()))
             self._layers.append(a.altitude_m)
             self._cmd.append((math.radians(a.heading_deg), a.airspeed_mps, a.altitude_m))
@@ -282,6 +286,9 @@ class _JsbsimTruth:
     def refresh(self) -> None:
         self._states = [u.state() for u in self._uavs]
 
+    def terminated(self) -> bool:
+        return any(u.terminated is not None for u in self._uavs)
+
     def failures(self) -> list:
         out = []
         for u in self._uavs:
@@ -296,7 +303,7 @@ class _JsbsimTruth:
             ch, ca, calt = self._cmd[i]
             out.append(VehicleSample(
                 id=i + 1, role=roles[i], east_m=s.east_m, north_m=s.north_m, up_m=s.up_m,
-                lat_deg=s.lat_deg, lon_deg=s.lon_deg, alt_m=s.alt_m, ve_mps=s.ve_mps,
+                lat_deg=s.lat_deg, lon_deg=s.lon_deg, alt_m=s.alt_msl_m, ve_mps=s.ve_mps,
                 vn_mps=s.vn_mps, vu_mps=s.vu_mps, roll_rad=s.roll_rad, pitch_rad=s.pitch_rad,
                 heading_rad=s.heading_rad, airspeed_mps=s.airspeed_mps,
                 groundspeed_mps=s.groundspeed_mps, cmd_heading_rad=ch, cmd_airspeed_mps=ca,
@@ -325,6 +332,10 @@ class _Stats:
     failures: list[dict] = field(default_factory=list)
 
 
+def _num(x: Any) -> float:
+    return math.nan if x is None else float(x)
+
+
 def _suggestion_text(s: Any) -> str:
     if s is None:
         return ""
@@ -333,7 +344,7 @@ def _suggestion_text(s: Any) -> str:
         return "stay"
     if getattr(s, "switch_now", False):
         return f"switch to {best} now"
-    return f"switch to {best} in {getattr(s, 'switch_in', math.nan):.1f} s"
+    return f"switch to {best} in {_num(getattr(s, 'switch_in', None)):.1f} s"
 
 
 class CoSimulation:
@@ -379,18 +390,14 @@ class CoSimulation:
         if sc.advisor.enabled:
             from cosim.advisor import Advisor, AdvisorConfig
 
-            kw: dict[str, Any] = {"window": sc.advisor.window_s, "step": sc.advisor.step_s}
-            fields = getattr(AdvisorConfig, "__dataclass_fields__", {})
-            optional = {"switches": sc.advisor.switches,
-                        "merit_threshold": sc.advisor.merit_threshold}
-            if sc.advisor.phase1_horizon_s is not None:
-                optional["horizon"] = sc.advisor.phase1_horizon_s
-            for name, value in optional.items():
-                if name not in fields:
-                    raise ValueError(f"advisor.{name}: this advisor (AdvisorConfig) has no "
-                                     f"such setting")
-                kw[name] = value
-            self.advisor = Advisor(self.params, self.path, AdvisorConfig(**kw))
+            a = sc.advisor
+            try:
+                cfg = AdvisorConfig(window=a.window_s, step=a.step_s, rate=sc.rates.advisor_hz,
+                                    threshold=a.merit_threshold, hysteresis=a.hysteresis,
+                                    max_switches=a.switches, min_window=a.min_window_s)
+            except ValueError as exc:
+                raise ValueError(f"advisor: {exc}") from None
+            self.advisor = Advisor(self.params, self.path, cfg)
         self.info = RunInfo(
             name=sc.name, out_dir=out_dir, vehicle_ids=tuple(range(1, self.n_vehicles + 1)),
             origin_lat_deg=sc.origin.lat_deg, origin_lon_deg=sc.origin.lon_deg,
@@ -509,7 +516,7 @@ class CoSimulation:
             dt_g = self.n_guid * self.dt
             velocities = np.zeros((self.n_vehicles, 2))
             while True:
-                t = tick * self.dt
+                t = tick / self.fdm_hz  # exact multiples of the rate print as such
                 # 1. publish the advisor result started one advisor period ago
                 if tick % self.n_adv == 0 and pending is not None:
                     w0 = time.perf_counter()
@@ -518,7 +525,7 @@ class CoSimulation:
                     pending = None
                     stats.timing["advisor_main_thread_s"] += time.perf_counter() - w0
                     published = sug
-                    stats.compute.append(float(getattr(sug, "compute_time", math.nan)))
+                    stats.compute.append(_num(getattr(sug, "compute_time", None)))
                     for s in self.sinks:
                         s.on_advice(t, sug)
                     fresh = getattr(sug, "leader", self.leader) == self.leader
@@ -528,8 +535,7 @@ class CoSimulation:
                         self._emit(t, "suggestion", _suggestion_text(sug), vehicle=best,
                                    merits={str(kk): float(v) for kk, v in
                                            getattr(sug, "merits", {}).items()},
-                                   switch_in=float(getattr(sug, "switch_in", math.nan)
-                                                   if best is not None else math.nan))
+                                   switch_in=_num(getattr(sug, "switch_in", None)))
                         last_best = best
                     if fresh and now and not last_now:
                         stats.episodes.append({"t": t, "vehicle": best, "leader": self.leader})
@@ -581,10 +587,14 @@ class CoSimulation:
                             stats.failures.append(rec)
                             self._emit(rec["t"], "failure", rec["message"],
                                        vehicle=rec["vehicle"], failure=rec["kind"])
+                        first = stats.failures[0]
                         status = "failed"
-                        message = (f"flight failed at t = {t:.2f} s: vehicle "
-                                   f"{stats.failures[0]['vehicle']}: "
-                                   f"{stats.failures[0]['message']}")
+                        message = (f"flight failed: vehicle {first['vehicle']} "
+                                   f"{first['kind']} at t = {first['t']:.2f} s: "
+                                   f"{first['message']}")
+                    if self.truth.terminated():
+                        # A crash or NaN state ends the flight; a stall or overspeed is
+                        # logged (the run ends "failed") but the aircraft fly on.
                         self._output(t, cost, stats)
                         break
                     if self.realtime:
@@ -633,7 +643,7 @@ class CoSimulation:
                 tick += 1
         except KeyboardInterrupt:
             status = "interrupted"
-            message = f"interrupted by the user at t = {tick * self.dt:.2f} s"
+            message = f"interrupted by the user at t = {tick / self.fdm_hz:.2f} s"
         except Exception as exc:  # a bug or an unexpected library error: end cleanly, say so
             status = "error"
             message = f"{type(exc).__name__}: {exc}"
@@ -642,7 +652,7 @@ class CoSimulation:
             if executor is not None:
                 executor.shutdown(wait=True, cancel_futures=True)
             wall = time.perf_counter() - wall0
-            t_end = tick * self.dt
+            t_end = tick / self.fdm_hz
             summary = self._summary(status, message, t_end, wall, stats, published)
             try:
                 self._emit(t_end, "run", f"end: {status}: {message}", status=status)
@@ -725,6 +735,7 @@ class CoSimulation:
                 "max": float(comp.max()) if comp.size else None},
             "wall_breakdown_s": dict(stats.timing),
             "failures": stats.failures,
+            "failure_kind": stats.failures[0]["kind"] if stats.failures else None,
             "pilot_commands_dropped": self.queue.dropped,
             "final_suggestion": _suggestion_text(published),
         }

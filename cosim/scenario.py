@@ -129,13 +129,16 @@ class AdvisorSection(_Section):
 
     enabled: bool = Field(True, description="run the advisor at all")
     window_s: float = Field(30.0, gt=0.0, le=600.0, description=(
-        "phase-2 sliding window T_s, s"))
-    phase1_horizon_s: float | None = Field(None, gt=0.0, le=600.0, description=(
-        "phase-1 horizon T, s (default: the advisor's own)"))
+        "phase-1 horizon T - t_reset after every pilot action, s; phase 2 then slides what "
+        "remains of it (paper: T_s = T - t_0)"))
+    min_window_s: float | None = Field(None, gt=0.0, le=600.0, description=(
+        "floor of the phase-2 sliding window, s (default: window_s / 2)"))
     step_s: float = Field(0.05, gt=0.0, le=5.0, description="integration step of predictions, s")
     switches: int = Field(1, ge=1, le=4, description="switches per candidate leader sequence")
     merit_threshold: float = Field(0.05, ge=0.0, le=10.0, description=(
-        "'switch now' only when merit >= this fraction of the cost of staying"))
+        "'switch now' only when merit > this fraction of the cost of staying"))
+    hysteresis: float = Field(0.5, ge=0.0, le=1.0, description=(
+        "an active 'switch now' holds until merit < hysteresis * merit_threshold * stay cost"))
     threaded: bool = Field(True, description=(
         "run updates in a worker thread; results take effect one advisor period later either "
         "way, so threaded and unthreaded runs are identical"))
@@ -364,12 +367,20 @@ def _one_line(where: str, err: ValidationError) -> str:
     for e in err.errors(include_url=False):
         loc = _fmt_loc(tuple(e["loc"]))
         msg = e["msg"].removeprefix("Value error, ")
-        if e["type"] == "extra_forbidden":
+        if e["type"] == "union_tag_invalid":
+            ctx = e.get("ctx", {})
+            loc = f"{loc}.{ctx.get('discriminator', 'action').strip(chr(39))}"
+            msg = f"unknown {ctx.get('tag')!r}; expected one of {ctx.get('expected_tags')}"
+        elif e["type"] == "union_tag_not_found":
+            loc = f"{loc}.action"
+            msg = "required key is missing"
+        elif e["type"] == "extra_forbidden":
             msg = "unknown key"
         elif e["type"] == "missing":
             msg = "required key is missing"
         got = ""
-        if e["type"] not in ("missing", "extra_forbidden", "value_error") and "input" in e:
+        if e["type"] not in ("missing", "extra_forbidden", "value_error", "union_tag_invalid",
+                             "union_tag_not_found") and "input" in e:
             inp = e["input"]
             if not isinstance(inp, dict | list | tuple):
                 got = f" (got {inp!r})"

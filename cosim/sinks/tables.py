@@ -143,8 +143,7 @@ class TablesSink:
             "pilot_flown": bool(getattr(s, "pilot_flown", False)),
             "phase": int(getattr(s, "phase", 0) or 0),
             "best": int(best) if best is not None else 0,
-            "switch_in_s": float(getattr(s, "switch_in", math.nan))
-            if best is not None else math.nan,
+            "switch_in_s": _per_vehicle([getattr(s, "switch_in", None)], 1),
             "switch_now": bool(getattr(s, "switch_now", False)),
             "stay_cost": float(getattr(s, "stay_cost", math.nan)),
             "iterations": int(getattr(s, "iterations", 0) or 0),

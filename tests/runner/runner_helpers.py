@@ -1,0 +1,92 @@
+"""Shared helpers of the runner tests (a plain module, imported by the test files)."""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import ClassVar
+
+import pyarrow.parquet as pq
+
+from cosim.cli import main
+
+
+def cli(capsys, *argv: str) -> tuple[int, str, str]:
+    """Run ``cosim ARGV`` in-process; returns (exit code, stdout, stderr)."""
+    code = main([str(a) for a in argv])
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+def events(run_dir: Path) -> list[dict]:
+    return [json.loads(line) for line in
+            (Path(run_dir) / "events.jsonl").read_text(encoding="utf-8").splitlines() if line]
+
+
+def summary(run_dir: Path) -> dict:
+    return json.loads((Path(run_dir) / "summary.json").read_text(encoding="utf-8"))
+
+
+def telemetry(run_dir: Path) -> dict[str, list]:
+    return pq.read_table(Path(run_dir) / "telemetry.parquet").to_pydict()
+
+
+def advisor_rows(run_dir: Path) -> dict[str, list]:
+    return pq.read_table(Path(run_dir) / "advisor.parquet").to_pydict()
+
+
+def track(tel: dict[str, list], vid: int) -> tuple[list[float], list[float], list[float]]:
+    """(t, east, north) of vehicle ``vid``."""
+    idx = [i for i, v in enumerate(tel["id"]) if v == vid]
+    return ([tel["t_s"][i] for i in idx], [tel["east_m"][i] for i in idx],
+            [tel["north_m"][i] for i in idx])
+
+
+@dataclass
+class FakeSuggestion:
+    t: float
+    leader: int
+    pilot_flown: bool
+    best: int | None
+    switch_in: float | None
+    switch_now: bool
+    merits: dict[int, float]
+    tau: dict[int, float]
+    stay_cost: float = 1.0
+    candidate_costs: dict[int, float] = field(default_factory=dict)
+    phase: int = 2
+    iterations: int = 1
+    compute_time: float = 1e-4
+    predictions: dict = field(default_factory=dict)
+
+
+class FakeAdvisor:
+    """Stands in for cosim.advisor.Advisor in plumbing tests: a fixed, known policy.
+
+    From ``t_on`` on it says "switch now" to ``target`` (unless ``target`` leads); before,
+    it names ``target`` with switch_in = t_on - t. It records every call.
+    """
+
+    calls: ClassVar[list] = []
+    target = 2
+    t_on = 10.0
+
+    def __init__(self, params, path, config):
+        self.config = config
+        FakeAdvisor.calls = []
+
+    def update(self, t, positions, leader, pilot_velocity=None):
+        FakeAdvisor.calls.append((t, positions.copy(), leader, pilot_velocity))
+        n = positions.shape[0]
+        tgt = FakeAdvisor.target
+        if leader == tgt:
+            return FakeSuggestion(t, leader, pilot_velocity is not None, None, None, False,
+                                  {v: 0.0 for v in range(1, n + 1)}, {})
+        now = t >= FakeAdvisor.t_on
+        merits = {v: (5.0 if v == tgt else 0.0) for v in range(1, n + 1)}
+        return FakeSuggestion(t, leader, pilot_velocity is not None, tgt,
+                              0.0 if now else FakeAdvisor.t_on - t, now, merits,
+                              {tgt: max(t, FakeAdvisor.t_on)},
+                              phase=2, compute_time=1e-4 * (1 + math.sin(t)) )

@@ -1,0 +1,243 @@
+"""The runner on the planar backend: clock, pilot commands, advisor plumbing, endings."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+from runner_helpers import (
+    FakeAdvisor,
+    advisor_rows,
+    cli,
+    events,
+    summary,
+    telemetry,
+    track,
+)
+
+import cosim.advisor
+from cosim.runner import EXIT_FAILED, EXIT_INTERRUPTED, build, run
+from cosim.scenario import load_scenario
+from cosim.sinks.tables import tables_identical
+
+
+def _fig4(*extra: str):
+    return load_scenario("fig4-leader-switch", ["fdm=planar", *extra])
+
+
+def test_fig4_new_leader_moves_to_front(tmp_path):
+    # Paper Fig. 4 (planar): vehicle 3, designated while behind, ends in front of vehicle 1
+    # along the path direction (east), and vehicle 1 becomes a follower.
+    res = run(_fig4("advisor.enabled=false"), out_dir=tmp_path)
+    assert res.status == "completed" and res.exit_code == 0
+    tel = telemetry(tmp_path)
+    _, e1, _ = track(tel, 1)
+    _, e3, _ = track(tel, 3)
+    t, _, _ = track(tel, 1)
+    i30 = t.index(30.0)
+    assert e3[i30] < e1[i30] - 30.0          # behind when designated
+    assert e3[-1] > e1[-1] + 30.0            # in front at the end
+    roles = {(tel["t_s"][i], tel["id"][i]): tel["role"][i] for i in range(len(tel["t_s"]))}
+    assert roles[(10.0, 1)] == "leader" and roles[(10.0, 3)] == "follower"
+    assert roles[(100.0, 3)] == "leader" and roles[(100.0, 1)] == "follower"
+    ev = [e for e in events(tmp_path) if e["kind"] == "leader_change"]
+    assert [(e["t"], e["vehicle"], e["data"]["previous"]) for e in ev] == [(30.0, 3, 1)]
+    s = summary(tmp_path)
+    assert s["leader_changes"] == 1 and s["final_leader"] == 3 and s["status"] == "completed"
+
+
+def test_fig4_advisor_suggests_the_vehicle_in_front(tmp_path):
+    res = run(_fig4("duration=45"), out_dir=tmp_path)
+    assert res.success
+    adv = advisor_rows(tmp_path)
+    after = [i for i, t in enumerate(adv["t_s"]) if 30.0 < t <= 45.0 and adv["leader"][i] == 3]
+    assert after, "no advisor update after the designation"
+    suggested = [i for i in after if adv["best"][i] == 1]
+    assert suggested, "the advisor never suggested switching back to vehicle 1 (in front)"
+    assert all(adv["merit_1"][i] > 0.0 for i in suggested)
+    assert any(e["kind"] == "suggestion" and e["vehicle"] == 1 and e["t"] > 30.0
+               for e in events(tmp_path))
+
+
+def test_same_seed_same_telemetry(tmp_path):
+    sc = _fig4("duration=40", "advisor.enabled=false")
+    run(sc, out_dir=tmp_path / "a", plot=False)
+    run(sc, out_dir=tmp_path / "b", plot=False)
+    a = pq.read_table(tmp_path / "a" / "telemetry.parquet")
+    b = pq.read_table(tmp_path / "b" / "telemetry.parquet")
+    same, why = tables_identical(a, b)
+    assert same, why
+    assert a.num_rows == 3 * (40 * 10 + 1)   # 10 Hz output including t = 0 and t = duration
+
+
+def test_replay_reproduces_a_run(tmp_path, capsys):
+    out = tmp_path / "orig"
+    code, _, err = cli(capsys, "run", "fig5-manual-explore", "--fdm", "planar", "--set",
+                       "duration=80", "--set", "advisor.enabled=false", "--out", out,
+                       "--no-rrd", "--no-png", "-q")
+    assert code == 0, err
+    cmds = (out / "pilot_commands.jsonl").read_text().splitlines()
+    assert len(cmds) == 3     # take_manual, heading_speed, release
+    code, stdout, err = cli(capsys, "replay", out, "--out", tmp_path / "rep", "--no-rrd",
+                            "--no-png", "-q")
+    assert code == 0, err
+    assert "identical" in stdout
+    # replay flew the recorded commands, not the scenario's timeline
+    kinds = [e["data"]["command"]["command"] for e in events(tmp_path / "rep")
+             if e["kind"] == "pilot"]
+    assert kinds == ["TakeManual", "ManualHeadingSpeed", "Release"]
+
+
+def test_ctrl_c_ends_cleanly(tmp_path):
+    sc = _fig4("duration=60", "advisor.enabled=false")
+
+    class CtrlC:                      # Ctrl-C arrives while the loop runs (at t = 12 s)
+        rate_hz = 10.0
+
+        def start(self, run, q): pass
+        def on_advice(self, t, s): pass
+        def on_event(self, e): pass
+        def close(self, summary): pass
+
+        def on_tick(self, snap):
+            if snap.t >= 12.0:
+                raise KeyboardInterrupt
+
+    sim = build(sc, out_dir=tmp_path, sinks=[CtrlC()])
+    res = sim.run()
+    assert res.status == "interrupted" and res.exit_code == EXIT_INTERRUPTED
+    s = summary(tmp_path)
+    assert s["status"] == "interrupted" and s["duration_flown_s"] == 12.0
+    tel = telemetry(tmp_path)        # complete and readable
+    assert max(tel["t_s"]) <= s["duration_flown_s"]
+    assert events(tmp_path)[-1]["data"]["status"] == "interrupted"
+    assert (tmp_path / "summary.png").is_file()
+
+
+def test_flight_failure_ends_run_with_exit_1(tmp_path, monkeypatch):
+    from cosim import runner
+
+    class Failure:
+        def __init__(self, t):
+            self.t, self.vehicle, self.kind, self.message = t, 2, "ground", "hit the ground"
+
+    state = {"failed": False}
+
+    def failures(self):
+        pos = self.positions()
+        if not state["failed"] and pos[1, 0] > 200.0:
+            state["failed"] = True
+            return [Failure(12.5)]
+        return []
+
+    monkeypatch.setattr(runner._PlanarTruth, "failures", failures)
+    monkeypatch.setattr(runner._PlanarTruth, "terminated", lambda self: state["failed"])
+    res = run(_fig4("advisor.enabled=false"), out_dir=tmp_path)
+    assert res.status == "failed" and res.exit_code == EXIT_FAILED
+    s = summary(tmp_path)
+    assert s["failure_kind"] == "ground" and s["failures"][0]["vehicle"] == 2
+    assert s["duration_flown_s"] < 30.0
+    ev = [e for e in events(tmp_path) if e["kind"] == "failure"]
+    assert len(ev) == 1 and ev[0]["vehicle"] == 2
+
+
+def test_rates_must_divide_the_fdm_rate(tmp_path):
+    class Sink:
+        rate_hz = 7.0
+
+    with pytest.raises(ValueError, match="must divide the FDM rate"):
+        build(_fig4(), out_dir=None, sinks=[Sink()])
+
+
+def test_pilot_inputs_without_manual_control_are_logged_and_ignored(tmp_path):
+    sc = load_scenario("fig4-leader-switch", [
+        "fdm=planar", "duration=20", "advisor.enabled=false",
+        'pilot.actions=[{t = 5.0, action = "velocity", east_mps = 0.0, north_mps = 20.0}, '
+        '{t = 6.0, action = "release"}, {t = 7.0, action = "select_leader", vehicle = 1}]'])
+    run(sc, out_dir=tmp_path)
+    ev = [e for e in events(tmp_path) if e["kind"] == "pilot"]
+    assert [e["data"]["applied"] for e in ev] == [False, False, False]
+    assert "take_manual first" in ev[0]["message"]
+    assert "already leads" in ev[2]["message"]
+    s = summary(tmp_path)
+    assert s["leader_changes"] == 0
+
+
+def _fake(monkeypatch, target=2, t_on=10.0):
+    monkeypatch.setattr(cosim.advisor, "Advisor", FakeAdvisor)
+    FakeAdvisor.target, FakeAdvisor.t_on = target, t_on
+
+
+def test_advisor_result_takes_effect_one_period_later(tmp_path, monkeypatch):
+    _fake(monkeypatch)
+    sc = _fig4("duration=20")
+    run(sc, out_dir=tmp_path)
+    adv = advisor_rows(tmp_path)
+    # published at t_k + 1 / advisor_hz, computed on the snapshot at t_k
+    pub = np.array(adv["t_s"])
+    snap = np.array(adv["t_snapshot_s"])
+    np.testing.assert_allclose(pub - snap, 0.1, atol=1e-9)
+    assert snap[0] == 0.0 and len(pub) == 200
+    calls = FakeAdvisor.calls
+    assert [round(c[0], 9) for c in calls[:3]] == [0.0, 0.1, 0.2]
+    tel = telemetry(tmp_path)
+    _, e1, n1 = track(tel, 1)
+    np.testing.assert_allclose(calls[0][1][0], (e1[0], n1[0]))
+
+
+def test_threaded_and_unthreaded_advisor_give_identical_runs(tmp_path, monkeypatch):
+    _fake(monkeypatch, t_on=8.0)
+    base = ["duration=25", "pilot.advice.reaction_delay_s=1.5"]
+    run(_fig4(*base, "advisor.threaded=true"), out_dir=tmp_path / "a", plot=False)
+    run(_fig4(*base, "advisor.threaded=false"), out_dir=tmp_path / "b", plot=False)
+    for name in ("telemetry.parquet", "advisor.parquet"):
+        a = pq.read_table(tmp_path / "a" / name)
+        b = pq.read_table(tmp_path / "b" / name)
+        same, why = tables_identical(a, b)
+        assert same, f"{name}: {why}"
+    assert summary(tmp_path / "a")["leader_changes"] == 1
+
+
+def test_advice_following_pilot_switches_after_its_reaction_delay(tmp_path, monkeypatch):
+    _fake(monkeypatch, target=2, t_on=10.0)
+    sc = _fig4("duration=25", "pilot.actions=[]", "pilot.advice.reaction_delay_s=1.5")
+    run(sc, out_dir=tmp_path)
+    ev = events(tmp_path)
+    now = [e for e in ev if e["kind"] == "switch_now"]
+    # the update on the snapshot at t = 10.0 is published at 10.1
+    assert now and math.isclose(now[0]["t"], 10.1, abs_tol=1e-9) and now[0]["vehicle"] == 2
+    change = [e for e in ev if e["kind"] == "leader_change"]
+    assert len(change) == 1 and change[0]["vehicle"] == 2
+    assert change[0]["data"]["source"] == "advice"
+    # decided at 10.1, acted on at the first guidance tick (20 Hz) at or after 11.6
+    assert math.isclose(change[0]["t"], 11.6, abs_tol=1e-9)
+    s = summary(tmp_path)
+    assert s["suggestions"] == 1 and s["suggestions_accepted"] == 1
+    assert math.isclose(s["acceptance_delay_s"]["mean"], 1.5, abs_tol=1e-9)
+
+
+def test_ignored_advice_is_counted_but_not_accepted(tmp_path, monkeypatch):
+    _fake(monkeypatch, target=2, t_on=10.0)
+    sc = _fig4("duration=40")     # the pilot designates 3 at 30 s, not the suggested 2
+    run(sc, out_dir=tmp_path)
+    s = summary(tmp_path)
+    assert s["suggestions"] >= 1 and s["suggestions_accepted"] == 0
+    assert s["leader_changes"] == 1 and s["final_leader"] == 3
+
+
+def test_replay_of_an_advice_following_run(tmp_path, monkeypatch, capsys):
+    # The advice pilot's switches are recorded like any pilot command; the replay flies them
+    # from the record (its own advice pilot is off), so the leader changes once, not twice.
+    _fake(monkeypatch, target=2, t_on=5.0)
+    out = tmp_path / "orig"
+    code, _, err = cli(capsys, "run", "fig4-leader-switch", "--fdm", "planar", "--set",
+                       "duration=20", "--set", "pilot.advice.reaction_delay_s=0.5",
+                       "--out", out, "--no-rrd", "--no-png", "-q")
+    assert code == 0, err
+    code, stdout, err = cli(capsys, "replay", out, "--out", tmp_path / "rep", "--no-rrd",
+                            "--no-png", "-q")
+    assert code == 0 and "identical" in stdout, err
+    rep = [e for e in events(tmp_path / "rep") if e["kind"] == "leader_change"]
+    assert [(e["vehicle"], e["data"]["source"]) for e in rep] == [(2, "advice")]
