@@ -116,42 +116,104 @@ def _forward(x0, data, T, modes, K, X):
     return 0, J, 0.0
 
 
-def _lam_rate(lam, A, Lx, out):
-    """out = -lam A - L_x (lam a row vector)."""
-    n = lam.shape[0]
+def _vecmat(v, A, out):
+    """out = v A (v a row vector)."""
+    n = v.shape[0]
     for k in range(n):
-        s = Lx[k]
+        s = 0.0
         for i in range(n):
-            s += lam[i] * A[i, k]
-        out[k] = -s
+            s += v[i] * A[i, k]
+        out[k] = s
 
 
-def _backward(seq, data, T, modes, K, X, XM, LAM, LAMM, node_tau, G):
-    """Costate by RK4 backward on the forward grid, Hermite midpoints, gradient lam(tau_i) D_i.
+def _cost_t(x, t, data):
+    """Partial L / partial t by a central difference (no kernel gives it; used at switches only)."""
+    d = FD_REL * max(1.0, abs(t))
+    return (cost(x, t + d, data) - cost(x, t - d, data)) / (2.0 * d)
 
-    Returns (status, t_bad).
+
+def _step_tangent(m, x, t, h, dt, dh, data, dx, w):
+    """Derivative of one RK4 step (state and running cost) along a move (dt, dh) of its start
+    time and length. Writes d x_next into dx and returns d c_next. w: (12, n) scratch."""
+    n = x.shape[0]
+    k1 = w[0]
+    k2 = w[1]
+    k3 = w[2]
+    k4 = w[3]
+    dk1 = w[4]
+    dk2 = w[5]
+    dk3 = w[6]
+    dk4 = w[7]
+    y = w[8]
+    dy = w[9]
+    r = w[10]
+    r2 = w[11]
+    A = np.empty((n, n))
+    Lx = np.empty(n)
+    cs = (0.0, 0.5, 0.5, 1.0)
+    dc = 0.0
+    c_sum = 0.0
+    for s in range(4):
+        ts = t + cs[s] * h
+        dts = dt + cs[s] * dh
+        if s == 0:
+            for i in range(n):
+                y[i] = x[i]
+                dy[i] = 0.0
+        else:
+            kp = k1 if s == 1 else (k2 if s == 2 else k3)
+            dkp = dk1 if s == 1 else (dk2 if s == 2 else dk3)
+            for i in range(n):
+                y[i] = x[i] + cs[s] * h * kp[i]
+                dy[i] = cs[s] * (dh * kp[i] + h * dkp[i])
+        ks = k1 if s == 0 else (k2 if s == 1 else (k3 if s == 2 else k4))
+        dks = dk1 if s == 0 else (dk2 if s == 1 else (dk3 if s == 2 else dk4))
+        rhs(m, y, ts, data, ks)
+        jac(m, y, ts, data, A)
+        _ft(m, y, ts, data, r, r2, dks)
+        for i in range(n):
+            acc = r[i] * dts
+            for k in range(n):
+                acc += A[i, k] * dy[k]
+            dks[i] = acc
+        cost_grad(y, ts, data, Lx)
+        ls = cost(y, ts, data)
+        dls = _cost_t(y, ts, data) * dts
+        for i in range(n):
+            dls += Lx[i] * dy[i]
+        b = 1.0 if (s == 0 or s == 3) else 2.0
+        c_sum += b * ls
+        dc += b * dls
+    for i in range(n):
+        dx[i] = dh / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]) + h / 6.0 * (
+            dk1[i] + 2.0 * dk2[i] + 2.0 * dk3[i] + dk4[i]
+        )
+    return dh / 6.0 * c_sum + h / 6.0 * dc
+
+
+def _backward(seq, data, T, modes, K, X, XM, LAM, node_tau, G):
+    """Discrete costate (the adjoint of the forward RK4 steps, with the running cost) and the
+    exact gradient of the discrete cost; also the Hermite midpoints XM of the state.
+
+    The costate at the nodes approximates the paper's lam (eq. 5) to the order of RK4, and
+    dJ/dtau_i tends to lam(tau_i) D_i (eq. 6); being the derivative of the computed cost, it
+    agrees with finite differences of it to rounding. Returns (status, t_bad).
     """
     n = X.shape[1]
     M = G.shape[0]
-    A0 = np.empty((n, n))
-    Am = np.empty((n, n))
-    A1 = np.empty((n, n))
-    Lx0 = np.empty(n)
-    Lxm = np.empty(n)
-    Lx1 = np.empty(n)
-    F0 = np.empty(n)
+    A = np.empty((4, n, n))
+    Lxs = np.empty((4, n))
+    Y = np.empty((4, n))
+    Ks = np.empty((3, n))
     F1 = np.empty(n)
-    k1 = np.empty(n)
-    k2 = np.empty(n)
-    k3 = np.empty(n)
-    k4 = np.empty(n)
-    ys = np.empty(n)
+    kb = np.empty(n)
+    yb = np.empty(n)
+    acc = np.empty(n)
+    cs = (0.0, 0.5, 0.5, 1.0)
+    bw = (1.0 / 6.0, 1.0 / 3.0, 1.0 / 3.0, 1.0 / 6.0)
     for i in range(n):
         LAM[K, i] = 0.0
-    # Values at the end node of step j carried over from step j+1 (same point, maybe same mode).
-    have_A1 = False
     have_F1 = False
-    cost_grad(X[K], T[K], data, Lx1)
     next_mode = -1
     for j in range(K - 1, -1, -1):
         t = T[j]
@@ -159,71 +221,63 @@ def _backward(seq, data, T, modes, K, X, XM, LAM, LAMM, node_tau, G):
         m = modes[j]
         x = X[j]
         xn = X[j + 1]
-        if m != next_mode:
-            have_A1 = False
-            have_F1 = False
         if h == 0.0:
             for i in range(n):
                 LAM[j, i] = LAM[j + 1, i]
-                LAMM[j, i] = LAM[j + 1, i]
                 XM[j, i] = x[i]
-            # Lx1 stays valid (same point); A1/F1 must be re-evaluated for the mode of step j-1.
-            have_A1 = False
             have_F1 = False
-            next_mode = -1
             continue
-        if not have_A1:
-            jac(m, xn, T[j + 1], data, A1)
-        if not have_F1:
+        for i in range(n):
+            Y[0, i] = x[i]
+        for s in range(4):
+            ts = t + cs[s] * h
+            if s > 0:
+                for i in range(n):
+                    Y[s, i] = x[i] + cs[s] * h * Ks[s - 1, i]
+            if s < 3:
+                rhs(m, Y[s], ts, data, Ks[s])
+            jac(m, Y[s], ts, data, A[s])
+            cost_grad(Y[s], ts, data, Lxs[s])
+        if not (have_F1 and next_mode == m):
             rhs(m, xn, T[j + 1], data, F1)
-        rhs(m, x, t, data, F0)
-        tm = t + 0.5 * h
         for i in range(n):
-            XM[j, i] = 0.5 * (x[i] + xn[i]) + 0.125 * h * (F0[i] - F1[i])
-        xm = XM[j]
-        jac(m, xm, tm, data, Am)
-        cost_grad(xm, tm, data, Lxm)
-        jac(m, x, t, data, A0)
-        cost_grad(x, t, data, Lx0)
-        y = LAM[j + 1]
-        _lam_rate(y, A1, Lx1, k1)
-        for i in range(n):
-            ys[i] = y[i] - 0.5 * h * k1[i]
-        _lam_rate(ys, Am, Lxm, k2)
-        for i in range(n):
-            ys[i] = y[i] - 0.5 * h * k2[i]
-        _lam_rate(ys, Am, Lxm, k3)
-        for i in range(n):
-            ys[i] = y[i] - h * k3[i]
-        _lam_rate(ys, A0, Lx0, k4)
-        check = 0.0
-        for i in range(n):
-            LAM[j, i] = y[i] - h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
-            check += LAM[j, i]
-        if not math.isfinite(check):
-            return 2, t
-        # Hermite midpoint of the costate, for the Hessian quadrature.
-        _lam_rate(LAM[j], A0, Lx0, k4)
-        for i in range(n):
-            LAMM[j, i] = 0.5 * (LAM[j, i] + y[i]) + 0.125 * h * (k4[i] - k1[i])
-        # Step j's start values become step j-1's end values.
-        for i in range(n):
-            Lx1[i] = Lx0[i]
-            F1[i] = F0[i]
-            for k in range(n):
-                A1[i, k] = A0[i, k]
-        have_A1 = True
+            XM[j, i] = 0.5 * (x[i] + xn[i]) + 0.125 * h * (Ks[0, i] - F1[i])
+            F1[i] = Ks[0, i]
         have_F1 = True
         next_mode = m
-    fa = np.empty(n)
-    fb = np.empty(n)
-    for s in range(M):
-        j = node_tau[s]
-        rhs(seq[s], X[j], T[j], data, fa)
-        rhs(seq[s + 1], X[j], T[j], data, fb)
-        g = 0.0
+        mu = LAM[j + 1]
         for i in range(n):
-            g += LAM[j, i] * (fa[i] - fb[i])
+            acc[i] = mu[i]
+        # Reverse sweep through the stages 4, 3, 2, 1: kb is the cotangent of k_s.
+        for s in range(3, -1, -1):
+            for i in range(n):
+                kb[i] = bw[s] * h * mu[i]
+                if s < 3:
+                    kb[i] += cs[s + 1] * h * yb[i]
+            _vecmat(kb, A[s], yb)
+            for i in range(n):
+                yb[i] += bw[s] * h * Lxs[s, i]
+                acc[i] += yb[i]
+        check = 0.0
+        for i in range(n):
+            LAM[j, i] = acc[i]
+            check += acc[i]
+        if not math.isfinite(check):
+            return 2, t
+    w = np.empty((12, n))
+    dx = np.empty(n)
+    for s in range(M):
+        k = node_tau[s]
+        # Moving node k by dtau lengthens step k-1 and shifts/shortens step k.
+        dc = _step_tangent(modes[k - 1], X[k - 1], T[k - 1], T[k] - T[k - 1], 0.0, 1.0, data, dx, w)
+        g = dc
+        for i in range(n):
+            g += LAM[k, i] * dx[i]
+        if k < K:
+            dc = _step_tangent(modes[k], X[k], T[k], T[k + 1] - T[k], 1.0, -1.0, data, dx, w)
+            g += dc
+            for i in range(n):
+                g += LAM[k + 1, i] * dx[i]
         G[s] = g
     return 0, 0.0
 
@@ -416,6 +470,15 @@ def _hessian(seq, data, T, modes, K, X, XM, LAM, LAMM, node_tau, H):
             _matvec(A1, Snew[s], k4)
             for i in range(n):
                 Smid[s, i] = 0.5 * (Ss[i] + Snew[s, i]) + 0.125 * h * (k1[i] - k4[i])
+        # Hermite midpoint of the costate from lam' = -lam A - L_x at both nodes.
+        cost_grad(x, t, data, Lx)
+        _vecmat(lam, A0, k1)
+        cost_grad(xn, T[j + 1], data, k2)
+        _vecmat(LAM[j + 1], A1, k3)
+        for i in range(n):
+            LAMM[j, i] = 0.5 * (lam[i] + LAM[j + 1, i]) - 0.125 * h * (
+                k1[i] + Lx[i] - k3[i] - k2[i]
+            )
         _phi(m, xm, tm, data, LAMM[j], Smid, na, Pm, Lxx, Jp, Jm, xp, Sb)
         _phi(m, xn, T[j + 1], data, LAM[j + 1], Snew, na, P1, Lxx, Jp, Jm, xp, Sb)
         # Simpson on the step (same order as RK4).
@@ -447,7 +510,7 @@ def _evaluate(level, seq, tau, x0, t0, tf, step, data, T, modes, node_tau, X, XM
     status, J, t_bad = _forward(x0, data, T, modes, K, X)
     if status != 0 or level < 1:
         return status, K, J, t_bad
-    status, t_bad = _backward(seq, data, T, modes, K, X, XM, LAM, LAMM, node_tau, G)
+    status, t_bad = _backward(seq, data, T, modes, K, X, XM, LAM, node_tau, G)
     if status != 0 or level < 2:
         return status, K, J, t_bad
     status, t_bad = _hessian(seq, data, T, modes, K, X, XM, LAM, LAMM, node_tau, H)
@@ -457,7 +520,7 @@ def _evaluate(level, seq, tau, x0, t0, tf, step, data, T, modes, node_tau, X, XM
 def _derivs(level, seq, data, T, modes, K, X, XM, LAM, LAMM, node_tau, G, H):
     """Costate/gradient (level 1) and Hessian (level 2) on an existing forward pass."""
     if level == 1:
-        return _backward(seq, data, T, modes, K, X, XM, LAM, LAMM, node_tau, G)
+        return _backward(seq, data, T, modes, K, X, XM, LAM, node_tau, G)
     return _hessian(seq, data, T, modes, K, X, XM, LAM, LAMM, node_tau, H)
 
 
@@ -479,9 +542,11 @@ def _insertion(mode, data, T, modes, K, X, LAM, out):
 _TEMPLATES = (
     "_grid",
     "_forward",
-    "_lam_rate",
-    "_backward",
+    "_vecmat",
+    "_cost_t",
     "_ft",
+    "_step_tangent",
+    "_backward",
     "_phi",
     "_matvec",
     "_hessian",

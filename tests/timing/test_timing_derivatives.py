@@ -1,0 +1,171 @@
+"""Gradient and Hessian of the switching-time cost against finite differences."""
+
+import numpy as np
+import timing_testkernels as tk
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from cosim.timing import SwitchedSystem
+from cosim.timing import problems as P
+
+
+def _system(seed, n, n_modes, analytic):
+    data = tk.random_data(seed, n, n_modes)
+    k = dict(tk.KERNELS)
+    if analytic:
+        k.update(fxx=tk.fxx, ft=tk.ft)
+    return SwitchedSystem.from_kernels(n, n_modes, data=data, **k)
+
+
+def _inside_cells(rng, t0, tf, step, M):
+    """Switching times strictly inside grid cells, where J(tau) is smooth."""
+    cells = int(round((tf - t0) / step))
+    k = np.sort(rng.choice(np.arange(1, cells - 1), M, replace=False))
+    return t0 + (k + rng.uniform(0.25, 0.75, M)) * step
+
+
+def _sequence(rng, n_modes, M):
+    seq = [int(rng.integers(n_modes))]
+    for _ in range(M):
+        seq.append(int((seq[-1] + 1 + rng.integers(n_modes - 1)) % n_modes))
+    return seq
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    n=st.integers(1, 4),
+    M=st.integers(1, 3),
+    analytic=st.booleans(),
+)
+def test_gradient_matches_central_differences(seed, n, M, analytic):
+    rng = np.random.default_rng(seed)
+    system = _system(seed, n, 3, analytic)
+    t0, tf, step = 0.0, 2.0, 0.01
+    seq = _sequence(rng, 3, M)
+    tau = _inside_cells(rng, t0, tf, step, M)
+    x0 = rng.uniform(-1, 1, n)
+    ev = system.evaluate(seq, tau, x0, t0, tf, step, order=1)
+    h = 1e-6
+    fd = np.empty(M)
+    for i in range(M):
+        e = np.zeros(M)
+        e[i] = h
+        jp = system.evaluate(seq, tau + e, x0, t0, tf, step, order=0).cost
+        jm = system.evaluate(seq, tau - e, x0, t0, tf, step, order=0).cost
+        fd[i] = (jp - jm) / (2 * h)
+    # atol: the rounding noise of the difference quotient (eps |J| / h), with margin.
+    atol = 1e-8 * abs(ev.cost)
+    np.testing.assert_allclose(ev.gradient, fd, rtol=1e-6, atol=atol)
+
+
+@settings(max_examples=20, deadline=None)
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    n=st.integers(1, 4),
+    M=st.integers(1, 3),
+    analytic=st.booleans(),
+)
+def test_hessian_matches_differences_of_the_gradient(seed, n, M, analytic):
+    rng = np.random.default_rng(seed)
+    system = _system(seed, n, 3, analytic)
+    t0, tf, step = 0.0, 1.0, 1e-3
+    seq = _sequence(rng, 3, M)
+    tau = _inside_cells(rng, t0, tf, step, M)
+    x0 = rng.uniform(-1, 1, n)
+    ev = system.evaluate(seq, tau, x0, t0, tf, step)
+    h = 1e-6
+    fd = np.empty((M, M))
+    for j in range(M):
+        e = np.zeros(M)
+        e[j] = h
+        gp = system.evaluate(seq, tau + e, x0, t0, tf, step, order=1).gradient
+        gm = system.evaluate(seq, tau - e, x0, t0, tf, step, order=1).gradient
+        fd[:, j] = (gp - gm) / (2 * h)
+    assert np.allclose(ev.hessian, ev.hessian.T, rtol=0, atol=1e-12 * np.max(np.abs(ev.hessian)))
+    scale = np.max(np.abs(fd))
+    np.testing.assert_allclose(ev.hessian, fd, rtol=1e-5, atol=1e-5 * scale)
+
+
+def test_scalar_hessian_formula_of_the_design_notes():
+    # dx/dt = a1 then a2, L = x^2/2, x0 = 0: H = (a1-a2)^2 (tf-tau) - a1 tau (a1-a2).
+    from cosim.timing import Mode
+
+    a1, a2, tau, tf = 1.5, -0.7, 0.4, 1.0
+    system = SwitchedSystem(
+        [Mode(lambda x, t: np.array([a1]), lambda x, t: np.zeros((1, 1))),
+         Mode(lambda x, t: np.array([a2]), lambda x, t: np.zeros((1, 1)))],
+        cost=lambda x, t: 0.5 * x[0] ** 2,
+        cost_grad=lambda x, t: x,
+        cost_hess=lambda x, t: np.eye(1),
+    )  # fmt: skip
+    ev = system.evaluate([0, 1], [tau], [0.0], 0.0, tf, step=0.01)
+    expected = (a1 - a2) ** 2 * (tf - tau) - a1 * tau * (a1 - a2)
+    np.testing.assert_allclose(ev.hessian[0, 0], expected, rtol=1e-10)
+    # J = a1^2 tau^3/6 + int_tau^tf (a1 tau + a2 (t - tau))^2 / 2 dt, exactly (cubic: RK4 exact).
+    d = tf - tau
+    J = a1**2 * tau**3 / 6 + (a1 * tau) ** 2 * d / 2 + a1 * tau * a2 * d**2 / 2 + a2**2 * d**3 / 6
+    np.testing.assert_allclose(ev.cost, J, rtol=1e-12)
+
+
+def test_compiled_and_python_paths_agree():
+    x0 = P.formation_x0(3)
+    compiled = P.formation(3)
+    plain = P.formation(3, compiled=False)
+    args = ([0, 2, 1], [3.013, 11.37], x0, 0.0, 20.0, 0.05)
+    a = compiled.evaluate(*args)
+    b = plain.evaluate(*args)
+    np.testing.assert_allclose(a.cost, b.cost, rtol=1e-13)
+    np.testing.assert_allclose(a.gradient, b.gradient, rtol=1e-11, atol=1e-12)
+    np.testing.assert_allclose(a.hessian, b.hessian, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(a.costate, b.costate, rtol=1e-11, atol=1e-12)
+
+
+def test_difference_fallbacks_agree_with_analytic_second_derivatives():
+    x0 = P.formation_x0(3)
+    exact = P.formation(3, analytic=True).evaluate([0, 1], [7.013], x0, 0.0, 20.0, 0.05)
+    fd = P.formation(3, analytic=False).evaluate([0, 1], [7.013], x0, 0.0, 20.0, 0.05)
+    np.testing.assert_allclose(fd.gradient, exact.gradient, rtol=1e-7)
+    np.testing.assert_allclose(fd.hessian, exact.hessian, rtol=1e-6)
+
+
+def test_cached_forward_pass_is_reused():
+    system = P.fishing()
+    args = ([0, 1, 0], [2.1, 4.3], [0.5, 0.7], 0.0, 12.0, 0.01)
+    system.evaluate(*args, order=0)
+    system.evaluate(*args, order=1)
+    system.evaluate(*args, order=2)
+    assert (system.nfev, system.njev, system.nhev) == (1, 1, 1)
+    system.evaluate(*args, order=2)
+    assert system.nfev == 1
+    system.evaluate(args[0], [2.1, 4.4], *args[2:], order=2)
+    assert (system.nfev, system.njev, system.nhev) == (2, 2, 2)
+
+
+def test_data_changed_in_place_is_used():
+    data = P.formation_data()
+    system = P.formation(3, data=data)
+    x0 = P.formation_x0(3)
+    j1 = system.evaluate([0, 1], [5.0], x0, 0.0, 10.0, 0.05, order=0).cost
+    data[3] = 7.0  # faster mission path
+    j2 = system.evaluate([0, 1], [5.0], x0, 0.0, 10.0, 0.05, order=0).cost
+    fresh = P.formation(3, data=data.copy()).evaluate([0, 1], [5.0], x0, 0.0, 10.0, 0.05, order=0)
+    assert j2 != j1
+    np.testing.assert_allclose(j2, fresh.cost, rtol=1e-14)
+
+
+def test_insertion_gradient_predicts_the_effect_of_a_short_insertion():
+    system = P.fishing()
+    x0, t0, tf, step = [0.5, 0.7], 0.0, 12.0, 0.01
+    ev = system.evaluate([0], [], x0, t0, tf, step, order=1)
+    d = ev.insertion_gradient(1)
+    assert d.shape == ev.times.shape
+    for s in (2.0, 4.5, 7.25):  # grid nodes, where d is reported
+        eps = 1e-5
+        jin = system.evaluate([0, 1, 0], [s, s + eps], x0, t0, tf, step, order=0).cost
+        k = int(np.argmin(np.abs(ev.times - s)))
+        predicted = (jin - ev.cost) / eps
+        assert abs(ev.times[k] - s) < 1e-12
+        np.testing.assert_allclose(predicted, d[k], rtol=1e-4, atol=1e-6 * np.max(np.abs(d)))
+    s_best, d_best = ev.best_insertion(1)
+    assert d_best == np.min(d) and t0 <= s_best <= tf
