@@ -32,7 +32,10 @@ def switchtimeopt_linear() -> SwitchedSystem:
     A2 = np.array([[1.0, 1.0], [1.0, -2.0]])
     eye2 = 2.0 * np.eye(2)
     return SwitchedSystem(
-        modes=[Mode(lambda x, t: A1 @ x, lambda x, t: A1), Mode(lambda x, t: A2 @ x, lambda x, t: A2)],
+        modes=[
+            Mode(lambda x, t: A1 @ x, lambda x, t: A1),
+            Mode(lambda x, t: A2 @ x, lambda x, t: A2),
+        ],
         cost=lambda x, t: float(x @ x),
         cost_grad=lambda x, t: 2.0 * x,
         cost_hess=lambda x, t: eye2,
@@ -184,7 +187,7 @@ def _form_jac(mode, x, t, data, out):
 
 @njit(cache=True, nogil=True)
 def _form_fxx(mode, x, t, data, lam, u, v):
-    kc, k = data[1], data[2]
+    kc = data[1]
     N = x.shape[0] // 2
     s = 0.0
     for i in range(N):

@@ -19,7 +19,7 @@ def _system(seed, n, n_modes, analytic):
 
 def _inside_cells(rng, t0, tf, step, M):
     """Switching times strictly inside grid cells, where J(tau) is smooth."""
-    cells = int(round((tf - t0) / step))
+    cells = round((tf - t0) / step)
     k = np.sort(rng.choice(np.arange(1, cells - 1), M, replace=False))
     return t0 + (k + rng.uniform(0.25, 0.75, M)) * step
 
