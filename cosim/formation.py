@@ -39,6 +39,16 @@ __all__ = [
     "FormationModel",
     "FormationParams",
     "PlanarFleet",
+    "formation_cost",
+    "formation_cost_grad",
+    "formation_cost_hess",
+    "formation_ft",
+    "formation_ft_sat",
+    "formation_fxx",
+    "formation_jac",
+    "formation_jac_sat",
+    "formation_rhs",
+    "formation_rhs_sat",
     "formation_velocity",
 ]
 
@@ -87,7 +97,7 @@ class FormationParams:
 # kernels (contract of cosim.timing: rhs, jac, cost, cost_grad, cost_hess, fxx, ft)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _sat_factor(ux, uy, vmax):
     """Return (g, h): sat(u) = g u and d sat/du = g I + h u u^T.
 
@@ -104,18 +114,13 @@ def _sat_factor(ux, uy, vmax):
     return g, h
 
 
-@njit(cache=True, nogil=True)
-def _raw_velocity(mode, x, t, data, i):
-    """Unsaturated commanded velocity of vehicle i (0-based) in ``mode``; (ue, un, is_pilot)."""
-    n = int(data[_N])
-    leader = mode if mode < n else mode - n
-    if i == leader:
-        if mode >= n:
-            return data[_PVE], data[_PVN], True
-        px, py, _, _ = path_state(data, _OFF, t)
-        kp = data[_KP]
-        return kp * (px - x[2 * i]), kp * (py - x[2 * i + 1]), False
-    k = data[_K]
+# Each kernel exists twice, without and with the saturation, generated from one inlined
+# implementation with a constant flag: a run-time "if saturated" branch let LLVM speculate the
+# pow() of the saturation and made the unsaturated rhs 3x slower (measured).
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _follower_sum(x, i, n, k):
     xi = x[2 * i]
     yi = x[2 * i + 1]
     ax = 0.0
@@ -127,28 +132,59 @@ def _raw_velocity(mode, x, t, data, i):
             w = math.sqrt(dx * dx + dy * dy) - k
             ax += w * dx
             ay += w * dy
-    kc = data[_KC]
-    return kc * ax, kc * ay, False
+    return ax, ay
 
 
-@njit(cache=True, nogil=True)
-def formation_rhs(mode, x, t, data, out):
-    """``out[:] = f_mode(x, t)``: (2N,) planar velocities, m/s."""
+@njit(cache=True, nogil=True, inline="always")
+def _rhs_impl(mode, x, t, data, out, sat):
     n = int(data[_N])
+    leader = mode if mode < n else mode - n
+    k = data[_K]
+    kc = data[_KC]
     vmax = data[_VMAX]
     for i in range(n):
-        ux, uy, pilot = _raw_velocity(mode, x, t, data, i)
-        if vmax > 0.0 and not pilot:
+        if i == leader:
+            continue
+        ax, ay = _follower_sum(x, i, n, k)
+        ux = kc * ax
+        uy = kc * ay
+        if sat:
             g, _ = _sat_factor(ux, uy, vmax)
             ux *= g
             uy *= g
         out[2 * i] = ux
         out[2 * i + 1] = uy
+    a = 2 * leader
+    if mode < n:
+        px, py, _, _ = path_state(data, _OFF, t)
+        kp = data[_KP]
+        ux = kp * (px - x[a])
+        uy = kp * (py - x[a + 1])
+        if sat:
+            g, _ = _sat_factor(ux, uy, vmax)
+            ux *= g
+            uy *= g
+        out[a] = ux
+        out[a + 1] = uy
+    else:
+        out[a] = data[_PVE]
+        out[a + 1] = data[_PVN]
 
 
 @njit(cache=True, nogil=True)
-def formation_jac(mode, x, t, data, out):
-    """``out = df_mode/dx``: (2N, 2N), 1/s."""
+def formation_rhs(mode, x, t, data, out):
+    """``out[:] = f_mode(x, t)``: (2N,) planar velocities, m/s (no saturation)."""
+    _rhs_impl(mode, x, t, data, out, False)
+
+
+@njit(cache=True, nogil=True)
+def formation_rhs_sat(mode, x, t, data, out):
+    """As :func:`formation_rhs`, with the speed saturation of ``data[4]`` m/s."""
+    _rhs_impl(mode, x, t, data, out, True)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _jac_impl(mode, x, t, data, out, sat):
     n = int(data[_N])
     leader = mode if mode < n else mode - n
     k = data[_K]
@@ -156,25 +192,38 @@ def formation_jac(mode, x, t, data, out):
     vmax = data[_VMAX]
     out[:, :] = 0.0
     for i in range(n):
-        # S = d sat / du at this vehicle's command (identity when saturation is off)
-        s00 = 1.0
-        s01 = 0.0
-        s11 = 1.0
-        if vmax > 0.0 and not (i == leader and mode >= n):
-            ux, uy, _ = _raw_velocity(mode, x, t, data, i)
-            g, h = _sat_factor(ux, uy, vmax)
-            s00 = g + h * ux * ux
-            s01 = h * ux * uy
-            s11 = g + h * uy * uy
         a = 2 * i
         if i == leader:
             if mode < n:
                 kp = data[_KP]
+                s00 = 1.0
+                s01 = 0.0
+                s11 = 1.0
+                if sat:
+                    px, py, _, _ = path_state(data, _OFF, t)
+                    ux = kp * (px - x[a])
+                    uy = kp * (py - x[a + 1])
+                    g, h = _sat_factor(ux, uy, vmax)
+                    s00 = g + h * ux * ux
+                    s01 = h * ux * uy
+                    s11 = g + h * uy * uy
                 out[a, a] = -kp * s00
                 out[a, a + 1] = -kp * s01
                 out[a + 1, a] = -kp * s01
                 out[a + 1, a + 1] = -kp * s11
             continue
+        # S = d sat / du at this follower's command (identity without saturation)
+        s00 = 1.0
+        s01 = 0.0
+        s11 = 1.0
+        if sat:
+            ax, ay = _follower_sum(x, i, n, k)
+            ux = kc * ax
+            uy = kc * ay
+            g, h = _sat_factor(ux, uy, vmax)
+            s00 = g + h * ux * ux
+            s01 = h * ux * uy
+            s11 = g + h * uy * uy
         xi = x[a]
         yi = x[a + 1]
         for j in range(n):
@@ -210,11 +259,22 @@ def formation_jac(mode, x, t, data, out):
 
 
 @njit(cache=True, nogil=True)
+def formation_jac(mode, x, t, data, out):
+    """``out = df_mode/dx``: (2N, 2N), 1/s (no saturation)."""
+    _jac_impl(mode, x, t, data, out, False)
+
+
+@njit(cache=True, nogil=True)
+def formation_jac_sat(mode, x, t, data, out):
+    """As :func:`formation_jac`, with the speed saturation."""
+    _jac_impl(mode, x, t, data, out, True)
+
+
+@njit(cache=True, nogil=True)
 def formation_fxx(mode, x, t, data, lam, u, v):
     """``lam . f_xx[u, v]`` for the unsaturated model (the leader's law is linear in x).
 
-    Only valid with ``speed_limit`` off; :class:`FormationModel` does not hand it to the engine
-    otherwise (the engine then differences the Jacobian).
+    There is no saturated variant: with the saturation the engine differences the Jacobian.
     """
     n = int(data[_N])
     leader = mode if mode < n else mode - n
@@ -247,29 +307,40 @@ def formation_fxx(mode, x, t, data, lam, u, v):
     return acc
 
 
-@njit(cache=True, nogil=True)
-def formation_ft(mode, x, t, data, out):
-    """``out = partial f_mode / partial t``: only the autonomous leader sees p(t) move."""
+@njit(cache=True, nogil=True, inline="always")
+def _ft_impl(mode, x, t, data, out, sat):
     n = int(data[_N])
     out[:] = 0.0
     if mode >= n:
         return
-    l = mode
+    a = 2 * mode
     kp = data[_KP]
-    _, _, vx, vy = path_state(data, _OFF, t)
+    px, py, vx, vy = path_state(data, _OFF, t)
     dx = kp * vx
     dy = kp * vy
-    vmax = data[_VMAX]
-    if vmax > 0.0:
-        ux, uy, _ = _raw_velocity(mode, x, t, data, l)
-        g, h = _sat_factor(ux, uy, vmax)
+    if sat:
+        ux = kp * (px - x[a])
+        uy = kp * (py - x[a + 1])
+        g, h = _sat_factor(ux, uy, data[_VMAX])
         proj = h * (ux * dx + uy * dy)
         dx, dy = g * dx + proj * ux, g * dy + proj * uy
-    out[2 * l] = dx
-    out[2 * l + 1] = dy
+    out[a] = dx
+    out[a + 1] = dy
 
 
 @njit(cache=True, nogil=True)
+def formation_ft(mode, x, t, data, out):
+    """``out = partial f_mode / partial t``: only the autonomous leader sees p(t) move."""
+    _ft_impl(mode, x, t, data, out, False)
+
+
+@njit(cache=True, nogil=True)
+def formation_ft_sat(mode, x, t, data, out):
+    """As :func:`formation_ft`, with the speed saturation."""
+    _ft_impl(mode, x, t, data, out, True)
+
+
+@njit(cache=True, nogil=True, inline="always")
 def _centroid_error(x, t, data):
     n = int(data[_N])
     cx = 0.0
@@ -309,23 +380,33 @@ def formation_cost_hess(x, t, data, out):
             out[2 * i + 1, 2 * j + 1] = w
 
 
-@njit(cache=True, nogil=True)
-def _rk4_fleet(mode, x, t, h, nsteps, data, k1, k2, k3, k4, tmp):
+@njit(cache=True, nogil=True, inline="always")
+def _rk4_impl(mode, x, t, h, nsteps, data, k1, k2, k3, k4, tmp, sat):
     m = x.shape[0]
     for _ in range(nsteps):
-        formation_rhs(mode, x, t, data, k1)
+        _rhs_impl(mode, x, t, data, k1, sat)
         for q in range(m):
             tmp[q] = x[q] + 0.5 * h * k1[q]
-        formation_rhs(mode, tmp, t + 0.5 * h, data, k2)
+        _rhs_impl(mode, tmp, t + 0.5 * h, data, k2, sat)
         for q in range(m):
             tmp[q] = x[q] + 0.5 * h * k2[q]
-        formation_rhs(mode, tmp, t + 0.5 * h, data, k3)
+        _rhs_impl(mode, tmp, t + 0.5 * h, data, k3, sat)
         for q in range(m):
             tmp[q] = x[q] + h * k3[q]
-        formation_rhs(mode, tmp, t + h, data, k4)
+        _rhs_impl(mode, tmp, t + h, data, k4, sat)
         for q in range(m):
             x[q] += h * (k1[q] + 2.0 * k2[q] + 2.0 * k3[q] + k4[q]) / 6.0
         t += h
+
+
+@njit(cache=True, nogil=True)
+def _rk4_fleet(mode, x, t, h, nsteps, data, k1, k2, k3, k4, tmp):
+    _rk4_impl(mode, x, t, h, nsteps, data, k1, k2, k3, k4, tmp, False)
+
+
+@njit(cache=True, nogil=True)
+def _rk4_fleet_sat(mode, x, t, h, nsteps, data, k1, k2, k3, k4, tmp):
+    _rk4_impl(mode, x, t, h, nsteps, data, k1, k2, k3, k4, tmp, True)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -431,13 +512,15 @@ class FormationModel:
     def f(self, mode: int, x: np.ndarray, t: float) -> np.ndarray:
         """f_mode(x, t): (2N,)."""
         out = np.empty(self.n_states)
-        formation_rhs(mode, np.asarray(x, dtype=np.float64), float(t), self.data, out)
+        rhs = formation_rhs if self.params.speed_limit is None else formation_rhs_sat
+        rhs(mode, np.asarray(x, dtype=np.float64), float(t), self.data, out)
         return out
 
     def dfdx(self, mode: int, x: np.ndarray, t: float) -> np.ndarray:
         """df_mode/dx: (2N, 2N)."""
         out = np.empty((self.n_states, self.n_states))
-        formation_jac(mode, np.asarray(x, dtype=np.float64), float(t), self.data, out)
+        jac = formation_jac if self.params.speed_limit is None else formation_jac_sat
+        jac(mode, np.asarray(x, dtype=np.float64), float(t), self.data, out)
         return out
 
     def cost(self, x: np.ndarray, t: float) -> float:
@@ -458,11 +541,13 @@ class FormationModel:
 
     def kernels(self) -> dict[str, Any]:
         """The compiled kernels as keyword arguments for the engine (fxx only when exact)."""
-        kw: dict[str, Any] = dict(rhs=formation_rhs, jac=formation_jac, cost=formation_cost,
-                                  cost_grad=formation_cost_grad,
-                                  cost_hess=formation_cost_hess, ft=formation_ft)
-        kw["fxx"] = formation_fxx if self.params.speed_limit is None else None
-        return kw
+        common = dict(cost=formation_cost, cost_grad=formation_cost_grad,
+                      cost_hess=formation_cost_hess)
+        if self.params.speed_limit is None:
+            return dict(rhs=formation_rhs, jac=formation_jac, fxx=formation_fxx,
+                        ft=formation_ft, **common)
+        return dict(rhs=formation_rhs_sat, jac=formation_jac_sat, fxx=None, ft=formation_ft_sat,
+                    **common)
 
     def system(self) -> Any:
         """A compiled :class:`cosim.timing.SwitchedSystem` over all 2N modes."""
@@ -564,7 +649,8 @@ class PlanarFleet:
         mode = self.model.mode(leader, pilot=pilot_velocity is not None)
         self.model.set_pilot_velocity(pilot_velocity)
         nsteps = max(1, math.ceil(dt / self.max_step - 1e-9))
-        _rk4_fleet(mode, self._x, self.t, dt / nsteps, nsteps, self.model.data, *self._buf)
+        rk4 = _rk4_fleet if self.model.params.speed_limit is None else _rk4_fleet_sat
+        rk4(mode, self._x, self.t, dt / nsteps, nsteps, self.model.data, *self._buf)
         self.t += dt
         if not np.all(np.isfinite(self._x)):
             raise ValueError(f"PlanarFleet.step: the state became non-finite at t = "

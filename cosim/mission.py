@@ -68,7 +68,7 @@ _LAWN_KEYS = {"width", "height", "spacing", "corner", "track_angle_deg"}
 # compiled evaluation
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def path_state(data, off, t):
     """p(t) and dp/dt(t) of the path packed at ``data[off:]``, as a tuple (no allocation).
 
@@ -85,22 +85,22 @@ def path_state(data, off, t):
     -------
     (east, north, east rate, north rate) : m, m, m/s, m/s
     """
+    # One flat function on purpose: split into helpers returning tuples, numba/LLVM produced
+    # code ~15x slower (measured 50 ns vs 3.5 ns per call), and this runs 10^4 times per tick.
     nseg = int(data[off])
     length = data[off + 1]
     speed = data[off + 2]
-    loop = data[off + 3] > 0.5
     s = speed * t
-    if loop:
+    scale = speed  # multiplies the unit tangent
+    extra = 0.0  # arc length beyond the segment's end (extension before the start)
+    if data[off + 3] > 0.5:
         s = s - length * math.floor(s / length)
     elif s >= length:
-        # past the end: hold the final point
-        r = off + _HEADER + _ROW * (nseg - 1)
-        px, py, _, _ = _segment_point(data, r, data[r + 1])
-        return px, py, 0.0, 0.0
+        s = length  # past the end: hold the final point
+        scale = 0.0
     elif s < 0.0:
-        # before the start: extend the path backwards along its initial tangent
-        px, py, ux, uy = _segment_point(data, off + _HEADER, 0.0)
-        return px + ux * s, py + uy * s, ux * speed, uy * speed
+        extra = s  # before the start: extend along the initial tangent
+        s = 0.0
     lo = 0
     hi = nseg - 1
     while lo < hi:  # last segment whose s0 <= s
@@ -113,8 +113,22 @@ def path_state(data, off, t):
     u = s - data[r]
     if u > data[r + 1]:
         u = data[r + 1]
-    px, py, ux, uy = _segment_point(data, r, u)
-    return px, py, ux * speed, uy * speed
+    if data[r + 2] == _LINE:
+        ux = data[r + 5]
+        uy = data[r + 6]
+        px = data[r + 3] + u * ux
+        py = data[r + 4] + u * uy
+    else:
+        rad = data[r + 5]
+        sgn = data[r + 7]
+        th = data[r + 6] + sgn * u / rad
+        c = math.cos(th)
+        sn = math.sin(th)
+        px = data[r + 3] + rad * c
+        py = data[r + 4] + rad * sn
+        ux = -sgn * sn
+        uy = sgn * c
+    return px + extra * ux, py + extra * uy, scale * ux, scale * uy
 
 
 @njit(cache=True, nogil=True)
@@ -125,20 +139,6 @@ def path_eval(data, t, out):
     out[1] = py
     out[2] = vx
     out[3] = vy
-
-
-@njit(cache=True, nogil=True)
-def _segment_point(data, r, u):
-    """Point at arc length ``u`` into the segment at row offset ``r``, and its unit tangent."""
-    if data[r + 2] == _LINE:
-        return (data[r + 3] + u * data[r + 5], data[r + 4] + u * data[r + 6],
-                data[r + 5], data[r + 6])
-    rad = data[r + 5]
-    sgn = data[r + 7]
-    th = data[r + 6] + sgn * u / rad
-    c = math.cos(th)
-    sn = math.sin(th)
-    return data[r + 3] + rad * c, data[r + 4] + rad * sn, -sgn * sn, sgn * c
 
 
 @njit(cache=True)

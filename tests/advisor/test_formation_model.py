@@ -11,7 +11,6 @@ from cosim.formation import (
     FormationModel,
     FormationParams,
     PlanarFleet,
-    formation_ft,
     formation_fxx,
     formation_velocity,
 )
@@ -62,7 +61,7 @@ def test_second_derivative_and_time_derivative():
         for mode in range(model.n_modes):
             x = _random_state(rng, n)
             t = 40.0 + 10 * mode  # straight legs and the first turn
-            formation_ft(mode, x, t, model.data, out)
+            model.kernels()["ft"](mode, x, t, model.data, out)
             fd = (model.f(mode, x, t + 1e-5) - model.f(mode, x, t - 1e-5)) / 2e-5
             np.testing.assert_allclose(out, fd, atol=1e-6, rtol=1e-6)
 
