@@ -264,7 +264,7 @@ class _JsbsimTruth:
                              airspeed_mps=a.airspeed_mps)
             self._uavs.append(UAV(a.id, a.model, origin=origin, start=start,
                                   fdm_rate_hz=fdm_hz, atmosphere=atmosphere))
-            self._guidance.append(Guidance(GuidanceConfig()))
+            self._guidance.append(Guidance(GuidanceConfig(model=a.model)))
             self._layers.append(a.altitude_m)
             self._cmd.append((math.radians(a.heading_deg), a.airspeed_mps, a.altitude_m))
         self._states = [u.state() for u in self._uavs]

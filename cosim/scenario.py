@@ -114,7 +114,8 @@ class AircraftSpec(_Section):
     """One UAV: its JSBSim model and its air start."""
 
     id: int = Field(ge=1, description="vehicle id, 1..N (MAVLink system id)")
-    model: str = Field("cosim_uav", min_length=1, description="aircraft model in aircraft/")
+    model: str = Field("aerosonde", min_length=1, description=(
+        "aircraft model, a folder in aircraft/ (`cosim list`)"))
     east_m: float = Field(description="start position east, m (ENU)")
     north_m: float = Field(description="start position north, m (ENU)")
     altitude_m: float = Field(gt=10.0, le=8000.0, description=(
@@ -587,7 +588,9 @@ def _type_name(ann: Any) -> str:
     s = s.replace("<class '", "").replace("'>", "")
     if "Point" in s or "tuple[float, float]" in s:
         s = "[east_m, north_m]" if "..." not in s else "array of [east_m, north_m]"
-    return s
+    if s.startswith("Literal["):
+        s = " or ".join(f'"{x.strip().strip(chr(39))}"' for x in s[8:-1].split(","))
+    return s.replace(" | None", " (optional)").replace(" | ", " or ")
 
 
 def schema_reference() -> str:
@@ -622,7 +625,8 @@ def schema_reference() -> str:
                 for attr, sym in (("gt", ">"), ("ge", ">="), ("lt", "<"), ("le", "<=")):
                     val = getattr(m, attr, None)
                     if val is not None:
-                        limits.append(f"{sym} {val:g}")
+                        limits.append(f"{sym} {val}" if isinstance(val, int) else
+                                      f"{sym} {val:g}")
             desc = f.description or ""
             if limits:
                 desc += f" ({', '.join(limits)})"

@@ -1,0 +1,136 @@
+"""Scenario files: built-ins, overrides, the resolved dump, the broken-file corpus, the docs."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from runner_helpers import cli
+
+from cosim.scenario import (
+    Scenario,
+    ScenarioError,
+    apply_overrides,
+    builtin_scenarios,
+    dump_toml,
+    load_scenario,
+    schema_reference,
+)
+
+HERE = Path(__file__).parent
+BAD = sorted((HERE / "bad_scenarios").glob("*.toml"))
+DOCS = HERE.parents[1] / "docs" / "scenarios.md"
+REQUIRED = {"survey", "fig4-leader-switch", "fig5-manual-explore", "advice-followed",
+            "advice-ignored", "windy", "team-of-5"}
+
+
+def test_builtins_are_shipped_and_valid():
+    names = set(builtin_scenarios())
+    assert REQUIRED <= names
+    for name in names:
+        sc = load_scenario(name)
+        assert sc.name == name
+        # the README quickstart flies `survey` end to end: keep built-ins short
+        assert sc.duration <= 600.0
+    assert load_scenario("team-of-5").n_vehicles == 5
+    assert load_scenario("advice-followed").pilot.advice is not None
+    assert load_scenario("advice-ignored").pilot.advice is None
+    # the pair differs only in the advice policy
+    a = load_scenario("advice-followed").model_dump()
+    b = load_scenario("advice-ignored").model_dump()
+    for d in (a, b):
+        d.pop("name"), d.pop("description"), d["pilot"].pop("advice")
+    assert a == b
+
+
+@pytest.mark.parametrize("name", sorted(REQUIRED))
+def test_resolved_dump_loads_back_identically(name, tmp_path):
+    sc = load_scenario(name)
+    f = tmp_path / "scenario.toml"
+    f.write_text(dump_toml(sc))
+    again = load_scenario(f)
+    assert again == sc
+
+
+def test_overrides_are_typed_and_validated():
+    sc = load_scenario("survey", ["duration=60", "fdm=planar", "aircraft.1.east_m=-60",
+                                  "formation.k=55.5", "advisor.threaded=false"])
+    assert sc.duration == 60.0 and sc.fdm == "planar"
+    assert sc.aircraft[1].east_m == -60.0 and sc.formation.k == 55.5
+    assert sc.advisor.threaded is False
+    with pytest.raises(ScenarioError, match=r"formation\.kk: unknown key"):
+        load_scenario("survey", ["formation.kk=3"])
+    with pytest.raises(ScenarioError, match=r"--set 'duration': expected key\.path=value"):
+        load_scenario("survey", ["duration"])
+    with pytest.raises(ScenarioError, match=r"aircraft\.7 is not an index"):
+        load_scenario("survey", ["aircraft.7.east_m=0"])
+    with pytest.raises(ScenarioError, match=r"duration: Input should be a valid number"):
+        load_scenario("survey", ["duration=sixty"])
+
+
+def test_apply_overrides_does_not_touch_its_input():
+    raw = {"a": {"b": 1}, "c": [{"d": 2}]}
+    out = apply_overrides(raw, ["a.b=3", "c.0.d=4", "e.f='x'"])
+    assert raw == {"a": {"b": 1}, "c": [{"d": 2}]}
+    assert out == {"a": {"b": 3}, "c": [{"d": 4}], "e": {"f": "x"}}
+
+
+def test_scenario_is_frozen():
+    sc = load_scenario("survey")
+    with pytest.raises(Exception, match="frozen"):
+        sc.duration = 3.0  # type: ignore[misc]
+
+
+def test_mission_file_relative_to_the_scenario(tmp_path):
+    (tmp_path / "paths").mkdir()
+    (tmp_path / "paths" / "line.toml").write_text(
+        'speed = 20.0\nturn_radius = 0.0\nwaypoints = [[0.0, 0.0], [1000.0, 0.0]]\n')
+    text = builtin_scenarios()["fig4-leader-switch"].read_text()
+    text = text.replace("waypoints = [[0.0, 0.0], [6000.0, 0.0]]\nspeed_mps = 22.0",
+                        'path = "paths/line.toml"')
+    assert 'path = "paths/line.toml"' in text
+    f = tmp_path / "s.toml"
+    f.write_text(text)
+    sc = load_scenario(f)
+    # resolved to an absolute file, so the copy in the run folder still finds it
+    assert Path(sc.mission.path) == (tmp_path / "paths" / "line.toml").resolve()
+    assert load_scenario(_write(tmp_path / "again.toml", dump_toml(sc))) == sc
+
+
+def _write(p: Path, text: str) -> Path:
+    p.write_text(text)
+    return p
+
+
+def test_the_corpus_is_big_enough():
+    assert len(BAD) >= 20
+
+
+@pytest.mark.parametrize("bad", BAD, ids=[p.stem for p in BAD])
+def test_broken_file_gives_exit_2_and_one_line_naming_the_key(bad, tmp_path, capsys):
+    expect = bad.read_text().splitlines()[0].removeprefix("# expect:").strip()
+    code, _out, err = cli(capsys, "validate", bad)
+    assert code == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert str(bad) in lines[0] and expect in lines[0], lines[0]
+    assert "Traceback" not in err
+    # `cosim run` refuses it before anything is written
+    out_dir = tmp_path / "run"
+    code, _, err = cli(capsys, "run", bad, "--out", out_dir, "--no-rrd", "-q")
+    assert code == 2 and len(err.strip().splitlines()) == 1
+    assert not out_dir.exists()
+
+
+def test_docs_reference_is_in_step_with_the_schema():
+    text = DOCS.read_text(encoding="utf-8")
+    start = "<!-- schema-reference:start -->\n"
+    end = "<!-- schema-reference:end -->"
+    assert start in text and end in text
+    embedded = text[text.index(start) + len(start):text.index(end)]
+    assert embedded == schema_reference(), (
+        "docs/scenarios.md is out of date: paste the output of "
+        "`python -c 'from cosim.scenario import schema_reference; print(schema_reference(), "
+        "end=\"\")'` between the markers")
+    for name in Scenario.model_fields:
+        assert f"`{name}`" in embedded
