@@ -177,11 +177,13 @@ def _has_map(run: RunInfo) -> bool:
     return math.isfinite(run.origin_lat_deg) and math.isfinite(run.origin_lon_deg)
 
 
-def build_blueprint(run: RunInfo) -> rrb.Blueprint:
+def build_blueprint(run: RunInfo, *, follow: bool = False) -> rrb.Blueprint:
     """The viewer layout for ``run``: 3D scene and events left, map and plots right.
 
     One time-series view per quantity; advice plots show a trailing minute (their quantities
     look a window ahead), flight plots two minutes, the cost plot the whole run so far.
+    ``follow`` keeps the time cursor at the newest data (live viewing); otherwise a recording
+    opens at its start.
     """
     short = min(60.0, run.duration_s) if run.duration_s > 0 else 60.0
     medium = min(120.0, run.duration_s) if run.duration_s > 0 else 120.0
@@ -216,8 +218,10 @@ def build_blueprint(run: RunInfo) -> rrb.Blueprint:
             rrb.Vertical(*right, row_shares=shares),
             column_shares=[3, 2],
         ),
-        rrb.TimePanel(state="collapsed"),
-        collapse_panels=False,
+        rrb.TimePanel(state="expanded", timeline=TIMELINE,
+                      play_state="following" if follow else None),
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
     )
 
 
@@ -349,7 +353,9 @@ class RerunSink:
             print(f"Rerun web viewer: {self.web_url}", file=sys.stderr)
 
         rec.send_recording_name(run.name)
-        rec.send_blueprint(build_blueprint(run), make_active=True, make_default=True)
+        live = self.spawn or self.serve or self.connect_url is not None
+        rec.send_blueprint(build_blueprint(run, follow=live), make_active=True,
+                           make_default=True)
         self._log_static(run)
 
     def _init_buffers(self) -> None:
