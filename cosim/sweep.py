@@ -719,10 +719,23 @@ def _drive_pool(tasks: list[RunTask], task_fn, workers: int, max_retries: int,
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
     from concurrent.futures.process import BrokenProcessPool
 
-    method = "forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn"
-    ctx = mp.get_context(method)
+    if "forkserver" in mp.get_all_start_methods():
+        # Fork-safe (no threads of this process are copied) and cheap: workers fork from a
+        # server that has imported the runner once, instead of importing it each.
+        ctx = mp.get_context("forkserver")
+        ctx.set_forkserver_preload(["cosim.sweep", "cosim.runner", "cosim.formation"])
+    else:
+        ctx = mp.get_context("spawn")
     pending = deque(tasks)
+    # A dead worker breaks the whole pool and fails every in-flight run with it, so the
+    # pool cannot say whose run killed it. Those runs become suspects and are flown again
+    # one at a time: a run that kills its worker then only charges attempts to itself.
+    suspects: set[int] = set()
+    idle_breaks = 0  # pools that broke before flying anything: workers cannot start
     while pending:
+        if idle_breaks > 3:
+            raise RuntimeError("the local process pool breaks before running anything "
+                               "(its workers cannot start)")
         pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_pool_init)
         inflight: dict[Any, RunTask] = {}
         broken = False
@@ -731,9 +744,19 @@ def _drive_pool(tasks: list[RunTask], task_fn, workers: int, max_retries: int,
                 # At most `workers` submitted: each in-flight run is really running, so a
                 # broken pool charges an attempt only to runs that were on a worker.
                 while pending and not broken and len(inflight) < workers:
-                    t = pending.popleft()
+                    if inflight and (pending[0].index in suspects or
+                                     any(t.index in suspects for t in inflight.values())):
+                        break
+                    t = pending[0]
+                    try:
+                        fut = pool.submit(task_fn, t)
+                    except BrokenProcessPool:
+                        broken = True  # a worker died since the last wait(); t never ran
+                        idle_breaks += not inflight
+                        break
+                    pending.popleft()
                     attempts[t.index] += 1
-                    inflight[pool.submit(task_fn, t)] = t
+                    inflight[fut] = t
                 done, _ = wait(inflight, return_when=FIRST_COMPLETED)
                 for f in done:
                     t = inflight.pop(f)
@@ -741,6 +764,8 @@ def _drive_pool(tasks: list[RunTask], task_fn, workers: int, max_retries: int,
                         row = f.result()
                     except BrokenProcessPool:
                         broken = True
+                        suspects.add(t.index)
+                        idle_breaks = 0
                         if attempts[t.index] > max_retries:
                             yield t.index, _lost_row(attempts[t.index], "process pool broken")
                         else:
@@ -773,7 +798,8 @@ def _drive_dask(tasks: list[RunTask], task_fn, address: str, workers: int, max_r
             client = stack.enter_context(Client(cluster))
         else:
             try:
-                client = stack.enter_context(Client(address, timeout="10s"))
+                # Connection timeout: dask's `distributed.comm.timeouts.connect` (30 s).
+                client = stack.enter_context(Client(address))
             except (OSError, TimeoutError) as exc:
                 raise SweepError(f"--dask {address}: cannot reach the scheduler: "
                                  f"{_one_line_msg(exc)}") from None
@@ -851,6 +877,17 @@ def _read_journal(path: Path) -> dict[int, dict]:
             if isinstance(row, dict) and isinstance(row.get("index"), int):
                 rows.setdefault(row["index"], row)  # first wins: exactly once
     return rows
+
+
+def _repair_journal(path: Path) -> None:
+    # A driver killed in the middle of a write leaves a torn last line; cut it off so the
+    # next appended row starts on a line of its own (the torn run is simply flown again).
+    if not path.is_file():
+        return
+    with path.open("rb+") as fh:
+        data = fh.read()
+        if data and not data.endswith(b"\n"):
+            fh.truncate(data.rfind(b"\n") + 1)
 
 
 def _prepare_dir(sweep: Sweep, specs: list[RunSpec], out_dir: Path) -> None:
@@ -1058,6 +1095,7 @@ def run_sweep(sweep: Sweep | str | Path, out_dir: str | Path, *, dask: str | Non
     task_fn = task or fly
     with _locked(out_dir):
         journal = out_dir / "runs.jsonl"
+        _repair_journal(journal)
         done = _read_journal(journal)
         if retry_failed:
             done = {i: r for i, r in done.items() if r.get("status") not in ("error", "lost")}

@@ -1,0 +1,217 @@
+"""Sweep files: validation (one-line errors, exit 2), draws and seeds."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import shlex
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cosim.scenario import load_scenario
+from cosim.sweep import (
+    SweepError,
+    add_parser,
+    builtin_sweeps,
+    load_sweep,
+    main,
+    plan_runs,
+)
+
+HERE = Path(__file__).resolve().parent
+BASE = HERE / "planar_base.toml"
+
+
+def write(tmp_path: Path, body: str, name: str = "s.toml") -> Path:
+    p = tmp_path / name
+    p.write_text(f'base = "{BASE}"\n' + body)
+    return p
+
+
+def cli(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(prog="cosim")
+    add_parser(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(["sweep", *argv])
+    return args.func(args)
+
+
+BAD = {
+    "unknown key to vary": ('runs = 2\nseed = 1\n[vary."formation.kk"]\nvalues = [1.0]\n',
+                            "vary.formation.kk", "unknown key"),
+    "unknown distribution": ('runs = 2\nseed = 1\n[vary."formation.k"]\ndist = "gaussian"\n'
+                             'mean = 1.0\n', "vary.formation.k.dist", "unknown distribution"),
+    "runs = 0": ("runs = 0\nseed = 1\n", "runs", "greater than 0"),
+    "runs < 0": ("runs = -3\nseed = 1\n", "runs", "greater than 0"),
+    "runs a float": ("runs = 2.5\nseed = 1\n", "runs", "valid integer"),
+    "missing seed": ("runs = 2\n", "seed", "required key is missing"),
+    "unknown top-level key": ("runs = 2\nseed = 1\nrepeats = 3\n", "repeats", "unknown key"),
+    "distribution parameter missing": (
+        'runs = 2\nseed = 1\n[vary."formation.k"]\ndist = "uniform"\nlow = 1.0\n',
+        "vary.formation.k: high", "required key is missing"),
+    "distribution parameter unknown": (
+        'runs = 2\nseed = 1\n[vary."formation.k"]\ndist = "uniform"\nlow = 1.0\n'
+        'high = 2.0\nmode = 1.5\n', "vary.formation.k: mode", "unknown key"),
+    "empty interval": ('runs = 2\nseed = 1\n[vary."formation.k"]\ndist = "uniform"\n'
+                       'low = 3.0\nhigh = 2.0\n', "vary.formation.k", "must be > low"),
+    "out of range for the scenario": (
+        'runs = 2\nseed = 1\n[vary."formation.k"]\nvalues = [60.0, -5.0]\n',
+        "vary.formation.k: formation.k", "greater than 0"),
+    "draws out of range": (
+        'runs = 20\nseed = 1\n[vary."formation.k_c"]\ndist = "normal"\nmean = 0.0\n'
+        'std = 1.0\n', "run ", "formation.k_c"),
+    "vary the seed": ('runs = 2\nseed = 1\n[vary.seed]\nvalues = [1, 2]\n', "vary.seed",
+                      "set per run"),
+    "key set twice": ('runs = 2\nseed = 1\n[set]\n"formation.k" = 50.0\n[vary."formation.k"]\n'
+                      'values = [1.0]\n', "formation.k", "already set"),
+    "one pair member": ('runs = 2\nseed = 1\n[pair.a]\n"formation.k" = 50.0\n', "pair",
+                        "at least 2"),
+    "unknown key in a pair": ('runs = 2\nseed = 1\n[pair.a]\n"formation.k" = 50.0\n'
+                              '[pair.b]\n"formation.kay" = 1.0\n', "pair.b: formation.kay",
+                              "unknown key"),
+    "vary is not a table": ('runs = 2\nseed = 1\n[vary]\n"formation.k" = 3.0\n',
+                            "vary.formation.k", "expected a table"),
+    "not TOML": ("runs = = 2\n", "not valid TOML", ""),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD))
+def test_bad_sweep_file_is_one_line_error_and_exit_2(tmp_path, case, capsys):
+    body, where, what = BAD[case]
+    path = write(tmp_path, body)
+    with pytest.raises(SweepError) as exc:
+        load_sweep(path)
+    msg = str(exc.value)
+    assert "\n" not in msg
+    assert msg.startswith(str(path))
+    assert where in msg and what in msg, msg
+    assert cli([str(path), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err and where in err
+    assert not (tmp_path / "out").exists()
+
+
+def test_missing_base_and_missing_file(tmp_path):
+    p = tmp_path / "s.toml"
+    p.write_text('base = "no-such-scenario"\nruns = 1\nseed = 0\n')
+    with pytest.raises(SweepError, match="base: 'no-such-scenario' is neither"):
+        load_sweep(p)
+    with pytest.raises(SweepError, match="no such sweep file"):
+        load_sweep(tmp_path / "absent.toml")
+    assert cli([str(tmp_path / "absent.toml")]) == 2
+
+
+def test_plan_shape_order_and_common_random_numbers(tmp_path):
+    sw = load_sweep(HERE / "small.toml")
+    specs = plan_runs(sw)
+    assert sw.n_runs == len(specs) == 2 * 2 * 2
+    assert [s.index for s in specs] == list(range(8))
+    # index = (sample * cells + cell) * pairs + pair
+    assert [(s.sample, s.cell, s.pair) for s in specs[:4]] == [
+        (0, 0, "gentle"), (0, 0, "firm"), (0, 1, "gentle"), (0, 1, "firm")]
+    # rows of one sample share the seed and the random draws; samples differ
+    for s in specs:
+        same = specs[s.sample * 4]
+        assert s.seed == same.seed
+        assert dict(s.values)["formation.k_c"] == dict(same.values)["formation.k_c"]
+    assert specs[0].seed != specs[4].seed
+    assert dict(specs[0].values)["formation.k"] == 50.0
+    assert dict(specs[2].values)["formation.k"] == 70.0
+    # a function of the file only
+    assert plan_runs(load_sweep(HERE / "small.toml")) == specs
+
+
+def test_adding_a_varied_key_keeps_the_other_draws(tmp_path):
+    one = write(tmp_path, 'runs = 5\nseed = 3\n[vary."formation.k_c"]\ndist = "uniform"\n'
+                'low = 0.01\nhigh = 0.05\n', "one.toml")
+    two = write(tmp_path, 'runs = 5\nseed = 3\n[vary."formation.k"]\ndist = "uniform"\n'
+                'low = 40.0\nhigh = 80.0\n[vary."formation.k_c"]\ndist = "uniform"\n'
+                'low = 0.01\nhigh = 0.05\n', "two.toml")
+    a = [dict(s.values)["formation.k_c"] for s in plan_runs(load_sweep(one))]
+    b = [dict(s.values)["formation.k_c"] for s in plan_runs(load_sweep(two))]
+    assert a == b
+    other = write(tmp_path, 'runs = 5\nseed = 4\n[vary."formation.k_c"]\ndist = "uniform"\n'
+                  'low = 0.01\nhigh = 0.05\n', "other.toml")
+    assert [dict(s.values)["formation.k_c"] for s in plan_runs(load_sweep(other))] != a
+
+
+def test_distributions_have_the_stated_support_and_moments(tmp_path):
+    n = 400
+    path = write(tmp_path, f"""runs = {n}
+seed = 11
+[vary."formation.k"]
+dist = "normal"
+mean = 60.0
+std = 10.0
+low = 45.0
+high = 90.0
+[vary."formation.k_c"]
+dist = "loguniform"
+low = 0.01
+high = 0.1
+[vary."formation.k_p"]
+dist = "triangular"
+low = 0.2
+mode = 0.5
+high = 0.6
+[vary."formation.initial_leader"]
+dist = "choice"
+values = [1, 2, 3]
+weights = [2.0, 1.0, 1.0]
+[vary."aircraft.0.heading_deg"]
+dist = "integers"
+low = -2
+high = 2
+""")
+    specs = plan_runs(load_sweep(path))
+    col = {k: np.array([dict(s.values)[k] for s in specs]) for k in dict(specs[0].values)}
+    k = col["formation.k"]
+    assert k.min() >= 45.0 and k.max() <= 90.0
+    # mean of N(60, 10) truncated to [45, 90]: 60 + 10 (phi(-1.5) - phi(3)) / (Phi(3) - Phi(-1.5))
+    from scipy.stats import norm
+
+    a, b = -1.5, 3.0
+    mean_tn = 60 + 10 * (norm.pdf(a) - norm.pdf(b)) / (norm.cdf(b) - norm.cdf(a))
+    assert abs(k.mean() - mean_tn) < 4 * 10 / math.sqrt(n)
+    kc = np.log10(col["formation.k_c"])
+    assert kc.min() >= -2 and kc.max() < -1
+    assert abs(kc.mean() + 1.5) < 4 * (1 / math.sqrt(12)) / math.sqrt(n)
+    kp = col["formation.k_p"]
+    assert kp.min() >= 0.2 and kp.max() <= 0.6
+    assert abs(kp.mean() - (0.2 + 0.5 + 0.6) / 3) < 0.02
+    lead = col["formation.initial_leader"]
+    assert set(lead) == {1, 2, 3} and abs((lead == 1).mean() - 0.5) < 0.1
+    assert all(isinstance(s.values[3][1], int) for s in specs)
+    hd = col["aircraft.0.heading_deg"]
+    assert set(hd) == {-2, -1, 0, 1, 2}
+
+
+def test_rerun_command_reproduces_the_run(tmp_path):
+    from cosim.runner import run
+
+    sw = load_sweep(HERE / "small.toml")
+    spec = plan_runs(sw)[5]
+    words = shlex.split(spec.rerun)
+    assert words[:3] == ["cosim", "run", str(BASE)]
+    overrides = [w for i, w in enumerate(words) if i > 0 and words[i - 1] == "--set"]
+    sc = load_scenario(words[2], overrides)
+    assert sc == spec.scenario()
+    assert sc.seed == spec.seed and sc.formation.k == 50.0 and sc.formation.k_p == 0.8
+    assert run(sc).status == "completed"
+
+
+def test_builtin_sweeps_load(capsys):
+    names = builtin_sweeps()
+    assert names, "no built-in sweeps shipped in cosim/sweeps/"
+    for name in names:
+        sw = load_sweep(name)
+        assert sw.n_runs >= 1
+    assert cli(["--list"]) == 0
+    out = capsys.readouterr().out
+    assert all(n in out for n in names)
+
+
+def test_main_needs_a_sweep(capsys):
+    assert main(argparse.Namespace(list=False, sweep=None)) == 2
+    assert "give a sweep file" in capsys.readouterr().err
