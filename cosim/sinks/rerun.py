@@ -272,7 +272,7 @@ class RerunSink:
     Parameters
     ----------
     rrd_path : Path or None
-        Write the recording to this ``.rrd`` file (its folder must exist at :meth:`start`).
+        Write the recording to this ``.rrd`` file (its folder is created at :meth:`start`).
     spawn : bool
         Start a local native viewer and stream to it.
     connect_url : str or None
@@ -318,8 +318,12 @@ class RerunSink:
         """
         if self._rec is not None:
             raise ValueError("RerunSink.start: already started")
-        if self.rrd_path is not None and not self.rrd_path.parent.is_dir():
-            raise ValueError(f"RerunSink: folder of rrd_path {self.rrd_path} does not exist")
+        if self.rrd_path is not None:
+            try:
+                self.rrd_path.parent.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                raise ValueError(f"RerunSink: cannot create the folder of {self.rrd_path}: "
+                                 f"{exc.strerror}") from None
         if not run.vehicle_ids:
             raise ValueError("RerunSink.start: run has no vehicles")
         self._run = run

@@ -60,8 +60,13 @@ def test_constructor_rejects_bad_input(tmp_path):
 
 
 def test_start_and_ticks_reject_bad_input(tmp_path):
-    with pytest.raises(ValueError, match="does not exist"):
-        RerunSink(tmp_path / "missing" / "a.rrd").start(run_info(None, 10.0), None)
+    (tmp_path / "file").write_text("")
+    with pytest.raises(ValueError, match="cannot create the folder"):
+        RerunSink(tmp_path / "file" / "a.rrd").start(run_info(None, 10.0), None)
+    fresh = RerunSink(tmp_path / "new" / "a.rrd")
+    fresh.start(run_info(None, 10.0), None)
+    fresh.close({})
+    assert (tmp_path / "new" / "a.rrd").is_file()
     sink = RerunSink(tmp_path / "a.rrd")
     snap = Snapshot(t=0.0, vehicles=(), leader=1, pilot_flown=False, cost=0.0,
                     path_east_m=0.0, path_north_m=0.0)
