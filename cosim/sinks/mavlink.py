@@ -393,7 +393,9 @@ def suggestion_text(leader: int, best: int | None, switch_in: float | None,
         return f"switch to UAV {best} now"
     if switch_in is None or not math.isfinite(switch_in):
         return f"UAV {best} would lead better"
-    return f"switch to UAV {best} in {max(0.0, switch_in):.0f} s"
+    if switch_in < 0.5:
+        return f"switch to UAV {best} in <1 s"
+    return f"switch to UAV {best} in {switch_in:.0f} s"
 
 
 def suggestion_values(t: float, leader: int, best: int | None, switch_in: float | None,
@@ -1074,9 +1076,12 @@ class MavlinkBridge:
     def _apply(self, d: Decoded, t: float, inb: Inbound) -> None:
         if d.drop:
             self.stats[d.drop] += 1
-            if d.drop in ("setup_signing_refused", "unauthorized"):
-                log.warning("MAVLink: refused %s from system %d (%s)", inb.msg.get_type(),
-                            inb.sysid, d.drop)
+            n = self.stats[d.drop]
+            # Log refusals, but only the 1st, 2nd, 4th, 8th, ... of a kind: a flood of
+            # unauthorised commands must not flood the log as well.
+            if d.drop in ("setup_signing_refused", "unauthorized") and n & (n - 1) == 0:
+                log.warning("MAVLink: refused %s from system %d (%s; %d so far)",
+                            inb.msg.get_type(), inb.sysid, d.drop, n)
         for cmd in d.commands:
             self._put(cmd)
             if isinstance(cmd, SelectLeader):

@@ -108,6 +108,7 @@ def test_statustext_short_and_chunked():
 def test_suggestion_text():
     assert suggestion_text(1, 2, 4.2, False) == "switch to UAV 2 in 4 s"
     assert suggestion_text(1, 2, 0.0, True) == "switch to UAV 2 now"
+    assert suggestion_text(1, 2, 0.2, False) == "switch to UAV 2 in <1 s"
     assert suggestion_text(1, None, None, False) == "keep UAV 1 as leader"
     assert len(suggestion_text(99, 98, 1e9, False)) <= 50
 
