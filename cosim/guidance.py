@@ -28,6 +28,15 @@ guidance maps a commanded ground velocity ``v = (ve, vn)`` to what the autopilot
   altitude layers; the planar model ignores altitude).
 
 One :class:`Guidance` per vehicle: it holds that vehicle's held heading and latched turn.
+
+Lag compensation
+----------------
+An aircraft realises a commanded velocity with a lag (bank in, heading turns: about 1 s
+for the aerosonde). The formation law's follower modes are fast (eigenvalues down to
+-3.9 1/s for k = 60 m, k_c = 0.03), and fed with *current* positions the loop through the
+aircraft oscillates: followers swap sides. Evaluating the law at positions predicted
+``DEFAULT_LEAD_S`` ahead along each ground velocity (:func:`lead_positions`) restores the
+planar equilibrium (tests/aircraft/test_aircraft_formation.py measures both).
 """
 
 from __future__ import annotations
@@ -35,9 +44,36 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-__all__ = ["Guidance", "GuidanceConfig", "Setpoints"]
+__all__ = ["DEFAULT_LEAD_S", "Guidance", "GuidanceConfig", "Setpoints", "lead_positions"]
+
+#: Default prediction horizon of :func:`lead_positions`, s (see there).
+DEFAULT_LEAD_S = 0.8
 
 _TWO_PI = 2.0 * math.pi
+
+
+def lead_positions(states, lead_s: float = DEFAULT_LEAD_S):
+    """Planar positions predicted ``lead_s`` ahead along each vehicle's ground velocity.
+
+    Parameters
+    ----------
+    states : sequence of AircraftState
+        The N vehicles' states.
+    lead_s : float
+        Prediction horizon, s (>= 0; 0 gives the current positions).
+
+    Returns
+    -------
+    ndarray, shape (N, 2)
+        (east, north) in m; feed it to the formation law instead of the positions.
+    """
+    import numpy as np
+
+    lead_s = _num("lead_positions", "lead_s", lead_s)
+    if lead_s < 0.0:
+        raise ValueError(f"lead_positions: lead_s={lead_s} must be >= 0")
+    return np.array([[s.east_m + lead_s * s.ve_mps, s.north_m + lead_s * s.vn_mps]
+                     for s in states], dtype=float).reshape(-1, 2)
 
 
 def _wrap_pi(a: float) -> float:

@@ -14,7 +14,7 @@
 
   Structure (successive loop closure, as in [B&M] ch. 6, with a TECS-like throttle
   feed-forward):
-    lateral:      heading error -> bank command (clipped to the bank limit)
+    lateral:      heading error -> bank command (gain 2.5, clipped inside the bank limit)
                   -> roll-rate command (first order, rate-limited) -> aileron (P on
                   roll-rate error, I on bank error);
                   rudder = sideslip hold + yaw damper about the coordinated turn rate.
@@ -80,7 +80,7 @@
           <product> <value> -1 </value> <property>ap/bank-cmd-max-rad</property> </product>
           <min>
             <property>ap/bank-cmd-max-rad</property>
-            <product> <value> 1.2 </value> <property>ap/heading-error-rad</property> </product>
+            <product> <value> 2.5 </value> <property>ap/heading-error-rad</property> </product>
           </min>
         </max>
       </function>
