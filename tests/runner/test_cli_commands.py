@@ -1,0 +1,141 @@
+"""The `cosim` command: subcommands, help, exit codes, the run folder, optional sinks."""
+
+from __future__ import annotations
+
+import json
+import sys
+import tomllib
+
+import pyarrow.parquet as pq
+import pytest
+from runner_helpers import cli, summary
+
+from cosim.cli import build_parser
+from cosim.scenario import builtin_scenarios
+
+
+def test_no_command_prints_help_and_exits_2(capsys):
+    code, _, err = cli(capsys)
+    assert code == 2 and "usage: cosim" in err
+
+
+@pytest.mark.parametrize("cmd", ["run", "list", "show", "validate", "replay", "view", "report"])
+def test_help_everywhere(cmd, capsys):
+    with pytest.raises(SystemExit) as exc:
+        build_parser().parse_args([cmd, "--help"])
+    assert exc.value.code == 0
+    assert f"cosim {cmd}" in capsys.readouterr().out
+
+
+def test_list_names_scenarios_paths_and_aircraft(capsys):
+    code, out, _ = cli(capsys, "list")
+    assert code == 0
+    for name in builtin_scenarios():
+        assert name in out
+    assert "survey" in out and "aerosonde" in out and "racetrack" in out
+
+
+def test_show_prints_a_loadable_scenario(capsys, tmp_path):
+    code, out, _ = cli(capsys, "show", "fig4-leader-switch")
+    assert code == 0
+    assert tomllib.loads(out)["name"] == "fig4-leader-switch"
+    code, _, err = cli(capsys, "show", "nope")
+    assert code == 2 and "nope" in err and "survey" in err
+
+
+def test_validate_ok_and_overrides(capsys):
+    code, out, _ = cli(capsys, "validate", "survey")
+    assert code == 0 and out.startswith("OK: survey: 3 UAVs")
+    code, _, err = cli(capsys, "validate", "survey", "--set", "rates.guidance_hz=7")
+    assert code == 2 and "rates.guidance_hz" in err
+
+
+def test_unknown_scenario_exit_2(capsys, tmp_path):
+    code, _, err = cli(capsys, "run", "no-such-scenario", "--out", tmp_path / "x")
+    assert code == 2 and "no-such-scenario" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "x").exists()
+
+
+def test_run_writes_a_complete_folder(capsys, tmp_path):
+    out = tmp_path / "run"
+    code, stdout, err = cli(capsys, "run", "fig4-leader-switch", "--fdm", "planar",
+                            "--set", "duration=35", "--set", "advisor.enabled=false",
+                            "--out", out, "--no-rrd")
+    assert code == 0, err
+    assert "completed" in stdout and str(out) in stdout
+    for f in ("telemetry.parquet", "advisor.parquet", "events.jsonl", "pilot_commands.jsonl",
+              "scenario.toml", "summary.json", "summary.png"):
+        assert (out / f).is_file(), f
+    s = summary(out)
+    for key in ("status", "duration_flown_s", "cost_integral_m2s", "spacing_error_mean_m",
+                "spacing_error_max_m", "suggestions", "suggestions_accepted",
+                "acceptance_delay_s", "leader_changes", "realtime_factor",
+                "advisor_compute_s", "wall_breakdown_s"):
+        assert key in s, key
+    assert s["status"] == "completed" and s["leader_changes"] == 1 and s["fdm"] == "planar"
+    tel = pq.read_table(out / "telemetry.parquet")
+    for col in ("t_s", "id", "role", "east_m", "north_m", "up_m", "lat_deg", "lon_deg", "alt_m",
+                "groundspeed_mps", "airspeed_mps", "heading_rad", "roll_rad", "pitch_rad",
+                "cmd_heading_rad", "cmd_airspeed_mps", "cmd_altitude_m"):
+        assert col in tel.column_names, col
+    assert set(tel.column("role").to_pylist()) == {"leader", "follower"}
+    # the summary's cost integral agrees with L(t) in the telemetry (trapezoid at 10 Hz vs
+    # the runner's 20 Hz integral)
+    import numpy as np
+    import pyarrow.compute as pc
+
+    t1 = tel.filter(pc.equal(tel["id"], 1))
+    integral = np.trapezoid(t1.column("cost_m2").to_numpy(), t1.column("t_s").to_numpy())
+    assert abs(integral - s["cost_integral_m2s"]) <= 0.01 * s["cost_integral_m2s"]
+    # the same folder again is refused (it holds a run)
+    code, _, err = cli(capsys, "run", "fig4-leader-switch", "--fdm", "planar", "--out", out,
+                       "--no-rrd")
+    assert code == 2 and "already holds a run" in err
+
+
+def test_default_folder_is_runs_name_timestamp(capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    code, _, err = cli(capsys, "run", "fig4-leader-switch", "--fdm", "planar", "--set",
+                       "duration=2", "--set", "advisor.enabled=false", "--no-rrd", "--no-png",
+                       "-q")
+    assert code == 0, err
+    runs = list((tmp_path / "runs").iterdir())
+    assert len(runs) == 1 and runs[0].name.startswith("fig4-leader-switch-")
+    assert json.loads((runs[0] / "summary.json").read_text())["status"] == "completed"
+
+
+@pytest.mark.parametrize("flags, module", [
+    (["--mavlink"], "cosim.sinks.mavlink"),
+    (["--mavlink", "udpout:127.0.0.1:14551", "--gcs-sysid", "200"], "cosim.sinks.mavlink"),
+    (["--rrd", "x.rrd"], "cosim.sinks.rerun"),
+    (["--spawn"], "cosim.sinks.rerun"),
+])
+def test_missing_sink_module_fails_cleanly(flags, module, capsys, tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, module, None)     # import raises ImportError
+    code, _, err = cli(capsys, "run", "fig4-leader-switch", "--fdm", "planar",
+                       "--out", tmp_path / "r", *flags)
+    assert code == 2 and "not available" in err and "Traceback" not in err
+    assert not (tmp_path / "r" / "summary.json").exists()
+
+
+def test_recording_by_default_is_skipped_with_a_note_when_rerun_is_missing(
+        capsys, tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "cosim.sinks.rerun", None)
+    code, _, err = cli(capsys, "run", "fig4-leader-switch", "--fdm", "planar", "--set",
+                       "duration=2", "--set", "advisor.enabled=false", "--out", tmp_path / "r",
+                       "--no-png")
+    assert code == 0 and "no Rerun recording" in err
+
+
+def test_contradicting_and_orphan_flags(capsys, tmp_path):
+    code, _, err = cli(capsys, "run", "fig4-leader-switch", "--fdm", "planar", "--out",
+                       tmp_path / "a", "--rrd", tmp_path / "a.rrd", "--no-rrd")
+    assert code == 2 and "contradict" in err
+    code, _, err = cli(capsys, "run", "fig4-leader-switch", "--fdm", "planar", "--out",
+                       tmp_path / "b", "--no-rrd", "--gcs-sysid", "7")
+    assert code == 2 and "need --mavlink" in err
+
+
+def test_replay_of_something_that_is_not_a_run(capsys, tmp_path):
+    code, _, err = cli(capsys, "replay", tmp_path)
+    assert code == 2 and "not a cosim run folder" in err

@@ -1,0 +1,120 @@
+"""End to end with JSBSim aircraft: every built-in scenario, determinism, the paper's demos.
+
+The smoke runs are a few seconds of simulated time each; the full demonstrations are marked
+slow (CI runs them too).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+from runner_helpers import advisor_rows, cli, events, summary, telemetry, track
+
+from cosim.scenario import builtin_scenarios
+from cosim.sinks.tables import tables_identical
+
+
+@pytest.mark.parametrize("name", sorted(builtin_scenarios()))
+def test_builtin_scenario_flies_without_failure(name, tmp_path, capsys):
+    out = tmp_path / name
+    code, _, err = cli(capsys, "run", name, "--set", "duration=4", "--out", out, "--no-rrd",
+                       "--no-png", "-q")
+    assert code == 0, err
+    s = summary(out)
+    assert s["status"] == "completed" and s["fdm"] == "jsbsim"
+    assert s["failures"] == [] and not [e for e in events(out) if e["kind"] == "failure"]
+    tel = telemetry(out)
+    # the autopilots hold the layers and the airspeed of the air start
+    for vid in range(1, s["vehicles"] + 1):
+        idx = [i for i, v in enumerate(tel["id"]) if v == vid]
+        up = np.array([tel["up_m"][i] for i in idx])
+        cmd = np.array([tel["cmd_altitude_m"][i] for i in idx])
+        assert np.all(np.abs(up - cmd) < 15.0)
+        assert np.all(np.array([tel["airspeed_mps"][i] for i in idx]) > 12.0)
+
+
+@pytest.mark.slow
+def test_same_seed_same_telemetry_with_turbulence(tmp_path, capsys):
+    for d in ("a", "b"):
+        code, _, err = cli(capsys, "run", "windy", "--set", "duration=6", "--set",
+                           "advisor.enabled=false", "--out", tmp_path / d, "--no-rrd",
+                           "--no-png", "-q")
+        assert code == 0, err
+    a = pq.read_table(tmp_path / "a" / "telemetry.parquet")
+    b = pq.read_table(tmp_path / "b" / "telemetry.parquet")
+    same, why = tables_identical(a, b)
+    assert same, why
+    # and a different seed gives different gusts
+    code, _, _ = cli(capsys, "run", "windy", "--set", "duration=6", "--set", "seed=99", "--set",
+                     "advisor.enabled=false", "--out", tmp_path / "c", "--no-rrd", "--no-png",
+                     "-q")
+    c = pq.read_table(tmp_path / "c" / "telemetry.parquet")
+    assert not tables_identical(a, c)[0]
+
+
+@pytest.mark.slow
+def test_fig4_with_jsbsim(tmp_path, capsys):
+    out = tmp_path / "fig4"
+    code, _, err = cli(capsys, "run", "fig4-leader-switch", "--set", "duration=110", "--out",
+                       out, "--no-rrd", "-q")
+    assert code == 0, err
+    tel = telemetry(out)
+    t, e1, _ = track(tel, 1)
+    _, e3, _ = track(tel, 3)
+    i30 = t.index(30.0)
+    assert e3[i30] < e1[i30] - 20.0          # vehicle 3 is behind when designated
+    assert e3[-1] > e1[-1] + 20.0            # ... and in front at the end
+    adv = advisor_rows(out)
+    back = [i for i, tt in enumerate(adv["t_s"])
+            if tt > 30.0 and adv["leader"][i] == 3 and adv["best"][i] == 1]
+    assert back, "the advisor never suggested switching back to vehicle 1"
+    assert summary(out)["failures"] == []
+
+
+@pytest.mark.slow
+def test_fig5_with_jsbsim(tmp_path, capsys):
+    out = tmp_path / "fig5"
+    code, _, err = cli(capsys, "run", "fig5-manual-explore", "--out", out, "--no-rrd", "-q")
+    assert code == 0, err
+    tel = telemetry(out)
+    roles = {(round(tel["t_s"][i], 3), tel["id"][i]): tel["role"][i]
+             for i in range(len(tel["t_s"]))}
+    assert roles[(50.0, 1)] == "pilot"
+    assert roles[(50.0, 2)] == roles[(50.0, 3)] == "follower"
+    t, e1, n1 = track(tel, 1)
+    i70 = t.index(70.0)
+    # flown north-west, off the route (the route is the east axis)
+    assert n1[i70] > 350.0 and e1[i70] < e1[t.index(30.0)] + 200.0
+    for vid in (2, 3):                        # the followers came along
+        _, _, nf = track(tel, vid)
+        assert nf[i70] > 250.0
+    # released: the formation returns to the route
+    pe = np.array(tel["path_east_m"][0::3])
+    pn = np.array(tel["path_north_m"][0::3])
+    cen = np.mean([np.array(track(tel, v)[1:]).T for v in (1, 2, 3)], axis=0)
+    d_end = math.hypot(cen[-1, 0] - pe[-1], cen[-1, 1] - pn[-1])
+    d_release = math.hypot(cen[i70, 0] - pe[i70], cen[i70, 1] - pn[i70])
+    assert d_end < 0.25 * d_release
+    adv = advisor_rows(out)
+    way_back = [i for i, tt in enumerate(adv["t_s"]) if tt > 70.0 and adv["best"][i] not in
+                (0, adv["leader"][i])]
+    assert way_back, "no follower suggested as leader on the way back"
+    assert summary(out)["failures"] == []
+
+
+@pytest.mark.slow
+def test_advice_followed_costs_less_than_advice_ignored(tmp_path, capsys):
+    costs = {}
+    for name in ("advice-followed", "advice-ignored"):
+        code, _, err = cli(capsys, "run", name, "--out", tmp_path / name, "--no-rrd",
+                           "--no-png", "-q")
+        assert code == 0, err
+        s = summary(tmp_path / name)
+        assert s["failures"] == []
+        costs[name] = s["cost_integral_m2s"]
+    s = summary(tmp_path / "advice-followed")
+    assert s["suggestions_accepted"] >= 1
+    assert costs["advice-followed"] < costs["advice-ignored"], costs
