@@ -597,7 +597,13 @@ class RerunSink:
 
     # ---------------------------------------------------------------- advice
     def on_advice(self, t: float, suggestion: Any) -> None:
-        """Log the suggested-leader mark now; buffer the advice time series; draw the ghosts."""
+        """Record the advisor's ``suggestion`` as published at ``t`` (s).
+
+        Everything is stamped with ``t``, the time the pilot sees the advice (the runner may
+        publish a suggestion computed on an earlier snapshot, ``suggestion.t``): the
+        suggested-leader mark, the advice time series (time to switch = tau - t) and the
+        predicted trajectories.
+        """
         rec = self._require()
         t = float(t)
         rec.set_time(TIMELINE, duration=t)
@@ -636,10 +642,9 @@ class RerunSink:
         preds = getattr(s, "predictions", None) or {}
         if preds and t >= self._last_ghost_t + 1.0 / _GHOST_HZ - 1e-9:
             self._last_ghost_t = t
-            self._log_ghosts(s, preds, best)
+            self._log_ghosts(t, s, preds, best)
 
-    def _log_ghosts(self, s: Any, preds: dict, best: int | None) -> None:
-        t = float(s.t)
+    def _log_ghosts(self, t: float, s: Any, preds: dict, best: int | None) -> None:
         keys = set()
         window = None
         for key, pred in preds.items():

@@ -1,0 +1,81 @@
+"""A real run through the CLI: the recording agrees with the run's own tables."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from rerun_fakes import read_chunks, rrd_verify
+
+from cosim.sinks.rerun import ROLE_COLORS
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("survey") / "run"
+    res = subprocess.run([sys.executable, "-m", "cosim", "run", "survey", "--fdm", "planar",
+                          "--set", "duration=60", "--out", str(out), "--quiet", "--no-png"],
+                         capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr[-3000:]
+    return out
+
+
+def _times(chunks, entity, column, keep=lambda v: True):
+    out = []
+    for static, d in chunks.get(entity, []):
+        if static or column not in d:
+            continue
+        out += [t.total_seconds() for t, v in zip(d["sim_time"], d[column]) if keep(v)]
+    return np.sort(out)
+
+
+def test_survey_recording_matches_tables(run_dir):
+    pq = pytest.importorskip("pyarrow.parquet")
+    rrd = run_dir / "recording.rrd"
+    res = rrd_verify(rrd)
+    assert res.returncode == 0, res.stderr
+    chunks = read_chunks(rrd)
+    summary = json.loads((run_dir / "summary.json").read_text())
+    ids = range(1, summary["vehicles"] + 1)
+
+    # The timeline covers the run: first and last telemetry samples are in the recording.
+    tel = pq.read_table(run_dir / "telemetry.parquet").to_pydict()
+    t_tel = np.unique(np.asarray(tel["t_s"], dtype=float))
+    t_rec = _times(chunks, "/plots/cost/L", "Scalars:scalars")
+    np.testing.assert_allclose(t_rec, t_tel, atol=1e-6)
+    assert t_rec[-1] >= summary["duration_flown_s"] - 0.1 - 1e-6
+
+    # Suggested-leader marks exactly where advisor.parquet has a suggestion for that vehicle.
+    adv = pq.read_table(run_dir / "advisor.parquet").to_pydict()
+    for vid in ids:
+        want = [t for t, b in zip(adv["t_s"], adv["best"]) if b == vid]
+        got = _times(chunks, f"/world/uav/{vid}/suggested", "Boxes3D:half_sizes",
+                     keep=lambda v: len(v) == 1)
+        np.testing.assert_allclose(got, want, atol=1e-6)
+    assert any(b is not None for b in adv["best"]), "the survey run makes suggestions"
+
+    # Role colours: per vehicle, the body colour changes exactly when its role does.
+    t_all = np.asarray(tel["t_s"], dtype=float)
+    changed = 0
+    for vid in ids:
+        rows = [i for i, v in enumerate(tel["id"]) if v == vid]
+        want, prev = [], None
+        for i in rows:
+            if tel["role"][i] != prev:
+                want.append((round(float(t_all[i]), 6), ROLE_COLORS[tel["role"][i]]))
+                prev = tel["role"][i]
+        got = []
+        for static, d in chunks[f"/world/uav/{vid}/body"]:
+            if not static and "Boxes3D:colors" in d:
+                for t, c in zip(d["sim_time"], d["Boxes3D:colors"]):
+                    u = int(c[0])
+                    got.append((round(t.total_seconds(), 6),
+                                ((u >> 24) & 255, (u >> 16) & 255, (u >> 8) & 255, u & 255)))
+        assert sorted(got) == want, vid
+        changed += len(want) - 1
+    assert changed >= 2, "the survey's first minute has a leader change"
