@@ -1,0 +1,473 @@
+"""Leader-selection advisor: which vehicle should lead, and when (paper §III-B, §IV).
+
+For current leader c and every other vehicle j, the advisor optimises the switching time of the
+leader sequence (c, j) over a receding window (optionally (c, j, k) up to ``max_switches``),
+with the cost (11) on the planar formation model. The merit of j is the cost saved over the
+window by switching to j at its optimal time, ``merit_j = J_stay - J*_j >= 0`` (0 for the
+leader). It never switches anything itself: it returns a :class:`Suggestion`.
+
+Phases as in the paper: after every pilot action (leader change, manual control taken or
+released) phase 1 restarts: the horizon is [t, T] with T = t_reset + ``window``, the switching
+times are seeded by the mode-insertion gradient (checked against a coarse scan), and each
+:meth:`Advisor.update` takes ``phase1_steps`` projected Newton steps (Algorithm 1) until every
+candidate's step is below ``tol``. Then phase 2 (Algorithm 2) slides the window [t, t + T_s]
+with T_s = T - t0 and takes one step per update. :meth:`Advisor.solve` converges phase 1 at
+fixed t with a line search (cold start), so the next update is already in phase 2 with
+T_s = ``window``.
+
+"Switch now" is raised when the best candidate's switching time falls before the next tick
+(tau - t < 1 / rate) in phase 2 and its merit exceeds ``threshold`` x the cost of staying; it is
+withdrawn only when the merit drops below ``hysteresis`` x that level (or the best candidate
+changes), so it does not flicker.
+
+While the pilot flies the leader (``pilot_velocity`` given), the prediction holds that velocity
+over the window and the candidates are "hand back control to vehicle j at tau_j" for every j,
+the flown vehicle included; see :class:`Suggestion` for how the fields read then.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from cosim.formation import (
+    FormationModel,
+    FormationParams,
+    _check_leader,
+    _check_pilot,
+    _check_positions,
+)
+from cosim.mission import MissionPath
+
+__all__ = ["Advisor", "AdvisorConfig", "Prediction", "Suggestion"]
+
+
+@dataclass(frozen=True)
+class AdvisorConfig:
+    """Settings of the advisor (all times in seconds).
+
+    Parameters
+    ----------
+    window : float
+        Phase-1 horizon T - t_reset, s (> 0); after :meth:`Advisor.solve` also the phase-2
+        window T_s.
+    step : float
+        RK4 step of the predictions, s (0 < step <= window / 4).
+    rate : float
+        Advisor update rate, Hz (> 0): "switch now" means the optimal switch falls before the
+        next update, i.e. tau - t < 1 / rate.
+    threshold : float
+        "Switch now" needs merit > threshold * stay_cost (>= 0).
+    hysteresis : float
+        An active "switch now" stays on until merit < hysteresis * threshold * stay_cost
+        (0 <= hysteresis <= 1).
+    max_switches : int
+        1: candidates (c, j); 2: also (c, j, k) for every k != j (the merit of j is then the
+        best over its sequences).
+    tol : float
+        Phase-1 convergence: projected Newton step below tol, s (> 0).
+    phase1_steps : int
+        Projected Newton steps per :meth:`Advisor.update` during phase 1 (>= 1; the paper
+        takes 1).
+    max_iterations : int
+        Iteration cap of :meth:`Advisor.solve` per candidate sequence (>= 1).
+    min_window : float or None
+        Floor of the phase-2 window T_s, s (default window / 2): phase 1 that takes long would
+        otherwise leave a very short window.
+    scan_points : int
+        Switching times of the coarse scan that checks the insertion-gradient seed at a
+        phase-1 start (>= 0; 0 = insertion gradient alone).
+    prediction_step : float or None
+        Spacing of the predicted trajectories in :attr:`Suggestion.predictions`, s (rounded to
+        a multiple of ``step``); None = no predictions.
+    """
+
+    window: float = 30.0
+    step: float = 0.05
+    rate: float = 10.0
+    threshold: float = 0.05
+    hysteresis: float = 0.5
+    max_switches: int = 1
+    tol: float = 1e-3
+    phase1_steps: int = 1
+    max_iterations: int = 50
+    min_window: float | None = None
+    scan_points: int = 8
+    prediction_step: float | None = 0.5
+
+    def __post_init__(self) -> None:
+        def num(name: str, lo: float, hi: float = math.inf, lo_open: bool = True) -> None:
+            v = getattr(self, name)
+            ok = isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+            if ok:
+                ok = (v > lo if lo_open else v >= lo) and v <= hi
+            if not ok:
+                rel = ">" if lo_open else ">="
+                rng = f"{rel} {lo:g}" + (f" and <= {hi:g}" if hi < math.inf else "")
+                raise ValueError(f"AdvisorConfig: {name} must be a number {rng}, got {v!r}")
+
+        num("window", 0.0)
+        num("step", 0.0, self.window / 4 if self.window > 0 else math.inf)
+        num("rate", 0.0)
+        num("threshold", 0.0, lo_open=False)
+        num("hysteresis", 0.0, 1.0, lo_open=False)
+        num("tol", 0.0)
+        for name, lo in (("max_switches", 1), ("phase1_steps", 1), ("max_iterations", 1),
+                         ("scan_points", 0)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < lo:
+                raise ValueError(f"AdvisorConfig: {name} must be an integer >= {lo}, got {v!r}")
+        if self.max_switches > 2:
+            raise ValueError(f"AdvisorConfig: max_switches must be 1 or 2, got "
+                             f"{self.max_switches}")
+        if self.min_window is not None:
+            num("min_window", 0.0, self.window)
+        if self.prediction_step is not None:
+            num("prediction_step", 0.0)
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """A predicted trajectory over the advisor's window.
+
+    Attributes
+    ----------
+    times : (K,) float64, s.
+    positions : (K, N, 2) float64, ENU metres; [k, i] is vehicle i+1 at times[k].
+    """
+
+    times: np.ndarray
+    positions: np.ndarray
+
+
+@dataclass(frozen=True)
+class Suggestion:
+    """What the advisor tells the pilot at one tick.
+
+    Attributes
+    ----------
+    t : float
+        Time of the tick, s.
+    leader : int
+        Current leader's vehicle id.
+    pilot_flown : bool
+        The pilot flies the leader (predictions hold ``pilot_velocity``).
+    best : int or None
+        Vehicle to switch to (autonomous), or the vehicle that should lead after the pilot hands
+        back control (pilot-flown); None when no candidate saves cost.
+    switch_in : float or None
+        tau of ``best`` minus t, s (0 = now); None with ``best``.
+    switch_now : bool
+        Phase 2, the best switch falls before the next tick and its merit passes the threshold
+        (with hysteresis). Always False while pilot-flown (handing back is the pilot's call).
+    merits : dict[int, float]
+        Cost saved over the window (m^2 s) by switching to each vehicle at its optimal time;
+        0 for the leader. Pilot-flown: saving of handing back to each vehicle (the flown one
+        included) compared with flying on at the current velocity.
+    tau : dict[int, float]
+        Absolute optimal (first) switching time per candidate, s; the leader absent (present
+        while pilot-flown: its hand-back time).
+    stay_cost : float
+        Predicted cost of staying with the current leader (mode) over the window, m^2 s.
+    candidate_costs : dict[int, float]
+        Predicted cost of each candidate at ``tau``, m^2 s (exact cost at the switching time
+        evaluated this tick; ``tau`` is after this tick's Newton step).
+    phase : int
+        1 or 2 (paper §III-A).
+    iterations : int
+        Projected Newton steps per candidate sequence in this call.
+    compute_time : float
+        Wall time of this call, s.
+    predictions : dict[int, Prediction]
+        Predicted trajectory for each candidate, and for the leader meaning "stay".
+    window : tuple[float, float]
+        The horizon of this tick, s.
+    sequences : dict[int, tuple[int, ...]]
+        Leader ids of the best sequence found for each candidate, e.g. (1, 3) or (1, 3, 1).
+    converged : bool
+        Every candidate's last step was below ``tol``.
+    """
+
+    t: float
+    leader: int
+    pilot_flown: bool
+    best: int | None
+    switch_in: float | None
+    switch_now: bool
+    merits: dict[int, float]
+    tau: dict[int, float]
+    stay_cost: float
+    candidate_costs: dict[int, float]
+    phase: int
+    iterations: int
+    compute_time: float
+    predictions: dict[int, Prediction] = field(default_factory=dict)
+    window: tuple[float, float] = (0.0, 0.0)
+    sequences: dict[int, tuple[int, ...]] = field(default_factory=dict)
+    converged: bool = False
+
+
+@dataclass
+class _Seq:
+    """One candidate leader sequence being tracked."""
+
+    target: int  # candidate vehicle id (first vehicle switched to)
+    leaders: tuple[int, ...]
+    modes: list[int]
+    tau: np.ndarray
+    step_norm: float = math.inf
+    cost: float = math.nan
+    evaluation: Any = None
+
+
+class Advisor:
+    """Receding-horizon leader-selection advisor on the planar formation model.
+
+    Parameters
+    ----------
+    params : FormationParams
+    path : MissionPath
+    config : AdvisorConfig
+
+    Notes
+    -----
+    The compiled kernels are compiled (or loaded from numba's cache) at the first call.
+    Positions are (N, 2), row i = vehicle i+1; N is fixed by the first call (a different N
+    later raises ValueError).
+    """
+
+    def __init__(self, params: FormationParams, path: MissionPath,
+                 config: AdvisorConfig | None = None):
+        if not isinstance(params, FormationParams):
+            raise ValueError(f"Advisor: params must be FormationParams, got "
+                             f"{type(params).__name__}")
+        if not isinstance(path, MissionPath):
+            raise ValueError(f"Advisor: path must be a MissionPath, got {type(path).__name__}")
+        if config is None:
+            config = AdvisorConfig()
+        if not isinstance(config, AdvisorConfig):
+            raise ValueError(f"Advisor: config must be AdvisorConfig, got "
+                             f"{type(config).__name__}")
+        self.params = params
+        self.path = path
+        self.config = config
+        self.model: FormationModel | None = None
+        self._system: Any = None
+        self._seqs: list[_Seq] = []
+        self._key: tuple[int, bool] | None = None  # (leader, pilot_flown) of the running phase
+        self._phase = 0
+        self._t_last = -math.inf
+        self._T_end = math.nan
+        self._T_s = math.nan
+        self._now: tuple[int, bool] | None = None  # (best, switch_now) of the last tick
+
+    # -- public ----------------------------------------------------------------------------
+
+    def solve(self, t: float, positions: Any, leader: int,
+              pilot_velocity: Any = None) -> Suggestion:
+        """Full phase-1 solve at fixed ``t`` (cold start): every candidate to convergence.
+
+        Afterwards :meth:`update` continues in phase 2 with T_s = ``window``.
+        """
+        t0 = time.perf_counter()
+        x, leader, pilot = self._inputs(t, positions, leader, pilot_velocity)
+        from cosim.timing import optimize
+
+        self._restart(t, x, leader, pilot)
+        c = self.config
+        tf = self._T_end
+        iters = 0
+        for s in self._seqs:
+            sol = optimize(self._system, s.modes, x, t, tf, tau0=s.tau, step=c.step, tol=c.tol,
+                           max_iter=c.max_iterations)
+            s.tau = sol.tau.copy()
+            s.cost = sol.cost
+            s.evaluation = sol.evaluation
+            s.step_norm = 0.0 if sol.converged else math.inf
+            iters = max(iters, sol.iterations)
+        self._phase = 2
+        self._T_s = self.config.window
+        self._t_last = t
+        return self._suggest(t, x, leader, pilot, (t, tf), 1, iters, t0)
+
+    def update(self, t: float, positions: Any, leader: int,
+               pilot_velocity: Any = None) -> Suggestion:
+        """One on-line step (phase 1 or 2) for the tick at ``t``.
+
+        A different ``leader`` or a change between autonomous and pilot-flown since the last
+        call (or time going backwards) restarts phase 1.
+        """
+        t0 = time.perf_counter()
+        x, leader, pilot = self._inputs(t, positions, leader, pilot_velocity)
+        from cosim.timing import newton_step
+
+        c = self.config
+        if self._key != (leader, pilot) or t < self._t_last or self._phase == 0:
+            self._restart(t, x, leader, pilot)
+        min_w = c.min_window if c.min_window is not None else 0.5 * c.window
+        if self._phase == 1 and self._T_end - t < min_w:
+            # phase 1 ran out of horizon: go on sliding with the shortest allowed window
+            self._phase = 2
+            self._T_s = min_w
+        phase = self._phase
+        lo = float(t)
+        hi = self._T_end if phase == 1 else lo + self._T_s
+        nsteps = c.phase1_steps if phase == 1 else 1
+        for s in self._seqs:
+            s.tau = np.clip(np.sort(s.tau), lo, hi)
+            for _ in range(nsteps):
+                st = newton_step(self._system, s.modes, s.tau, x, lo, hi, c.step)
+                s.evaluation = st.evaluation
+                s.cost = st.evaluation.cost
+                s.tau = st.tau
+                s.step_norm = st.step_norm
+                if st.step_norm <= c.tol:
+                    break
+        if phase == 1 and all(s.step_norm <= c.tol for s in self._seqs):
+            self._phase = 2
+            self._T_s = max(self._T_end - t, min_w)
+        self._t_last = t
+        return self._suggest(t, x, leader, pilot, (lo, hi), phase, nsteps, t0)
+
+    # -- internals -------------------------------------------------------------------------
+
+    def _inputs(self, t: Any, positions: Any, leader: Any,
+                pilot_velocity: Any) -> tuple[np.ndarray, int, bool]:
+        if isinstance(t, bool) or not isinstance(t, int | float | np.floating | np.integer) \
+                or not math.isfinite(t):
+            raise ValueError(f"Advisor: t must be a finite time in s, got {t!r}")
+        p = _check_positions(positions, "Advisor")
+        n = p.shape[0]
+        if self.model is None:
+            self.model = FormationModel(self.params, self.path, n)
+            self._system = self.model.system()
+        elif n != self.model.n_vehicles:
+            raise ValueError(f"Advisor: positions have {n} vehicles, this advisor was started "
+                             f"with {self.model.n_vehicles}")
+        leader = _check_leader(leader, n, "Advisor")
+        v = _check_pilot(pilot_velocity, "Advisor")
+        self.model.set_pilot_velocity(v)
+        return p.ravel().copy(), leader, v is not None
+
+    def _current_mode(self, leader: int, pilot: bool) -> int:
+        assert self.model is not None
+        return self.model.mode(leader, pilot=pilot)
+
+    def _restart(self, t: float, x: np.ndarray, leader: int, pilot: bool) -> None:
+        """Phase-1 start: candidate sequences, seeds from the insertion gradient and a scan."""
+        assert self.model is not None
+        c = self.config
+        n = self.model.n_vehicles
+        t = float(t)
+        tf = t + c.window
+        self._T_end = tf
+        self._T_s = math.nan
+        self._phase = 1
+        self._key = (leader, pilot)
+        self._now = None
+        cur = self._current_mode(leader, pilot)
+        targets = [j for j in range(1, n + 1) if pilot or j != leader]
+        stay = self._system.evaluate([cur], [], x, t, tf, c.step, order=1)
+        seqs: list[_Seq] = []
+        for j in targets:
+            mj = self.model.mode(j)
+            s_ins, d_ins = stay.best_insertion(mj)
+            seed = s_ins if d_ins < 0 else tf
+            seed = self._scan(cur, mj, x, t, tf, seed)
+            seqs.append(_Seq(j, (leader, j), [cur, mj], np.array([seed])))
+            if c.max_switches >= 2:
+                for k in range(1, n + 1):
+                    if k == j:
+                        continue
+                    mk = self.model.mode(k)
+                    # the second switch halfway between the first and the window end
+                    seqs.append(_Seq(j, (leader, j, k), [cur, mj, mk],
+                                     np.array([seed, 0.5 * (seed + tf)])))
+        self._seqs = seqs
+
+    def _scan(self, cur: int, mj: int, x: np.ndarray, t: float, tf: float,
+              seed: float) -> float:
+        """Keep ``seed`` unless a coarse scan of single switching times finds a lower cost."""
+        m = self.config.scan_points
+        if m == 0:
+            return seed
+        cands = [seed, *list(t + (tf - t) * np.arange(m) / m)]
+        costs = [self._system.evaluate([cur, mj], [s], x, t, tf, self.config.step,
+                                       order=0).cost for s in cands]
+        return float(cands[int(np.argmin(costs))])
+
+    def _suggest(self, t: float, x: np.ndarray, leader: int, pilot: bool,
+                 window: tuple[float, float], phase: int, iterations: int,
+                 t_start: float) -> Suggestion:
+        assert self.model is not None
+        c = self.config
+        lo, hi = window
+        cur = self._current_mode(leader, pilot)
+        stay = self._system.evaluate([cur], [], x, lo, hi, c.step, order=0)
+        stay_cost = stay.cost
+        best_by_target: dict[int, _Seq] = {}
+        for s in self._seqs:
+            b = best_by_target.get(s.target)
+            if b is None or s.cost < b.cost:
+                best_by_target[s.target] = s
+        merits: dict[int, float] = {}
+        taus: dict[int, float] = {}
+        costs: dict[int, float] = {}
+        seqs: dict[int, tuple[int, ...]] = {}
+        for j in range(1, self.model.n_vehicles + 1):
+            s = best_by_target.get(j)
+            if s is None:
+                merits[j] = 0.0
+                continue
+            merits[j] = max(0.0, stay_cost - s.cost)
+            taus[j] = float(s.tau[0])
+            costs[j] = float(s.cost)
+            seqs[j] = s.leaders
+        # the best candidate; keep the previous one when it is within 5 % (no flicker)
+        tiny = 1e-9 * max(stay_cost, 1.0)
+        ranked = sorted(taus, key=lambda j: -merits[j])
+        best = ranked[0] if ranked and merits[ranked[0]] > tiny else None
+        prev = self._now[0] if self._now else None
+        if best is not None and prev in taus and prev != best and \
+                merits[prev] >= 0.95 * merits[best] and merits[prev] > tiny:
+            best = prev
+        switch_in = None if best is None else max(0.0, taus[best] - t)
+        now = False
+        if best is not None and not pilot and phase == 2:
+            due = switch_in < 1.0 / c.rate
+            was = self._now is not None and self._now == (best, True)
+            level = c.threshold * stay_cost * (c.hysteresis if was else 1.0)
+            now = due and merits[best] > level
+        self._now = (best, now) if best is not None else None
+        preds = self._predictions(stay, best_by_target, leader)
+        return Suggestion(
+            t=float(t), leader=leader, pilot_flown=pilot, best=best, switch_in=switch_in,
+            switch_now=now, merits=merits, tau=taus, stay_cost=float(stay_cost),
+            candidate_costs=costs, phase=phase, iterations=iterations,
+            compute_time=time.perf_counter() - t_start, predictions=preds, window=(lo, hi),
+            sequences=seqs, converged=all(s.step_norm <= c.tol for s in self._seqs),
+        )
+
+    def _predictions(self, stay: Any, best_by_target: dict[int, _Seq],
+                     leader: int) -> dict[int, Prediction]:
+        ps = self.config.prediction_step
+        if ps is None:
+            return {}
+        stride = max(1, round(ps / self.config.step))
+        n = self.model.n_vehicles if self.model else 0
+
+        def pick(ev: Any) -> Prediction:
+            k = np.arange(0, ev.times.size, stride)
+            if k[-1] != ev.times.size - 1:
+                k = np.append(k, ev.times.size - 1)
+            return Prediction(ev.times[k], ev.states[k].reshape(-1, n, 2))
+
+        out = {j: pick(s.evaluation) for j, s in best_by_target.items()
+               if s.evaluation is not None}
+        if leader not in out:
+            out[leader] = pick(stay)
+        return out

@@ -1,0 +1,135 @@
+"""Issue 3 behaviours 2-4 on the planar backend: the paper's Fig. 4 and Fig. 5, and a survey."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+
+from cosim.advisor import Advisor, AdvisorConfig
+from cosim.formation import FormationModel, FormationParams, PlanarFleet
+from cosim.mission import MissionPath
+
+STRAIGHT = MissionPath.from_waypoints([(0, 0), (30000, 0)], speed=22.0)
+# Fixed-wing realism for manoeuvres far from the path: the paper's law would command hundreds
+# of m/s there (k_p times a kilometre), so the recovery would take seconds whoever leads.
+SATURATED = FormationParams(speed_limit=30.0)
+
+
+def _settled_fleet(params, path=STRAIGHT, seconds=40.0):
+    fleet = PlanarFleet(params, path, [[0.0, 0.0], [-60.0, 30.0], [-60.0, -30.0]])
+    for _ in range(round(seconds / 0.1)):
+        fleet.step(0.1, leader=1)
+    return fleet
+
+
+@pytest.mark.parametrize("params", [FormationParams(), SATURATED], ids=["paper", "saturated"])
+def test_fig4_designating_a_follower_behind(params):
+    """Fig. 4: after the pilot picks a follower behind, the advisor says: back to the front one."""
+    fleet = _settled_fleet(params)
+    front = int(np.argmax(fleet.positions[:, 0])) + 1
+    assert front == 1
+    adv = Advisor(params, STRAIGHT, AdvisorConfig(window=30.0, step=0.05, rate=10.0))
+    leader = 2  # the pilot designates vehicle 2, which flies behind
+    s = adv.update(fleet.t, fleet.positions, leader)
+    assert s.phase == 1 and s.leader == 2
+    for _ in range(5):
+        fleet.step(0.1, leader)
+        s = adv.update(fleet.t, fleet.positions, leader)
+    assert s.phase == 2
+    assert s.best == 1
+    assert s.merits[1] > 0.01 * s.stay_cost
+    assert s.merits[2] == 0.0
+    assert s.switch_in == pytest.approx(0.0, abs=0.1)
+    assert s.tau[1] == pytest.approx(fleet.t, abs=0.1)
+    if params.speed_limit is not None:
+        assert s.switch_now
+    # ignored: the formation reorganises with the new leader in front
+    for _ in range(600):
+        fleet.step(0.1, leader)
+        s = adv.update(fleet.t, fleet.positions, leader) if fleet.t % 1.0 < 0.05 else s
+    pos = fleet.positions
+    assert pos[1, 0] > max(pos[0, 0], pos[2, 0]) + 30.0
+    d = [np.linalg.norm(pos[i] - pos[j]) for i, j in itertools.combinations(range(3), 2)]
+    assert all(abs(di - params.k) <= 0.3 * params.k for di in d), d
+    s = adv.update(fleet.t, fleet.positions, leader)
+    assert s.best is None and not s.switch_now
+
+
+def test_fig5_manual_excursion_then_release():
+    """Fig. 5: flown north-west off the path and released, the leader is the worst choice."""
+    params = SATURATED
+    fleet = _settled_fleet(params)
+    adv = Advisor(params, STRAIGHT, AdvisorConfig(window=30.0, step=0.05, rate=5.0))
+    v = 22.0 * np.array([-0.6, 0.8])  # north-west
+    for _ in range(200):  # 40 s under manual control
+        fleet.step(0.2, 1, pilot_velocity=v)
+        s = adv.update(fleet.t, fleet.positions, 1, pilot_velocity=v)
+    assert s.pilot_flown and not s.switch_now
+    # while flown, the advice is about handing back: all three candidates, the flown one included
+    assert set(s.tau) == {1, 2, 3} and s.best is not None
+    assert min(s.merits.values()) > 0  # anything beats flying on north-west for 30 s
+    pos = fleet.positions
+    closest = int(np.argmin(np.linalg.norm(pos - STRAIGHT.position(fleet.t), axis=1))) + 1
+    assert closest != 1 and pos[0, 1] > 600.0
+    saw = []
+    for _ in range(10):  # released: autonomous leader 1 again; phase 1 restarts by itself
+        fleet.step(0.2, 1)
+        s = adv.update(fleet.t, fleet.positions, 1)
+        saw.append(s)
+    assert saw[0].phase == 1 and not saw[0].pilot_flown
+    assert saw[-1].phase == 2
+    now = [s for s in saw if s.switch_now]
+    assert now, [(s.best, s.merits) for s in saw]
+    assert all(s.best != 1 and s.best == closest for s in now)
+    c = adv.config
+    assert now[0].merits[now[0].best] > c.threshold * now[0].stay_cost
+    assert all(s.merits[s.best] > c.hysteresis * c.threshold * s.stay_cost for s in now)
+
+
+def _survey_cost(follow_advice: bool):
+    """Lawnmower survey with the paper's two pilot actions; returns (integral of L, log)."""
+    params = SATURATED
+    path = MissionPath.builtin("survey")
+    model = FormationModel(params, path, 3)
+    fleet = PlanarFleet(params, path, [[0.0, 0.0], [-60.0, 30.0], [-60.0, -30.0]])
+    rate = 2.0
+    adv = Advisor(params, path, AdvisorConfig(window=30.0, step=0.1, rate=rate))
+    dt = 0.1
+    per = round(1.0 / rate / dt)
+    leader, pilot, pending, log = 1, None, None, []
+    total = 0.0
+    k = 0
+    while fleet.t < path.duration - 1e-9:
+        t = fleet.t
+        if k == 600:  # t = 60 s: the pilot designates follower 2 (Fig. 4)
+            leader, pending = 2, None
+        elif k == 1500:  # t = 150 s: manual control north-west for 40 s (Fig. 5)
+            pilot, pending = 22.0 * np.array([-0.6, 0.8]), None
+        elif k == 1900:
+            pilot = None
+        if follow_advice and k % per == 0:
+            s = adv.update(t, fleet.positions, leader, pilot_velocity=pilot)
+            if s.switch_now and pending is None:
+                pending = (k + 10, s.best)  # accepted after a 1 s reaction time
+        if pending is not None and k >= pending[0]:
+            leader = pending[1]
+            log.append((round(t, 1), leader))
+            pending = None
+        l0 = model.cost(fleet._x, t)
+        fleet.step(dt, leader, pilot)
+        total += 0.5 * dt * (l0 + model.cost(fleet._x, fleet.t))
+        k += 1
+    return total, log
+
+
+@pytest.mark.slow
+def test_survey_advice_following_pilot_lowers_total_cost():
+    """Behaviour 4 (numbers in docs/advisor.md): following the advice costs less."""
+    never, log0 = _survey_cost(False)
+    follow, log1 = _survey_cost(True)
+    assert log0 == []
+    assert len(log1) >= 2  # took the advice after each pilot action
+    # the runs are identical up to the first accepted advice, so any difference is the advice's
+    assert follow < never - 1e-3 * never, (follow, never, log1)
