@@ -523,8 +523,7 @@ def decode(inb: Inbound, view: TeamView) -> Decoded:
             return Decoded()
         ts = _int(view.t * 1e9, 0, 2**63 - 1)
         return Decoded(replies=tuple(
-            (vid, M.MAVLink_timesync_message(tc1=ts, ts1=msg.ts1, target_system=inb.sysid,
-                                             target_component=inb.compid))
+            (vid, M.MAVLink_timesync_message(tc1=ts, ts1=msg.ts1))
             for vid in view.vehicle_ids[:1]))
 
     if mid == M.MAVLINK_MSG_ID_SET_MODE:
@@ -748,8 +747,8 @@ def _decode_command(inb: Inbound, view: TeamView, auth: bool, src: str) -> Decod
             return bad()
         return Decoded(replies=acks(M.MAV_RESULT_ACCEPTED), intervals=((vid, want, iv),))
     if cmd == M.MAV_CMD_GET_MESSAGE_INTERVAL:
-        if not _finite(p[0]) or p[0] != int(p[0]):
-            return bad()
+        if not _finite(p[0]) or p[0] != int(p[0]) or not 0 <= p[0] <= UINT16_MAX:
+            return bad()      # MESSAGE_INTERVAL.message_id is uint16_t
         want = int(p[0])
         iv = view.intervals_s.get((vid, want))
         us = 0 if iv is None else (-1 if math.isinf(iv) else _int(iv * 1e6, 1, 2**31 - 1))

@@ -9,6 +9,7 @@ suggestion appears as STATUSTEXT, ``mode AUTO`` on vehicle 2 without the key is 
 from __future__ import annotations
 
 import importlib.util
+import sys
 from pathlib import Path
 
 import pytest
@@ -21,6 +22,7 @@ TOOL = Path(__file__).resolve().parents[2] / "tools" / "mavlink_interop.py"
 def _tool():
     spec = importlib.util.spec_from_file_location("cosim_tool_mavlink_interop", TOOL)
     mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod      # dataclasses look their module up there
     spec.loader.exec_module(mod)
     return mod
 
