@@ -1295,9 +1295,13 @@ def write_report(table, sweep: Sweep, out_dir: str | Path) -> Path:
                 if math.isfinite(r["lo"]):
                     ax.axvspan(r["lo"], r["hi"], color=f"C{i}", alpha=0.2)
         ax.axvline(0.0, color="k", lw=1)
-        ax.set_xlabel(f"paired difference of {cost}")
+        first = sweep.pairs[0][0]
+        ax.set_xlabel(f"paired difference of {cost}: other - {first} "
+                      f"(> 0: {first} saves)")
         ax.set_ylabel("pairs")
-        ax.set_title("benefit of the treatment (mean and 95 % CI shaded)")
+        head = "; ".join(f"{lab}: mean {r['mean']:.4g}, 95 % CI [{r['lo']:.4g}, {r['hi']:.4g}]"
+                         for lab, r in res.items())
+        ax.set_title(f"benefit of {first} (mean line, CI shaded)\n{head}", fontsize=9)
         ax.legend()
         figs.append(("benefit.png", fig))
     dist_cols = [c for c in (cost, spacing) if c]
@@ -1306,12 +1310,18 @@ def write_report(table, sweep: Sweep, out_dir: str | Path) -> Path:
                                  squeeze=False)
         for ax, m in zip(axes[0], dist_cols):
             groups = [lab for lab, _ in sweep.pairs] or [""]
+            allv = np.array([x for x, o in zip(d[m], ok) if o and x is not None], dtype=float)
+            allv = allv[np.isfinite(allv)]
+            if not len(allv):
+                continue
+            # One set of bins for every group, so their histograms compare.
+            edges = np.histogram_bin_edges(allv, bins=min(30, max(5, len(allv) // 4)))
             for g in groups:
                 v = np.array([x for x, o, p in zip(d[m], ok, d["pair"])
                               if o and p == g and x is not None], dtype=float)
                 v = v[np.isfinite(v)]
                 if len(v):
-                    ax.hist(v, bins=min(30, max(5, len(v) // 3)), alpha=0.6, label=g or None)
+                    ax.hist(v, bins=edges, alpha=0.6, label=g or None)
             ax.set_xlabel(m)
             ax.set_ylabel("runs")
             if sweep.pairs:

@@ -215,3 +215,14 @@ def test_builtin_sweeps_load(capsys):
 def test_main_needs_a_sweep(capsys):
     assert main(argparse.Namespace(list=False, sweep=None)) == 2
     assert "give a sweep file" in capsys.readouterr().err
+
+
+def test_cosim_cli_sweep_bad_file_exit_2_and_show(tmp_path, capsys):
+    from cosim.cli import main as cosim_main
+
+    bad = write(tmp_path, 'runs = 2\nseed = 1\n[vary."formation.k"]\ndist = "poisson"\n')
+    assert cosim_main(["sweep", str(bad)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "unknown distribution 'poisson'" in err
+    assert cosim_main(["sweep", str(HERE / "small.toml"), "--show"]) == 0
+    assert "# 8 runs = 2 samples x 2 grid cells x 2 pair members" in capsys.readouterr().out

@@ -1,0 +1,130 @@
+"""Benchmark of `cosim sweep`: runs per minute, scaling with workers, executor overhead.
+
+For each backend (planar, jsbsim) the same N runs are flown
+
+* directly: :func:`cosim.sweep.fly` called in this process, one run after the other (the
+  baseline: what the runner costs without any executor);
+* by :func:`cosim.sweep.run_sweep` with the local process pool and with a Dask LocalCluster,
+  1 and 2 workers each (executor start-up included, as a user sees it).
+
+Reported per configuration: wall time, runs/minute, scaling efficiency
+``rpm(2 workers) / (2 rpm(1 worker))``, and the executor's overhead per run against the
+direct calls, ``(wall(1 worker) - wall(direct)) / N``, which includes starting the workers.
+Numbers are ratios within one invocation; the machine's load average is printed with them
+since other processes share the cores.
+
+Usage::
+
+    python tools/bench_sweep.py                       # both backends
+    python tools/bench_sweep.py --backend planar --runs 8
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from cosim.sweep import RunTask, fly, load_sweep, plan_runs, run_sweep
+
+# Short flights of the survey with randomised start positions; the advisor unthreaded (the
+# workers are the parallelism; threaded and unthreaded runs give identical results).
+SWEEP = """
+name = "bench-{backend}"
+base = "survey"
+runs = {runs}
+seed = 5
+
+[set]
+fdm = "{backend}"
+duration = {duration}
+"advisor.threaded" = false
+"rates.advisor_hz" = {advisor_hz}
+
+[vary."aircraft.1.north_m"]
+dist = "uniform"
+low = 10.0
+high = 50.0
+
+[vary."aircraft.2.north_m"]
+dist = "uniform"
+low = -50.0
+high = -10.0
+"""
+
+DEFAULTS = {"planar": {"runs": 8, "duration": 60.0, "advisor_hz": 2.0},
+            "jsbsim": {"runs": 4, "duration": 20.0, "advisor_hz": 2.0}}
+
+
+def bench(backend: str, runs: int, duration: float, advisor_hz: float, tmp: Path) -> list:
+    path = tmp / f"bench-{backend}.toml"
+    path.write_text(SWEEP.format(backend=backend, runs=runs, duration=duration,
+                                 advisor_hz=advisor_hz))
+    sweep = load_sweep(path)
+    tasks = [RunTask(index=s.index, base=s.base, overrides=s.overrides)
+             for s in plan_runs(sweep)]
+    fly(tasks[0])  # warm this process's numba caches and imports, as a worker is warm
+    rows = []
+    t0 = time.perf_counter()
+    for t in tasks:
+        r = fly(t)
+        if r["status"] != "ok":
+            raise SystemExit(f"run {t.index} did not complete: {r}")
+    direct = time.perf_counter() - t0
+    rows.append(("direct", 1, direct))
+    for label, dask in (("pool", None), ("dask", "local")):
+        for workers in (1, 2):
+            out = tmp / f"{backend}-{label}-{workers}"
+            t0 = time.perf_counter()
+            res = run_sweep(sweep, out, dask=dask, workers=workers, report=False)
+            wall = time.perf_counter() - t0
+            if not res.success:
+                raise SystemExit(f"{label} x{workers}: {res.message}")
+            rows.append((label, workers, wall))
+            shutil.rmtree(out)
+    return rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--backend", choices=["planar", "jsbsim", "both"], default="both")
+    ap.add_argument("--runs", type=int, help="runs per configuration")
+    ap.add_argument("--duration", type=float, help="simulated seconds per run")
+    args = ap.parse_args(argv)
+    backends = ["planar", "jsbsim"] if args.backend == "both" else [args.backend]
+    print(f"cores: {os.cpu_count()}, load average before: "
+          f"{' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    with tempfile.TemporaryDirectory() as d:
+        for backend in backends:
+            cfg = dict(DEFAULTS[backend])
+            if args.runs:
+                cfg["runs"] = args.runs
+            if args.duration:
+                cfg["duration"] = args.duration
+            rows = bench(backend, cfg["runs"], cfg["duration"], cfg["advisor_hz"], Path(d))
+            n = cfg["runs"]
+            direct = rows[0][2]
+            print(f"\n{backend}: {n} runs of {cfg['duration']:g} s simulated "
+                  f"(advisor at {cfg['advisor_hz']:g} Hz)")
+            print(f"{'executor':10s} {'workers':>7s} {'wall s':>8s} {'runs/min':>9s} "
+                  f"{'overhead/run s':>15s}")
+            rpm = {}
+            for label, w, wall in rows:
+                rpm[(label, w)] = 60.0 * n / wall
+                over = "" if label == "direct" else f"{(wall - direct) / n:15.3f}"
+                if label != "direct" and w == 2:
+                    over = ""
+                print(f"{label:10s} {w:7d} {wall:8.2f} {rpm[(label, w)]:9.1f} {over}")
+            for label in ("pool", "dask"):
+                eff = rpm[(label, 2)] / (2 * rpm[(label, 1)])
+                print(f"scaling efficiency {label}: {eff:.2f} (2 workers vs 1)")
+    print(f"\nload average after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
