@@ -29,6 +29,7 @@ import tomllib
 from dataclasses import dataclass, field, fields
 from functools import cache
 from pathlib import Path
+from typing import NamedTuple
 
 from cosim.resources import aircraft_dir
 
@@ -51,6 +52,7 @@ __all__ = [
 _FT = 0.3048                       # m per ft
 _KT = 1852.0 / 3600.0              # m/s per knot
 _DEG = math.pi / 180.0
+_TWO_PI = 2.0 * math.pi
 
 # --- WGS84 ------------------------------------------------------------------------------------
 _WGS84_A = 6378137.0
@@ -90,6 +92,11 @@ P_AP_IAS_SP_MPS = "ap/airspeed-setpoint-mps"
 P_AP_ELEV_TRIM_RAD = "ap/elevator-trim-rad"
 P_AP_THR_TRIM_NORM = "ap/throttle-trim-norm"
 P_AP_BANK_LIMIT_RAD = "ap/bank-limit-rad"
+# failure monitor (aircraft/<model>/systems/cosim-monitor.xml)
+P_FAILURE_FLAGS = "cosim/failure-flags"
+P_MON_AGL_MIN_FT = "cosim/agl-min-ft"
+P_MON_ALPHA_LIMIT_RAD = "cosim/alpha-limit-rad"
+P_MON_VNE_FPS = "cosim/vne-fps"
 # manual inputs, used by the trim
 P_ELEVATOR_CMD_NORM = "fcs/elevator-cmd-norm"
 P_AILERON_CMD_NORM = "fcs/aileron-cmd-norm"
@@ -125,6 +132,9 @@ P_IC_R_RADPS = "ic/r-rad_sec"
 
 # Elevator deflection limit of the shipped models' actuators (fcs/elevator-cmd-norm = 1).
 _ELEVATOR_LIMIT_RAD = 0.5236
+# CG height above the terrain that counts as ground contact (the lowest contact point,
+# the belly, sits 0.12 m below the CG), m
+_GROUND_CLEARANCE_M = 0.3
 _TURB_MILSPEC = 3  # JSBSim FGWinds::ttMilspec (Dryden form of MIL-F-8785C / MIL-HDBK-1797)
 
 #: Named turbulence levels -> (wind speed at 20 ft AGL [m/s], probability-of-exceedance index).
@@ -151,6 +161,18 @@ def _finite(where: str, **values: float) -> None:
     for name, v in values.items():
         if not isinstance(v, int | float) or isinstance(v, bool) or not math.isfinite(v):
             raise ValueError(f"{where}: {name} must be a finite number, got {v!r}")
+
+
+def _finite_value(uav, name, v) -> float:
+    """float(v) if it is a finite number, else a ValueError naming the vehicle and field."""
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        f = math.nan
+    if f - f != 0.0 or isinstance(v, bool):
+        raise ValueError(f"UAV {uav.vehicle_id} setpoints: {name} must be a finite number, "
+                         f"got {v!r}")
+    return f
 
 
 # --- records ----------------------------------------------------------------------------------
@@ -266,9 +288,11 @@ class Atmosphere:
         return w20, severity
 
 
-@dataclass(frozen=True)
-class AircraftState:
+class AircraftState(NamedTuple):
     """State of one UAV at sim time ``t``, SI units, local ENU.
+
+    An immutable typed record (a NamedTuple rather than a frozen dataclass: it is built
+    at the guidance rate for every vehicle, and a NamedTuple costs a fifth as much).
 
     Attributes
     ----------
@@ -463,6 +487,21 @@ def _enu_basis(origin: GeoOrigin):
     return _geodetic_to_ecef(origin.lat_deg, origin.lon_deg, origin.alt_m), e, n, u
 
 
+def _geodetic_to_enu_fast(basis, lat_deg, lon_deg, h):
+    """geodetic -> ENU with a precomputed basis (the state() hot path, inlined)."""
+    (x0, y0, z0), e, n, u = basis
+    lat, lon = lat_deg * _DEG, lon_deg * _DEG
+    sl, cl = math.sin(lat), math.cos(lat)
+    nn = _WGS84_A / math.sqrt(1.0 - _WGS84_E2 * sl * sl)
+    r = (nn + h) * cl
+    dx = r * math.cos(lon) - x0
+    dy = r * math.sin(lon) - y0
+    dz = (nn * (1.0 - _WGS84_E2) + h) * sl - z0
+    return (e[0] * dx + e[1] * dy,
+            n[0] * dx + n[1] * dy + n[2] * dz,
+            u[0] * dx + u[1] * dy + u[2] * dz)
+
+
 def _ecef_to_enu(origin, x, y, z):
     (x0, y0, z0), e, n, u = _enu_basis(origin)
     dx, dy, dz = x - x0, y - y0, z - z0
@@ -574,7 +613,8 @@ class UAV:
             P_RUDDER_RAD)]
         self._n_time = node(P_SIM_TIME_S)
         self._n_alpha = node(P_ALPHA_RAD)
-        self._n_agl = node(P_AGL_FT)
+        self._enu = _enu_basis(origin)
+        self._origin_alt = origin.alt_m
         self._n_vt = node(P_VT_FPS)
         self._n_alt_sp = node(P_AP_ALT_SP_M)
         self._n_hdg_sp = node(P_AP_HDG_SP_DEG)
@@ -582,14 +622,18 @@ class UAV:
         self._setpoints = (math.nan, math.nan, math.nan)
 
         self._configure_atmosphere()
+        node(P_MON_AGL_MIN_FT).set_double_value(_GROUND_CLEARANCE_M / _FT)
+        node(P_MON_ALPHA_LIMIT_RAD).set_double_value(env.alpha_stall_rad)
+        node(P_MON_VNE_FPS).set_double_value(env.v_ne_mps / _FT)
         self.trim = self._trim_and_start()
         if not self.trim.success:
             raise RuntimeError(f"UAV {vehicle_id}: trim at {start.airspeed_mps:g} m/s failed: "
                                f"{self.trim.message}")
         self._pending: list[Failure] = []
         self._terminated: Failure | None = None
-        self._in_stall = False
-        self._in_overspeed = False
+        self._flags = 0.0
+        self._n_flags = node(P_FAILURE_FLAGS)
+        self._run = self._fdm.run
         self._last_state = self._read_state()
         self.set_setpoints(heading_rad=start.heading_rad, altitude_m=start.alt_m,
                            airspeed_mps=start.airspeed_mps)
@@ -741,29 +785,25 @@ class UAV:
         airspeed_mps : float, optional
             True airspeed, m/s (> 0). Not clamped here: guidance keeps it in the envelope.
         """
-        hdg, alt, spd = self._setpoints
+        hdg, alt, spd = old = self._setpoints
         if heading_rad is not None:
-            _finite(f"UAV {self.vehicle_id} setpoints", heading_rad=heading_rad)
-            hdg = heading_rad % (2.0 * math.pi)
+            hdg = _finite_value(self, "heading_rad", heading_rad) % _TWO_PI
+            if hdg != old[0]:
+                self._n_hdg_sp.set_double_value(hdg / _DEG)
         if altitude_m is not None:
-            _finite(f"UAV {self.vehicle_id} setpoints", altitude_m=altitude_m)
-            if altitude_m <= 0.0:
-                raise ValueError(f"UAV {self.vehicle_id}: altitude setpoint {altitude_m:g} m "
+            alt = _finite_value(self, "altitude_m", altitude_m)
+            if alt <= 0.0:
+                raise ValueError(f"UAV {self.vehicle_id}: altitude setpoint {alt:g} m "
                                  f"is not above the ground")
-            alt = altitude_m
+            if alt != old[1]:
+                self._n_alt_sp.set_double_value(self._origin_alt + alt)
         if airspeed_mps is not None:
-            _finite(f"UAV {self.vehicle_id} setpoints", airspeed_mps=airspeed_mps)
-            if airspeed_mps <= 0.0:
-                raise ValueError(f"UAV {self.vehicle_id}: airspeed setpoint {airspeed_mps:g} "
+            spd = _finite_value(self, "airspeed_mps", airspeed_mps)
+            if spd <= 0.0:
+                raise ValueError(f"UAV {self.vehicle_id}: airspeed setpoint {spd:g} "
                                  f"m/s must be positive")
-            spd = airspeed_mps
-        old = self._setpoints
-        if hdg != old[0]:
-            self._n_hdg_sp.set_double_value(hdg / _DEG)
-        if alt != old[1]:
-            self._n_alt_sp.set_double_value(self.origin.alt_m + alt)
-        if spd != old[2]:
-            self._n_spd_sp.set_double_value(spd)
+            if spd != old[2]:
+                self._n_spd_sp.set_double_value(spd)
         self._setpoints = (hdg, alt, spd)
 
     @property
@@ -775,29 +815,32 @@ class UAV:
         """Advance one FDM step (1 / fdm_rate_hz s). Returns False once terminated."""
         if self._terminated is not None:
             return False
-        self._fdm.run()
-        alpha = self._n_alpha.get_double_value()
-        agl = self._n_agl.get_double_value()
-        vt = self._n_vt.get_double_value()
-        if alpha != alpha or agl != agl or vt != vt:  # NaN
+        self._run()
+        # the model's cosim-monitor system folds every failure condition into one value
+        flags = self._n_flags.get_double_value()
+        if flags != self._flags:
+            return self._on_flags(flags)
+        return True
+
+    def _on_flags(self, flags: float) -> bool:
+        env = self.envelope
+        if flags != flags:  # NaN
             self._fail("nan", "FDM state became NaN", terminate=True)
             return False
-        if agl * _FT < 0.3:
+        bits = int(flags)
+        if bits & 1:
             self._fail("ground", f"ground contact at {self._last_known_position()}",
                        terminate=True)
             return False
-        env = self.envelope
-        stalled = abs(alpha) > env.alpha_stall_rad
-        if stalled and not self._in_stall:
+        alpha = self._n_alpha.get_double_value()
+        vt = self._n_vt.get_double_value() * _FT
+        if bits & 2 and not int(self._flags) & 2:
             self._fail("stall", f"alpha {alpha / _DEG:.1f} deg beyond the stall limit "
                                 f"{env.alpha_stall_rad / _DEG:.1f} deg at airspeed "
-                                f"{vt * _FT:.1f} m/s")
-        self._in_stall = stalled
-        over = vt * _FT > env.v_ne_mps
-        if over and not self._in_overspeed:
-            self._fail("overspeed", f"airspeed {vt * _FT:.1f} m/s beyond V_ne "
-                                    f"{env.v_ne_mps:g} m/s")
-        self._in_overspeed = over
+                                f"{vt:.1f} m/s")
+        if bits & 4 and not int(self._flags) & 4:
+            self._fail("overspeed", f"airspeed {vt:.1f} m/s beyond V_ne {env.v_ne_mps:g} m/s")
+        self._flags = flags
         return True
 
     def run(self, duration_s: float) -> bool:
@@ -833,16 +876,13 @@ class UAV:
         (t, lat, lon, h_ft, ve, vn, vd, phi, theta, psi, vt, alpha, beta, thr, p, q, r,
          de, da, dr) = [n.get_double_value() for n in self._state_nodes]
         h = h_ft * _FT
-        e, n, u = self.origin.geodetic_to_enu(lat, lon, h)
-        ve, vn = ve * _FT, vn * _FT
+        e, n, u = _geodetic_to_enu_fast(self._enu, lat, lon, h)
+        ve *= _FT
+        vn *= _FT
         return AircraftState(
-            t=t, vehicle=self.vehicle_id, east_m=e, north_m=n, up_m=u, lat_deg=lat,
-            lon_deg=lon, alt_msl_m=h, alt_m=h - self.origin.alt_m, ve_mps=ve, vn_mps=vn,
-            vu_mps=-vd * _FT, roll_rad=phi, pitch_rad=theta,
-            heading_rad=psi % (2.0 * math.pi), airspeed_mps=vt * _FT,
-            groundspeed_mps=math.hypot(ve, vn), alpha_rad=alpha, beta_rad=beta,
-            throttle=thr, p_radps=p, q_radps=q, r_radps=r, elevator_rad=de,
-            aileron_rad=da, rudder_rad=dr)
+            t, self.vehicle_id, e, n, u, lat, lon, h, h - self._origin_alt, ve, vn, -vd * _FT,
+            phi, theta, psi % _TWO_PI, vt * _FT, math.hypot(ve, vn), alpha, beta, thr, p, q,
+            r, de, da, dr)
 
     def _last_known_position(self) -> str:
         s = self._read_state()

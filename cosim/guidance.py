@@ -43,6 +43,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 __all__ = ["DEFAULT_LEAD_S", "Guidance", "GuidanceConfig", "Setpoints", "lead_positions"]
 
@@ -77,17 +78,18 @@ def lead_positions(states, lead_s: float = DEFAULT_LEAD_S):
 
 
 def _wrap_pi(a: float) -> float:
-    """Angle wrapped to (-pi, pi]."""
-    a = math.fmod(a + math.pi, _TWO_PI)
-    if a <= 0.0:
-        a += _TWO_PI
-    return a - math.pi
+    """Angle wrapped to [-pi, pi]."""
+    return math.remainder(a, _TWO_PI)
 
 
 def _num(where: str, name: str, v) -> float:
-    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        f = math.nan
+    if f - f != 0.0 or isinstance(v, bool):   # NaN, inf, or not a number
         raise ValueError(f"{where}: {name} must be a finite number, got {v!r}")
-    return float(v)
+    return f
 
 
 @dataclass(frozen=True)
@@ -150,9 +152,9 @@ class GuidanceConfig:
             raise ValueError(f"{where}: wind_compensation must be a bool")
 
 
-@dataclass(frozen=True)
-class Setpoints:
-    """Autopilot setpoints from one guidance call.
+class Setpoints(NamedTuple):
+    """Autopilot setpoints from one guidance call (an immutable NamedTuple: built at the
+    guidance rate for every vehicle).
 
     Attributes
     ----------
@@ -285,6 +287,5 @@ class Guidance:
             airspeed, limited = cfg.v_max, "v_max"
         else:
             airspeed = speed
-        return Setpoints(heading_rad=heading_sp % _TWO_PI, airspeed_mps=airspeed,
-                         altitude_m=altitude_m, limited=limited, heading_held=heading_held,
-                         turning_back=turning_back)
+        return Setpoints(heading_sp % _TWO_PI, airspeed, altitude_m, limited, heading_held,
+                         turning_back)

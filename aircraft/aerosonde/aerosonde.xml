@@ -100,6 +100,7 @@
   <system file="aerosonde-autopilot"/>
   <system file="aerosonde-actuators"/>
   <system file="aerosonde-propulsion"/>
+  <system file="cosim-monitor"/>
 
   <external_reactions>
     <!-- Thrust along the body x axis through the CG (frame BODY: x forward). -->

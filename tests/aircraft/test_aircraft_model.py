@@ -223,8 +223,10 @@ def test_stall_in_a_sharp_updraft():
 def test_nan_state_is_a_failure():
     uav = make_uav()
     uav._fdm["atmosphere/wind-north-fps"] = float("nan")   # white-box: poison the FDM
-    assert uav.step() is False
+    results = [uav.step() for _ in range(3)]
+    assert results[-2:] == [False, False]                  # detected within 2 FDM steps
     assert [f.kind for f in uav.failures()] == ["nan"]
+    assert uav.terminated.kind == "nan"
 
 
 # --- bad input ------------------------------------------------------------------------------
