@@ -272,39 +272,45 @@ def optimize(
         tau0 = t0 + (tf - t0) * np.arange(1, M + 1) / (M + 1) if M > 0 else np.zeros(0)
     counts0 = (system.nfev, system.njev, system.nhev)
     ev = system.evaluate(sequence, tau0, x0, t0, tf, step, order=2)
+    seq = ev.sequence
     tau = ev.tau
     status, message = 1, f"iteration limit ({max_iter}) reached"
     it = 0
+    escapes = 0
     while True:
         d, gamma_max, _, _ = newton_direction(ev.gradient, ev.hessian, tau, t0, tf)
-        if d.size == 0 or float(np.max(np.abs(d))) <= tol:
+        slope = float(ev.gradient @ d) if d.size else 0.0
+        # The step is below tol, or the model predicts no decrease beyond rounding of J.
+        flat = -slope <= 1e-16 * max(1.0, abs(ev.cost))
+        if d.size == 0 or float(np.max(np.abs(d))) <= tol or flat:
+            if it < max_iter and escapes < 2 * len(seq) + 2:
+                esc = _escape(system, ev, t0, tf, step)
+                if esc is not None:
+                    escapes += 1
+                    it += 1
+                    tau, ev = esc
+                    continue
             status, message = 0, "converged: projected Newton step below tol"
             break
         if it >= max_iter:
             break
         it += 1
-        slope = float(ev.gradient @ d)
-        gamma = gamma_max
-        accepted = None
-        for _ in range(40):
-            trial = _project(tau + gamma * d, t0, tf)
-            evt = system.evaluate(sequence, trial, x0, t0, tf, step, order=0)
-            if evt.cost <= ev.cost + 1e-4 * gamma * slope:
-                accepted = trial
-                break
-            if float(np.max(np.abs(gamma * d))) <= 0.01 * tol:
-                break
-            gamma *= 0.5
-        if accepted is None:
-            # No decrease is possible along d at a resolution finer than tol: at the optimum to
-            # within rounding of the cost, or the model is inconsistent there.
+        got = _line_search(system, ev, d, gamma_max, slope, t0, tf, step, tol)
+        if got is None and escapes < 2 * len(seq) + 2:
+            got = _escape(system, ev, t0, tf, step)
+            escapes += got is not None
+        if got is None:
+            # No decrease along d at a resolution finer than tol: at the optimum to within
+            # rounding of the cost, or the model is inconsistent there.
             if float(np.max(np.abs(gamma_max * d))) <= 1e3 * tol:
                 status, message = 0, "converged: no further decrease at the scale of tol"
+            elif -slope <= 1e-10 * max(1.0, abs(ev.cost)):
+                status = 0
+                message = "converged: stationary, the predicted decrease is at rounding level"
             else:
                 status, message = 2, "line search failed to decrease the cost"
             break
-        tau = accepted
-        ev = system.evaluate(sequence, tau, x0, t0, tf, step, order=2)
+        tau, ev = got
     return OptimizeResult(
         tau=ev.tau.copy(),
         cost=ev.cost,
@@ -319,6 +325,81 @@ def optimize(
         nhev=system.nhev - counts0[2],
         evaluation=ev,
     )
+
+
+def _line_search(system, ev, d, gamma, slope, t0, tf, step, tol):
+    """Armijo backtracking from gamma; returns (tau, evaluation with Hessian) or None."""
+    for _ in range(60):
+        trial = _project(ev.tau + gamma * d, t0, tf)
+        evt = system.evaluate(ev.sequence, trial, ev.x0, t0, tf, step, order=0)
+        if evt.cost <= ev.cost + 1e-4 * gamma * slope and evt.cost < ev.cost:
+            return trial, system.evaluate(ev.sequence, trial, ev.x0, t0, tf, step, order=2)
+        if float(np.max(np.abs(gamma * d))) <= 0.01 * tol:
+            return None
+        gamma *= 0.5
+    return None
+
+
+def _escape(system, ev, t0, tf, step):
+    """Leave a stationary point that is not a local minimum; returns (tau, evaluation) or None.
+
+    Two cases the Newton iteration cannot leave by itself:
+
+    * a mode squeezed to zero length between two equal modes (..., c, j, c, ...): the cost does
+      not depend on where the empty interval sits, so it is moved to the minimum of the
+      insertion gradient of j over the stretch where c runs, when that is negative (mode
+      insertion, as the paper prescribes for restarts);
+    * negative curvature along a feasible direction with no gradient along it (e.g. the last
+      switching time at tf, where the costate and hence the gradient vanish).
+    """
+    seq, tau = ev.sequence, ev.tau
+    M = tau.size
+    tight = 1e-12 * max(1.0, abs(tf - t0), abs(tf))
+    scale = max(1.0, abs(ev.cost))
+    for i in range(M - 1):
+        if tau[i + 1] - tau[i] > tight or seq[i] != seq[i + 2]:
+            continue
+        lo = tau[i - 1] if i > 0 else t0
+        hi = tau[i + 2] if i + 2 < M else tf
+        dins = ev.insertion_gradient(seq[i + 1])
+        mask = (ev.times > lo) & (ev.times < hi)
+        if not np.any(mask):
+            continue
+        k = int(np.argmin(np.where(mask, dins, np.inf)))
+        if dins[k] < -1e-10 * scale / max(tf - t0, 1e-300):
+            new = tau.copy()
+            # Open the interval a little so the ordering is strict; the Newton steps take over.
+            w = min(1e-6 * (tf - t0), 0.5 * (hi - lo))
+            s = min(max(ev.times[k], lo + w), hi - w)
+            new[i], new[i + 1] = s - 0.5 * w, s + 0.5 * w
+            return new, system.evaluate(seq, new, ev.x0, t0, tf, step, order=2)
+    H = 0.5 * (ev.hessian + ev.hessian.T)
+    w, V = np.linalg.eigh(H)
+    floor = 1e-8 * max(1.0, float(np.max(np.abs(w))))
+    A = _constraints(M)
+    slack = _slacks(tau, t0, tf)
+    for kk in range(M):
+        if w[kk] >= -floor:
+            break
+        v = V[:, kk]
+        for sign in (1.0, -1.0) if float(ev.gradient @ V[:, kk]) <= 0 else (-1.0, 1.0):
+            dvec = sign * v
+            ad = A @ dvec
+            if np.any((slack <= tight) & (ad < -1e-12)):
+                continue
+            room = [slack[c] / -ad[c] for c in range(M + 1) if ad[c] < -1e-12]
+            gamma = min(room) if room else abs(tf - t0)
+            if gamma <= tight:
+                continue
+            slope = min(float(ev.gradient @ dvec), 0.0)
+            for _ in range(40):
+                trial = _project(tau + gamma * dvec, t0, tf)
+                evt = system.evaluate(seq, trial, ev.x0, t0, tf, step, order=0)
+                if evt.cost < ev.cost - 1e-14 * scale:
+                    return trial, system.evaluate(seq, trial, ev.x0, t0, tf, step, order=2)
+                gamma *= 0.5
+            del slope
+    return None
 
 
 @dataclass(frozen=True)

@@ -11,7 +11,8 @@ Used by the tests and ``tools/bench_timing.py``; also handy for users trying the
 * :func:`formation` — N holonomic vehicles in the paper's leader-follower form (§IV-A):
   mode l means "vehicle l leads": dx_l/dt = k_p (p(t) - x_l), followers
   dx_i/dt = k_c sum_{j != i} (||x_i - x_j|| - k)(x_j - x_i); L = 1/2 ||C x - p(t)||^2, C x the
-  centroid, p(t) = (v t, a sin(w t)). Compiled kernels with analytic f_xx and f_t.
+  centroid, p(t) = (v t, a sin(w t)) (default v = 0: a north-south sweep). Compiled kernels
+  with analytic f_xx and f_t.
 
 Nothing is compiled at import; the numba kernels compile (and cache) on first use.
 """
@@ -281,17 +282,25 @@ def formation_kernels(analytic: bool = True):
     return k
 
 
-def formation_data(kp=1.0, kc=0.05, spacing=8.0, speed=5.0, amplitude=20.0, omega=0.2):
+def formation_data(kp=0.5, kc=0.05, spacing=8.0, speed=0.0, amplitude=30.0, omega=0.2):
     """The data array [k_p, k_c, k, v, a, w] of :func:`formation` (SI units: m, s, rad/s)."""
     return np.array([kp, kc, spacing, speed, amplitude, omega], dtype=float)
 
 
-def formation_x0(n_vehicles: int = 3, spacing: float = 8.0) -> np.ndarray:
-    """A start state (2N,): vehicles on a circle of radius ``spacing`` about (-10, 15) m."""
+def formation_x0(n_vehicles: int = 3) -> np.ndarray:
+    """A start state (2N,), m.
+
+    For N = 3: vehicle 1 north, vehicle 2 south, vehicle 3 east of the origin, with the path
+    p(t) = (0, 30 sin(0.2 t)) swinging north first and then south, so the best leader changes
+    (the optimum of sequence [0, 1] on [0, 20] s is an interior switch near 13.9 s). Other N:
+    a circle of radius 12 m about the origin.
+    """
+    if n_vehicles == 3:
+        return np.array([0.0, 12.0, 0.0, -12.0, 8.0, 0.0])
     ang = 2 * np.pi * np.arange(n_vehicles) / n_vehicles + 0.3
     x0 = np.empty(2 * n_vehicles)
-    x0[0::2] = -10.0 + spacing * np.cos(ang)
-    x0[1::2] = 15.0 + spacing * np.sin(ang)
+    x0[0::2] = 12.0 * np.cos(ang)
+    x0[1::2] = 12.0 * np.sin(ang)
     return x0
 
 

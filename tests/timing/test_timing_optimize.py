@@ -1,0 +1,159 @@
+"""optimize(), the projected Newton step and Algorithm 2 against independent references."""
+
+import numpy as np
+import pytest
+
+from cosim.timing import RecedingHorizonTracker, newton_direction, newton_step, optimize
+from cosim.timing import problems as P
+
+
+def test_switchtimeopt_linear_example_published_optimum():
+    # SwitchTimeOpt.jl's test problem: tau* = 0.264866, J* = 5.254543.
+    system = P.switchtimeopt_linear()
+    sol = optimize(system, [0, 1], [1.0, 1.0], 0.0, 1.0, step=1e-3)
+    assert sol.converged and sol.success and sol.status == 0
+    assert abs(sol.tau[0] - 0.264866) <= 1e-4
+    assert abs(sol.cost - 5.254543) <= 1e-4
+    assert sol.iterations <= 10 and sol.nfev <= 20
+    assert abs(sol.gradient[0]) <= 1e-8 * sol.hessian[0, 0]  # Newton step below tol
+
+
+def test_one_switch_matches_dense_brute_force():
+    system = P.formation(3)
+    x0, t0, tf, step = P.formation_x0(3), 0.0, 20.0, 0.05
+    sol = optimize(system, [0, 1], x0, t0, tf, step=step)
+    assert sol.converged
+    grid = np.linspace(t0, tf, 2001)
+    costs = np.array([system.evaluate([0, 1], [s], x0, t0, tf, step, order=0).cost for s in grid])
+    k = int(np.argmin(costs))
+    cell = grid[1] - grid[0]
+    assert abs(sol.tau[0] - grid[k]) <= cell
+    assert sol.cost <= costs[k] * (1 + 1e-8)
+    assert costs[k] - sol.cost <= 1e-8 * abs(costs[k]) + 0.5 * 10 * cell**2  # quadratic gap
+
+
+def test_two_switches_match_dense_brute_force():
+    system = P.fishing()
+    x0, t0, tf, step = [0.5, 0.7], 0.0, 12.0, 0.02
+    sol = optimize(system, [0, 1, 0], x0, t0, tf, step=step)
+    assert sol.converged
+    grid = np.linspace(t0, tf, 241)
+    best = (np.inf, None)
+    for i, a in enumerate(grid):
+        for b in grid[i:]:
+            c = system.evaluate([0, 1, 0], [a, b], x0, t0, tf, step, order=0).cost
+            if c < best[0]:
+                best = (c, (a, b))
+    cell = grid[1] - grid[0]
+    np.testing.assert_array_less(np.abs(sol.tau - np.array(best[1])), cell)
+    assert sol.cost <= best[0] * (1 + 1e-8)
+
+
+@pytest.mark.parametrize("tau0", [[0.0, 0.0], [12.0, 12.0], [5.9, 6.1], [0.0, 12.0], [0.1, 0.2]])
+def test_poor_and_collapsed_starts_reach_the_optimum(tau0):
+    system = P.fishing()
+    ref = optimize(system, [0, 1, 0], [0.5, 0.7], 0.0, 12.0, step=0.02)
+    sol = optimize(system, [0, 1, 0], [0.5, 0.7], 0.0, 12.0, tau0=tau0, step=0.02)
+    assert sol.converged, sol.message
+    np.testing.assert_allclose(sol.tau, ref.tau, atol=1e-6)
+    np.testing.assert_allclose(sol.cost, ref.cost, rtol=1e-10)
+    assert sol.iterations <= 40
+
+
+def test_switching_times_collapse_when_a_mode_does_not_pay():
+    # Four switches where the best schedule needs fewer: the extra interval shrinks to zero or
+    # a bound; the result is a stationary point with cost no worse than the 2-switch optimum.
+    system = P.fishing()
+    two = optimize(system, [0, 1, 0], [0.5, 0.7], 0.0, 12.0, step=0.02)
+    sol = optimize(system, [1, 0, 1, 0, 1], [0.5, 0.7], 0.0, 12.0, step=0.02)
+    assert sol.converged, sol.message
+    assert np.all(np.diff(sol.tau) >= 0) and sol.tau[0] >= 0 and sol.tau[-1] <= 12.0
+    assert sol.cost <= two.cost * (1 + 1e-9)
+
+
+def test_optimum_on_a_bound():
+    # Mode 1 of the fishing problem never pays at the start: the best [1, 0] switch is at t0.
+    system = P.fishing()
+    sol = optimize(system, [1, 0], [1.5, 0.3], 0.0, 3.0, step=0.01)
+    assert sol.converged
+    grid = np.linspace(0, 3, 301)
+    costs = [system.evaluate([1, 0], [s], [1.5, 0.3], 0.0, 3.0, 0.01, order=0).cost for s in grid]
+    k = int(np.argmin(costs))
+    assert abs(sol.tau[0] - grid[k]) <= grid[1]
+    if k in (0, len(grid) - 1):
+        # On a bound (at tf the costate, hence the gradient, vanishes: reached to within tol).
+        assert min(abs(sol.tau[0]), abs(sol.tau[0] - 3.0)) <= 1e-6
+
+
+def test_newton_direction_projection_and_step_length():
+    H = np.array([[2.0, 0.0], [0.0, 2.0]])
+    # At the lower bound with the gradient pushing outward: the first time stays.
+    d, gamma, reg, active = newton_direction([1.0, -2.0], H, [0.0, 1.0], 0.0, 2.0)
+    assert d[0] == 0.0 and d[1] == pytest.approx(1.0) and 0 in active and not reg
+    assert gamma == pytest.approx(1.0)
+    # The full Newton step would leave the set: gamma is the largest feasible <= 1.
+    d, gamma, _, _ = newton_direction([-4.0, 0.0], H, [0.5, 1.5], 0.0, 2.0)
+    assert d[0] == pytest.approx(2.0) and gamma == pytest.approx(0.5)
+    # Indefinite Hessian: regularised, still a descent direction.
+    d, gamma, reg, _ = newton_direction([1.0, 1.0], -H, [0.5, 1.5], 0.0, 2.0)
+    assert reg and np.dot([1.0, 1.0], d) < 0
+    # Merged switching times pushed into each other move together.
+    d, _, _, active = newton_direction([-1.0, 1.0], H, [1.0, 1.0], 0.0, 2.0)
+    assert 1 in active and d[0] == pytest.approx(d[1])
+
+
+def test_newton_step_reduces_the_cost_near_the_optimum():
+    system = P.switchtimeopt_linear()
+    st = newton_step(system, [0, 1], [0.3], [1.0, 1.0], 0.0, 1.0, 1e-3)
+    assert abs(st.tau[0] - 0.264866) < abs(0.3 - 0.264866) / 10
+    assert st.gamma == 1.0 and st.evaluation.cost > 5.254543
+
+
+def _flow(system, mode, x, t, dt, step):
+    return system.evaluate([mode], [], x, t, t + dt, step, order=0).states[-1]
+
+
+def test_algorithm2_tracks_a_full_resolve_as_the_window_slides():
+    system = P.formation(3)
+    x, t, step, dt = P.formation_x0(3), 0.0, 0.05, 0.1
+    trk = RecedingHorizonTracker(system, [0, 1], horizon=20.0, step=step, tol=1e-6)
+    trk.reset(t)
+    phase2_seen = 0
+    ref_tau = None
+    for _ in range(200):
+        up = trk.update(t, x)
+        assert up.window[0] == t and up.tau[0] >= t
+        if up.phase == 2:
+            phase2_seen += 1
+            lo, hi = up.window
+            assert hi - lo == pytest.approx(trk.T_s)
+            tau0 = None if ref_tau is None else np.clip(ref_tau, lo, hi)
+            ref = optimize(system, [0, 1], x, lo, hi, tau0=tau0, step=step, tol=1e-9)
+            ref_tau = ref.tau
+            assert abs(up.tau[0] - ref.tau[0]) <= 0.02, (t, up.tau, ref.tau)
+        if up.switch_due:
+            break
+        x = _flow(system, 0, x, t, dt, step)
+        t = round(t + dt, 10)
+    assert phase2_seen > 20
+    assert up.switch_due and trk.tau[0] == pytest.approx(t)
+    trk.switch_taken()
+    assert trk.sequence == [1] and trk.tau.size == 0
+
+
+def test_tracker_phase1_converges_then_slides_with_fixed_length():
+    system = P.formation(3)
+    trk = RecedingHorizonTracker(system, [0, 1], horizon=20.0, step=0.05, tol=1e-6)
+    trk.reset(0.0, tau0=[17.0])
+    x = P.formation_x0(3)
+    ups = []
+    for k in range(25):
+        ups.append(trk.update(0.1 * k, x))
+        x = _flow(system, 0, x, 0.1 * k, 0.1, 0.05)
+    entered = [u for u in ups if u.entered_phase2]
+    assert len(entered) == 1
+    k = ups.index(entered[0])
+    assert all(u.phase == 1 for u in ups[: k + 1]) and all(u.phase == 2 for u in ups[k + 1 :])
+    assert trk.T_s == pytest.approx(20.0 - entered[0].t)
+    lengths = [u.window[1] - u.window[0] for u in ups[k + 1 :]]
+    np.testing.assert_allclose(lengths, trk.T_s)
