@@ -796,6 +796,10 @@ class MavlinkBridge:
         Speed at full stick deflection, m/s.
     rx_queue_size, max_per_tick : int
         Bound of the receive queue and of the messages handled per tick.
+    max_replies_per_tick : int
+        Replies (parameter lists, acks, ...) sent per tick before the rest of the queue waits
+        for the next tick: one PARAM_REQUEST_LIST asks for many replies, so a flood of them
+        must not turn into a long tick.
     sender_rate_hz, sender_burst : float
         Per-sender (host, port) token bucket of datagrams.
     """
@@ -803,7 +807,8 @@ class MavlinkBridge:
     def __init__(self, urls: Sequence[str] = ("udpout:127.0.0.1:14550",),
                  signing_key: bytes | None = None, gcs_sysid: int = 255, rate_hz: float = 20.0,
                  manual_timeout_s: float = 1.5, *, manual_speed_max_mps: float = 25.0,
-                 rx_queue_size: int = 1024, max_per_tick: int = 256,
+                 rx_queue_size: int = 1024, max_per_tick: int = 64,
+                 max_replies_per_tick: int = 128,
                  sender_rate_hz: float = 400.0, sender_burst: float = 800.0,
                  wall_clock: Callable[[], float] = time.time):
         if isinstance(urls, str):
@@ -817,8 +822,9 @@ class MavlinkBridge:
             raise ValueError(f"MavlinkBridge: gcs_sysid={gcs_sysid!r} must be an integer 1..255")
         if not (math.isfinite(rate_hz) and 0 < rate_hz <= 1000):
             raise ValueError(f"MavlinkBridge: rate_hz={rate_hz!r} must be in (0, 1000]")
-        if not (rx_queue_size >= 1 and max_per_tick >= 1):
-            raise ValueError("MavlinkBridge: rx_queue_size and max_per_tick must be >= 1")
+        if not (rx_queue_size >= 1 and max_per_tick >= 1 and max_replies_per_tick >= 1):
+            raise ValueError("MavlinkBridge: rx_queue_size, max_per_tick and "
+                             "max_replies_per_tick must be >= 1")
         self.rate_hz = float(rate_hz)
         self.gcs_sysid = gcs_sysid
         self.settings = BridgeSettings(manual_timeout_s=manual_timeout_s,
@@ -829,6 +835,7 @@ class MavlinkBridge:
         self._limiter = RateLimiter(sender_rate_hz, sender_burst)
         self._rx: queue.Queue[Inbound] = queue.Queue(maxsize=rx_queue_size)
         self._max_per_tick = max_per_tick
+        self._max_replies = max_replies_per_tick
         self._decoder = M.MAVLink(None)          # no key: signatures are ours to check
         self._decoder.robust_parsing = True
         self._decode_lock = threading.Lock()
@@ -953,7 +960,10 @@ class MavlinkBridge:
             self._on_leader_change(snapshot)
         self._last_leader = snapshot.leader
 
+        tx0 = self.stats["tx"]
         for _ in range(self._max_per_tick):
+            if self.stats["tx"] - tx0 >= self._max_replies:
+                break       # the rest waits in the (bounded) queue for the next tick
             try:
                 inb = self._rx.get_nowait()
             except queue.Empty:
