@@ -263,6 +263,7 @@ class Advisor:
         self._t_last = -math.inf
         self._T_end = math.nan
         self._T_s = math.nan
+        self._hi = math.inf  # window end of the last tick
         self._now: tuple[int, bool] | None = None  # (best, switch_now) of the last tick
 
     # -- public ----------------------------------------------------------------------------
@@ -292,6 +293,7 @@ class Advisor:
         self._phase = 2
         self._T_s = self.config.window
         self._t_last = t
+        self._hi = tf
         return self._suggest(t, x, leader, pilot, (t, tf), 1, iters, t0)
 
     def update(self, t: float, positions: Any, leader: int,
@@ -318,6 +320,8 @@ class Advisor:
         hi = self._T_end if phase == 1 else lo + self._T_s
         nsteps = c.phase1_steps if phase == 1 else 1
         for s in self._seqs:
+            # a switching time pinned at the window end ("not within the window") slides with it
+            s.tau = np.where(s.tau >= self._hi - 1e-9, hi, s.tau)
             s.tau = np.clip(np.sort(s.tau), lo, hi)
             for _ in range(nsteps):
                 st = newton_step(self._system, s.modes, s.tau, x, lo, hi, c.step)
@@ -331,6 +335,7 @@ class Advisor:
             self._phase = 2
             self._T_s = max(self._T_end - t, min_w)
         self._t_last = t
+        self._hi = hi
         return self._suggest(t, x, leader, pilot, (lo, hi), phase, nsteps, t0)
 
     # -- internals -------------------------------------------------------------------------
@@ -365,6 +370,7 @@ class Advisor:
         t = float(t)
         tf = t + c.window
         self._T_end = tf
+        self._hi = tf
         self._T_s = math.nan
         self._phase = 1
         self._key = (leader, pilot)

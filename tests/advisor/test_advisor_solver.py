@@ -1,0 +1,204 @@
+"""Advisor numerics: brute force (behaviour 6), phase-2 tracking (behaviour 5), bad input."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cosim.advisor import Advisor, AdvisorConfig
+from cosim.formation import FormationModel, FormationParams, PlanarFleet
+from cosim.mission import MissionPath
+
+SURVEY = MissionPath.builtin("survey")
+STRAIGHT = MissionPath.from_waypoints([(0, 0), (30000, 0)], speed=22.0)
+SAT = FormationParams(speed_limit=30.0)
+
+
+def _fleet_at(params, path, t_end, leader=1, dt=0.1):
+    fleet = PlanarFleet(params, path, [[0.0, 0.0], [-60.0, 30.0], [-60.0, -30.0]])
+    while fleet.t < t_end - 1e-9:
+        fleet.step(dt, leader)
+    return fleet
+
+
+def _states():
+    """(params, path, t, positions, leader): interior optimum, switch-now, excursion, paper."""
+    out = []
+    f = _fleet_at(SAT, SURVEY, 365.0)  # the end of the survey: tau* inside the window
+    out.append((SAT, SURVEY, f.t, f.positions, 1))
+    f = _fleet_at(SAT, STRAIGHT, 40.0)  # Fig. 4: vehicle 2 (behind) just designated
+    out.append((SAT, STRAIGHT, f.t, f.positions, 2))
+    f = _fleet_at(FormationParams(), SURVEY, 70.0)  # paper model, loose formation near a turn
+    pos = f.positions + np.array([[0.0, 0.0], [-40.0, 25.0], [30.0, -60.0]])
+    out.append((FormationParams(), SURVEY, f.t, pos, 3))
+    return out
+
+
+@pytest.mark.parametrize("case", range(3))
+def test_merit_and_tau_match_dense_grid_search(case):
+    """Behaviour 6: solve() and the next update() agree with brute force on the same cost."""
+    params, path, t, pos, leader = _states()[case]
+    cfg = AdvisorConfig(window=30.0, step=0.1)
+    adv = Advisor(params, path, cfg)
+    s = adv.solve(t, pos, leader)
+    model = FormationModel(params, path, 3)
+    system = model.system()
+    x = pos.ravel()
+    grid = t + np.arange(0.0, cfg.window + 1e-9, cfg.step)
+    stay = system.evaluate([model.mode(leader)], [], x, t, t + cfg.window, cfg.step, order=0)
+    assert s.stay_cost == pytest.approx(stay.cost, rel=1e-12)
+    for j in (1, 2, 3):
+        if j == leader:
+            assert s.merits[j] == 0.0 and j not in s.tau
+            continue
+        seq = [model.mode(leader), model.mode(j)]
+        costs = np.array([system.evaluate(seq, [g], x, t, t + cfg.window, cfg.step,
+                                          order=0).cost for g in grid])
+        k = int(np.argmin(costs))
+        # refine around the grid's best with a 100x finer grid: the continuous optimum
+        fine = np.linspace(grid[max(k - 1, 0)], grid[min(k + 1, grid.size - 1)], 41)
+        fcosts = np.array([system.evaluate(seq, [g], x, t, t + cfg.window, cfg.step,
+                                           order=0).cost for g in fine])
+        kf = int(np.argmin(fcosts))
+        assert s.candidate_costs[j] <= fcosts[kf] + 1e-9 * stay.cost
+        assert s.candidate_costs[j] >= fcosts[kf] - 1e-7 * stay.cost
+        merit = max(0.0, stay.cost - fcosts[kf])
+        assert s.merits[j] == pytest.approx(merit, abs=1e-7 * stay.cost)
+        if merit > 1e-4 * stay.cost:  # tau is only defined where switching matters
+            cell = fine[1] - fine[0]
+            assert abs(s.tau[j] - fine[kf]) <= 2 * cell, (j, s.tau[j], fine[kf])
+    best = max((j for j in s.merits), key=lambda j: s.merits[j])
+    if s.merits[best] > 0:
+        assert s.best == best
+    # one on-line step later (phase 2) the answer is still the brute-force one
+    t2 = t + 0.1
+    fleet = PlanarFleet(params, path, pos, t0=t)
+    fleet.step(0.1, leader)
+    u = adv.update(t2, fleet.positions, leader)
+    assert u.phase == 2
+    x2 = fleet.positions.ravel()
+    for j in u.tau:
+        seq = [model.mode(leader), model.mode(j)]
+        costs = np.array([system.evaluate(seq, [g], x2, t2, t2 + cfg.window, cfg.step,
+                                          order=0).cost
+                          for g in np.clip(t2 + grid - t, t2, t2 + cfg.window)])
+        assert u.candidate_costs[j] >= costs.min() - 1e-6 * u.stay_cost
+        assert u.candidate_costs[j] <= costs.min() + 1e-5 * u.stay_cost
+
+
+def test_phase2_tracking_agrees_with_full_resolve():
+    """Behaviour 5: one Newton step per tick keeps tau within 0.05 s of a full re-solve."""
+    params = SAT
+    fleet = _fleet_at(params, SURVEY, 355.0)
+    cfg = AdvisorConfig(window=30.0, step=0.1, rate=2.0)
+    adv = Advisor(params, SURVEY, cfg)
+    adv.solve(fleet.t, fleet.positions, 1)
+    worst = 0.0
+    checked = 0
+    for _ in range(40):  # 20 s at 2 Hz
+        fleet.step(0.5, 1)
+        s = adv.update(fleet.t, fleet.positions, 1)
+        assert s.phase == 2
+        ref = Advisor(params, SURVEY, cfg).solve(fleet.t, fleet.positions, 1)
+        for j in (2, 3):
+            if ref.merits[j] > 1e-3 * ref.stay_cost:
+                worst = max(worst, abs(s.tau[j] - ref.tau[j]))
+                checked += 1
+            assert s.merits[j] == pytest.approx(ref.merits[j], abs=1e-4 * ref.stay_cost)
+    assert checked >= 40  # the optimum was inside the window for most of the run
+    assert worst <= 0.05
+
+
+def test_two_switch_candidates_never_worse():
+    params, path, t, pos, leader = _states()[2]
+    one = Advisor(params, path, AdvisorConfig(window=20.0, step=0.1)).solve(t, pos, leader)
+    two = Advisor(params, path, AdvisorConfig(window=20.0, step=0.1, max_switches=2)).solve(
+        t, pos, leader)
+    for j in one.tau:
+        assert two.merits[j] >= one.merits[j] - 1e-6 * one.stay_cost
+        assert two.sequences[j][:2] == (leader, j)
+        assert len(two.sequences[j]) in (2, 3)
+
+
+def test_plain_and_compiled_paths_agree():
+    model = FormationModel(FormationParams(), SURVEY, 3)
+    x = np.array([10.0, 5.0, -50.0, 40.0, -55.0, -20.0])
+    args = ([0, 1], [2.0], x, 0.0, 5.0, 0.1)
+    a = model.system().evaluate(*args)
+    b = model.plain_system().evaluate(*args)
+    assert a.cost == pytest.approx(b.cost, rel=1e-12)
+    np.testing.assert_allclose(a.gradient, b.gradient, rtol=1e-10)
+    np.testing.assert_allclose(a.hessian, b.hessian, rtol=1e-6)
+
+
+def test_restarts_phase1_on_pilot_actions():
+    fleet = _fleet_at(SAT, STRAIGHT, 30.0)
+    adv = Advisor(SAT, STRAIGHT, AdvisorConfig(window=20.0, step=0.1))
+    assert adv.solve(fleet.t, fleet.positions, 1).phase == 1
+    t = fleet.t
+    assert adv.update(t + 0.1, fleet.positions, 1).phase == 2
+    assert adv.update(t + 0.2, fleet.positions, 2).phase == 1  # new leader
+    v = [0.0, 22.0]
+    assert adv.update(t + 0.3, fleet.positions, 2, pilot_velocity=v).phase == 1  # take manual
+    s = adv.update(t + 0.4, fleet.positions, 2, pilot_velocity=[5.0, 20.0])
+    assert s.pilot_flown and s.leader == 2
+    assert adv.update(t + 0.5, fleet.positions, 2).phase == 1  # released
+
+
+def test_predictions_for_display():
+    params, path, t, pos, leader = _states()[1]
+    s = Advisor(params, path, AdvisorConfig(window=20.0, step=0.05, prediction_step=1.0)).solve(
+        t, pos, leader)
+    assert set(s.predictions) == {1, 2, 3}
+    for p in s.predictions.values():
+        assert p.positions.shape == (p.times.size, 3, 2)
+        assert p.times[0] == pytest.approx(t) and p.times[-1] == pytest.approx(t + 20.0)
+        np.testing.assert_allclose(p.positions[0], pos)
+    # the stay prediction is the planar model's own future
+    fleet = PlanarFleet(params, path, pos, t0=t)
+    fleet.step(5.0, leader)
+    stay = s.predictions[leader]
+    k = int(np.argmin(np.abs(stay.times - (t + 5.0))))
+    np.testing.assert_allclose(stay.positions[k], fleet.positions, atol=1e-3)
+    assert Advisor(params, path, AdvisorConfig(prediction_step=None)).solve(
+        t, pos, leader).predictions == {}
+
+
+@pytest.mark.parametrize(("kwargs", "pattern"), [
+    (dict(window=0.0), "window must be"), (dict(window=-3.0), "window must be"),
+    (dict(rate=0.0), "rate must be"), (dict(rate=-1.0), "rate must be"),
+    (dict(step=0.0), "step must be"), (dict(step=10.0), "step must be"),
+    (dict(threshold=-0.1), "threshold must be"), (dict(hysteresis=1.5), "hysteresis must be"),
+    (dict(max_switches=3), "max_switches must be 1 or 2"),
+    (dict(max_switches=0), "max_switches must be an integer"),
+])
+def test_bad_config(kwargs, pattern):
+    with pytest.raises(ValueError, match=pattern):
+        AdvisorConfig(**kwargs)
+    with pytest.raises(TypeError):
+        AdvisorConfig(windw=3.0)  # unknown keyword
+
+
+def test_bad_calls():
+    adv = Advisor(FormationParams(), STRAIGHT, AdvisorConfig(window=10.0, step=0.1))
+    pos = np.array([[0.0, 0.0], [-60.0, 30.0], [-60.0, -30.0]])
+    with pytest.raises(ValueError, match=r"leader must be a vehicle id in 1\.\.3, got 4"):
+        adv.update(0.0, pos, 4)
+    with pytest.raises(ValueError, match=r"leader must be a vehicle id in 1\.\.3, got 0"):
+        adv.solve(0.0, pos, 0)
+    with pytest.raises(ValueError, match="positions must be an"):
+        adv.update(0.0, pos.ravel(), 1)
+    with pytest.raises(ValueError, match="pilot_velocity must be"):
+        adv.update(0.0, pos, 1, pilot_velocity=[1.0, 2.0, 3.0])
+    with pytest.raises(ValueError, match="t must be a finite"):
+        adv.update(float("nan"), pos, 1)
+    adv.update(0.0, pos, 1)
+    with pytest.raises(ValueError, match="started with 3"):
+        adv.update(0.1, np.vstack([pos, [[-120.0, 0.0]]]), 1)
+    with pytest.raises(ValueError, match="k must be"):
+        FormationParams(k=0.0)
+    model = FormationModel(FormationParams(), STRAIGHT, 3)
+    with pytest.raises(ValueError, match=r"leader sequence \[1, 2, 5\]: entry 3"):
+        model.sequence([1, 2, 5])
+    with pytest.raises(ValueError, match="params must be FormationParams"):
+        Advisor({"k": 60.0}, STRAIGHT)
