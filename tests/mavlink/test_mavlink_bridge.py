@@ -173,3 +173,22 @@ def test_gcs_sysid_colliding_with_vehicle_rejected(run_info, pilot_queue):
     b = MavlinkBridge(urls=[], gcs_sysid=2)
     with pytest.raises(ValueError, match="collides"):
         b.start(run_info, pilot_queue)
+
+
+def test_reply_budget_bounds_work_per_tick(bridge_factory, sent):
+    """200 parameter-list requests (8 replies each) are served over several ticks, each tick
+    sending at most the budget (plus one message's replies and the due telemetry)."""
+    b = bridge_factory(max_replies_per_tick=64, rx_queue_size=1000, max_per_tick=1000,
+                       sender_rate_hz=1e9, sender_burst=1e9)
+    req = Gcs(sysid=17).pack(M.MAVLink_param_request_list_message(1, 1))
+    for _ in range(200):
+        b.feed_datagram(req)
+    per_tick = []
+    t = 0.0
+    while b._rx.qsize() and len(per_tick) < 100:
+        sent.clear()
+        b.on_tick(make_snapshot(t))
+        per_tick.append(sum(1 for _, m in sent if m.get_type() == "PARAM_VALUE"))
+        t += 0.05
+    assert sum(per_tick) == 200 * 8
+    assert max(per_tick) <= 64 + 8

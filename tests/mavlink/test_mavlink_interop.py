@@ -131,3 +131,27 @@ def test_client_reads_parameters_with_mavutil(harness):
     p = {m.param_id: m.param_value for m in h.received
          if m.get_type() == "PARAM_VALUE" and m.get_srcSystem() == 3}
     assert p["SYSID_THISMAV"] == 3 and p["FOLL_SYSID"] == 1 and p["COSIM_SPACING"] == 40.0
+
+
+def test_server_mode_udpin(run_info, pilot_queue):
+    """``udpin:`` for clients that connect to us: the bridge answers whoever sent to it."""
+    bridge = MavlinkBridge(["udpin:127.0.0.1:0"])
+    bridge.start(run_info, pilot_queue)
+    port = bridge.endpoints[0].local_address[1]
+    client = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=255,
+                                        dialect="ardupilotmega")
+    try:
+        t, seen = 0.0, set()
+        deadline = time.monotonic() + 5.0
+        while seen != {1, 2, 3} and time.monotonic() < deadline:
+            client.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            bridge.on_tick(make_snapshot(t))
+            t += 0.05
+            time.sleep(0.01)
+            while (m := client.recv_match(blocking=False)) is not None:
+                if m.get_type() == "HEARTBEAT":
+                    seen.add(m.get_srcSystem())
+        assert seen == {1, 2, 3}
+    finally:
+        bridge.close({})
+        client.close()
