@@ -38,6 +38,7 @@ import warnings
 from collections import deque
 from pathlib import Path
 from typing import Any
+from urllib.parse import quote
 
 import numpy as np
 import pyarrow as pa
@@ -122,21 +123,22 @@ def enu_to_geodetic(east_m: Any, north_m: Any, lat0_deg: float, lon0_deg: float
     return lat, lon
 
 
-def _quat_xyzw(heading: float, pitch: float, roll: float) -> tuple[float, float, float, float]:
-    """Rotation body (x forward, y left, z up) -> ENU as a quaternion (x, y, z, w).
+def _quat_xyzw(heading: Any, pitch: Any, roll: Any) -> np.ndarray:
+    """Rotation body (x forward, y left, z up) -> ENU as quaternions (x, y, z, w), (..., 4).
 
     heading is clockwise from north; the ENU yaw is counter-clockwise from east, so
     yaw = pi/2 - heading. Nose up is a negative rotation about the body y (left) axis; right
     wing down is a positive rotation about x. R = Rz(yaw) Ry(-pitch) Rx(roll).
     """
-    cy, sy = math.cos(0.5 * (0.5 * math.pi - heading)), math.sin(0.5 * (0.5 * math.pi - heading))
-    cp, sp = math.cos(-0.5 * pitch), math.sin(-0.5 * pitch)
-    cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
+    half_yaw = 0.5 * (0.5 * np.pi - np.asarray(heading, dtype=float))
+    cy, sy = np.cos(half_yaw), np.sin(half_yaw)
+    cp, sp = np.cos(-0.5 * np.asarray(pitch, dtype=float)), np.sin(-0.5 * np.asarray(pitch))
+    cr, sr = np.cos(0.5 * np.asarray(roll, dtype=float)), np.sin(0.5 * np.asarray(roll))
     w = cy * cp * cr + sy * sp * sr
     x = cy * cp * sr - sy * sp * cr
     y = cy * sp * cr + sy * cp * sr
     z = sy * cp * cr - cy * sp * sr
-    return x, y, z, w
+    return np.stack([x, y, z, w], axis=-1)
 
 
 def _sample_path(path: Any, times: np.ndarray) -> np.ndarray:
@@ -353,7 +355,8 @@ class RerunSink:
         if self.serve:
             self.grpc_url = f"rerun+http://127.0.0.1:{port}/proxy"
             rr.serve_web_viewer(open_browser=False, connect_to=self.grpc_url)
-            self.web_url = f"http://127.0.0.1:9090/?url={self.grpc_url}"
+            # "+" in a query string reads as a space: encode the gRPC URL.
+            self.web_url = f"http://127.0.0.1:9090/?url={quote(self.grpc_url, safe=':/')}"
             print(f"Rerun web viewer: {self.web_url}", file=sys.stderr)
 
         rec.send_recording_name(run.name)
@@ -364,7 +367,6 @@ class RerunSink:
 
     def _init_buffers(self) -> None:
         self._series: dict[str, _Series] = {}
-        self._ticks: list[tuple] = []            # one tuple per tick (atomic append)
         self._trail = {vid: deque() for vid in self._ids}    # (t, e, n, u) at 1 Hz
         self._track = {vid: deque() for vid in self._ids}    # (t, lat, lon) at 0.2 Hz
         self._now: dict[int, tuple] = {}                      # latest (t, e, n, u, lat, lon)
@@ -378,6 +380,9 @@ class RerunSink:
         self._last_flush_wall = -math.inf
         self._live = self.spawn or self.serve or self.connect_url is not None
         self._last_trail_t = -math.inf
+        self._last_point_t = -math.inf
+        self._last_roles: tuple = ()
+        self._snaps: list[tuple] = []            # (t, ids, Snapshot) since the last flush
         self._last_track_t = -math.inf
         self._last_ghost_t = -math.inf
         self._last_t = 0.0
@@ -497,42 +502,34 @@ class RerunSink:
         r.add(t, [] if label is None else [label], [])
 
     def on_tick(self, snapshot: Snapshot) -> None:
-        """Buffer the team's state at ``snapshot.t``; log role changes at once."""
+        """Buffer ``snapshot`` (converted in bulk at the next flush); log role changes now."""
         rec = self._require()
         t = float(snapshot.t)
         self._last_t = t
-        rec.set_time(TIMELINE, duration=t)
-        n = len(snapshot.vehicles)
-        enu = np.empty((n, 3))
-        quats = []
-        geo = np.empty((n, 2))
-        ids = []
-        for i, v in enumerate(snapshot.vehicles):
-            vid = v.id
-            if vid not in self._index:
-                raise ValueError(f"RerunSink.on_tick: vehicle {vid} is not in the run's "
-                                 f"vehicle_ids {self._ids}")
-            ids.append(vid)
-            enu[i] = (v.east_m, v.north_m, v.up_m)
-            geo[i] = (v.lat_deg, v.lon_deg)
-            quats.append(_quat_xyzw(v.heading_rad, v.pitch_rad, v.roll_rad))
-            self._up[vid] = v.up_m
-            self._append(f"plots/airspeed/{vid}", t, v.airspeed_mps)
-            self._append(f"plots/altitude/{vid}", t, v.alt_m)
-            self._remember(vid, t, v.east_m, v.north_m, v.up_m, v.lat_deg, v.lon_deg)
-            if self._roles.get(vid) != v.role:
-                self._set_role(vid, v.role)
-        for i in range(n):
-            for j in range(i + 1, n):
-                d = math.hypot(enu[i, 0] - enu[j, 0], enu[i, 1] - enu[j, 1])
-                self._append(f"plots/spacing/{ids[i]}-{ids[j]}", t, d)
-        self._append("plots/spacing/k", t, self._run.spacing_m)
-        self._append("plots/cost/L", t, snapshot.cost)
-        centroid = enu.mean(axis=0)
-        self._ticks.append((t, tuple(ids), enu, tuple(quats), geo,
-                            (snapshot.path_east_m, snapshot.path_north_m), centroid))
+        vs = snapshot.vehicles
+        ids = tuple(v.id for v in vs)
+        if ids != self._ids:
+            for vid in ids:
+                if vid not in self._index:
+                    raise ValueError(f"RerunSink.on_tick: vehicle {vid} is not in the run's "
+                                     f"vehicle_ids {self._ids}")
+        roles = tuple(v.role for v in vs)
+        if roles != self._last_roles:
+            rec.set_time(TIMELINE, duration=t)
+            for v in vs:
+                if self._roles.get(v.id) != v.role:
+                    self._set_role(v.id, v.role)
+            self._last_roles = roles
+        self._snaps.append((t, ids, snapshot))
+        if t >= self._last_point_t + 1.0 - 1e-9:
+            self._last_point_t = t
+            for v in vs:
+                self._remember(v.id, t, v.east_m, v.north_m, v.up_m, v.lat_deg, v.lon_deg)
         if t >= self._last_trail_t + 1.0 / _TRAIL_HZ - 1e-9:
             self._last_trail_t = t
+            for v in vs:
+                self._now[v.id] = (t, v.east_m, v.north_m, v.up_m, v.lat_deg, v.lon_deg)
+                self._up[v.id] = v.up_m
             self._log_trails(t)
         if t >= self._last_flush_t + _FLUSH_S - 1e-9 or (
                 self._live and time.monotonic() >= self._last_flush_wall + _LIVE_FLUSH_WALL_S):
@@ -551,13 +548,11 @@ class RerunSink:
 
     def _remember(self, vid: int, t: float, e: float, n: float, u: float,
                   lat: float, lon: float) -> None:
-        """Keep 1 Hz trail points and 0.2 Hz ground-track points of ``vid``."""
+        """Keep a trail point (called at 1 Hz) and 0.2 Hz ground-track points of ``vid``."""
         trail = self._trail[vid]
-        if not trail or t >= trail[-1][0] + 1.0 - 1e-9:
-            trail.append((t, e, n, u))
-            while trail[0][0] < t - _TRAIL_S:
-                trail.popleft()
-        self._now[vid] = (t, e, n, u, lat, lon)
+        trail.append((t, e, n, u))
+        while trail[0][0] < t - _TRAIL_S:
+            trail.popleft()
         if self._map and math.isfinite(lat) and math.isfinite(lon):
             track = self._track[vid]
             if not track or t >= track[-1][0] + 5.0 - 1e-9:
@@ -700,7 +695,7 @@ class RerunSink:
     def _flush(self) -> None:
         """Send every buffered sample in columns and empty the buffers."""
         rec = self._rec
-        ticks, self._ticks = self._ticks, []
+        snaps, self._snaps = self._snaps, []
         series, self._series = self._series, {}
         for path, s in series.items():
             if s.t:
@@ -733,37 +728,73 @@ class RerunSink:
             rec.send_columns(f"world/uav/{vid}/suggested",
                              indexes=[_tcol(r.t)],
                              columns=cols.partition(r.lengths))
-        if not ticks:
-            return
-        times = [row[0] for row in ticks]
-        tcol = [_tcol(times)]
-        for vid in self._ids:
-            rows = []
-            for row in ticks:
-                if vid in row[1]:
-                    i = row[1].index(vid)
-                    rows.append((row[0], row[2][i], row[3][i], row[4][i]))
-            if not rows:
+        if snaps:
+            self._flush_snapshots(snaps)
+
+    _FIELDS = ("east_m", "north_m", "up_m", "lat_deg", "lon_deg", "heading_rad", "pitch_rad",
+               "roll_rad", "airspeed_mps", "alt_m")
+
+    def _flush_snapshots(self, snaps: list[tuple]) -> None:
+        """Per-tick data of ``snaps`` as (T, N, ...) arrays, sent one column batch per entity."""
+        rec = self._rec
+        n_t, n_v = len(snaps), len(self._ids)
+        times = np.array([s[0] for s in snaps])
+        if all(s[1] == self._ids for s in snaps):
+            a = np.array([[(v.east_m, v.north_m, v.up_m, v.lat_deg, v.lon_deg, v.heading_rad,
+                            v.pitch_rad, v.roll_rad, v.airspeed_mps, v.alt_m)
+                           for v in s[2].vehicles] for s in snaps], dtype=float)
+            roles = [[v.role for v in s[2].vehicles] for s in snaps]
+        else:   # a vehicle missing from some snapshots: NaN rows, skipped below
+            a = np.full((n_t, n_v, len(self._FIELDS)), np.nan)
+            roles = [[ROLE_FOLLOWER] * n_v for _ in snaps]
+            for r, (_, _, snap) in enumerate(snaps):
+                for v in snap.vehicles:
+                    k = self._index[v.id]
+                    a[r, k] = [getattr(v, f) for f in self._FIELDS]
+                    roles[r][k] = v.role
+        a = a.reshape(n_t, n_v, len(self._FIELDS))
+        quats = _quat_xyzw(a[..., 5], a[..., 6], a[..., 7])
+        palette = {role: np.array(c, dtype=np.uint8) for role, c in ROLE_COLORS.items()}
+        for k, vid in enumerate(self._ids):
+            ok = np.isfinite(a[:, k, 0])
+            if not ok.any():
                 continue
-            tv = [_tcol([r[0] for r in rows])]
+            tv = [_tcol(times[ok])]
             rec.send_columns(f"world/uav/{vid}", indexes=tv, columns=rr.Transform3D.columns(
-                translation=np.array([r[1] for r in rows]),
-                quaternion=np.array([r[2] for r in rows])))
+                translation=a[ok, k, 0:3], quaternion=quats[ok, k]))
+            rec.send_columns(f"plots/airspeed/{vid}", indexes=tv,
+                             columns=rr.Scalars.columns(scalars=a[ok, k, 8]))
+            rec.send_columns(f"plots/altitude/{vid}", indexes=tv,
+                             columns=rr.Scalars.columns(scalars=a[ok, k, 9]))
             if self._map:
-                geo = np.array([r[3] for r in rows])
-                ok = np.all(np.isfinite(geo), axis=1)
+                geo_ok = ok & np.isfinite(a[:, k, 3]) & np.isfinite(a[:, k, 4])
+                if geo_ok.any():
+                    colors = np.array([palette[roles[r][k]] for r in np.flatnonzero(geo_ok)])
+                    rec.send_columns(f"map/uav/{vid}", indexes=[_tcol(times[geo_ok])],
+                                     columns=rr.GeoPoints.columns(positions=a[geo_ok, k, 3:5],
+                                                                  colors=colors))
+        tcol = [_tcol(times)]
+        for i in range(n_v):
+            for j in range(i + 1, n_v):
+                d = np.hypot(a[:, i, 0] - a[:, j, 0], a[:, i, 1] - a[:, j, 1])
+                ok = np.isfinite(d)
                 if ok.any():
-                    rgba = np.array(ROLE_COLORS[self._roles.get(vid, ROLE_FOLLOWER)],
-                                    dtype=np.uint8)
-                    tg = [_tcol([r[0] for r, k in zip(rows, ok) if k])]
-                    rec.send_columns(f"map/uav/{vid}", indexes=tg, columns=rr.GeoPoints.columns(
-                        positions=geo[ok], colors=np.tile(rgba, (int(ok.sum()), 1))))
-        path_pts = np.array([[*row[5], self._path_z] for row in ticks])
+                    rec.send_columns(f"plots/spacing/{self._ids[i]}-{self._ids[j]}",
+                                     indexes=[_tcol(times[ok])],
+                                     columns=rr.Scalars.columns(scalars=d[ok]))
+        rec.send_columns("plots/spacing/k", indexes=tcol,
+                         columns=rr.Scalars.columns(scalars=np.full(n_t, self._run.spacing_m)))
+        rec.send_columns("plots/cost/L", indexes=tcol, columns=rr.Scalars.columns(
+            scalars=np.array([s[2].cost for s in snaps], dtype=float)))
+        target = np.array([(s[2].path_east_m, s[2].path_north_m, self._path_z) for s in snaps])
         rec.send_columns("world/target", indexes=tcol,
-                         columns=rr.Points3D.columns(positions=path_pts))
-        cen = np.array([row[6] for row in ticks])
-        rec.send_columns("world/centroid", indexes=tcol,
-                         columns=rr.Points3D.columns(positions=cen))
+                         columns=rr.Points3D.columns(positions=target))
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)   # an all-NaN row stays NaN
+            cen = np.nanmean(a[:, :, 0:3], axis=1)
+        ok = np.all(np.isfinite(cen), axis=1)
+        rec.send_columns("world/centroid", indexes=[_tcol(times[ok])],
+                         columns=rr.Points3D.columns(positions=cen[ok]))
 
     def close(self, summary: dict[str, Any]) -> None:
         """Flush every buffer, log how the run ended and finish the file; never raises.
