@@ -174,11 +174,11 @@ def scripted_timeline(sc: Scenario) -> list[tuple[float, PilotCommand]]:
     return out
 
 
-def _ratio(fdm_hz: float, rate: float, what: str) -> int:
-    r = fdm_hz / rate
+def _ratio(base_hz: float, rate: float, what: str, base: str = "the FDM rate") -> int:
+    r = base_hz / rate
     n = round(r)
     if n < 1 or abs(r - n) > 1e-9 * r:
-        raise ValueError(f"{what} = {rate:g} Hz must divide the FDM rate {fdm_hz:g} Hz")
+        raise ValueError(f"{what} = {rate:g} Hz must divide {base} {base_hz:g} Hz")
     return n
 
 
@@ -213,7 +213,7 @@ class _PlanarTruth:
         self._fleet.step(self._dt, leader, pilot_velocity=pilot_velocity)
         self._vel = (self.positions() - before) / self._dt
 
-    def step_fdm(self) -> None:
+    def step_fdm(self, n: int) -> None:
         pass  # the planar model advances in guide()
 
     def failures(self) -> list:
@@ -279,9 +279,11 @@ class _JsbsimTruth:
             uav.set_setpoints(sp.heading_rad, sp.altitude_m, sp.airspeed_mps)
             self._cmd[i] = (sp.heading_rad, sp.airspeed_mps, sp.altitude_m)
 
-    def step_fdm(self) -> None:
-        for u in self._uavs:
-            u.step()
+    def step_fdm(self, n: int) -> None:
+        uavs = self._uavs
+        for _ in range(n):
+            for u in uavs:
+                u.step()
 
     def refresh(self) -> None:
         self._states = [u.state() for u in self._uavs]
@@ -363,10 +365,16 @@ class CoSimulation:
         self.n_guid = _ratio(self.fdm_hz, sc.rates.guidance_hz, "rates.guidance_hz")
         self.n_adv = _ratio(self.fdm_hz, sc.rates.advisor_hz, "rates.advisor_hz")
         self.n_out = _ratio(self.fdm_hz, sc.rates.output_hz, "rates.output_hz")
+        # Sinks read guidance-rate state, so their rates divide the guidance rate; the loop
+        # then runs at guidance ticks and steps the FDMs in a tight inner loop between them.
+        g_hz = float(sc.rates.guidance_hz)
         self._out_periods = sorted({self.n_out} | {
-            _ratio(self.fdm_hz, float(s.rate_hz), f"{type(s).__name__}.rate_hz") for s in sinks})
+            self.n_guid * _ratio(g_hz, float(s.rate_hz), f"{type(s).__name__}.rate_hz",
+                                 "the guidance rate")
+            for s in sinks})
         self._error: BaseException | None = None
-        self.n_ticks = round(sc.duration * self.fdm_hz)
+        # duration rounded to whole guidance periods
+        self.n_ticks = round(sc.duration * g_hz) * self.n_guid
         self.n_vehicles = sc.n_vehicles
         self.path = build_mission(sc)
         self.params = FormationParams(k=sc.formation.k, k_p=sc.formation.k_p,
@@ -545,77 +553,76 @@ class CoSimulation:
                     if self.advice_pilot is not None:
                         self.advice_pilot.observe(t, sug, self.leader, self.pilot_flown)
                 # 2. pilot commands and guidance
-                if tick % self.n_guid == 0:
-                    g0 = time.perf_counter()
-                    self.script.poll(t, self.queue)
-                    if self.advice_pilot is not None:
-                        self.advice_pilot.poll(t, self.queue, self.leader, self.pilot_flown)
-                    leader_before, manual_before = self.leader, self.pilot_flown
-                    for cmd in self.queue.drain():
-                        self._apply(t, tick, cmd, stats)
-                    if (self.leader, self.pilot_flown) != (leader_before, manual_before):
-                        last_best, last_now = ("init",), False
-                    if isinstance(self.truth, _JsbsimTruth):
-                        self.truth.refresh()
-                    pos = self.truth.positions()
-                    centroid = pos.mean(axis=0)
-                    p = self.path.position(t)
-                    cost = 0.5 * float(np.sum((centroid - p) ** 2))
-                    if prev_cost is not None:
-                        stats.cost_integral += 0.5 * (prev_cost + cost) * dt_g
-                    prev_cost = cost
-                    stats.cost_max = max(stats.cost_max, cost)
-                    d = np.linalg.norm(pos[:, None, :] - pos[None, :, :], axis=-1)
-                    np.fill_diagonal(d, np.inf)
-                    nn_err = np.abs(d.min(axis=1) - k)
-                    stats.spacing_sum += float(nn_err.mean())
-                    stats.spacing_max = max(stats.spacing_max, float(nn_err.max()))
-                    stats.spacing_n += 1
-                    if tick < self.n_ticks:
-                        pv = self.pilot_velocity.copy() if self.pilot_flown else None
-                        velocities = np.asarray(self._formation_velocity(
-                            pos, t, self.leader, self.params, self.path, pilot_velocity=pv))
-                        self.truth.guide(t, self.leader, pv, velocities)
-                    fails = self.truth.failures()
-                    stats.timing["guidance_s"] += time.perf_counter() - g0
-                    if fails:
-                        for f in fails:
-                            rec = {"t": float(getattr(f, "t", t)),
-                                   "vehicle": getattr(f, "vehicle", None),
-                                   "kind": str(getattr(f, "kind", "failure")),
-                                   "message": str(getattr(f, "message", f))}
-                            stats.failures.append(rec)
-                            self._emit(rec["t"], "failure", rec["message"],
-                                       vehicle=rec["vehicle"], failure=rec["kind"])
-                        first = stats.failures[0]
-                        status = "failed"
-                        message = (f"flight failed: vehicle {first['vehicle']} "
-                                   f"{first['kind']} at t = {first['t']:.2f} s: "
-                                   f"{first['message']}")
-                    if self.truth.terminated():
-                        # A crash or NaN state ends the flight; a stall or overspeed is
-                        # logged (the run ends "failed") but the aircraft fly on.
-                        self._output(t, cost, stats)
-                        break
-                    if self.realtime:
-                        lag = (time.perf_counter() - wall0) - t
-                        if lag < 0:
-                            time.sleep(-lag)
-                        elif lag > 0.25:
-                            stats.behind_s = max(stats.behind_s, lag)
-                            if t - last_behind_warn >= 10.0:
-                                last_behind_warn = t
-                                self._emit(t, "warning", f"cannot keep up with real time: "
-                                                         f"{lag:.2f} s behind", lag_s=lag)
-                    if self.progress is not None:
-                        wall = time.perf_counter() - wall0
-                        if wall - last_progress >= 0.2 or tick >= self.n_ticks:
-                            last_progress = wall
-                            self.progress(Progress(
-                                t=t, duration=sc.duration,
-                                realtime_factor=t / wall if wall > 0 else math.inf,
-                                leader=self.leader, pilot_flown=self.pilot_flown,
-                                suggestion=_suggestion_text(published)))
+                g0 = time.perf_counter()
+                self.script.poll(t, self.queue)
+                if self.advice_pilot is not None:
+                    self.advice_pilot.poll(t, self.queue, self.leader, self.pilot_flown)
+                leader_before, manual_before = self.leader, self.pilot_flown
+                for cmd in self.queue.drain():
+                    self._apply(t, tick, cmd, stats)
+                if (self.leader, self.pilot_flown) != (leader_before, manual_before):
+                    last_best, last_now = ("init",), False
+                if isinstance(self.truth, _JsbsimTruth):
+                    self.truth.refresh()
+                pos = self.truth.positions()
+                centroid = pos.mean(axis=0)
+                p = self.path.position(t)
+                cost = 0.5 * float(np.sum((centroid - p) ** 2))
+                if prev_cost is not None:
+                    stats.cost_integral += 0.5 * (prev_cost + cost) * dt_g
+                prev_cost = cost
+                stats.cost_max = max(stats.cost_max, cost)
+                d = np.linalg.norm(pos[:, None, :] - pos[None, :, :], axis=-1)
+                np.fill_diagonal(d, np.inf)
+                nn_err = np.abs(d.min(axis=1) - k)
+                stats.spacing_sum += float(nn_err.mean())
+                stats.spacing_max = max(stats.spacing_max, float(nn_err.max()))
+                stats.spacing_n += 1
+                if tick < self.n_ticks:
+                    pv = self.pilot_velocity.copy() if self.pilot_flown else None
+                    velocities = np.asarray(self._formation_velocity(
+                        pos, t, self.leader, self.params, self.path, pilot_velocity=pv))
+                    self.truth.guide(t, self.leader, pv, velocities)
+                fails = self.truth.failures()
+                stats.timing["guidance_s"] += time.perf_counter() - g0
+                if fails:
+                    for f in fails:
+                        rec = {"t": float(getattr(f, "t", t)),
+                               "vehicle": getattr(f, "vehicle", None),
+                               "kind": str(getattr(f, "kind", "failure")),
+                               "message": str(getattr(f, "message", f))}
+                        stats.failures.append(rec)
+                        self._emit(rec["t"], "failure", rec["message"],
+                                   vehicle=rec["vehicle"], failure=rec["kind"])
+                    first = stats.failures[0]
+                    status = "failed"
+                    message = (f"flight failed: vehicle {first['vehicle']} "
+                               f"{first['kind']} at t = {first['t']:.2f} s: "
+                               f"{first['message']}")
+                if self.truth.terminated():
+                    # A crash or NaN state ends the flight; a stall or overspeed is
+                    # logged (the run ends "failed") but the aircraft fly on.
+                    self._output(t, cost, stats)
+                    break
+                if self.realtime:
+                    lag = (time.perf_counter() - wall0) - t
+                    if lag < 0:
+                        time.sleep(-lag)
+                    elif lag > 0.25:
+                        stats.behind_s = max(stats.behind_s, lag)
+                        if t - last_behind_warn >= 10.0:
+                            last_behind_warn = t
+                            self._emit(t, "warning", f"cannot keep up with real time: "
+                                                     f"{lag:.2f} s behind", lag_s=lag)
+                if self.progress is not None:
+                    wall = time.perf_counter() - wall0
+                    if wall - last_progress >= 0.2 or tick >= self.n_ticks:
+                        last_progress = wall
+                        self.progress(Progress(
+                            t=t, duration=sc.duration,
+                            realtime_factor=t / wall if wall > 0 else math.inf,
+                            leader=self.leader, pilot_flown=self.pilot_flown,
+                            suggestion=_suggestion_text(published)))
                 # 3. start the next advisor update on a snapshot at t
                 if (self.advisor is not None and tick % self.n_adv == 0
                         and tick < self.n_ticks):
@@ -631,16 +638,14 @@ class CoSimulation:
                     stats.timing["advisor_main_thread_s"] += time.perf_counter() - w0
                 # 4. outputs
                 if any(tick % n == 0 for n in self._out_periods):
-                    if tick % self.n_guid and isinstance(self.truth, _JsbsimTruth):
-                        self.truth.refresh()
                     self._output(t, prev_cost if prev_cost is not None else math.nan, stats)
                 if tick >= self.n_ticks:
                     break
-                # 5. physics
+                # 5. physics, up to the next guidance tick
                 f0 = time.perf_counter()
-                self.truth.step_fdm()
+                self.truth.step_fdm(self.n_guid)
                 stats.timing["fdm_s"] += time.perf_counter() - f0
-                tick += 1
+                tick += self.n_guid
         except KeyboardInterrupt:
             status = "interrupted"
             message = f"interrupted by the user at t = {tick / self.fdm_hz:.2f} s"

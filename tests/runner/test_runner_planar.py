@@ -147,7 +147,7 @@ def test_rates_must_divide_the_fdm_rate(tmp_path):
     class Sink:
         rate_hz = 7.0
 
-    with pytest.raises(ValueError, match="must divide the FDM rate"):
+    with pytest.raises(ValueError, match="must divide the guidance rate"):
         build(_fig4(), out_dir=None, sinks=[Sink()])
 
 
