@@ -6,8 +6,6 @@ slow (CI runs them too).
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
@@ -91,13 +89,14 @@ def test_fig5_with_jsbsim(tmp_path, capsys):
     for vid in (2, 3):                        # the followers came along
         _, _, nf = track(tel, vid)
         assert nf[i70] > 250.0
-    # released: the formation returns to the route
-    pe = np.array(tel["path_east_m"][0::3])
-    pn = np.array(tel["path_north_m"][0::3])
-    cen = np.mean([np.array(track(tel, v)[1:]).T for v in (1, 2, 3)], axis=0)
-    d_end = math.hypot(cen[-1, 0] - pe[-1], cen[-1, 1] - pn[-1])
-    d_release = math.hypot(cen[i70, 0] - pe[i70], cen[i70, 1] - pn[i70])
-    assert d_end < 0.25 * d_release
+    # released: the formation heads back to the route (the east axis). p(t) itself has run
+    # on at 22 m/s and the aircraft are only 3.5 m/s faster (v_max 25.5 m/s), so closing on
+    # p(t) takes minutes; the cross-track distance is what shows the return.
+    cen_n = np.mean([np.array(track(tel, v)[2]) for v in (1, 2, 3)], axis=0)
+    peak = int(np.argmax(cen_n))
+    assert t[peak] > 70.0                        # the followers overshoot the release a bit
+    assert cen_n[-1] < 0.35 * cen_n[peak]         # ... then the team comes back
+    assert np.all(np.diff(cen_n[t.index(110.0):]) < 0.0)
     adv = advisor_rows(out)
     way_back = [i for i, tt in enumerate(adv["t_s"]) if tt > 70.0 and adv["best"][i] not in
                 (0, adv["leader"][i])]
