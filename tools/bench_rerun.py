@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import resource
 import subprocess
 import sys
 import tempfile
@@ -110,7 +111,9 @@ def _build(duration: float, n: int = 3, rate: float = 10.0, k_pred: int = 601):
     return run, steps
 
 
-def _feed(sink, run, steps) -> float:
+def _feed(sink, run, steps) -> tuple[float, float]:
+    """(wall s, CPU s of the whole process, rerun's native threads included)."""
+    c0 = time.process_time()
     t0 = time.perf_counter()
     if sink is not None:
         sink.start(run, None)
@@ -122,24 +125,25 @@ def _feed(sink, run, steps) -> float:
                 sink.on_event(ev)
     if sink is not None:
         sink.close({"status": "completed"})
-    return time.perf_counter() - t0
+    return time.perf_counter() - t0, time.process_time() - c0
 
 
 def synthetic(duration: float) -> dict:
     run, steps = _build(duration)
-    base = min(_feed(None, run, steps) for _ in range(3))
+    base, base_cpu = min(_feed(None, run, steps) for _ in range(3))
     with tempfile.TemporaryDirectory() as d:
         rrd = Path(d) / "recording.rrd"
-        with_sink = _feed(RerunSink(rrd), run, steps)
+        with_sink, cpu = _feed(RerunSink(rrd), run, steps)
         size = rrd.stat().st_size
     ticks = len(steps)
     return {"duration_s": duration, "ticks": ticks, "baseline_s": base, "with_sink_s": with_sink,
             "per_tick_ms": 1e3 * (with_sink - base) / ticks,
-            "per_sim_s_ms": 1e3 * (with_sink - base) / duration, "rrd_bytes": size}
+            "per_sim_s_ms": 1e3 * (with_sink - base) / duration,
+            "cpu_per_sim_s_ms": 1e3 * (cpu - base_cpu) / duration, "rrd_bytes": size}
 
 
-def jsbsim_floor(seconds: float = 20.0) -> float | None:
-    """Wall time (s) per simulated second of stepping 3 JSBSim UAVs at 120 Hz alone."""
+def jsbsim_floor(seconds: float = 20.0) -> tuple[float, float] | None:
+    """(wall, CPU) s per simulated second of stepping 3 JSBSim UAVs at 120 Hz alone."""
     try:
         from cosim.aircraft import UAV, AirStart, GeoOrigin
     except ImportError:
@@ -148,29 +152,40 @@ def jsbsim_floor(seconds: float = 20.0) -> float | None:
     uavs = [UAV(i, "aerosonde", origin=origin, fdm_rate_hz=120.0,
                 start=AirStart(east_m=-52.0 * (i > 1), north_m=30.0 * (i - 2), alt_m=80.0 + 20 * i,
                                heading_rad=math.pi / 2, airspeed_mps=22.0)) for i in (1, 2, 3)]
-    t0 = time.perf_counter()
+    c0, t0 = time.process_time(), time.perf_counter()
     for _ in range(round(seconds * 120)):
         for u in uavs:
             u.step()
-    return (time.perf_counter() - t0) / seconds
+    return (time.perf_counter() - t0) / seconds, (time.process_time() - c0) / seconds
 
 
 def runner(repeat: int, extra: list[str]) -> dict:
-    out = {}
-    for label, flags in (("no_rrd", ["--no-rrd"]), ("rrd", [])):
-        best = math.inf
-        for r in range(repeat):
+    """Best wall time and best CPU time (user + sys of the child) of each variant.
+
+    The variants alternate (no-rrd, rrd, no-rrd, ...) so that a change of machine load
+    affects both alike.
+    """
+    out = {"no_rrd": math.inf, "rrd": math.inf, "no_rrd_cpu": math.inf, "rrd_cpu": math.inf}
+    for r in range(repeat):
+        for label, flags in (("no_rrd", ["--no-rrd"]), ("rrd", [])):
             with tempfile.TemporaryDirectory() as d:
                 cmd = [sys.executable, "-m", "cosim", "run", "survey", "--quiet", "--no-png",
                        "--out", str(Path(d) / f"run{r}"), *flags, *extra]
+                u0 = resource.getrusage(resource.RUSAGE_CHILDREN)
                 t0 = time.perf_counter()
                 res = subprocess.run(cmd, capture_output=True, text=True)
                 dt = time.perf_counter() - t0
+                u1 = resource.getrusage(resource.RUSAGE_CHILDREN)
                 if res.returncode != 0:
                     raise SystemExit(f"{' '.join(cmd)} failed:\n{res.stderr[-2000:]}")
-                best = min(best, dt)
-        out[label] = best
+                cpu = (u1.ru_utime - u0.ru_utime) + (u1.ru_stime - u0.ru_stime)
+                out[label] = min(out[label], dt)
+                rrd = Path(d) / f"run{r}" / "recording.rrd"
+                if rrd.is_file():
+                    out["rrd_bytes"] = rrd.stat().st_size
+                out[label + "_cpu"] = min(out[label + "_cpu"], cpu)
     out["overhead"] = out["rrd"] / out["no_rrd"] - 1.0
+    out["overhead_cpu"] = out["rrd_cpu"] / out["no_rrd_cpu"] - 1.0
     return out
 
 
@@ -184,17 +199,22 @@ def main() -> None:
     s = synthetic(args.duration)
     print(f"synthetic {s['duration_s']:g} s, {s['ticks']} ticks: sink {s['with_sink_s']:.3f} s, "
           f"baseline {s['baseline_s']:.4f} s -> {s['per_tick_ms']:.3f} ms/tick, "
-          f"{s['per_sim_s_ms']:.2f} ms per simulated s; rrd {s['rrd_bytes'] / 1e6:.2f} MB")
+          f"{s['per_sim_s_ms']:.2f} ms wall and {s['cpu_per_sim_s_ms']:.2f} ms CPU per "
+          f"simulated s; rrd {s['rrd_bytes'] / 1e6:.2f} MB")
     floor = jsbsim_floor()
     if floor is not None:
-        print(f"jsbsim floor: 3 UAVs at 120 Hz alone {1e3 * floor:.1f} ms per simulated s; "
-              f"sink / floor = {s['per_sim_s_ms'] / (1e3 * floor):.1%} (upper bound of the "
-              f"overhead on a survey run)")
+        wall, cpu = floor
+        print(f"jsbsim floor: 3 UAVs at 120 Hz alone {1e3 * wall:.1f} ms wall, {1e3 * cpu:.1f} ms "
+              f"CPU per simulated s; sink / floor = {s['per_sim_s_ms'] / (1e3 * wall):.0%} wall, "
+              f"{s['cpu_per_sim_s_ms'] / (1e3 * cpu):.0%} CPU (upper bound of the overhead on "
+              f"a survey run)")
     if args.runner:
         extra = [x for kv in args.set for x in ("--set", kv)]
         r = runner(args.repeat, extra)
         print(f"cosim run survey {' '.join(extra)}: --no-rrd {r['no_rrd']:.2f} s, with rrd "
-              f"{r['rrd']:.2f} s -> overhead {r['overhead']:+.1%} (best of {args.repeat})")
+              f"{r['rrd']:.2f} s wall -> overhead {r['overhead']:+.1%}; CPU {r['no_rrd_cpu']:.2f} "
+              f"s vs {r['rrd_cpu']:.2f} s -> {r['overhead_cpu']:+.1%} (best of {args.repeat}); "
+              f"recording {r.get('rrd_bytes', 0) / 1e6:.1f} MB")
 
 
 if __name__ == "__main__":
