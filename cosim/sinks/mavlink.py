@@ -29,7 +29,7 @@ import queue
 import threading
 import time
 from collections import Counter
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -1038,13 +1038,20 @@ class MavlinkBridge:
             self._send_values(t)
 
     def on_event(self, event: Event) -> None:
-        """Forward failures and warnings to the ground station as STATUSTEXT."""
-        if not self._started or event.kind not in ("failure", "warning"):
+        """Forward failures, warnings and refused MAVLink pilot commands as STATUSTEXT."""
+        if not self._started:
             return
         vid = event.vehicle if event.vehicle in self._ids else (
             self._snap.leader if self._snap is not None else self._ids[0])
-        sev = M.MAV_SEVERITY_CRITICAL if event.kind == "failure" else SEV_WARNING
-        self._send_text(vid, event.message, sev)
+        if event.kind in ("failure", "warning"):
+            sev = M.MAV_SEVERITY_CRITICAL if event.kind == "failure" else SEV_WARNING
+            self._send_text(vid, event.message, sev)
+        elif event.kind == "pilot" and event.data.get("applied") is False:
+            # The runner ignored a command (e.g. stick input while not pilot-flown): a pilot
+            # at a ground station must hear why, as ArduPilot says why it refuses a mode.
+            cmd = event.data.get("command") or {}
+            if str(cmd.get("source", "")).startswith("mavlink"):
+                self._send_text(vid, event.message, SEV_WARNING)
 
     def close(self, summary: dict[str, Any]) -> None:
         """Stop the receive threads and close the sockets; never raises."""
@@ -1164,14 +1171,3 @@ class MavlinkBridge:
                 self._send(vid, _param_value_msg(view, vid, idx))
         self._send_text(snap.leader, f"UAV {snap.leader} leads", SEV_INFO)
 
-
-def bridge_from_cli(urls: Iterable[str] | None, key: str | None, gcs_sysid: int = 255,
-                    **kwargs: Any) -> MavlinkBridge:
-    """Build a bridge from CLI-style arguments (``--mavlink``, ``--mavlink-key``, ``--gcs-sysid``).
-
-    ``urls`` None or empty means the default ``udpout:127.0.0.1:14550``; an empty-string URL
-    (``--mavlink`` given without a value) also means the default.
-    """
-    us = [u for u in (urls or []) if u] or ["udpout:127.0.0.1:14550"]
-    return MavlinkBridge(us, signing_key=load_signing_key(key) if key else None,
-                         gcs_sysid=gcs_sysid, **kwargs)

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import hashlib
 import hmac
+import os
 import threading
 import time
 from collections import OrderedDict
@@ -229,15 +230,25 @@ def load_signing_key(text_or_path: str | Path) -> bytes:
     existing file is read: 32 raw bytes are the key itself, 64 hexadecimal characters are
     decoded, anything else is taken as a passphrase (trailing newline stripped).
 
+    Text that looks like a path (contains ``/`` or the platform separator, or starts with
+    ``~`` or ``.``) must name an existing file: a mistyped key file must not silently become
+    a passphrase that no ground station shares.
+
     Raises
     ------
     ValueError
-        On an empty passphrase or an empty key file.
+        On an empty passphrase, an empty key file or a path that is not a file.
     """
+    if isinstance(text_or_path, str) and text_or_path and not _is_file(text_or_path) and (
+            "/" in text_or_path or os.sep in text_or_path or text_or_path[0] in "~."):
+        raise ValueError(f"signing key file {text_or_path!r} not found (a passphrase must not "
+                         "look like a path)")
     if isinstance(text_or_path, Path) or (
         isinstance(text_or_path, str) and text_or_path and _is_file(text_or_path)
     ):
-        path = Path(text_or_path)
+        path = Path(text_or_path).expanduser()
+        if not path.is_file():
+            raise ValueError(f"signing key file {str(path)!r} not found")
         data = path.read_bytes()
         if len(data) == KEY_LEN:
             return data
@@ -254,7 +265,7 @@ def load_signing_key(text_or_path: str | Path) -> bytes:
 
 def _is_file(text: str) -> bool:
     try:
-        return Path(text).is_file()
+        return Path(text).expanduser().is_file()
     except (OSError, ValueError):
         return False
 

@@ -192,3 +192,29 @@ def test_reply_budget_bounds_work_per_tick(bridge_factory, sent):
         t += 0.05
     assert sum(per_tick) == 200 * 8
     assert max(per_tick) <= 64 + 8
+
+
+def test_refused_mavlink_command_is_explained_to_the_pilot(bridge_factory, sent):
+    b = bridge_factory()
+    fly(b, 0.0, 0.1)
+    b.on_event(Event(t=0.1, kind="pilot", vehicle=1, message="TakeManual from mavlink:255 "
+                     "ignored: already flying the leader",
+                     data={"applied": False, "command": {"command": "TakeManual",
+                                                         "source": "mavlink:255"}}))
+    b.on_event(Event(t=0.1, kind="pilot", vehicle=1, message="Release from script ignored",
+                     data={"applied": False, "command": {"command": "Release",
+                                                         "source": "script"}}))
+    texts = [m.text for _, m in sent if m.get_type() == "STATUSTEXT"]
+    assert texts == ["TakeManual from mavlink:255 ignored: already flying the leader"[:50],
+                     "TakeManual from mavlink:255 ignored: already flying the leader"[50:]]
+
+
+def test_unknown_message_id_is_dropped(bridge_factory, pilot_queue):
+    from cosim.sinks.mavlink_frames import x25_crc
+    b = bridge_factory()
+    hdr = bytes([0xFD, 2, 0, 0, 0, 255, 190]) + (0xABCDE).to_bytes(3, "little")
+    body = hdr[1:] + b"\x01\x02"
+    frame = hdr[:1] + body + x25_crc(body).to_bytes(2, "little")
+    b.feed_datagram(frame)
+    fly(b, 0.0, 0.1)
+    assert b.stats["no_valid_frame"] == 1 and b._rx.qsize() == 0 and pilot_queue.drain() == []

@@ -276,3 +276,5 @@ def test_load_signing_key(tmp_path):
     assert load_signing_key(tmp_path / "k.txt") == hashlib.sha256(b"hunter2").digest()
     with pytest.raises(ValueError, match="empty"):
         load_signing_key("")
+    with pytest.raises(ValueError, match="not found"):
+        load_signing_key(str(tmp_path / "typo.key"))
