@@ -331,6 +331,8 @@ class Advisor:
                 s.step_norm = st.step_norm
                 if st.step_norm <= c.tol:
                     break
+            if phase == 2 and len(s.modes) == 2 and s.tau[0] >= hi - 1e-9:
+                self._reseed(s, lo, hi)
         if phase == 1 and all(s.step_norm <= c.tol for s in self._seqs):
             self._phase = 2
             self._T_s = max(self._T_end - t, min_w)
@@ -394,6 +396,20 @@ class Advisor:
                     seqs.append(_Seq(j, (leader, j, k), [cur, mj, mk],
                                      np.array([seed, 0.5 * (seed + tf)])))
         self._seqs = seqs
+
+    def _reseed(self, s: _Seq, lo: float, hi: float) -> None:
+        """Mode insertion for a candidate pinned at the window end (paper §III-A, last remark).
+
+        There dJ/dtau = lam(tf) D = 0, so Newton steps cannot move it; its evaluation is the stay
+        trajectory, whose insertion gradient says whether switching inside the window now helps.
+        """
+        ev = s.evaluation
+        if ev is None or ev.costate is None:
+            return
+        s_ins, d = ev.best_insertion(s.modes[1])
+        if d < 0 and -d * (hi - lo) > 1e-3 * abs(ev.cost) and s_ins < hi - self.config.step:
+            s.tau = np.array([s_ins])
+            s.step_norm = math.inf  # not converged: the next tick takes Newton steps from here
 
     def _scan(self, cur: int, mj: int, x: np.ndarray, t: float, tf: float,
               seed: float) -> float:

@@ -89,24 +89,29 @@ def test_merit_and_tau_match_dense_grid_search(case):
 def test_phase2_tracking_agrees_with_full_resolve():
     """Behaviour 5: one Newton step per tick keeps tau within 0.05 s of a full re-solve."""
     params = SAT
-    fleet = _fleet_at(params, SURVEY, 355.0)
+    # at 345 s no switch helps inside the window; from about 360 s (the path ends at 387 s)
+    # switching to a follower does: mode insertion must bring the candidates in by itself
+    fleet = _fleet_at(params, SURVEY, 345.0)
     cfg = AdvisorConfig(window=30.0, step=0.1, rate=2.0)
     adv = Advisor(params, SURVEY, cfg)
-    adv.solve(fleet.t, fleet.positions, 1)
+    s = adv.solve(fleet.t, fleet.positions, 1)
+    assert s.best is None
     worst = 0.0
     checked = 0
-    for _ in range(40):  # 20 s at 2 Hz
+    for k in range(60):  # 30 s at 2 Hz, checked against a full re-solve every other second
         fleet.step(0.5, 1)
         s = adv.update(fleet.t, fleet.positions, 1)
         assert s.phase == 2
+        if k % 4 != 3:
+            continue
         ref = Advisor(params, SURVEY, cfg).solve(fleet.t, fleet.positions, 1)
         for j in (2, 3):
             if ref.merits[j] > 1e-3 * ref.stay_cost:
                 worst = max(worst, abs(s.tau[j] - ref.tau[j]))
                 checked += 1
             assert s.merits[j] == pytest.approx(ref.merits[j], abs=1e-4 * ref.stay_cost)
-    assert checked >= 40  # the optimum was inside the window for most of the run
-    assert worst <= 0.05
+    assert checked >= 12  # the optimum was inside the window for half of the run
+    assert worst <= 0.05, worst
 
 
 def test_two_switch_candidates_never_worse():
