@@ -40,6 +40,7 @@ def switchtimeopt_linear() -> SwitchedSystem:
         cost=lambda x, t: float(x @ x),
         cost_grad=lambda x, t: 2.0 * x,
         cost_hess=lambda x, t: eye2,
+        n_states=2,
     )
 
 
@@ -368,4 +369,5 @@ def _python_twin(k, n, n_modes, data) -> SwitchedSystem:
         cost=lambda x, t: c(x, t, data),
         cost_grad=grad,
         cost_hess=hess,
+        n_states=n,
     )

@@ -128,6 +128,8 @@ class SwitchedSystem:
         ``L_x(x, t) -> (n,)``.
     cost_hess : callable, optional
         ``L_xx(x, t) -> (n, n)``; without it a central difference of ``cost_grad``.
+    n_states : int, optional
+        n; when given, an x0 of another length is rejected (otherwise n is taken from x0).
 
     Notes
     -----
@@ -143,7 +145,11 @@ class SwitchedSystem:
         cost: Callable,
         cost_grad: Callable,
         cost_hess: Callable | None = None,
+        *,
+        n_states: int | None = None,
     ):
+        if n_states is not None and (not isinstance(n_states, (int, np.integer)) or n_states < 1):
+            raise ValueError(f"n_states must be a positive integer, got {n_states!r}")
         modes = tuple(modes)
         if not modes:
             raise ValueError("SwitchedSystem needs at least one mode")
@@ -157,9 +163,10 @@ class SwitchedSystem:
             raise ValueError("cost_hess must be callable or None")
         self.modes = modes
         self.n_modes = len(modes)
-        self.n_states: int | None = None
+        self.n_states: int | None = None if n_states is None else int(n_states)
         self._py = (cost, cost_grad, cost_hess)
         self._bound: _engine.Bound | None = None
+        self._bound_n: int | None = None
         self._compiled = False
         self.data = np.zeros(1)
         self._init_state()
@@ -237,6 +244,7 @@ class SwitchedSystem:
         self.n_states = n_states
         self._kernels = kernels
         self._bound = None
+        self._bound_n = n_states
         self._compiled = True
         self.data = data
         self._init_state()
@@ -244,12 +252,13 @@ class SwitchedSystem:
 
     # -- binding ---------------------------------------------------------------------------
 
-    def _engine(self) -> _engine.Bound:
-        if self._bound is None:
+    def _engine(self, n: int) -> _engine.Bound:
+        if self._bound is None or self._bound_n != n:
             if self._compiled:
                 self._bound = _engine.bind_compiled(self._kernels)
             else:
-                self._bound = _engine.bind_python(self._adapters(self.n_states))
+                self._bound = _engine.bind_python(self._adapters(n))
+            self._bound_n = n
         return self._bound
 
     def _adapters(self, n: int) -> dict:
@@ -368,9 +377,7 @@ class SwitchedSystem:
         x0 = np.array(x0, dtype=float).reshape(-1) if np.ndim(x0) <= 1 else np.asarray(x0)
         if x0.ndim != 1:
             raise ValueError(f"x0 must be 1-D, got shape {np.shape(x0)}")
-        if self.n_states is None:
-            self.n_states = x0.size
-        if x0.size != self.n_states:
+        if self.n_states is not None and x0.size != self.n_states:
             raise ValueError(f"x0 has {x0.size} entries, the system has {self.n_states} states")
         if not np.all(np.isfinite(x0)):
             raise ValueError(f"x0 must be finite, got {x0}")
@@ -439,7 +446,7 @@ class SwitchedSystem:
         kmax = max(math.ceil(n_base - 1e-9 * n_base), 1) + M
         key = (seq.tobytes(), tau.tobytes(), x0.tobytes(), t0, tf, step, self.data.tobytes())
         b = self._buf(n, M, kmax)
-        eng = self._engine()
+        eng = self._engine(n)
         last = self._last
         if last is not None and last["key"] == key and last["buf"] is b:
             K, J, level = last["K"], last["J"], last["level"]
@@ -456,10 +463,12 @@ class SwitchedSystem:
                 last["level"] = level
         else:
             self._last = None
-            status, K, J, t_bad = eng.evaluate(
-                order, seq, tau, x0, t0, tf, step, self.data, b["T"], b["modes"], b["node_tau"],
-                b["X"], b["XM"], b["LAM"], b["LAMM"], b["G"], b["H"],
-            )  # fmt: skip
+            # Overflow is detected and reported with its time below; numpy need not warn.
+            with np.errstate(all="ignore"):
+                status, K, J, t_bad = eng.evaluate(
+                    order, seq, tau, x0, t0, tf, step, self.data, b["T"], b["modes"],
+                    b["node_tau"], b["X"], b["XM"], b["LAM"], b["LAMM"], b["G"], b["H"],
+                )  # fmt: skip
             self.nfev += 1
             for level in range(1, order + 1):
                 self._count(level)
@@ -498,7 +507,7 @@ class SwitchedSystem:
         if not 0 <= mode < self.n_modes:
             raise ValueError(f"mode {mode} does not exist (modes 0..{self.n_modes - 1})")
         out = np.empty(ev.times.size)
-        self._engine().insertion(
+        self._engine(ev.states.shape[1]).insertion(
             mode, self.data, ev.times, np.ascontiguousarray(ev.modes), ev.times.size - 1,
             ev.states, ev.costate, out,
         )  # fmt: skip
