@@ -779,7 +779,8 @@ class MavlinkBridge:
     ----------
     urls : sequence of str
         Transports, ``udpout:HOST:PORT`` (default ``udpout:127.0.0.1:14550``, where ground
-        stations listen) or ``udpin:HOST:PORT``. An empty sequence runs without sockets
+        stations listen) or ``udpin:HOST:PORT``; ``...:PORT+STEP`` for one port per vehicle
+        (vehicle i on PORT + (i-1)*STEP). An empty sequence runs without sockets
         (datagrams can then be fed with :meth:`feed_datagram`, sent ones seen with
         :meth:`add_listener`).
     signing_key : bytes, optional
@@ -937,9 +938,16 @@ class MavlinkBridge:
         self._started = True
         try:
             for u in self._urls:
-                ep = UdpEndpoint(u, self.feed_datagram)
-                ep.open()
-                self._endpoints.append(ep)
+                lu = parse_url(u)
+                if lu.step:
+                    for i, vid in enumerate(self._ids):
+                        ep = UdpEndpoint(lu.for_vehicle(i), self.feed_datagram, vehicle=vid)
+                        ep.open()
+                        self._endpoints.append(ep)
+                else:
+                    ep = UdpEndpoint(lu, self.feed_datagram)
+                    ep.open()
+                    self._endpoints.append(ep)
         except Exception:
             self._close_endpoints()
             raise
@@ -1146,7 +1154,8 @@ class MavlinkBridge:
     def _send(self, vid: int, msg: Any) -> None:
         data = msg.pack(self._packers[vid])
         for ep in self._endpoints:
-            ep.send(data)
+            if ep.vehicle is None or ep.vehicle == vid:
+                ep.send(data)
         for fn in self._listeners:
             fn(vid, msg, data)
         self.stats["tx"] += 1

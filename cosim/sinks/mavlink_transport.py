@@ -5,6 +5,9 @@
 * ``udpin:HOST:PORT`` (alias ``udp:``) — we bind HOST:PORT and send to every peer heard from
   in the last :data:`PEER_TTL_S` seconds (at most :data:`MAX_PEERS`), for clients that
   connect to us.
+* ``MODE:HOST:PORT+STEP`` — one port per vehicle: vehicle i (1..N) uses PORT + (i-1)*STEP
+  (``PORT+`` alone means STEP 1; ``14550+10`` gives 14550, 14560, ... like ArduPilot SITL
+  instances), for tools that expect one vehicle per link.
 
 Nothing here parses MAVLink: each received datagram is handed whole to a callback on the
 endpoint's own receive thread, so the simulation thread never blocks on the network.
@@ -36,9 +39,17 @@ class LinkUrl:
     mode: str      # "udpout" or "udpin"
     host: str
     port: int
+    step: int = 0  # > 0: one port per vehicle, vehicle i on port + (i-1)*step
 
     def __str__(self) -> str:
-        return f"{self.mode}:{self.host}:{self.port}"
+        return f"{self.mode}:{self.host}:{self.port}" + (f"+{self.step}" if self.step else "")
+
+    def for_vehicle(self, index: int) -> LinkUrl:
+        """The single-port URL of the ``index``-th vehicle (0-based) of a per-vehicle URL."""
+        port = self.port + index * self.step
+        if port > 65535:
+            raise ValueError(f"MAVLink URL {self}: vehicle {index + 1} would need port {port}")
+        return LinkUrl(self.mode, self.host, port)
 
 
 def parse_url(url: str) -> LinkUrl:
@@ -57,17 +68,27 @@ def parse_url(url: str) -> LinkUrl:
                          "e.g. 'udpout:127.0.0.1:14550' or 'udpin:0.0.0.0:14550'")
     mode, host, port_s = parts
     mode = {"udp": "udpin"}.get(mode.lower(), mode.lower())
+    step = 0
+    if "+" in port_s:
+        port_s, step_s = port_s.split("+", 1)
+        try:
+            step = int(step_s) if step_s else 1
+        except ValueError:
+            raise ValueError(f"MAVLink URL {url!r}: step {step_s!r} after '+' is not an "
+                             "integer") from None
+        if not 1 <= step <= 1000:
+            raise ValueError(f"MAVLink URL {url!r}: step {step} must be in 1..1000")
     if mode not in ("udpout", "udpin"):
         raise ValueError(f"MAVLink URL {url!r}: mode {parts[0]!r} is not one of udpout, udpin, udp")
     try:
         port = int(port_s)
     except ValueError:
         raise ValueError(f"MAVLink URL {url!r}: port {port_s!r} is not an integer") from None
-    if not 0 <= port <= 65535 or (mode == "udpout" and port == 0):
+    if not 0 <= port <= 65535 or ((mode == "udpout" or step) and port == 0):
         raise ValueError(f"MAVLink URL {url!r}: port {port} out of range")
     if not host:
         raise ValueError(f"MAVLink URL {url!r}: empty host")
-    return LinkUrl(mode, host, port)
+    return LinkUrl(mode, host, port, step)
 
 
 class UdpEndpoint:
@@ -80,10 +101,17 @@ class UdpEndpoint:
     on_datagram : callable
         ``on_datagram(data: bytes, sender: tuple[str, int])``, called on the receive thread;
         it must be quick and must not raise (exceptions are logged and swallowed).
+    vehicle : int, optional
+        Carry only this vehicle's messages (one port per vehicle); None: all vehicles.
     """
 
-    def __init__(self, url: str, on_datagram: Callable[[bytes, tuple], None]):
-        self.url = parse_url(url)
+    def __init__(self, url: str | LinkUrl, on_datagram: Callable[[bytes, tuple], None],
+                 vehicle: int | None = None):
+        self.url = url if isinstance(url, LinkUrl) else parse_url(url)
+        if self.url.step:
+            raise ValueError(f"MAVLink URL {self.url}: a per-vehicle URL needs one endpoint "
+                             "per vehicle (LinkUrl.for_vehicle)")
+        self.vehicle = vehicle
         self._on_datagram = on_datagram
         self._sock: socket.socket | None = None
         self._thread: threading.Thread | None = None

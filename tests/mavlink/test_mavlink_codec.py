@@ -278,3 +278,19 @@ def test_load_signing_key(tmp_path):
         load_signing_key("")
     with pytest.raises(ValueError, match="not found"):
         load_signing_key(str(tmp_path / "typo.key"))
+
+
+def test_url_parsing():
+    from cosim.sinks.mavlink_transport import parse_url
+    assert str(parse_url("udpout:127.0.0.1:14550")) == "udpout:127.0.0.1:14550"
+    assert parse_url("udp:0.0.0.0:14550").mode == "udpin"
+    u = parse_url("udpout:127.0.0.1:14550+10")
+    assert u.step == 10 and u.for_vehicle(2).port == 14570
+    assert parse_url("udpin:0.0.0.0:14550+").step == 1
+    for bad, why in [("udpout:127.0.0.1", "MODE:HOST:PORT"), ("tcp:h:1", "mode"),
+                     ("udpout:h:0", "out of range"), ("udpout:h:1+x", "step"),
+                     ("udpin:h:0+1", "out of range"), ("udpout::1", "empty host")]:
+        with pytest.raises(ValueError, match=why):
+            parse_url(bad)
+    with pytest.raises(ValueError, match="port 65540"):
+        parse_url("udpout:h:65530+5").for_vehicle(2)

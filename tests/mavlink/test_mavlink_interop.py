@@ -155,3 +155,51 @@ def test_server_mode_udpin(run_info, pilot_queue):
     finally:
         bridge.close({})
         client.close()
+
+
+def _consecutive_udp_ports(n: int, step: int) -> list:
+    """Bound sockets on base, base+step, ... (retrying bases): the clients' listening ports."""
+    import random
+    import socket
+    rng = random.Random(7)
+    for _ in range(50):
+        base = rng.randrange(20000, 60000)
+        socks = []
+        try:
+            for i in range(n):
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(s)
+                s.bind(("127.0.0.1", base + i * step))
+            return socks
+        except OSError:
+            for s in socks:
+                s.close()
+    pytest.skip("no free consecutive UDP ports")
+
+
+def test_one_port_per_vehicle(run_info, pilot_queue):
+    socks = _consecutive_udp_ports(3, 10)
+    base = socks[0].getsockname()[1]
+    for s in socks:
+        s.settimeout(0.0)
+    bridge = MavlinkBridge([f"udpout:127.0.0.1:{base}+10"])
+    bridge.start(run_info, pilot_queue)
+    try:
+        assert len(bridge.endpoints) == 3
+        seen = {i: set() for i in range(3)}
+        parser = M.MAVLink(None)
+        for k in range(25):
+            bridge.on_tick(make_snapshot(k * 0.05))
+            time.sleep(0.002)
+            for i, s in enumerate(socks):
+                while True:
+                    try:
+                        data = s.recv(4096)
+                    except BlockingIOError:
+                        break
+                    seen[i].add(parser.decode(bytearray(data)).get_srcSystem())
+        assert seen == {0: {1}, 1: {2}, 2: {3}}
+    finally:
+        bridge.close({})
+        for s in socks:
+            s.close()
