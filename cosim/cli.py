@@ -230,21 +230,24 @@ def _fly(args: argparse.Namespace, sc, out: Path, pilot_commands=None) -> tuple[
         for n in notes:
             print(f"cosim: note: {n}", file=sys.stderr)
     try:
-        cosim = build(sc, out_dir=out, sinks=sinks, realtime=args.realtime,
+        sim = build(sc, out_dir=out, sinks=sinks, realtime=args.realtime,
                       plot=not args.no_png, pilot_commands=pilot_commands,
                       progress=None)
     except ValueError as exc:
         raise _BadInput(str(exc)) from None
     bar = _ProgressBar(not args.quiet, sc.duration)
-    cosim.progress = bar if bar.enabled else None
+    sim.progress = bar if bar.enabled else None
     with bar:
-        result = cosim.run()
-    if result.status == "error" and cosim._error is not None:
+        result = sim.run()
+    if result.status == "error" and sim.error is not None:
         import traceback
 
-        traceback.print_exception(cosim._error, file=sys.stderr)
+        traceback.print_exception(sim.error, file=sys.stderr)
+    s = result.summary
+    if args.realtime and (s.get("max_behind_realtime_s") or 0.0) > 0.25:
+        print(f"cosim: warning: the run could not keep up with real time (up to "
+              f"{s['max_behind_realtime_s']:.2f} s behind; see events.jsonl)", file=sys.stderr)
     if not args.quiet or result.exit_code:
-        s = result.summary
         line = (f"{result.status}: {result.message}; cost integral "
                 f"{s['cost_integral_m2s']:.4g} m^2 s, {s['suggestions']} suggestions "
                 f"({s['suggestions_accepted']} accepted), {s['leader_changes']} leader changes, "

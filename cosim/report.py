@@ -132,12 +132,22 @@ def summary_png(run_dir: Path, out: Path | None = None) -> Path:
     # (c) merits
     if adv:
         ta = np.asarray(adv["t_s"], dtype=float)
+        # While the pilot flies the leader the merits mean something else (the saving of
+        # handing back to each vehicle) and dwarf the others: shade that time instead.
+        flown = np.asarray(adv["pilot_flown"], dtype=bool)
         for vid in vids:
             key = f"merit_{vid}"
             if key in adv:
-                ax_merit.plot(ta, np.asarray(adv[key], dtype=float), color=_vcol(vid),
-                              lw=1.3, label=f"UAV {vid}")
+                m = np.asarray(adv[key], dtype=float)
+                m[flown] = np.nan
+                ax_merit.plot(ta, m, color=_vcol(vid), lw=1.3, label=f"UAV {vid}")
+        if flown.any():
+            edges = np.flatnonzero(np.diff(np.r_[0, flown.astype(int), 0]))
+            for i0, i1 in zip(edges[::2], edges[1::2]):
+                ax_merit.axvspan(ta[i0], ta[i1 - 1], color=ROLE_COLOURS["pilot"], alpha=0.12,
+                                 lw=0, label="pilot-flown (not drawn)" if i0 == edges[0] else None)
         ax_merit.legend(loc="upper right", fontsize=8, ncols=min(len(vids), 5))
+
     else:
         ax_merit.text(0.5, 0.5, "advisor off", transform=ax_merit.transAxes, ha="center")
     ax_merit.set_ylabel("merit (m²s)")

@@ -372,7 +372,7 @@ class CoSimulation:
             self.n_guid * _ratio(g_hz, float(s.rate_hz), f"{type(s).__name__}.rate_hz",
                                  "the guidance rate")
             for s in sinks})
-        self._error: BaseException | None = None
+        self.error: BaseException | None = None  # the exception of an "error" ending
         # duration rounded to whole guidance periods
         self.n_ticks = round(sc.duration * g_hz) * self.n_guid
         self.n_vehicles = sc.n_vehicles
@@ -652,7 +652,7 @@ class CoSimulation:
         except Exception as exc:  # a bug or an unexpected library error: end cleanly, say so
             status = "error"
             message = f"{type(exc).__name__}: {exc}"
-            self._error = exc
+            self.error = exc
         finally:
             if executor is not None:
                 executor.shutdown(wait=True, cancel_futures=True)
