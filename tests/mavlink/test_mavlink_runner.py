@@ -1,4 +1,4 @@
-"""End to end: a realtime run of the co-simulation, a pymavlink ground station as the pilot."""
+"""End to end: the co-simulation with a pymavlink ground station as pilot, fast and realtime."""
 
 from __future__ import annotations
 
@@ -15,7 +15,33 @@ from cosim.runner import run
 from cosim.scenario import load_scenario
 from cosim.sinks.mavlink import MODE_AUTO, MODE_FBWA, MavlinkBridge
 
-pytestmark = pytest.mark.slow
+
+def test_fast_time_run_scripted_client(tmp_path):
+    """Fast time: a scripted client designates UAV 2 on its first heartbeat."""
+    sc = load_scenario("fig4-leader-switch", ["fdm=planar", "advisor.enabled=false",
+                                              "pilot.actions=[]"])
+    client = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255,
+                                        source_component=190, dialect="ardupilotmega")
+    bridge = MavlinkBridge([f"udpout:127.0.0.1:{client.port.getsockname()[1]}"])
+
+    def pilot():
+        while (m := client.recv_match(type="HEARTBEAT", blocking=True, timeout=20)) is not None:
+            if m.get_srcSystem() == 2:
+                client.mav.set_mode_send(2, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MODE_AUTO)
+                return
+
+    th = threading.Thread(target=pilot, daemon=True)
+    th.start()
+    try:
+        res = run(sc, out_dir=tmp_path, sinks=[bridge], plot=False)
+    finally:
+        th.join(timeout=5)
+        client.close()
+    assert res.success
+    ev = [json.loads(x) for x in (tmp_path / "events.jsonl").read_text().splitlines() if x]
+    changes = [e for e in ev if e["kind"] == "leader_change"]
+    assert changes and changes[0]["vehicle"] == 2
+    assert changes[0]["data"]["source"] == "mavlink:255"
 
 
 class Pilot(threading.Thread):
@@ -67,6 +93,7 @@ class Pilot(threading.Thread):
         self.error = None
 
 
+@pytest.mark.slow
 def test_realtime_run_flown_from_a_ground_station(tmp_path):
     sc = load_scenario("fig4-leader-switch", ["fdm=planar", "duration=9", "advisor.enabled=false",
                                               "pilot.actions=[]"])
