@@ -53,6 +53,7 @@ _FT = 0.3048                       # m per ft
 _KT = 1852.0 / 3600.0              # m/s per knot
 _DEG = math.pi / 180.0
 _TWO_PI = 2.0 * math.pi
+_new_tuple = tuple.__new__
 
 # --- WGS84 ------------------------------------------------------------------------------------
 _WGS84_A = 6378137.0
@@ -148,13 +149,6 @@ TURBULENCE_LEVELS: dict[str, tuple[float, int]] = {
 }
 
 FAILURE_KINDS = ("nan", "ground", "stall", "overspeed")
-
-
-def _check_keywords(cls, kwargs):
-    names = {f.name for f in fields(cls)}
-    unknown = sorted(set(kwargs) - names)
-    if unknown:
-        raise TypeError(f"{cls.__name__}: unknown field(s) {unknown}; known: {sorted(names)}")
 
 
 def _finite(where: str, **values: float) -> None:
@@ -529,7 +523,8 @@ def _new_fdm(model_dir: Path):
     fdm.set_debug_level(0)
     root = model_dir.parent
     fdm.set_aircraft_path(str(root))
-    fdm.set_engine_path(str(model_dir / "engine"))
+    engine_dir = model_dir / "engine"   # models with JSBSim engines keep them here
+    fdm.set_engine_path(str(engine_dir if engine_dir.is_dir() else model_dir))
     fdm.set_systems_path(str(model_dir / "systems"))
     if not fdm.load_model(model_dir.name):
         raise RuntimeError(f"JSBSim failed to load aircraft model {model_dir}")
@@ -611,6 +606,7 @@ class UAV:
             P_V_DOWN_FPS, P_PHI_RAD, P_THETA_RAD, P_PSI_RAD, P_VT_FPS, P_ALPHA_RAD, P_BETA_RAD,
             P_THROTTLE_NORM, P_P_RADPS, P_Q_RADPS, P_R_RADPS, P_ELEVATOR_RAD, P_AILERON_RAD,
             P_RUDDER_RAD)]
+        self._state_getters = [n.get_double_value for n in self._state_nodes]
         self._n_time = node(P_SIM_TIME_S)
         self._n_alpha = node(P_ALPHA_RAD)
         self._enu = _enu_basis(origin)
@@ -632,7 +628,7 @@ class UAV:
         self._pending: list[Failure] = []
         self._terminated: Failure | None = None
         self._flags = 0.0
-        self._n_flags = node(P_FAILURE_FLAGS)
+        self._get_flags = node(P_FAILURE_FLAGS).get_double_value
         self._run = self._fdm.run
         self._last_state = self._read_state()
         self.set_setpoints(heading_rad=start.heading_rad, altitude_m=start.alt_m,
@@ -813,14 +809,14 @@ class UAV:
 
     def step(self) -> bool:
         """Advance one FDM step (1 / fdm_rate_hz s). Returns False once terminated."""
-        if self._terminated is not None:
-            return False
-        self._run()
-        # the model's cosim-monitor system folds every failure condition into one value
-        flags = self._n_flags.get_double_value()
-        if flags != self._flags:
+        if self._terminated is None:
+            self._run()
+            # the model's cosim-monitor system folds every failure condition into one value
+            flags = self._get_flags()
+            if flags == self._flags:
+                return True
             return self._on_flags(flags)
-        return True
+        return False
 
     def _on_flags(self, flags: float) -> bool:
         env = self.envelope
@@ -874,15 +870,16 @@ class UAV:
     # -- internals -----------------------------------------------------------------------------
     def _read_state(self) -> AircraftState:
         (t, lat, lon, h_ft, ve, vn, vd, phi, theta, psi, vt, alpha, beta, thr, p, q, r,
-         de, da, dr) = [n.get_double_value() for n in self._state_nodes]
+         de, da, dr) = [get() for get in self._state_getters]
         h = h_ft * _FT
         e, n, u = _geodetic_to_enu_fast(self._enu, lat, lon, h)
         ve *= _FT
         vn *= _FT
-        return AircraftState(
+        # tuple.__new__ skips the NamedTuple's keyword-handling constructor (hot path)
+        return _new_tuple(AircraftState, (
             t, self.vehicle_id, e, n, u, lat, lon, h, h - self._origin_alt, ve, vn, -vd * _FT,
             phi, theta, psi % _TWO_PI, vt * _FT, math.hypot(ve, vn), alpha, beta, thr, p, q,
-            r, de, da, dr)
+            r, de, da, dr))
 
     def _last_known_position(self) -> str:
         s = self._read_state()

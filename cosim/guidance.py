@@ -230,9 +230,16 @@ class Guidance:
         except (TypeError, ValueError):
             raise ValueError(f"{where}: velocity_en must be a pair (ve, vn), got "
                              f"{velocity_en!r}") from None
-        ve, vn = _num(where, "velocity_en[0]", ve), _num(where, "velocity_en[1]", vn)
-        altitude_m = _num(where, "altitude_m", altitude_m)
-        if altitude_m <= 0.0:
+        try:  # fast path of the checks: this runs at the guidance rate for every vehicle
+            ve, vn, altitude_m = float(ve), float(vn), float(altitude_m)
+            ok = ve - ve == 0.0 and vn - vn == 0.0 and altitude_m > 0.0 \
+                and altitude_m - altitude_m == 0.0
+        except (TypeError, ValueError):
+            ok = False
+        if not ok:
+            _num(where, "velocity_en[0]", velocity_en[0])
+            _num(where, "velocity_en[1]", velocity_en[1])
+            _num(where, "altitude_m", altitude_m)
             raise ValueError(f"{where}: altitude_m={altitude_m} must be above the ground")
         psi = state.heading_rad
 

@@ -179,6 +179,26 @@ def test_silent_and_independent_of_cwd(tmp_path, capfd, monkeypatch):
     assert os.listdir(tmp_path) == []
 
 
+def test_model_loads_from_any_folder(tmp_path, monkeypatch):
+    """As from an installed wheel: the models folder elsewhere, another working directory."""
+    import shutil
+
+    import cosim.aircraft as aircraft_mod
+
+    shutil.copytree(aircraft_mod.aircraft_dir(), tmp_path / "data" / "aircraft")
+    monkeypatch.setattr(aircraft_mod, "aircraft_dir", lambda: tmp_path / "data" / "aircraft")
+    monkeypatch.chdir(tmp_path)
+    uav = make_uav()
+    assert uav.trim.success and uav.run(2.0)
+
+
+def test_numeric_turbulence_maps_to_milspec_levels():
+    assert Atmosphere(turbulence=0.0).turbulence_params() == (0.0, 0)
+    assert Atmosphere(turbulence=3.0).turbulence_params() == (3.0, 3)
+    assert Atmosphere(turbulence=20.0).turbulence_params() == (20.0, 4)
+    assert Atmosphere(turbulence="severe").turbulence_params()[1] == 6
+
+
 # --- failures -------------------------------------------------------------------------------
 
 def test_ground_contact_terminates():
