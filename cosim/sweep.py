@@ -361,7 +361,10 @@ def _toml_literal(v: Any) -> str:
         return json.dumps(v)  # a JSON string is a valid TOML basic string
     if isinstance(v, list | tuple):
         return "[" + ", ".join(_toml_literal(x) for x in v) + "]"
-    raise SweepError(f"cannot pass a {type(v).__name__} as a scenario override")
+    if isinstance(v, dict):  # an inline table, e.g. one pilot action
+        return "{" + ", ".join(f"{json.dumps(str(k))} = {_toml_literal(x)}"
+                               for k, x in v.items()) + "}"
+    raise SweepError(f"cannot pass a {type(v).__name__} ({v!r}) as a scenario override")
 
 
 def _override_strings(items) -> list[str]:
@@ -699,13 +702,9 @@ def _classify(result: Any) -> tuple[dict[str, Any], dict[str, Any]]:
 def _pool_init() -> None:
     import signal
 
-    # Ctrl-C belongs to the driver, which stops the pool; JSBSim's chatter on fd 1 would
-    # shred the progress bar (the run's own files are unaffected).
+    # Ctrl-C (sent to the whole process group by a terminal) belongs to the driver, which
+    # stops the pool; a worker must not record a run cut short by it.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    with contextlib.suppress(OSError):
-        devnull = os.open(os.devnull, os.O_WRONLY)
-        os.dup2(devnull, 1)
-        os.close(devnull)
 
 
 def _lost_row(attempts: int, why: str) -> dict[str, Any]:
@@ -875,7 +874,11 @@ def _read_journal(path: Path) -> dict[int, dict]:
             except json.JSONDecodeError:
                 continue  # a line torn by a crash of the driver: that run is flown again
             if isinstance(row, dict) and isinstance(row.get("index"), int):
-                rows.setdefault(row["index"], row)  # first wins: exactly once
+                # Exactly once: the first final row (ok, failed) of an index stands; an
+                # `error` or `lost` row is superseded by a later row (--retry-failed).
+                prev = rows.get(row["index"])
+                if prev is None or prev.get("status") in ("error", "lost"):
+                    rows[row["index"]] = row
     return rows
 
 
@@ -902,7 +905,8 @@ def _prepare_dir(sweep: Sweep, specs: list[RunSpec], out_dir: Path) -> None:
             raise SweepError(f"{out_dir}: holds a different sweep (its plan.json does not "
                              "match this sweep file); choose another --out")
         return
-    if out_dir.exists() and any(out_dir.iterdir()):
+    # A folder with only sweep.toml is one whose first start died before writing the plan.
+    if out_dir.exists() and any(p.name != "sweep.toml" for p in out_dir.iterdir()):
         raise SweepError(f"{out_dir}: exists and is not a sweep folder; choose another --out")
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "sweep.toml").write_text(sweep.text, encoding="utf-8")
@@ -1010,9 +1014,9 @@ def _write_table(table, out_dir: Path) -> None:
 class _Progress:
     """Runs done, failures and an ETA on a terminal; silent otherwise."""
 
-    def __init__(self, total: int, done: int, enabled: bool):
+    def __init__(self, total: int, done: int, enabled: bool, failed: int = 0):
         self._p = None
-        self.failed = 0
+        self.failed = failed
         if not enabled:
             return
         from rich.progress import (
@@ -1028,7 +1032,7 @@ class _Progress:
                            TextColumn("{task.fields[fail]} failed"), TimeElapsedColumn(),
                            TextColumn("ETA"), TimeRemainingColumn(), transient=False,
                            console=None)
-        self._task = self._p.add_task("sweep", total=total, completed=done, fail=0)
+        self._task = self._p.add_task("sweep", total=total, completed=done, fail=failed)
         self._p.start()
 
     def advance(self, failed: bool) -> None:
@@ -1106,7 +1110,8 @@ def run_sweep(sweep: Sweep | str | Path, out_dir: str | Path, *, dask: str | Non
                          out_dir=str((out_dir / "runs" / f"{s.index:06d}").resolve())
                          if keep_runs else None) for s in todo]
         attempts: Counter = Counter()
-        bar = _Progress(len(specs), n_skipped, progress)
+        bar = _Progress(len(specs), n_skipped, progress,
+                        failed=sum(r.get("status") != "ok" for r in done.values()))
         n_new = 0
         try:
             if tasks:
@@ -1117,10 +1122,13 @@ def run_sweep(sweep: Sweep | str | Path, out_dir: str | Path, *, dask: str | Non
                     tag = _plan_digest(sweep, specs)[:10]
                     stream = _drive_dask(tasks, task_fn, dask, min(workers, len(tasks)),
                                          max_retries, attempts, tag)
-                with journal.open("a", encoding="utf-8") as fh:
+                # closing(): an interrupt here stops the executor at once, not at GC.
+                with contextlib.closing(stream), journal.open("a", encoding="utf-8") as fh:
                     for index, result in stream:
                         if index in done:
                             continue  # a duplicate completion: the first one stands
+                        if index not in by_index:
+                            continue  # not a run of this plan (cannot happen; be safe)
                         row = _row(by_index[index], result, attempts[index])
                         fh.write(json.dumps(row) + "\n")
                         fh.flush()
@@ -1130,15 +1138,13 @@ def run_sweep(sweep: Sweep | str | Path, out_dir: str | Path, *, dask: str | Non
                         bar.advance(row["status"] != "ok")
         finally:
             bar.close()
-            rows = list(_read_journal(journal).values())
-            if retry_failed:
-                rows = [done.get(r["index"], r) for r in rows]
+            rows = [r for i, r in sorted(_read_journal(journal).items()) if i in by_index]
+            table = _to_table(rows, sweep)
             if rows:
-                table = _to_table(rows, sweep)
                 _write_table(table, out_dir)
     counts = Counter(r["status"] for r in rows)
     failures = Counter(r["failure_kind"] for r in rows if r["status"] != "ok")
-    if report:
+    if report and rows:
         write_report(table, sweep, out_dir)
     bad = counts.get("error", 0) + counts.get("lost", 0)
     complete = len(rows) == len(specs)

@@ -10,6 +10,11 @@ For each backend (planar, jsbsim) the same N runs are flown
 Reported per configuration: wall time, runs/minute, scaling efficiency
 ``rpm(2 workers) / (2 rpm(1 worker))``, and the executor's overhead per run against the
 direct calls, ``(wall(1 worker) - wall(direct)) / N``, which includes starting the workers.
+
+The executor's own costs are also measured with a no-op run function (it returns a fixed row
+at once): the start-up (a 1-run sweep) and the dispatch cost per run
+``(wall(M runs) - wall(1 run)) / (M - 1)`` (journal write and fsync included).
+
 Numbers are ratios within one invocation; the machine's load average is printed with them
 since other processes share the cores.
 
@@ -60,6 +65,63 @@ DEFAULTS = {"planar": {"runs": 8, "duration": 60.0, "advisor_hz": 2.0},
             "jsbsim": {"runs": 4, "duration": 20.0, "advisor_hz": 2.0}}
 
 
+def noop(task: RunTask) -> dict:
+    """A run function that flies nothing: isolates the executor's own costs."""
+    return {"status": "ok", "failure_kind": None, "message": None, "cost_integral_m2s": 0.0,
+            "exec_wall_s": 0.0, "exec_host": "", "exec_pid": os.getpid()}
+
+
+def bench_overhead(tmp: Path, many: int) -> list:
+    import bench_sweep  # this module by name, so the workers can import noop()
+
+    def one(label: str, dask, workers: int, n: int) -> float:
+        path = tmp / f"noop-{label}-{workers}-{n}.toml"
+        path.write_text(SWEEP.format(backend="planar", runs=n, duration=1.0, advisor_hz=2.0))
+        out = tmp / f"noop-{label}-{workers}-{n}"
+        t0 = time.perf_counter()
+        res = run_sweep(load_sweep(path), out, dask=dask, workers=workers, report=False,
+                        task=bench_sweep.noop)
+        wall = time.perf_counter() - t0
+        assert res.success, res.message
+        shutil.rmtree(out)
+        return wall
+
+    # The pool's forkserver starts once per driver process (it imports the runner); a user's
+    # sweep pays it once. Measured apart, then the pool numbers are with it running.
+    cold = one("pool", None, 1, 1)
+    warm = one("pool", None, 1, 1)
+    rows = [("forkserver", 1, cold - warm, float("nan"))]
+    for label, dask in (("pool", None), ("dask", "local")):
+        for workers in (1, 2):
+            walls = []
+            for n in (1, many):
+                walls.append(one(label, dask, workers, n))
+            rows.append((label, workers, walls[0], (walls[1] - walls[0]) / (many - 1)))
+    return rows
+
+
+WARMUP = """
+import time
+from cosim.sweep import RunTask, fly
+ov = {overrides!r}
+walls = []
+for _ in range(3):
+    t0 = time.perf_counter()
+    fly(RunTask(0, "survey", ov))
+    walls.append(time.perf_counter() - t0)
+print(walls[0] - min(walls[1:]))
+"""
+
+
+def worker_warmup(overrides: tuple[str, ...]) -> float:
+    """Extra wall time of the first run in a fresh process (numba cache loads, imports)."""
+    import subprocess
+
+    out = subprocess.run([sys.executable, "-c", WARMUP.format(overrides=overrides)],
+                         check=True, capture_output=True, text=True).stdout
+    return float(out.split()[-1])
+
+
 def bench(backend: str, runs: int, duration: float, advisor_hz: float, tmp: Path) -> list:
     path = tmp / f"bench-{backend}.toml"
     path.write_text(SWEEP.format(backend=backend, runs=runs, duration=duration,
@@ -91,11 +153,12 @@ def bench(backend: str, runs: int, duration: float, advisor_hz: float, tmp: Path
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--backend", choices=["planar", "jsbsim", "both"], default="both")
+    ap.add_argument("--backend", choices=["planar", "jsbsim", "both", "none"],
+                    help="backends to fly ('none': only the executor costs)", default="both")
     ap.add_argument("--runs", type=int, help="runs per configuration")
     ap.add_argument("--duration", type=float, help="simulated seconds per run")
     args = ap.parse_args(argv)
-    backends = ["planar", "jsbsim"] if args.backend == "both" else [args.backend]
+    backends = {"both": ["planar", "jsbsim"], "none": []}.get(args.backend, [args.backend])
     print(f"cores: {os.cpu_count()}, load average before: "
           f"{' '.join(f'{x:.2f}' for x in os.getloadavg())}")
     with tempfile.TemporaryDirectory() as d:
@@ -122,6 +185,15 @@ def main(argv: list[str] | None = None) -> int:
             for label in ("pool", "dask"):
                 eff = rpm[(label, 2)] / (2 * rpm[(label, 1)])
                 print(f"scaling efficiency {label}: {eff:.2f} (2 workers vs 1)")
+            ov = plan_runs(load_sweep(Path(d) / f"bench-{backend}.toml"))[0].overrides
+            print(f"first run in a fresh worker process: +{worker_warmup(ov):.2f} s "
+                  "(imports, numba cache loads; once per worker)")
+        many = 50
+        print(f"\nexecutor costs (no-op runs; start-up = 1-run sweep, dispatch = per run "
+              f"over {many} runs)")
+        print(f"{'executor':10s} {'workers':>7s} {'start-up s':>11s} {'dispatch ms/run':>16s}")
+        for label, w, start, per in bench_overhead(Path(d), many):
+            print(f"{label:10s} {w:7d} {start:11.2f} {1000 * per:16.1f}")
     print(f"\nload average after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
     return 0
 

@@ -102,6 +102,11 @@ def test_run_that_always_kills_its_worker_is_lost_after_bounded_retries(tmp_path
     res2 = run_sweep(SMALL, out, workers=2, retry_failed=True, task=KillingFly(str(tmp_path)))
     assert res2.success and res2.n_new == 1
     assert_same(out, reference)
+    # the journal keeps both lines of run 3; the ok one supersedes the lost one for good
+    assert journal_indices(out).count(3) == 2
+    res3 = run_sweep(SMALL, out, workers=2, task=KillingFly(str(tmp_path)))
+    assert res3.success and res3.n_new == 0
+    assert_same(out, reference)
 
 
 def test_resume_flies_only_what_is_missing(tmp_path, reference):

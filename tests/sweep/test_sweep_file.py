@@ -226,3 +226,19 @@ def test_cosim_cli_sweep_bad_file_exit_2_and_show(tmp_path, capsys):
     assert "\n" not in err and "unknown distribution 'poisson'" in err
     assert cosim_main(["sweep", str(HERE / "small.toml"), "--show"]) == 0
     assert "# 8 runs = 2 samples x 2 grid cells x 2 pair members" in capsys.readouterr().out
+
+
+def test_pair_members_may_set_tables_and_arrays(tmp_path):
+    path = write(tmp_path, """runs = 1
+seed = 0
+[pair.switch]
+"pilot.actions" = [{t = 5.0, action = "select_leader", vehicle = 2}]
+[pair.stay]
+[set.formation]
+k = 55.0
+""")
+    sw = load_sweep(path)
+    a, b = (s.scenario() for s in plan_runs(sw))
+    assert a.formation.k == b.formation.k == 55.0
+    assert len(a.pilot.actions) == 1 and a.pilot.actions[0].vehicle == 2
+    assert b.pilot.actions == ()
