@@ -334,6 +334,22 @@ class _Stats:
     failures: list[dict] = field(default_factory=list)
 
 
+def _cost_and_spacing(pos: list[list[float]], pe: float, pn: float,
+                      k: float) -> tuple[float, float, float]:
+    """L = 1/2 ||centroid - p||^2 (m^2), and the mean and max over vehicles of
+    |distance to the nearest neighbour - k| (m). Plain Python: N is small and this runs
+    every guidance tick, where NumPy's per-call overhead would dominate."""
+    n = len(pos)
+    ce = sum(q[0] for q in pos) / n
+    cn = sum(q[1] for q in pos) / n
+    cost = 0.5 * ((ce - pe) ** 2 + (cn - pn) ** 2)
+    errs = []
+    for i, (ei, ni) in enumerate(pos):
+        dmin = min(math.hypot(ei - ej, ni - nj) for j, (ej, nj) in enumerate(pos) if j != i)
+        errs.append(abs(dmin - k))
+    return cost, sum(errs) / n, max(errs)
+
+
 def _num(x: Any) -> float:
     return math.nan if x is None else float(x)
 
@@ -557,26 +573,24 @@ class CoSimulation:
                 self.script.poll(t, self.queue)
                 if self.advice_pilot is not None:
                     self.advice_pilot.poll(t, self.queue, self.leader, self.pilot_flown)
+                if isinstance(self.truth, _JsbsimTruth):
+                    self.truth.refresh()
                 leader_before, manual_before = self.leader, self.pilot_flown
                 for cmd in self.queue.drain():
                     self._apply(t, tick, cmd, stats)
                 if (self.leader, self.pilot_flown) != (leader_before, manual_before):
                     last_best, last_now = ("init",), False
-                if isinstance(self.truth, _JsbsimTruth):
-                    self.truth.refresh()
                 pos = self.truth.positions()
-                centroid = pos.mean(axis=0)
                 p = self.path.position(t)
-                cost = 0.5 * float(np.sum((centroid - p) ** 2))
+                self._p_now = (t, float(p[0]), float(p[1]))
+                cost, nn_mean, nn_max = _cost_and_spacing(pos.tolist(), self._p_now[1],
+                                                          self._p_now[2], k)
                 if prev_cost is not None:
                     stats.cost_integral += 0.5 * (prev_cost + cost) * dt_g
                 prev_cost = cost
                 stats.cost_max = max(stats.cost_max, cost)
-                d = np.linalg.norm(pos[:, None, :] - pos[None, :, :], axis=-1)
-                np.fill_diagonal(d, np.inf)
-                nn_err = np.abs(d.min(axis=1) - k)
-                stats.spacing_sum += float(nn_err.mean())
-                stats.spacing_max = max(stats.spacing_max, float(nn_err.max()))
+                stats.spacing_sum += nn_mean
+                stats.spacing_max = max(stats.spacing_max, nn_max)
                 stats.spacing_n += 1
                 if tick < self.n_ticks:
                     pv = self.pilot_velocity.copy() if self.pilot_flown else None
@@ -681,10 +695,13 @@ class CoSimulation:
 
     def _output(self, t: float, cost: float, stats: _Stats) -> None:
         o0 = time.perf_counter()
-        p = self.path.position(t)
+        pt = getattr(self, "_p_now", None)
+        if pt is None or pt[0] != t:
+            p = self.path.position(t)
+            pt = (t, float(p[0]), float(p[1]))
         snap = Snapshot(t=t, vehicles=self.truth.samples(self._roles()), leader=self.leader,
                         pilot_flown=self.pilot_flown, cost=float(cost),
-                        path_east_m=float(p[0]), path_north_m=float(p[1]))
+                        path_east_m=pt[1], path_north_m=pt[2])
         tick = round(t * self.fdm_hz)
         for s in self.sinks:
             if tick % round(self.fdm_hz / s.rate_hz) == 0:

@@ -81,8 +81,9 @@ def main(argv: list[str] | None = None) -> int:
     runner(load_scenario(args.scenario, ["duration=3", "fdm=planar"]), None)
 
     rows = {}
-    base = fdm_alone(sc, args.duration)
-    rows["fdm alone"] = {"wall_s": base}
+    # the baseline is cheap: take the best of three, so load spikes do not flatter the ratios
+    base = min(fdm_alone(sc, args.duration) for _ in range(3))
+    rows["fdm alone (best of 3)"] = {"wall_s": base}
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         cases = [("runner, advisor threaded", (), tmp / "a"),

@@ -241,3 +241,19 @@ def test_replay_of_an_advice_following_run(tmp_path, monkeypatch, capsys):
     assert code == 0 and "identical" in stdout, err
     rep = [e for e in events(tmp_path / "rep") if e["kind"] == "leader_change"]
     assert [(e["vehicle"], e["data"]["source"]) for e in rep] == [(2, "advice")]
+
+
+def test_cost_and_spacing_against_numpy():
+    from cosim.runner import _cost_and_spacing
+
+    rng = np.random.default_rng(3)
+    for n in (2, 3, 5, 8):
+        pos = rng.normal(scale=80.0, size=(n, 2))
+        p = rng.normal(scale=50.0, size=2)
+        cost, mean, mx = _cost_and_spacing(pos.tolist(), p[0], p[1], 60.0)
+        ref_cost = 0.5 * np.sum((pos.mean(axis=0) - p) ** 2)
+        d = np.linalg.norm(pos[:, None] - pos[None], axis=-1)
+        np.fill_diagonal(d, np.inf)
+        err = np.abs(d.min(axis=1) - 60.0)
+        np.testing.assert_allclose([cost, mean, mx], [ref_cost, err.mean(), err.max()],
+                                   rtol=1e-12, atol=1e-9)
