@@ -296,9 +296,14 @@ class RateLimiter:
         self.max_senders = int(max_senders)
         self._clock = clock
         self._buckets: OrderedDict[object, list[float]] = OrderedDict()
+        self._lock = threading.Lock()     # one receive thread per socket shares the table
 
     def allow(self, sender: object) -> bool:
-        """Take one token from ``sender``'s bucket; False when it is empty."""
+        """Take one token from ``sender``'s bucket; False when it is empty. Thread-safe."""
+        with self._lock:
+            return self._allow(sender)
+
+    def _allow(self, sender: object) -> bool:
         now = self._clock()
         b = self._buckets.get(sender)
         if b is None:

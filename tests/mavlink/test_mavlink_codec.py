@@ -294,3 +294,18 @@ def test_url_parsing():
             parse_url(bad)
     with pytest.raises(ValueError, match="port 65540"):
         parse_url("udpout:h:65530+5").for_vehicle(2)
+
+
+def test_rate_limiter_buckets_and_bound():
+    from cosim.sinks.mavlink_frames import RateLimiter
+    now = [0.0]
+    rl = RateLimiter(rate=10.0, burst=5.0, max_senders=3, clock=lambda: now[0])
+    assert [rl.allow("a") for _ in range(7)] == [True] * 5 + [False] * 2
+    now[0] += 0.25                    # 2.5 tokens back
+    assert [rl.allow("a") for _ in range(3)] == [True, True, False]
+    assert rl.allow("b")              # another sender has its own bucket
+    for s in "cdefg":
+        rl.allow(s)
+    assert len(rl) == 3               # bounded table
+    with pytest.raises(ValueError, match="positive"):
+        RateLimiter(rate=0)
