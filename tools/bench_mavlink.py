@@ -7,6 +7,8 @@
 3. flood: 50,000 datagrams from another process to a ``udpin`` bridge while the simulation
    ticks as fast as it can; reports ticks done, the slowest tick and what the bridge counted.
 
+Cases 1 and 2 report the best of three repetitions.
+
 Usage: python tools/bench_mavlink.py [--vehicles 3 10] [--seconds 60]
 """
 
@@ -115,11 +117,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seconds", type=float, default=60.0, help="simulated seconds per case")
     a = ap.parse_args(argv)
     for n in a.vehicles:
-        r = bench_tick(n, a.seconds)
+        # best of 3: the machine is shared, the minimum is the least disturbed measurement
+        r = min((bench_tick(n, a.seconds) for _ in range(3)), key=lambda r: r["us_per_tick"])
         print(f"tick, {n} vehicles: {r['us_per_tick']:.0f} us per 20 Hz tick "
               f"({r['ratio_to_snapshot_build']:.1f}x building the snapshot), "
               f"{r['tx_per_sim_s']:.0f} messages per simulated s")
-    for name, us in bench_receive().items():
+    runs = [bench_receive() for _ in range(3)]
+    for name, us in {k: min(r[k] for r in runs) for k in runs[0]}.items():
         print(f"receive, {name}: {us:.0f} us per datagram")
     f = bench_flood()
     print(f"flood of 50,000 datagrams: {f['ticks']} ticks in {f['flood_wall_s']:.2f} s, "
