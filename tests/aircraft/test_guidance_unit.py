@@ -133,3 +133,15 @@ def test_bad_config():
         GuidanceConfig(model="glider9")
     with pytest.raises(TypeError):
         GuidanceConfig(vmin=3.0)
+
+
+def test_imports_are_cheap():
+    """Importing the aircraft and guidance modules loads neither JSBSim nor numpy."""
+    import subprocess
+    import sys
+
+    code = ("import sys, cosim.aircraft, cosim.guidance; "
+            "print(sorted(m for m in ('jsbsim', 'numpy', 'scipy') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout.strip()
+    assert out == "[]"
