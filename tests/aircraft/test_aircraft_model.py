@@ -179,6 +179,19 @@ def test_silent_and_independent_of_cwd(tmp_path, capfd, monkeypatch):
     assert os.listdir(tmp_path) == []
 
 
+def test_fresh_process_prints_nothing(tmp_path):
+    """JSBSim's banner and model echo are silenced from the very first executive on."""
+    import subprocess
+    import sys
+
+    code = ("from cosim.aircraft import UAV, AirStart, GeoOrigin\n"
+            "u = UAV(1, origin=GeoOrigin(47, 8, 400), start=AirStart(0, 0, 100, 0, 22))\n"
+            "u.run(1.0)\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       cwd=tmp_path, check=True)
+    assert r.stdout == "" and r.stderr == ""
+
+
 def test_model_loads_from_any_folder(tmp_path, monkeypatch):
     """As from an installed wheel: the models folder elsewhere, another working directory."""
     import shutil
