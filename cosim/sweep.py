@@ -377,8 +377,10 @@ def builtin_sweeps() -> dict[str, Path]:
     return {p.stem: p for p in sorted(d.glob("*.toml"))} if d.is_dir() else {}
 
 
-def load_sweep(source: str | Path) -> Sweep:
+def load_sweep(source: str | Path, runs: int | None = None) -> Sweep:
     """Load and validate a sweep file (or a built-in sweep by name).
+
+    ``runs``, when given, replaces the file's number of samples.
 
     Every varied key, fixed override and pair member is checked against the base scenario's
     schema with the scenario module's own override mechanism, and every planned run is
@@ -405,6 +407,8 @@ def load_sweep(source: str | Path) -> Sweep:
         raise SweepError(f"{where}: cannot read: {exc}") from None
     except tomllib.TOMLDecodeError as exc:
         raise SweepError(f"{where}: not valid TOML: {exc}") from None
+    if runs is not None:
+        data["runs"] = runs
     try:
         raw = _SweepFile.model_validate(data)
     except ValidationError as err:
@@ -893,26 +897,37 @@ def _repair_journal(path: Path) -> None:
             fh.truncate(data.rfind(b"\n") + 1)
 
 
+def _plan_runs_json(specs: list[RunSpec]) -> list[dict[str, Any]]:
+    return [{"index": s.index, "sample": s.sample, "cell": s.cell, "pair": s.pair,
+             "seed": s.seed, "overrides": list(s.overrides)} for s in specs]
+
+
 def _prepare_dir(sweep: Sweep, specs: list[RunSpec], out_dir: Path) -> None:
-    digest = _plan_digest(sweep, specs)
+    # plan.json ties the folder to one plan. Runs are numbered sample-major, so a sweep with
+    # more samples (a larger `runs`, the rest unchanged) extends the plan: its first runs are
+    # the old ones, and the folder accepts it (more samples for an existing study).
     plan_file = out_dir / "plan.json"
+    runs = _plan_runs_json(specs)
     if plan_file.is_file():
         try:
-            old = json.loads(plan_file.read_text(encoding="utf-8")).get("digest")
-        except (OSError, json.JSONDecodeError):
-            old = None
-        if old != digest:
+            old = json.loads(plan_file.read_text(encoding="utf-8"))
+            old_runs = old["runs"]
+            same_base = old["base"] == sweep.base
+        except (OSError, ValueError, KeyError, TypeError):
+            raise SweepError(f"{plan_file}: unreadable; not a sweep folder") from None
+        if not same_base or len(old_runs) > len(runs) or runs[:len(old_runs)] != old_runs:
             raise SweepError(f"{out_dir}: holds a different sweep (its plan.json does not "
-                             "match this sweep file); choose another --out")
-        return
-    # A folder with only sweep.toml is one whose first start died before writing the plan.
-    if out_dir.exists() and any(p.name != "sweep.toml" for p in out_dir.iterdir()):
+                             "match this sweep file; only adding samples is allowed); choose "
+                             "another --out")
+        if len(old_runs) == len(runs):
+            return
+    elif out_dir.exists() and any(p.name != "sweep.toml" for p in out_dir.iterdir()):
+        # (a folder with only sweep.toml is one whose first start died before the plan)
         raise SweepError(f"{out_dir}: exists and is not a sweep folder; choose another --out")
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "sweep.toml").write_text(sweep.text, encoding="utf-8")
-    plan = {"digest": digest, "name": sweep.name, "base": sweep.base, "seed": sweep.seed,
-            "runs": [{"index": s.index, "sample": s.sample, "cell": s.cell, "pair": s.pair,
-                      "seed": s.seed, "overrides": list(s.overrides)} for s in specs]}
+    plan = {"digest": _plan_digest(sweep, specs), "name": sweep.name, "base": sweep.base,
+            "seed": sweep.seed, "samples": sweep.runs, "runs": runs}
     tmp = plan_file.with_suffix(".tmp")
     tmp.write_text(json.dumps(plan, indent=1), encoding="utf-8")
     os.replace(tmp, plan_file)
@@ -1275,6 +1290,29 @@ def write_report(table, sweep: Sweep, out_dir: str | Path) -> Path:
                        if r["base_mean"] and math.isfinite(r["base_mean"]) else "")
                 lines.append(f"| `{m}` | {label} | {len(r['diff'])} | {r['mean']:.6g} | "
                              f"[{r['lo']:.6g}, {r['hi']:.6g}] | {rel} |")
+    if sweep.grid:
+        import itertools
+
+        gkeys = [k for k, _ in sweep.grid]
+        cols = [c for c in (cost, spacing) if c]
+        groups = [lab for lab, _ in sweep.pairs] or [""]
+        lines += ["", "## By grid cell (mean over the runs that finished ok)", "",
+                  "| " + " | ".join(f"`{k}`" for k in gkeys) +
+                  (" | pair" if sweep.pairs else "") + " | ok / runs | " +
+                  " | ".join(f"`{c}`" for c in cols) + " |",
+                  "| " + " | ".join("---" for _ in range(len(gkeys) + len(cols) + 1 +
+                                                        bool(sweep.pairs))) + " |"]
+        for c, cell in enumerate(itertools.product(*(v for _, v in sweep.grid))):
+            for g in groups:
+                sel = [i for i in range(n) if d["cell"][i] == c and d["pair"][i] == g]
+                oks = [i for i in sel if d["status"][i] == "ok"]
+                means = []
+                for m in cols:
+                    v = np.array([d[m][i] for i in oks if d[m][i] is not None], dtype=float)
+                    means.append(f"{v.mean():.6g}" if len(v) else "")
+                lines.append("| " + " | ".join(str(x) for x in cell) +
+                             (f" | {g}" if sweep.pairs else "") +
+                             f" | {len(oks)} / {len(sel)} | " + " | ".join(means) + " |")
     lines += ["", "## Distributions (runs that finished ok)", "",
               "| metric | n | mean | std | p5 | median | p95 |",
               "| --- | --- | --- | --- | --- | --- | --- |"]
@@ -1366,6 +1404,9 @@ def add_parser(subparsers) -> Any:
                     "resumes.")
     p.add_argument("sweep", nargs="?", help="sweep file (TOML) or built-in sweep name")
     p.add_argument("--out", metavar="DIR", help="sweep folder (default sweeps/<name>)")
+    p.add_argument("--runs", type=int, metavar="N",
+                   help="number of samples instead of the file's `runs` (try a sweep small "
+                        "first; a larger N later extends the same folder)")
     p.add_argument("--dask", metavar="ADDRESS", help="'local' for a Dask LocalCluster, or the "
                    "address of a running scheduler (tcp://HOST:PORT)")
     p.add_argument("--workers", type=int, metavar="N",
@@ -1403,7 +1444,7 @@ def main(args) -> int:
               file=sys.stderr)
         return 2
     try:
-        sweep = load_sweep(args.sweep)
+        sweep = load_sweep(args.sweep, runs=args.runs)
         if args.show:
             print(sweep.text, end="" if sweep.text.endswith("\n") else "\n")
             print(f"# {sweep.n_runs} runs = {sweep.runs} samples x {sweep.n_cells} grid "

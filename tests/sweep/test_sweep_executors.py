@@ -53,6 +53,7 @@ def test_table_shape(reference):
     # the paired comparison is in the report, with numbers
     report = (reference / "report.md").read_text()
     assert "| `cost_integral_m2s` | firm | 4 |" in report
+    assert "| 50.0 | gentle | 2 / 2 |" in report  # the per-grid-cell table
     for png in ("benefit.png", "distributions.png", "failures.png"):
         assert (reference / "plots" / png).stat().st_size > 5000
 
@@ -204,3 +205,15 @@ def test_two_drivers_on_one_folder_are_refused(tmp_path, reference):
         fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
         with pytest.raises(SweepError, match="another sweep is writing"):
             run_sweep(SMALL, out)
+
+
+def test_more_samples_extend_a_sweep_folder(tmp_path, reference):
+    out = tmp_path / "grow"
+    res = run_sweep(load_sweep(SMALL, runs=1), out, workers=2, task=KillingFly(str(tmp_path)))
+    assert res.success and res.n_runs == 4 and res.n_new == 4
+    res = run_sweep(load_sweep(SMALL), out, workers=2, task=KillingFly(str(tmp_path)))
+    assert res.success and res.n_new == 4 and res.n_skipped == 4
+    assert sorted(flown(tmp_path)) == list(range(8))
+    assert_same(out, reference)
+    with pytest.raises(SweepError, match="only adding samples"):
+        run_sweep(load_sweep(SMALL, runs=1), out)
