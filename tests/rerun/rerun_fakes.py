@@ -178,6 +178,11 @@ def read_chunks(path: Path) -> dict[str, list]:
     from rerun.chunk import RrdReader
 
     out: dict[str, list] = {}
-    for c in RrdReader(str(path)).store().stream():
+    reader = RrdReader(str(path))
+    try:
+        chunks = reader.store().stream()
+    except RuntimeError:     # a stream saved by `rerun --save` has no footer: scan it whole
+        chunks = reader.stream()
+    for c in chunks:
         out.setdefault(c.entity_path, []).append((c.is_static, c.to_record_batch().to_pydict()))
     return out
