@@ -138,7 +138,8 @@ def _check_out(out: Path) -> None:
         raise _BadInput(f"--out {out}: already holds a run; choose another folder")
 
 
-def _sinks(args: argparse.Namespace, out: Path, rate_hz: float) -> tuple[list, list]:
+def _sinks(args: argparse.Namespace, out: Path, rate_hz: float,
+           guidance_hz: float) -> tuple[list, list]:
     """Rerun and MAVLink sinks from the flags; modules are imported only when needed."""
     sinks: list = []
     notes: list[str] = []
@@ -183,7 +184,9 @@ def _sinks(args: argparse.Namespace, out: Path, rate_hz: float) -> tuple[list, l
         if not 1 <= sysid <= 255:
             raise _BadInput(f"--gcs-sysid {sysid}: expected 1..255")
         try:
-            sinks.append(MavlinkBridge(list(urls), signing_key=key, gcs_sysid=sysid))
+            # at the guidance rate: the bridge paces each message itself on simulation time
+            sinks.append(MavlinkBridge(list(urls), signing_key=key, gcs_sysid=sysid,
+                                       rate_hz=guidance_hz))
         except ValueError as exc:
             raise _BadInput(f"--mavlink: {exc}") from None
     return sinks, notes
@@ -225,7 +228,7 @@ def _fly(args: argparse.Namespace, sc, out: Path, pilot_commands=None) -> tuple[
     from cosim.runner import build
 
     _check_out(out)
-    sinks, notes = _sinks(args, out, sc.rates.output_hz)
+    sinks, notes = _sinks(args, out, sc.rates.output_hz, sc.rates.guidance_hz)
     if not args.quiet:
         for n in notes:
             print(f"cosim: note: {n}", file=sys.stderr)
