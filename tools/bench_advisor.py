@@ -8,6 +8,12 @@ measured in the same run: the baseline that says how much the advisor adds on to
 
     python tools/bench_advisor.py                      # window 30 s, step 0.05 s
     python tools/bench_advisor.py --n 3 --window 20    # the issue's target case variants
+
+Analyses quoted in docs/advisor.md (not timings):
+
+    python tools/bench_advisor.py --gains          # steady formation for the default gains
+    python tools/bench_advisor.py --saturation     # how much the speed saturation changes things
+    python tools/bench_advisor.py --survey         # behaviour 4: advice followed vs never switch
 """
 
 from __future__ import annotations
@@ -24,12 +30,20 @@ from cosim.mission import MissionPath
 
 
 def _start_positions(n: int) -> np.ndarray:
-    """Leader in front, followers in a widening wedge behind it (m)."""
+    """Leader in front, followers on rings of 60 m steps behind it (m).
+
+    Compact on purpose: the follower law's pull grows with distance squared, so a wide start
+    of 10-20 vehicles is stiff enough to blow up the settling integration.
+    """
     pos = [(0.0, 0.0)]
-    for i in range(1, n):
-        row = (i + 1) // 2
-        side = 1.0 if i % 2 else -1.0
-        pos.append((-60.0 * row, side * 35.0 * row))
+    r = 1
+    while len(pos) < n:
+        for k in range(6 * r):
+            if len(pos) >= n:
+                break
+            a = 2.0 * math.pi * k / (6 * r)
+            pos.append((-30.0 * r * (1.0 - math.cos(a)) - 30.0 * r, 60.0 * r * math.sin(a)))
+        r += 1
     return np.array(pos)
 
 
@@ -40,7 +54,7 @@ def _percentile(a: list[float], q: float) -> float:
 def bench(n: int, updates: int, window: float, step: float) -> dict:
     params = FormationParams()
     path = MissionPath.from_waypoints([(0.0, 0.0), (100000.0, 0.0)], speed=22.0)
-    fleet = PlanarFleet(params, path, _start_positions(n))
+    fleet = PlanarFleet(params, path, _start_positions(n), max_step=0.005)
     for _ in range(600):  # 60 s to settle
         fleet.step(0.1, 1)
     adv = Advisor(params, path, AdvisorConfig(window=window, step=step, rate=10.0))
@@ -75,14 +89,95 @@ def bench(n: int, updates: int, window: float, step: float) -> dict:
     }
 
 
+def gains() -> None:
+    """Steady formation of the default gains on a straight path at 20, 22 and 25 m/s."""
+    import itertools
+
+    params = FormationParams()
+    print(f"default gains: k = {params.k:g} m, k_p = {params.k_p:g} 1/s, "
+          f"k_c = {params.k_c:g} 1/(m s); 3 vehicles, 200 s on a straight path")
+    print(f"{'V m/s':>6} {'pair distances m':>22} {'worst |d-k|/k':>14} {'leader lag m':>13} "
+          f"{'centroid lag m':>15} {'max |eig| s^-1':>15} {'h|eig| (h=0.05)':>16}")
+    for v in (20.0, 22.0, 25.0):
+        path = MissionPath.from_waypoints([(0.0, 0.0), (100000.0, 0.0)], speed=v)
+        fleet = PlanarFleet(params, path, _start_positions(3), max_step=0.005)
+        for _ in range(2000):
+            fleet.step(0.1, 1)
+        pos = fleet.positions
+        d = sorted(float(np.linalg.norm(pos[i] - pos[j]))
+                   for i, j in itertools.combinations(range(3), 2))
+        p = path.position(fleet.t)
+        eig = np.abs(np.linalg.eigvals(fleet.model.dfdx(0, pos.ravel(), fleet.t))).max()
+        worst = max(abs(di - params.k) / params.k for di in d)
+        print(f"{v:>6.1f} {', '.join(f'{di:.1f}' for di in d):>22} {worst:>14.3f} "
+              f"{np.linalg.norm(pos[0] - p):>13.1f} {np.linalg.norm(pos.mean(0) - p):>15.1f} "
+              f"{eig:>15.2f} {0.05 * eig:>16.3f}")
+
+
+def saturation() -> None:
+    """Predictions and merits of the paper model against the saturated one (V = 30 m/s)."""
+    paper = FormationParams()
+    sat = FormationParams(speed_limit=30.0)
+    path = MissionPath.from_waypoints([(0.0, 0.0), (100000.0, 0.0)], speed=22.0)
+    cfg = AdvisorConfig(window=30.0, step=0.05)
+    fleet = PlanarFleet(paper, path, _start_positions(3))
+    for _ in range(600):
+        fleet.step(0.1, 1)
+    steady = fleet.positions
+    t = fleet.t
+    excursion = steady + 22.0 * 40.0 * np.array([-0.6, 0.8])  # 40 s flown north-west
+    excursion[1:] += [[-8.0, -60.0], [40.0, -30.0]]
+    cases = [("steady, leader 1", steady, 1), ("Fig. 4: leader 2 behind", steady, 2),
+             ("Fig. 5: released 880 m NW", excursion, 1)]
+    print("stay prediction over 30 s and advisor merits, paper model vs speed_limit = 30 m/s")
+    print(f"{'state':>26} {'max |dx| m':>11} {'stay paper':>11} {'stay sat':>11} "
+          f"{'best merit/stay paper':>22} {'sat':>6} {'best':>6}")
+    for name, pos, leader in cases:
+        a = Advisor(paper, path, cfg).solve(t, pos, leader)
+        b = Advisor(sat, path, cfg).solve(t, pos, leader)
+        dx = np.abs(a.predictions[leader].positions - b.predictions[leader].positions).max()
+        ra = max(a.merits.values()) / a.stay_cost
+        rb = max(b.merits.values()) / b.stay_cost
+        print(f"{name:>26} {dx:>11.1f} {a.stay_cost:>11.4g} {b.stay_cost:>11.4g} "
+              f"{ra:>22.3f} {rb:>6.3f} {a.best!s:>3}/{b.best!s:<3}")
+
+
+def survey() -> None:
+    """Behaviour 4: integral of L on the survey, advice-following pilot vs never switching."""
+    import importlib.util
+    from pathlib import Path
+
+    here = Path(__file__).resolve().parent.parent / "tests" / "advisor"
+    spec = importlib.util.spec_from_file_location("_behaviour",
+                                                  here / "test_advisor_behaviour.py")
+    mod = importlib.util.module_from_spec(spec)
+    assert spec.loader is not None
+    spec.loader.exec_module(mod)
+    never, _ = mod._survey_cost(False)
+    follow, log = mod._survey_cost(True)
+    print("survey (mission_paths/survey.toml), speed_limit 30 m/s, pilot selects 2 at 60 s, "
+          "flies north-west 150-190 s; advisor 2 Hz, window 30 s; advice accepted after 1 s")
+    print(f"never switches:   integral of L = {never:.6g} m^2 s")
+    print(f"follows advice:   integral of L = {follow:.6g} m^2 s  ({follow / never - 1:+.2%}); "
+          f"switches (t, new leader): {log}")
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--gains", action="store_true", help="print the default-gain analysis")
+    ap.add_argument("--saturation", action="store_true", help="print the saturation analysis")
+    ap.add_argument("--survey", action="store_true", help="print the behaviour-4 numbers")
     ap.add_argument("--n", type=int, nargs="+", default=[3, 5, 10, 20])
     ap.add_argument("--updates", type=int, default=200,
                     help="timed updates for N = 3 (scaled down as 600 / N for larger N)")
     ap.add_argument("--window", type=float, default=30.0)
     ap.add_argument("--step", type=float, default=0.05)
     a = ap.parse_args(argv)
+    if a.gains or a.saturation or a.survey:
+        for flag, fn in ((a.gains, gains), (a.saturation, saturation), (a.survey, survey)):
+            if flag:
+                fn()
+        return
     rows = []
     for n in a.n:
         m = a.updates if n <= 3 else max(20, min(a.updates, round(600 / n)))
