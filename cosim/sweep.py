@@ -70,7 +70,7 @@ __all__ = [
 # Columns about how a run was executed, not what it computed; they differ between executors
 # and between an interrupted and an uninterrupted sweep, so comparisons leave them out
 # (:func:`comparable`). Summary figures measured on the wall clock are listed by name.
-EXEC_COLUMNS = ("exec_attempts", "exec_wall_s", "exec_host", "exec_pid")
+EXEC_COLUMNS = ("exec_attempts", "exec_wall_s", "exec_cpu_s", "exec_host", "exec_pid")
 WALL_CLOCK_SUMMARY_KEYS = ("wall_time_s", "realtime_factor", "max_behind_realtime_s",
                            "wall_breakdown_s", "advisor_compute_s")
 
@@ -661,7 +661,7 @@ def fly(task: RunTask) -> dict[str, Any]:
     """
     import platform
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     row: dict[str, Any] = {}
     try:
         from cosim.runner import run
@@ -675,8 +675,10 @@ def fly(task: RunTask) -> dict[str, Any]:
         row.update(head)
     except Exception as exc:
         row.update(status="error", failure_kind=type(exc).__name__, message=_one_line_msg(exc))
-    row.update(exec_wall_s=time.perf_counter() - t0, exec_host=platform.node(),
-               exec_pid=os.getpid())
+    # CPU time of the whole worker process (the advisor thread included): what the run
+    # cost, whatever else shared the cores.
+    row.update(exec_wall_s=time.perf_counter() - t0, exec_cpu_s=time.process_time() - c0,
+               exec_host=platform.node(), exec_pid=os.getpid())
     return row
 
 
@@ -959,7 +961,7 @@ def _row(spec: RunSpec, result: dict[str, Any], attempts: int) -> dict[str, Any]
         row[k if k not in row else f"summary.{k}"] = v
     row["rerun"] = spec.rerun
     row["exec_attempts"] = attempts
-    for k in ("exec_wall_s", "exec_host", "exec_pid"):
+    for k in EXEC_COLUMNS[1:]:
         row[k] = result.get(k)
     return row
 
@@ -1286,6 +1288,8 @@ def write_report(table, sweep: Sweep, out_dir: str | Path) -> Path:
                   "| --- | --- | --- | --- | --- | --- |"]
         for m in results:
             for label, r in paired_differences(table, sweep, m).items():
+                if not len(r["diff"]):
+                    continue  # e.g. an acceptance delay where the advice was never taken
                 rel = (f"{100 * r['mean'] / r['base_mean']:.1f} %"
                        if r["base_mean"] and math.isfinite(r["base_mean"]) else "")
                 lines.append(f"| `{m}` | {label} | {len(r['diff'])} | {r['mean']:.6g} | "

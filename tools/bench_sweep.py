@@ -132,12 +132,14 @@ def bench(backend: str, runs: int, duration: float, advisor_hz: float, tmp: Path
     fly(tasks[0])  # warm this process's numba caches and imports, as a worker is warm
     rows = []
     t0 = time.perf_counter()
+    cpu = 0.0
     for t in tasks:
         r = fly(t)
         if r["status"] != "ok":
             raise SystemExit(f"run {t.index} did not complete: {r}")
+        cpu += r["exec_cpu_s"]
     direct = time.perf_counter() - t0
-    rows.append(("direct", 1, direct))
+    rows.append(("direct", 1, direct, cpu))
     for label, dask in (("pool", None), ("dask", "local")):
         for workers in (1, 2):
             out = tmp / f"{backend}-{label}-{workers}"
@@ -146,7 +148,8 @@ def bench(backend: str, runs: int, duration: float, advisor_hz: float, tmp: Path
             wall = time.perf_counter() - t0
             if not res.success:
                 raise SystemExit(f"{label} x{workers}: {res.message}")
-            rows.append((label, workers, wall))
+            cpu = sum(res.table.column("exec_cpu_s").to_pylist())
+            rows.append((label, workers, wall, cpu))
             shutil.rmtree(out)
     return rows
 
@@ -174,14 +177,15 @@ def main(argv: list[str] | None = None) -> int:
             print(f"\n{backend}: {n} runs of {cfg['duration']:g} s simulated "
                   f"(advisor at {cfg['advisor_hz']:g} Hz)")
             print(f"{'executor':10s} {'workers':>7s} {'wall s':>8s} {'runs/min':>9s} "
-                  f"{'overhead/run s':>15s}")
+                  f"{'CPU s/run':>10s} {'cores busy':>11s} {'overhead/run s':>15s}")
             rpm = {}
-            for label, w, wall in rows:
+            for label, w, wall, cpu in rows:
                 rpm[(label, w)] = 60.0 * n / wall
-                over = "" if label == "direct" else f"{(wall - direct) / n:15.3f}"
-                if label != "direct" and w == 2:
-                    over = ""
-                print(f"{label:10s} {w:7d} {wall:8.2f} {rpm[(label, w)]:9.1f} {over}")
+                over = "" if label == "direct" or w == 2 else f"{(wall - direct) / n:15.3f}"
+                # cores busy = run CPU time / (workers x wall): below 1 means the workers
+                # waited (start-up, dispatch, or other processes on the machine).
+                print(f"{label:10s} {w:7d} {wall:8.2f} {rpm[(label, w)]:9.1f} "
+                      f"{cpu / n:10.2f} {cpu / (w * wall):11.2f} {over}")
             for label in ("pool", "dask"):
                 eff = rpm[(label, 2)] / (2 * rpm[(label, 1)])
                 print(f"scaling efficiency {label}: {eff:.2f} (2 workers vs 1)")
