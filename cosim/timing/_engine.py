@@ -70,25 +70,29 @@ def _grid(seq, tau, t0, tf, step, T, modes, node_tau):
 
 
 def _forward(x0, data, T, modes, K, X):
-    """RK4 of the state and of the running cost (as an extra state). Returns (status, J, t_bad)."""
+    """RK4 of the state and of the running cost (as an extra state). Returns (status, J, t_bad).
+
+    The hot loops copy rows into small work vectors instead of passing views of the big
+    buffers: each numba view costs reference-count updates, which dominated at n = 6.
+    """
     n = x0.shape[0]
+    x = np.empty(n)
     k1 = np.empty(n)
     k2 = np.empty(n)
     k3 = np.empty(n)
     k4 = np.empty(n)
     xs = np.empty(n)
     for i in range(n):
+        x[i] = x0[i]
         X[0, i] = x0[i]
     J = 0.0
     for j in range(K):
         t = T[j]
         h = T[j + 1] - t
         m = modes[j]
-        x = X[j]
-        xn = X[j + 1]
         if h == 0.0:
             for i in range(n):
-                xn[i] = x[i]
+                X[j + 1, i] = x[i]
             continue
         rhs(m, x, t, data, k1)
         l1 = cost(x, t, data)
@@ -106,8 +110,9 @@ def _forward(x0, data, T, modes, K, X):
         l4 = cost(xs, t + h, data)
         check = 0.0
         for i in range(n):
-            xn[i] = x[i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
-            check += xn[i]
+            x[i] = x[i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+            X[j + 1, i] = x[i]
+            check += x[i]
         dJ = h / 6.0 * (l1 + 2.0 * l2 + 2.0 * l3 + l4)
         J += dJ
         check += dJ
@@ -191,6 +196,17 @@ def _step_tangent(m, x, t, h, dt, dh, data, dx, w):
     return dh / 6.0 * c_sum + h / 6.0 * dc
 
 
+def _adj_stage(kb, A, Lx, wl, yb, acc):
+    """yb = kb A + wl L_x; acc += yb (one stage of the reverse sweep)."""
+    n = kb.shape[0]
+    for k in range(n):
+        s = wl * Lx[k]
+        for i in range(n):
+            s += kb[i] * A[i, k]
+        yb[k] = s
+        acc[k] += s
+
+
 def _backward(seq, data, T, modes, K, X, XM, LAM, node_tau, G):
     """Discrete costate (the adjoint of the forward RK4 steps, with the running cost) and the
     exact gradient of the discrete cost; also the Hermite midpoints XM of the state.
@@ -201,65 +217,85 @@ def _backward(seq, data, T, modes, K, X, XM, LAM, node_tau, G):
     """
     n = X.shape[1]
     M = G.shape[0]
-    A = np.empty((4, n, n))
-    Lxs = np.empty((4, n))
-    Y = np.empty((4, n))
-    Ks = np.empty((3, n))
+    A1 = np.empty((n, n))
+    A2 = np.empty((n, n))
+    A3 = np.empty((n, n))
+    A4 = np.empty((n, n))
+    L1 = np.empty(n)
+    L2 = np.empty(n)
+    L3 = np.empty(n)
+    L4 = np.empty(n)
+    x = np.empty(n)
+    xn = np.empty(n)
+    y = np.empty(n)
+    k1 = np.empty(n)
+    k2 = np.empty(n)
+    k3 = np.empty(n)
     F1 = np.empty(n)
+    mu = np.zeros(n)
     kb = np.empty(n)
     yb = np.empty(n)
     acc = np.empty(n)
-    cs = (0.0, 0.5, 0.5, 1.0)
-    bw = (1.0 / 6.0, 1.0 / 3.0, 1.0 / 3.0, 1.0 / 6.0)
     for i in range(n):
         LAM[K, i] = 0.0
+        xn[i] = X[K, i]
     have_F1 = False
     next_mode = -1
     for j in range(K - 1, -1, -1):
         t = T[j]
         h = T[j + 1] - t
         m = modes[j]
-        x = X[j]
-        xn = X[j + 1]
+        for i in range(n):
+            x[i] = X[j, i]
         if h == 0.0:
             for i in range(n):
-                LAM[j, i] = LAM[j + 1, i]
+                LAM[j, i] = mu[i]
                 XM[j, i] = x[i]
             have_F1 = False
             continue
+        th = t + 0.5 * h
+        rhs(m, x, t, data, k1)
+        jac(m, x, t, data, A1)
+        cost_grad(x, t, data, L1)
         for i in range(n):
-            Y[0, i] = x[i]
-        for s in range(4):
-            ts = t + cs[s] * h
-            if s > 0:
-                for i in range(n):
-                    Y[s, i] = x[i] + cs[s] * h * Ks[s - 1, i]
-            if s < 3:
-                rhs(m, Y[s], ts, data, Ks[s])
-            jac(m, Y[s], ts, data, A[s])
-            cost_grad(Y[s], ts, data, Lxs[s])
+            y[i] = x[i] + 0.5 * h * k1[i]
+        rhs(m, y, th, data, k2)
+        jac(m, y, th, data, A2)
+        cost_grad(y, th, data, L2)
+        for i in range(n):
+            y[i] = x[i] + 0.5 * h * k2[i]
+        rhs(m, y, th, data, k3)
+        jac(m, y, th, data, A3)
+        cost_grad(y, th, data, L3)
+        for i in range(n):
+            y[i] = x[i] + h * k3[i]
+        jac(m, y, t + h, data, A4)
+        cost_grad(y, t + h, data, L4)
         if not (have_F1 and next_mode == m):
             rhs(m, xn, T[j + 1], data, F1)
         for i in range(n):
-            XM[j, i] = 0.5 * (x[i] + xn[i]) + 0.125 * h * (Ks[0, i] - F1[i])
-            F1[i] = Ks[0, i]
+            XM[j, i] = 0.5 * (x[i] + xn[i]) + 0.125 * h * (k1[i] - F1[i])
+            F1[i] = k1[i]
+            xn[i] = x[i]
+            acc[i] = mu[i]
         have_F1 = True
         next_mode = m
-        mu = LAM[j + 1]
+        # Reverse sweep through stages 4, 3, 2, 1; kb is the cotangent of k_s.
         for i in range(n):
-            acc[i] = mu[i]
-        # Reverse sweep through the stages 4, 3, 2, 1: kb is the cotangent of k_s.
-        for s in range(3, -1, -1):
-            for i in range(n):
-                kb[i] = bw[s] * h * mu[i]
-                if s < 3:
-                    kb[i] += cs[s + 1] * h * yb[i]
-            _vecmat(kb, A[s], yb)
-            for i in range(n):
-                yb[i] += bw[s] * h * Lxs[s, i]
-                acc[i] += yb[i]
+            kb[i] = h / 6.0 * mu[i]
+        _adj_stage(kb, A4, L4, h / 6.0, yb, acc)
+        for i in range(n):
+            kb[i] = h / 3.0 * mu[i] + h * yb[i]
+        _adj_stage(kb, A3, L3, h / 3.0, yb, acc)
+        for i in range(n):
+            kb[i] = h / 3.0 * mu[i] + 0.5 * h * yb[i]
+        _adj_stage(kb, A2, L2, h / 3.0, yb, acc)
+        for i in range(n):
+            kb[i] = h / 6.0 * mu[i] + 0.5 * h * yb[i]
+        _adj_stage(kb, A1, L1, h / 6.0, yb, acc)
         check = 0.0
         for i in range(n):
+            mu[i] = acc[i]
             LAM[j, i] = acc[i]
             check += acc[i]
         if not math.isfinite(check):
@@ -269,12 +305,16 @@ def _backward(seq, data, T, modes, K, X, XM, LAM, node_tau, G):
     for s in range(M):
         k = node_tau[s]
         # Moving node k by dtau lengthens step k-1 and shifts/shortens step k.
-        dc = _step_tangent(modes[k - 1], X[k - 1], T[k - 1], T[k] - T[k - 1], 0.0, 1.0, data, dx, w)
+        for i in range(n):
+            x[i] = X[k - 1, i]
+        dc = _step_tangent(modes[k - 1], x, T[k - 1], T[k] - T[k - 1], 0.0, 1.0, data, dx, w)
         g = dc
         for i in range(n):
             g += LAM[k, i] * dx[i]
         if k < K:
-            dc = _step_tangent(modes[k], X[k], T[k], T[k + 1] - T[k], 1.0, -1.0, data, dx, w)
+            for i in range(n):
+                x[i] = X[k, i]
+            dc = _step_tangent(modes[k], x, T[k], T[k + 1] - T[k], 1.0, -1.0, data, dx, w)
             g += dc
             for i in range(n):
                 g += LAM[k + 1, i] * dx[i]
@@ -546,6 +586,7 @@ _TEMPLATES = (
     "_cost_t",
     "_ft",
     "_step_tangent",
+    "_adj_stage",
     "_backward",
     "_phi",
     "_matvec",
