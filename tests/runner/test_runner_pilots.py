@@ -1,0 +1,96 @@
+"""The scripted and advice-following pilots, and the pilot-command records used by replay."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+from runner_helpers import FakeSuggestion
+
+from cosim.pilot import (
+    AdviceFollowingPilot,
+    ManualHeadingSpeed,
+    ManualVelocity,
+    PilotQueue,
+    Release,
+    ScriptedPilot,
+    SelectLeader,
+    TakeManual,
+    command_from_dict,
+    command_to_dict,
+)
+from cosim.sinks.tables import read_pilot_commands
+
+
+def _sug(t, leader, best, now):
+    return FakeSuggestion(t, leader, False, best, 0.0 if now else 3.0, now, {}, {})
+
+
+def test_scripted_pilot_releases_commands_on_the_tick_they_are_due():
+    q = PilotQueue()
+    dt = 1.0 / 120.0
+    tick = 361
+    sp = ScriptedPilot([(tick * dt, SelectLeader(2)), (tick * dt, TakeManual()),
+                        (5.0, Release())])
+    assert sp.poll((tick - 1) * dt, q) == 0 and q.drain() == []
+    assert sp.poll(tick / 120.0, q) == 2       # the same instant computed differently
+    assert q.drain() == [SelectLeader(2), TakeManual()]
+    assert sp.pending == 1
+    assert sp.poll(100.0, q) == 1 and q.drain() == [Release()] and sp.pending == 0
+
+
+def test_scripted_pilot_rejects_bad_timelines():
+    with pytest.raises(ValueError, match="non-decreasing"):
+        ScriptedPilot([(2.0, Release()), (1.0, Release())])
+    with pytest.raises(ValueError, match=">= 0"):
+        ScriptedPilot([(-1.0, Release())])
+    with pytest.raises(ValueError, match="not a pilot command"):
+        ScriptedPilot([(1.0, "release")])
+
+
+def test_advice_pilot_acts_after_its_delay_once():
+    q = PilotQueue()
+    p = AdviceFollowingPilot(2.0)
+    p.observe(10.0, _sug(10.0, 1, 3, False), leader=1, pilot_flown=False)
+    assert p.poll(20.0, q, 1, False) == 0          # "switch in 3 s" is not "switch now"
+    p.observe(11.0, _sug(11.0, 1, 3, True), leader=1, pilot_flown=False)
+    p.observe(11.5, _sug(11.5, 1, 2, True), leader=1, pilot_flown=False)   # already decided
+    assert p.poll(12.9, q, 1, False) == 0
+    assert p.poll(13.0, q, 1, False) == 1
+    assert q.drain() == [SelectLeader(3, source="advice")]
+    assert p.poll(20.0, q, 1, False) == 0
+
+
+def test_advice_pilot_ignores_stale_and_busy_moments():
+    q = PilotQueue()
+    p = AdviceFollowingPilot(0.0)
+    p.observe(1.0, _sug(1.0, 2, 3, True), leader=1, pilot_flown=False)   # stale: leader 2
+    p.observe(1.0, _sug(1.0, 1, 3, True), leader=1, pilot_flown=True)    # flying by hand
+    assert p.poll(5.0, q, 1, False) == 0
+    p.observe(6.0, _sug(6.0, 1, 3, True), leader=1, pilot_flown=False)
+    assert p.poll(6.0, q, 2, False) == 0      # the leader changed meanwhile: drop it
+    assert q.drain() == []
+    with pytest.raises(ValueError, match="reaction_delay_s"):
+        AdviceFollowingPilot(-1.0)
+
+
+@pytest.mark.parametrize("cmd", [SelectLeader(3, source="mavlink"), TakeManual(), Release(),
+                                 ManualVelocity(-3.5, 12.25), ManualHeadingSpeed(math.pi, 21.0)])
+def test_command_records_round_trip_through_json(cmd):
+    rec = json.loads(json.dumps(command_to_dict(cmd)))
+    assert command_from_dict(rec) == cmd
+
+
+def test_bad_command_records_are_named(tmp_path):
+    with pytest.raises(ValueError, match="unknown pilot command 'Loop'"):
+        command_from_dict({"command": "Loop"})
+    with pytest.raises(ValueError, match="SelectLeader"):
+        command_from_dict({"command": "SelectLeader", "vehicel": 2})
+    f = tmp_path / "pilot_commands.jsonl"
+    f.write_text('{"t": 1.0, "tick": 120, "command": "Release", "source": "script"}\n'
+                 '{"t": 2.0, "command": "Nope"}\n')
+    with pytest.raises(ValueError, match=r"pilot_commands.jsonl:2"):
+        read_pilot_commands(tmp_path)
+    f.write_text('{"t": 1.0, "tick": 120, "command": "Release", "source": "script"}\n')
+    assert read_pilot_commands(tmp_path) == [(1.0, Release())]
