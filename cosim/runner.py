@@ -370,7 +370,7 @@ class CoSimulation:
 
     def __init__(self, sc: Scenario, *, out_dir: Path | None, sinks: Sequence[Any],
                  realtime: bool, pilot_commands: Sequence[tuple[float, PilotCommand]] | None,
-                 progress: Callable[[Progress], None] | None, external_sources: Sequence = ()):
+                 progress: Callable[[Progress], None] | None):
         from cosim.formation import FormationParams, formation_velocity
 
         self.scenario = sc
@@ -405,7 +405,6 @@ class CoSimulation:
         self.script = ScriptedPilot(timeline)
         self.advice_pilot = (AdviceFollowingPilot(sc.pilot.advice.reaction_delay_s)
                              if (sc.pilot.advice is not None and not replay) else None)
-        self.external_sources = list(external_sources)
         self.progress = progress
         self.leader = sc.formation.initial_leader
         self.pilot_flown = False
@@ -522,8 +521,6 @@ class CoSimulation:
         k = sc.formation.k
         for s in self.sinks:
             s.start(self.info, self.queue)
-        for src in self.external_sources:
-            src.start(self.info, self.queue)
         try:
             if self.advisor is not None and sc.advisor.threaded:
                 from concurrent.futures import ThreadPoolExecutor
@@ -683,11 +680,6 @@ class CoSimulation:
                 except Exception as exc:
                     summary.setdefault("sink_errors", []).append(
                         f"{type(s).__name__}: {type(exc).__name__}: {exc}")
-            for src in self.external_sources:
-                try:
-                    src.close(summary)
-                except Exception:
-                    pass
         code = {"completed": EXIT_OK, "failed": EXIT_FAILED, "interrupted": EXIT_INTERRUPTED,
                 "error": EXIT_FAILED}[status]
         return RunResult(status=status, exit_code=code, message=message, summary=summary,
@@ -766,8 +758,7 @@ class CoSimulation:
 def build(sc: Scenario, *, out_dir: Path | None = None, sinks: Sequence[Any] | None = None,
           tables: bool = True, plot: bool = True, realtime: bool = False,
           pilot_commands: Sequence[tuple[float, PilotCommand]] | None = None,
-          progress: Callable[[Progress], None] | None = None,
-          external_sources: Sequence[Any] = ()) -> CoSimulation:
+          progress: Callable[[Progress], None] | None = None) -> CoSimulation:
     """Build the whole co-simulation from a scenario.
 
     Parameters
@@ -801,7 +792,7 @@ def build(sc: Scenario, *, out_dir: Path | None = None, sinks: Sequence[Any] | N
         all_sinks.append(TablesSink(Path(out_dir), rate_hz=sc.rates.output_hz, plot=plot))
     return CoSimulation(sc, out_dir=Path(out_dir) if out_dir is not None else None,
                         sinks=all_sinks, realtime=realtime, pilot_commands=pilot_commands,
-                        progress=progress, external_sources=external_sources)
+                        progress=progress)
 
 
 def run(scenario: Scenario, **kwargs: Any) -> RunResult:
