@@ -264,6 +264,7 @@ class Advisor:
         self._T_end = math.nan
         self._T_s = math.nan
         self._hi = math.inf  # window end of the last tick
+        self._stay: Any = None  # stay evaluation of this tick, when one was needed anyway
         self._now: tuple[int, bool] | None = None  # (best, switch_now) of the last tick
 
     # -- public ----------------------------------------------------------------------------
@@ -279,6 +280,7 @@ class Advisor:
         from cosim.timing import optimize
 
         self._restart(t, x, leader, pilot)
+        self._stay = None
         c = self.config
         tf = self._T_end
         iters = 0
@@ -319,10 +321,16 @@ class Advisor:
         lo = float(t)
         hi = self._T_end if phase == 1 else lo + self._T_s
         nsteps = c.phase1_steps if phase == 1 else 1
+        pinned = []
         for s in self._seqs:
             # a switching time pinned at the window end ("not within the window") slides with it
             s.tau = np.where(s.tau >= self._hi - 1e-9, hi, s.tau)
             s.tau = np.clip(np.sort(s.tau), lo, hi)
+            if phase == 2 and len(s.modes) == 2 and s.tau[0] >= hi - 1e-9:
+                # dJ/dtau = lam(tf) D = 0 there: a Newton step would not move it, and its
+                # trajectory is the stay prediction, shared by all such candidates (below)
+                pinned.append(s)
+                continue
             for _ in range(nsteps):
                 st = newton_step(self._system, s.modes, s.tau, x, lo, hi, c.step)
                 s.evaluation = st.evaluation
@@ -331,7 +339,14 @@ class Advisor:
                 s.step_norm = st.step_norm
                 if st.step_norm <= c.tol:
                     break
-            if phase == 2 and len(s.modes) == 2 and s.tau[0] >= hi - 1e-9:
+        self._stay = None
+        if pinned:
+            cur = self._current_mode(leader, pilot)
+            self._stay = self._system.evaluate([cur], [], x, lo, hi, c.step, order=1)
+            for s in pinned:
+                s.evaluation = self._stay
+                s.cost = self._stay.cost
+                s.step_norm = 0.0
                 self._reseed(s, lo, hi)
         if phase == 1 and all(s.step_norm <= c.tol for s in self._seqs):
             self._phase = 2
@@ -398,18 +413,31 @@ class Advisor:
         self._seqs = seqs
 
     def _reseed(self, s: _Seq, lo: float, hi: float) -> None:
-        """Mode insertion for a candidate pinned at the window end (paper §III-A, last remark).
+        """Bring a candidate pinned at the window end back in when switching inside helps.
 
-        There dJ/dtau = lam(tf) D = 0, so Newton steps cannot move it; its evaluation is the stay
-        trajectory, whose insertion gradient says whether switching inside the window now helps.
+        At tau = tf, dJ/dtau = lam(tf) D = 0, so Newton steps cannot move it (paper §III-A:
+        restart by mode insertion). Its evaluation is the stay trajectory. Two tests: the
+        insertion gradient of j (first order: inserting j somewhere saves cost), and the
+        curvature there, d2J/dtau2(tf) = -L_x(tf) . (f_c - f_j)(tf) < 0 (moving the switch
+        earlier from tf lowers the cost although the slope is zero).
         """
         ev = s.evaluation
         if ev is None or ev.costate is None:
             return
+        assert self.model is not None
+        step = self.config.step
         s_ins, d = ev.best_insertion(s.modes[1])
-        if d < 0 and -d * (hi - lo) > 1e-3 * abs(ev.cost) and s_ins < hi - self.config.step:
+        if d < 0 and -d * (hi - lo) > 1e-5 * abs(ev.cost) and s_ins < hi - 0.5 * step:
             s.tau = np.array([s_ins])
             s.step_norm = math.inf  # not converged: the next tick takes Newton steps from here
+            return
+        xf = ev.states[-1]
+        tf = float(ev.times[-1])
+        dfc = self.model.f(s.modes[0], xf, tf) - self.model.f(s.modes[1], xf, tf)
+        curvature = -float(self.model.cost_grad(xf, tf) @ dfc)
+        if curvature < 0:
+            s.tau = np.array([hi - step])
+            s.step_norm = math.inf
 
     def _scan(self, cur: int, mj: int, x: np.ndarray, t: float, tf: float,
               seed: float) -> float:
@@ -429,7 +457,9 @@ class Advisor:
         c = self.config
         lo, hi = window
         cur = self._current_mode(leader, pilot)
-        stay = self._system.evaluate([cur], [], x, lo, hi, c.step, order=0)
+        stay = self._stay
+        if stay is None or stay.t0 != lo or stay.tf != hi:
+            stay = self._system.evaluate([cur], [], x, lo, hi, c.step, order=0)
         stay_cost = stay.cost
         best_by_target: dict[int, _Seq] = {}
         for s in self._seqs:
