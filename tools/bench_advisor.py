@@ -1,10 +1,11 @@
 """Benchmark: wall time of one Advisor.update (phase 2) for N = 3, 5, 10, 20 vehicles.
 
-Each N: a formation settled behind leader 1 on a straight 22 m/s path, the advisor solved
-once (cold start), then ``--updates`` on-line updates at 10 Hz while the planar truth moves.
-Prints the median and p99 of the update time, the time per candidate, and ratios against the
-N = 3 update and against one engine evaluation (cost + gradient + Hessian) of one candidate
-measured in the same run: the baseline that says how much the advisor adds on top.
+Each N, two cases: "steady" (leader 1 in front on a long straight 22 m/s path: no switch pays
+off) and "active" (the path ends 20 s ahead, so every candidate's optimal switch lies inside
+the window). The advisor is solved once (cold start), then ``--updates`` on-line updates run at
+10 Hz while the planar truth moves. Prints the median and p99 of the update time and ratios
+against the N = 3 update and against one engine evaluation (cost + gradient + Hessian) of one
+candidate measured in the same run: the baseline that says what the advisor adds on top.
 
     python tools/bench_advisor.py                      # window 30 s, step 0.05 s
     python tools/bench_advisor.py --n 3 --window 20    # the issue's target case variants
@@ -51,9 +52,14 @@ def _percentile(a: list[float], q: float) -> float:
     return float(np.percentile(np.asarray(a), q))
 
 
-def bench(n: int, updates: int, window: float, step: float) -> dict:
+def bench(n: int, updates: int, window: float, step: float, active: bool) -> dict:
+    """Time ``updates`` phase-2 updates; ``active``: every candidate's optimum in the window."""
     params = FormationParams()
-    path = MissionPath.from_waypoints([(0.0, 0.0), (100000.0, 0.0)], speed=22.0)
+    # "steady": a long straight path, no switch pays off, every candidate rests at the window
+    # end (they share one stay evaluation). "active": the path ends 20 s after the formation
+    # settled, so switching to a follower pays off and every candidate takes a Newton step.
+    length = 22.0 * 80.0 if active else 100000.0
+    path = MissionPath.from_waypoints([(0.0, 0.0), (length, 0.0)], speed=22.0)
     fleet = PlanarFleet(params, path, _start_positions(n), max_step=0.005)
     for _ in range(600):  # 60 s to settle
         fleet.step(0.1, 1)
@@ -63,12 +69,14 @@ def bench(n: int, updates: int, window: float, step: float) -> dict:
         fleet.step(0.1, 1)
         adv.update(fleet.t, fleet.positions, 1)
     times = []
+    inside = []
     for _ in range(updates):
         fleet.step(0.1, 1)
         t0 = time.perf_counter()
         s = adv.update(fleet.t, fleet.positions, 1)
         times.append(time.perf_counter() - t0)
         assert s.phase == 2
+        inside.append(sum(1 for j in s.tau if s.tau[j] < s.window[1] - 1e-9))
     # baseline: one cost+gradient+Hessian evaluation of one candidate on the same window
     model = FormationModel(params, path, n)
     system = model.system()
@@ -82,7 +90,9 @@ def bench(n: int, updates: int, window: float, step: float) -> dict:
         base.append(time.perf_counter() - t0)
     return {
         "n": n,
+        "case": "active" if active else "steady",
         "candidates": n - 1,
+        "inside": float(np.mean(inside)),
         "median": float(np.median(times)),
         "p99": _percentile(times, 99),
         "eval": float(np.median(base)),
@@ -181,24 +191,27 @@ def main(argv: list[str] | None = None) -> None:
     rows = []
     for n in a.n:
         m = a.updates if n <= 3 else max(20, min(a.updates, round(600 / n)))
-        rows.append(bench(n, m, a.window, a.step))
-    ref = next((r for r in rows if r["n"] == 3), rows[0])
+        for active in (False, True):
+            rows.append(bench(n, m, a.window, a.step, active))
     print(f"Advisor.update, phase 2, window {a.window:g} s, step {a.step:g} s "
           f"({round(a.window / a.step)} RK4 steps), 1 switch per candidate")
-    print(f"{'N':>3} {'cand':>4} {'median ms':>10} {'p99 ms':>8} {'ms/cand':>8} "
+    print(f"{'N':>3} {'case':>7} {'cand':>4} {'inside':>6} {'median ms':>10} {'p99 ms':>8} "
           f"{'x N=3':>6} {'eval ms':>8} {'update/eval':>11}")
-    for r in rows:
-        print(f"{r['n']:>3} {r['candidates']:>4} {r['median'] * 1e3:>10.3f} "
-              f"{r['p99'] * 1e3:>8.3f} {r['median'] / r['candidates'] * 1e3:>8.3f} "
-              f"{r['median'] / ref['median']:>6.1f} {r['eval'] * 1e3:>8.3f} "
-              f"{r['median'] / r['eval']:>11.2f}")
-    if len(rows) >= 2:
-        ns = np.array([r["n"] for r in rows], dtype=float)
-        ts = np.array([r["median"] for r in rows])
-        slope = np.polyfit(np.log(ns), np.log(ts), 1)[0]
-        print(f"growth: update time ~ N^{slope:.2f} over N = {int(ns[0])}..{int(ns[-1])} "
-              f"(the paper claims linear; here N-1 candidates x O(N^2) dense Jacobians)")
-    if not math.isfinite(ref["median"]):
+    for case in ("steady", "active"):
+        sel = [r for r in rows if r["case"] == case]
+        ref = next((r for r in sel if r["n"] == 3), sel[0])
+        for r in sel:
+            print(f"{r['n']:>3} {r['case']:>7} {r['candidates']:>4} {r['inside']:>6.1f} "
+                  f"{r['median'] * 1e3:>10.3f} {r['p99'] * 1e3:>8.3f} "
+                  f"{r['median'] / ref['median']:>6.1f} {r['eval'] * 1e3:>8.3f} "
+                  f"{r['median'] / r['eval']:>11.2f}")
+        if len(sel) >= 2:
+            ns = np.array([r["n"] for r in sel], dtype=float)
+            ts = np.array([r["median"] for r in sel])
+            slope = np.polyfit(np.log(ns), np.log(ts), 1)[0]
+            print(f"{case}: update time ~ N^{slope:.2f} over N = {int(ns[0])}..{int(ns[-1])}")
+    print("inside = mean number of candidates whose optimum lies inside the window")
+    if not all(math.isfinite(r["median"]) for r in rows):
         raise SystemExit(1)
 
 
