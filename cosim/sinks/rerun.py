@@ -635,7 +635,7 @@ class RerunSink:
         self._append("plots/advisor/compute_time_ms", t, 1e3 * float(s.compute_time))
         self._append("plots/advisor/iterations", t, float(s.iterations))
         preds = getattr(s, "predictions", None) or {}
-        if preds and t >= self._last_ghost_t + 1.0 / _GHOST_HZ - 1e-9:
+        if (preds or self._ghost_keys) and t >= self._last_ghost_t + 1.0 / _GHOST_HZ - 1e-9:
             self._last_ghost_t = t
             self._log_ghosts(t, s, preds, best)
 
@@ -674,6 +674,8 @@ class RerunSink:
         for gone in self._ghost_keys - keys:
             self._add_rows(f"world/advice/ghost/{gone}", t, [], [])
             self._add_rows(f"world/advice/centroid/{gone}", t, [], [])
+        if not keys and self._ghost_keys:     # no predictions any more: no stale window
+            self._add_rows("world/advice/path_window", t, [], [])
         self._ghost_keys = keys
         if window is not None:
             pw = _sample_path(self._run.path, window)
