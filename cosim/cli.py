@@ -241,7 +241,10 @@ def _fly(args: argparse.Namespace, sc, out: Path, pilot_commands=None) -> tuple[
     bar = _ProgressBar(not args.quiet, sc.duration)
     sim.progress = bar if bar.enabled else None
     with bar:
-        result = sim.run()
+        try:
+            result = sim.run()
+        except ValueError as exc:        # a sink could not start: nothing was flown
+            raise _BadInput(str(exc)) from None
     if result.status == "error" and sim.error is not None:
         import traceback
 

@@ -502,7 +502,13 @@ class CoSimulation:
 
     # -- the loop ----------------------------------------------------------------------------
     def run(self) -> RunResult:
-        """Fly the scenario; always closes the sinks. Call once."""
+        """Fly the scenario; always closes the sinks. Call once.
+
+        Raises
+        ------
+        ValueError
+            A sink could not start (nothing was flown; the sinks already started are closed).
+        """
         if self._ran:
             raise RuntimeError("a CoSimulation runs once; build another")
         self._ran = True
@@ -519,8 +525,19 @@ class CoSimulation:
         last_progress = -1.0
         last_behind_warn = -math.inf
         k = sc.formation.k
+        started = []
         for s in self.sinks:
-            s.start(self.info, self.queue)
+            try:
+                s.start(self.info, self.queue)
+            except Exception as exc:
+                # e.g. a port in use or no viewer to spawn: nothing has flown yet
+                for done in started:
+                    try:
+                        done.close({"status": "error", "message": f"{exc}"})
+                    except Exception:
+                        pass
+                raise ValueError(f"{type(s).__name__} could not start: {exc}") from exc
+            started.append(s)
         try:
             if self.advisor is not None and sc.advisor.threaded:
                 from concurrent.futures import ThreadPoolExecutor

@@ -139,3 +139,26 @@ def test_contradicting_and_orphan_flags(capsys, tmp_path):
 def test_replay_of_something_that_is_not_a_run(capsys, tmp_path):
     code, _, err = cli(capsys, "replay", tmp_path)
     assert code == 2 and "not a cosim run folder" in err
+
+
+def test_a_sink_that_cannot_start_is_bad_input(capsys, tmp_path, monkeypatch):
+    import cosim.sinks.tables as tables
+
+    class Broken:
+        rate_hz = 10.0
+
+        def __init__(self, *a, **k):
+            pass
+
+        def start(self, run, q):
+            raise OSError("address already in use")
+
+    monkeypatch.setattr("cosim.cli._sinks", lambda *a, **k: ([Broken()], []))
+    started = []
+    real_start = tables.TablesSink.start
+    monkeypatch.setattr(tables.TablesSink, "start",
+                        lambda self, r, q: started.append(1) or real_start(self, r, q))
+    code, _, err = cli(capsys, "run", "fig4-leader-switch", "--fdm", "planar", "--out",
+                       tmp_path / "r")
+    assert code == 2 and "Broken could not start: address already in use" in err
+    assert not started and not (tmp_path / "r" / "summary.json").exists()
