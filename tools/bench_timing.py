@@ -11,8 +11,8 @@ Methods: this engine's cold ``optimize``; one warm Algorithm-2 update (the windo
 0.1 s from the optimum: one projected Newton step); ``scipy.optimize.minimize`` (SLSQP, ordering
 constraints, 2-point finite-difference gradients of this engine's compiled cost); CasADi 3 + IPOPT
 single shooting (exact derivatives by AD of the same RK4 grid, cold and warm-started on the slid
-window). Times are medians of CPU time over repeats, taken after a warm-up (compilation, CasADi graph
-construction excluded; reported separately).
+window). Times are medians of CPU time over repeats, taken after a warm-up (compilation and
+CasADi graph construction excluded; the latter is reported separately).
 
 Run:  python tools/bench_timing.py            (about a minute)
       python tools/bench_timing.py --quick    (fewer repeats)

@@ -334,8 +334,8 @@ def _ft(m, x, t, data, out, w1, w2):
             out[i] = (w1[i] - w2[i]) / (2.0 * d)
 
 
-def _phi(m, x, t, data, lam, S, na, P, Lxx, Jp, Jm, xp, Sb):
-    """P[a, b] = S_a' L_xx S_b + lam f_xx[S_a, S_b] for a, b < na (upper triangle and mirror)."""
+def _phi(m, x, t, data, lam, S, na, P, Lxx, Jp, Jm, xp, Sa, Sb):
+    """P[a, b] = S_a' L_xx S_b + lam f_xx[S_a, S_b] for a, b < na (both triangles)."""
     n = x.shape[0]
     cost_hess(x, t, data, Lxx)
     for b in range(na):
@@ -364,19 +364,21 @@ def _phi(m, x, t, data, lam, S, na, P, Lxx, Jp, Jm, xp, Sb):
                     for k in range(n):
                         Jp[i, k] = 0.0
         for a in range(b + 1):
+            for i in range(n):
+                Sa[i] = S[a, i]
             s = 0.0
             for i in range(n):
                 r = 0.0
                 for k in range(n):
                     r += Lxx[i, k] * Sb[k]
-                s += S[a, i] * r
+                s += Sa[i] * r
             if HAS_FXX:
-                s += fxx(m, x, t, data, lam, S[a], Sb)
+                s += fxx(m, x, t, data, lam, Sa, Sb)
             else:
                 for i in range(n):
                     r = 0.0
                     for k in range(n):
-                        r += Jp[i, k] * S[a, k]
+                        r += Jp[i, k] * Sa[k]
                     s += lam[i] * r
             P[a, b] = s
             P[b, a] = s
@@ -391,10 +393,21 @@ def _matvec(A, v, out):
         out[i] = s
 
 
-def _hessian(seq, data, T, modes, K, X, XM, LAM, LAMM, node_tau, H):
-    """Exact Hessian by forward sensitivities S_i (DESIGN.md, "Hessian").
+def _matvec_rows(A, S, s, out):
+    """out = A S[s] (S[s] a row of S, read in place)."""
+    n = A.shape[0]
+    for i in range(n):
+        r = 0.0
+        for k in range(n):
+            r += A[i, k] * S[s, k]
+        out[i] = r
 
-    Returns (status, t_bad).
+
+def _hessian(seq, data, T, modes, K, X, XM, LAM, LAMM, node_tau, H):
+    """Hessian by forward sensitivities S_i (DESIGN.md, "Hessian"), on the forward grid.
+
+    S_i is integrated by RK4 with the Jacobian at the step's ends and Hermite midpoint, the
+    integrals by Simpson's rule; the costate is the discrete one. Returns (status, t_bad).
     """
     n = X.shape[1]
     M = H.shape[0]
@@ -421,21 +434,36 @@ def _hessian(seq, data, T, modes, K, X, XM, LAM, LAMM, node_tau, H):
     w1 = np.empty(n)
     w2 = np.empty(n)
     w3 = np.empty(n)
-    Lx = np.empty(n)
+    Lx0 = np.empty(n)
+    Lx1 = np.empty(n)
     v = np.empty(n)
     k1 = np.empty(n)
     k2 = np.empty(n)
     k3 = np.empty(n)
     k4 = np.empty(n)
     xp = np.empty(n)
+    Sa = np.empty(n)
     Sb = np.empty(n)
+    x = np.empty(n)
+    xm = np.empty(n)
+    xn = np.empty(n)
+    lam = np.empty(n)
+    lamm = np.empty(n)
+    lamn = np.empty(n)
     na = 0
-    have_end = False  # A1/P1 of the previous step valid as this step's A0/P0
+    have_end = False  # A1, P1, Lx1 of the previous step valid as this step's A0, P0, Lx0
     prev_mode = -1
-    for j in range(node_tau[0], K):
+    j0 = node_tau[0]
+    for i in range(n):
+        xn[i] = X[j0, i]
+        lamn[i] = LAM[j0, i]
+    for j in range(j0, K):
         t = T[j]
-        x = X[j]
-        lam = LAM[j]
+        for i in range(n):
+            x[i] = xn[i]
+            lam[i] = lamn[i]
+            xn[i] = X[j + 1, i]
+            lamn[i] = LAM[j + 1, i]
         while na < M and node_tau[na] == j:
             # Switch na: boundary terms, then S_na(tau+) = D.
             a_ = seq[na]
@@ -444,13 +472,13 @@ def _hessian(seq, data, T, modes, K, X, XM, LAM, LAMM, node_tau, H):
             rhs(b_, x, t, data, fb)
             jac(a_, x, t, data, A0)
             jac(b_, x, t, data, Ab)
-            cost_grad(x, t, data, Lx)
+            cost_grad(x, t, data, Lx0)
             _ft(a_, x, t, data, w1, w2, w3)
             _ft(b_, x, t, data, v, w2, w3)
             hii = 0.0
             for i in range(n):
                 D = fa[i] - fb[i]
-                r = Lx[i]
+                r = Lx0[i]
                 for k in range(n):
                     r += lam[k] * Ab[k, i]
                 hii -= r * D
@@ -479,10 +507,11 @@ def _hessian(seq, data, T, modes, K, X, XM, LAM, LAMM, node_tau, H):
         if m != prev_mode:
             have_end = False
         tm = t + 0.5 * h
-        xm = XM[j]
-        xn = X[j + 1]
+        for i in range(n):
+            xm[i] = XM[j, i]
         if have_end:
             for i in range(n):
+                Lx0[i] = Lx1[i]
                 for k in range(n):
                     A0[i, k] = A1[i, k]
             for a in range(na):
@@ -490,37 +519,34 @@ def _hessian(seq, data, T, modes, K, X, XM, LAM, LAMM, node_tau, H):
                     P0[a, b] = P1[a, b]
         else:
             jac(m, x, t, data, A0)
-            _phi(m, x, t, data, lam, S, na, P0, Lxx, Jp, Jm, xp, Sb)
+            cost_grad(x, t, data, Lx0)
+            _phi(m, x, t, data, lam, S, na, P0, Lxx, Jp, Jm, xp, Sa, Sb)
         jac(m, xm, tm, data, Am)
         jac(m, xn, T[j + 1], data, A1)
+        cost_grad(xn, T[j + 1], data, Lx1)
         for s in range(na):
-            Ss = S[s]
-            _matvec(A0, Ss, k1)
+            _matvec_rows(A0, S, s, k1)
             for i in range(n):
-                w1[i] = Ss[i] + 0.5 * h * k1[i]
+                w1[i] = S[s, i] + 0.5 * h * k1[i]
             _matvec(Am, w1, k2)
             for i in range(n):
-                w1[i] = Ss[i] + 0.5 * h * k2[i]
+                w1[i] = S[s, i] + 0.5 * h * k2[i]
             _matvec(Am, w1, k3)
             for i in range(n):
-                w1[i] = Ss[i] + h * k3[i]
+                w1[i] = S[s, i] + h * k3[i]
             _matvec(A1, w1, k4)
             for i in range(n):
-                Snew[s, i] = Ss[i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
-            _matvec(A1, Snew[s], k4)
+                Snew[s, i] = S[s, i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+            _matvec_rows(A1, Snew, s, k4)
             for i in range(n):
-                Smid[s, i] = 0.5 * (Ss[i] + Snew[s, i]) + 0.125 * h * (k1[i] - k4[i])
+                Smid[s, i] = 0.5 * (S[s, i] + Snew[s, i]) + 0.125 * h * (k1[i] - k4[i])
         # Hermite midpoint of the costate from lam' = -lam A - L_x at both nodes.
-        cost_grad(x, t, data, Lx)
         _vecmat(lam, A0, k1)
-        cost_grad(xn, T[j + 1], data, k2)
-        _vecmat(LAM[j + 1], A1, k3)
+        _vecmat(lamn, A1, k3)
         for i in range(n):
-            LAMM[j, i] = 0.5 * (lam[i] + LAM[j + 1, i]) - 0.125 * h * (
-                k1[i] + Lx[i] - k3[i] - k2[i]
-            )
-        _phi(m, xm, tm, data, LAMM[j], Smid, na, Pm, Lxx, Jp, Jm, xp, Sb)
-        _phi(m, xn, T[j + 1], data, LAM[j + 1], Snew, na, P1, Lxx, Jp, Jm, xp, Sb)
+            lamm[i] = 0.5 * (lam[i] + lamn[i]) - 0.125 * h * (k1[i] + Lx0[i] - k3[i] - Lx1[i])
+        _phi(m, xm, tm, data, lamm, Smid, na, Pm, Lxx, Jp, Jm, xp, Sa, Sb)
+        _phi(m, xn, T[j + 1], data, lamn, Snew, na, P1, Lxx, Jp, Jm, xp, Sa, Sb)
         # Simpson on the step (same order as RK4).
         for a in range(na):
             for b in range(a, na):
@@ -590,11 +616,15 @@ _TEMPLATES = (
     "_backward",
     "_phi",
     "_matvec",
+    "_matvec_rows",
     "_hessian",
     "_evaluate",
     "_derivs",
     "_insertion",
 )
+
+
+_INLINE = frozenset({"_vecmat", "_adj_stage", "_phi", "_matvec", "_matvec_rows", "_ft"})
 
 
 class Bound:
@@ -655,7 +685,12 @@ def bind_compiled(kernels: dict) -> Bound:
     g.update(kernels)
     funcs = {}
     for name in _TEMPLATES:
-        funcs[name] = njit(cache=True, nogil=True)(_copy(globals()[name], g, f"{name}_{tag}"))
+        # Helpers called in the hot loops are inlined at numba-IR level, so that the reference
+        # counts of their array arguments can be pruned (each call otherwise pays them).
+        opts = {"inline": "always"} if name in _INLINE else {}
+        funcs[name] = njit(cache=True, nogil=True, **opts)(
+            _copy(globals()[name], g, f"{name}_{tag}")
+        )
     g.update(funcs)
     bound = Bound(funcs)
     _COMPILED[ident] = bound

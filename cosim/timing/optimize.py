@@ -82,6 +82,8 @@ def newton_direction(gradient, hessian, tau, lo, hi, *, tight_tol=None):
     if tight_tol is None:
         tight_tol = 1e-12 * max(1.0, abs(hi - lo), abs(hi), abs(lo))
     tight = [k for k in range(M + 1) if slack[k] <= tight_tol]
+    if not tight:
+        return _free_newton(g, H, slack, M)
     work = list(tight)
     d = np.zeros(M)
     regularized = False
@@ -126,6 +128,28 @@ def newton_direction(gradient, hessian, tau, lo, hi, *, tight_tol=None):
         if ad[k] < 0.0 and k not in work:
             gamma = min(gamma, max(slack[k], 0.0) / -ad[k])
     return d, float(gamma), regularized, tuple(sorted(work))
+
+
+def _free_newton(g, H, slack, M):
+    """newton_direction when no constraint is tight (the common on-line case): no projection."""
+    if M == 1:
+        h = float(H[0, 0])
+        floor = 1e-8 * max(1.0, abs(h))
+        reg = h <= floor
+        d = np.array([-float(g[0]) / max(abs(h), floor)])
+    else:
+        w, V = np.linalg.eigh(H)
+        floor = 1e-8 * max(1.0, float(np.max(np.abs(w))))
+        reg = bool(np.any(w <= floor))
+        d = -(V @ ((V.T @ g) / np.maximum(np.abs(w), floor)))
+    gamma = 1.0
+    # Constraint k: slack_k + (a_k . d) gamma >= 0, a_0 = e_0, a_k = e_k - e_{k-1}, a_M = -e_M.
+    dd = d.tolist()
+    ad = [dd[0]] + [dd[k] - dd[k - 1] for k in range(1, M)] + [-dd[M - 1]]
+    for k in range(M + 1):
+        if ad[k] < 0.0:
+            gamma = min(gamma, max(float(slack[k]), 0.0) / -ad[k])
+    return d, float(gamma), bool(reg), ()
 
 
 @dataclass(frozen=True)

@@ -337,19 +337,24 @@ class SwitchedSystem:
 
         Returns (seq int64 (M+1,), tau (M,), x0 (n,), t0, tf, step).
         """
+        # Plain Python on the small inputs: this runs on every evaluation of the on-line loop.
         try:
-            seq = np.array(sequence, dtype=np.int64).reshape(-1)
-        except (TypeError, ValueError, OverflowError):
+            items = list(np.asarray(sequence).reshape(-1).tolist())
+        except (TypeError, ValueError):
             raise ValueError(f"sequence must be a list of mode indices, got {sequence!r}") from None
-        if seq.size == 0:
+        if not items:
             raise ValueError("sequence must name at least one mode")
-        if np.any(np.asarray(sequence, dtype=float).reshape(-1) != seq):
-            raise ValueError(f"sequence must hold integer mode indices, got {sequence!r}")
-        bad = [int(s) for s in seq if s < 0 or s >= self.n_modes]
-        if bad:
-            raise ValueError(
-                f"sequence refers to mode {bad[0]}, but the system has modes 0..{self.n_modes - 1}"
-            )
+        for v in items:
+            if isinstance(v, bool) or not (
+                isinstance(v, int) or (isinstance(v, float) and v.is_integer())
+            ):
+                raise ValueError(f"sequence must hold integer mode indices, got {sequence!r}")
+            if not 0 <= v < self.n_modes:
+                raise ValueError(
+                    f"sequence refers to mode {int(v)}, but the system has modes "
+                    f"0..{self.n_modes - 1}"
+                )
+        seq = np.array(items, dtype=np.int64)
         for name, v in (("t0", t0), ("tf", tf), ("step", step)):
             if not isinstance(v, (int, float, np.integer, np.floating)) or not math.isfinite(v):
                 raise ValueError(f"{name} must be a finite number, got {v!r}")
@@ -359,21 +364,21 @@ class SwitchedSystem:
         if not tf > t0:
             raise ValueError(f"tf must be greater than t0, got t0={t0}, tf={tf}")
         M = seq.size - 1
-        tau = np.array(tau if tau is not None else [], dtype=float).reshape(-1)
-        if tau.size != M:
+        tl = [] if tau is None else np.asarray(tau, dtype=float).reshape(-1).tolist()
+        if len(tl) != M:
             raise ValueError(
-                f"tau has {tau.size} entries, but a sequence of {seq.size} modes needs {M}"
+                f"tau has {len(tl)} entries, but a sequence of {seq.size} modes needs {M}"
             )
-        if not np.all(np.isfinite(tau)):
-            raise ValueError(f"tau must be finite, got {tau}")
-        if M and (tau[0] < t0 or tau[-1] > tf):
-            i = int(np.argmax((tau < t0) | (tau > tf)))
-            raise ValueError(f"tau[{i}] = {tau[i]} is outside [t0, tf] = [{t0}, {tf}]")
-        if M > 1 and np.any(np.diff(tau) < 0):
-            i = int(np.argmax(np.diff(tau) < 0))
-            raise ValueError(
-                f"tau must be sorted: tau[{i}] = {tau[i]} > tau[{i + 1}] = {tau[i + 1]}"
-            )
+        prev = t0
+        for i, v in enumerate(tl):
+            if not math.isfinite(v):
+                raise ValueError(f"tau must be finite, got {tl}")
+            if v < t0 or v > tf:
+                raise ValueError(f"tau[{i}] = {v} is outside [t0, tf] = [{t0}, {tf}]")
+            if v < prev:
+                raise ValueError(f"tau must be sorted: tau[{i - 1}] = {prev} > tau[{i}] = {v}")
+            prev = v
+        tau = np.array(tl, dtype=float)
         x0 = np.array(x0, dtype=float).reshape(-1) if np.ndim(x0) <= 1 else np.asarray(x0)
         if x0.ndim != 1:
             raise ValueError(f"x0 must be 1-D, got shape {np.shape(x0)}")
