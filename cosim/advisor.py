@@ -179,7 +179,8 @@ class Suggestion:
     phase : int
         1 or 2 (paper §III-A).
     iterations : int
-        Projected Newton steps per candidate sequence in this call.
+        Most projected Newton steps any candidate sequence took in this call (0 when every
+        candidate rests at the window end and shares the stay evaluation).
     compute_time : float
         Wall time of this call, s.
     predictions : dict[int, Prediction]
@@ -236,6 +237,8 @@ class Advisor:
     Notes
     -----
     The compiled kernels are compiled (or loaded from numba's cache) at the first call.
+    One advisor serves one caller at a time (it keeps the running phase); the kernels release
+    the GIL, so it may run in a worker thread.
     Positions are (N, 2), row i = vehicle i+1; N is fixed by the first call (a different N
     later raises ValueError).
     """
@@ -322,6 +325,7 @@ class Advisor:
         hi = self._T_end if phase == 1 else lo + self._T_s
         nsteps = c.phase1_steps if phase == 1 else 1
         pinned = []
+        taken = 0
         for s in self._seqs:
             # a switching time pinned at the window end ("not within the window") slides with it
             s.tau = np.where(s.tau >= self._hi - 1e-9, hi, s.tau)
@@ -331,7 +335,8 @@ class Advisor:
                 # trajectory is the stay prediction, shared by all such candidates (below)
                 pinned.append(s)
                 continue
-            for _ in range(nsteps):
+            for q in range(nsteps):
+                taken = max(taken, q + 1)
                 st = newton_step(self._system, s.modes, s.tau, x, lo, hi, c.step)
                 s.evaluation = st.evaluation
                 s.cost = st.evaluation.cost
@@ -353,7 +358,7 @@ class Advisor:
             self._T_s = max(self._T_end - t, min_w)
         self._t_last = t
         self._hi = hi
-        return self._suggest(t, x, leader, pilot, (lo, hi), phase, nsteps, t0)
+        return self._suggest(t, x, leader, pilot, (lo, hi), phase, taken, t0)
 
     # -- internals -------------------------------------------------------------------------
 
