@@ -262,8 +262,12 @@ class _JsbsimTruth:
             start = AirStart(east_m=a.east_m, north_m=a.north_m, alt_m=a.altitude_m,
                              heading_rad=math.radians(a.heading_deg),
                              airspeed_mps=a.airspeed_mps)
-            self._uavs.append(UAV(a.id, a.model, origin=origin, start=start,
-                                  fdm_rate_hz=fdm_hz, atmosphere=atmosphere))
+            try:
+                self._uavs.append(UAV(a.id, a.model, origin=origin, start=start,
+                                      fdm_rate_hz=fdm_hz, atmosphere=atmosphere))
+            except ValueError as exc:  # name the scenario keys, not the library's arguments
+                raise ValueError(f"aircraft.{a.id - 1} (with rates.fdm_hz = {fdm_hz:g}, "
+                                 f"[wind]): {exc}") from None
             self._guidance.append(Guidance(GuidanceConfig(model=a.model)))
             self._layers.append(a.altitude_m)
             self._cmd.append((math.radians(a.heading_deg), a.airspeed_mps, a.altitude_m))
@@ -394,7 +398,8 @@ class CoSimulation:
         self.n_vehicles = sc.n_vehicles
         self.path = build_mission(sc)
         self.params = FormationParams(k=sc.formation.k, k_p=sc.formation.k_p,
-                                      k_c=sc.formation.k_c)
+                                      k_c=sc.formation.k_c,
+                                      speed_limit=sc.formation.speed_limit_mps)
         self._formation_velocity = formation_velocity
         self.sinks = list(sinks)
         self.queue = PilotQueue()

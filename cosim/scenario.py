@@ -108,6 +108,9 @@ class FormationSection(_Section):
     k_c: float = Field(0.03, gt=0.0, le=100.0,
                        description="follower spacing gain k_c, 1/(m s)")
     initial_leader: int = Field(1, ge=1, description="vehicle id that leads at t = 0")
+    speed_limit_mps: float | None = Field(None, gt=0.0, le=100.0, description=(
+        "smooth speed saturation of the planar model (and the advisor's predictions), m/s; "
+        "unset = the paper's model"))
 
 
 class AircraftSpec(_Section):
@@ -298,6 +301,9 @@ class Scenario(_Section):
             if hi - lo < 5.0:
                 raise ValueError("aircraft.altitude_m: layers must be at least 5 m apart "
                                  f"(got {lo:g} and {hi:g})")
+        if self.fdm == "jsbsim" and not 60.0 <= self.rates.fdm_hz <= 1000.0:
+            raise ValueError(f"rates.fdm_hz = {self.rates.fdm_hz:g} must be in [60, 1000] Hz "
+                             f"for fdm = 'jsbsim'")
         if self.fdm == "planar" and (self.wind.turbulence != "none" or self.wind.east_mps
                                      or self.wind.north_mps):
             raise ValueError("wind: needs fdm = 'jsbsim' (the planar model is flown in still "
