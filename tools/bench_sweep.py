@@ -61,8 +61,8 @@ low = -50.0
 high = -10.0
 """
 
-DEFAULTS = {"planar": {"runs": 8, "duration": 60.0, "advisor_hz": 2.0},
-            "jsbsim": {"runs": 4, "duration": 20.0, "advisor_hz": 2.0}}
+DEFAULTS = {"planar": {"runs": 8, "duration": 300.0, "advisor_hz": 2.0},
+            "jsbsim": {"runs": 4, "duration": 60.0, "advisor_hz": 2.0}}
 
 
 def noop(task: RunTask) -> dict:
@@ -130,6 +130,9 @@ def bench(backend: str, runs: int, duration: float, advisor_hz: float, tmp: Path
     tasks = [RunTask(index=s.index, base=s.base, overrides=s.overrides)
              for s in plan_runs(sweep)]
     fly(tasks[0])  # warm this process's numba caches and imports, as a worker is warm
+    # One throw-away pool sweep so that no measured executor pays a one-off numba compile
+    # (the on-disk cache is shared; a kernel changed since the last run compiles once).
+    run_sweep(load_sweep(path, runs=1), tmp / f"warm-{backend}", workers=1, report=False)
     rows = []
     t0 = time.perf_counter()
     cpu = 0.0
