@@ -320,6 +320,11 @@ class _JsbsimTruth:
 # ------------------------------------------------------------------------------------------
 
 
+@dataclass(frozen=True)
+class _AdvisorFailure:
+    error: Exception
+
+
 @dataclass
 class _Stats:
     cost_integral: float = 0.0
@@ -336,6 +341,7 @@ class _Stats:
         "fdm_s": 0.0, "guidance_s": 0.0, "advisor_main_thread_s": 0.0, "outputs_s": 0.0})
     behind_s: float = 0.0
     failures: list[dict] = field(default_factory=list)
+    advisor_errors: list[str] = field(default_factory=list)
 
 
 def _cost_and_spacing(pos: list[list[float]], pe: float, pn: float,
@@ -563,30 +569,43 @@ class CoSimulation:
                 # 1. publish the advisor result started one advisor period ago
                 if tick % self.n_adv == 0 and pending is not None:
                     w0 = time.perf_counter()
-                    fut, _t_snap = pending
-                    sug = fut.result() if executor is not None else fut
+                    fut, t_snap = pending
                     pending = None
+                    try:
+                        sug = fut.result() if executor is not None else fut
+                        if isinstance(sug, _AdvisorFailure):
+                            raise sug.error
+                    except Exception as exc:
+                        # The advisor is a decision aid: its failure is logged and counted,
+                        # the flight goes on and the next update tries again.
+                        sug = None
+                        stats.advisor_errors.append(f"t = {t_snap:g} s: "
+                                                    f"{type(exc).__name__}: {exc}")
+                        self._emit(t, "warning", f"advisor update on the state at "
+                                   f"{t_snap:g} s failed: {type(exc).__name__}: {exc}",
+                                   advisor_error=type(exc).__name__)
                     stats.timing["advisor_main_thread_s"] += time.perf_counter() - w0
-                    published = sug
-                    stats.compute.append(_num(getattr(sug, "compute_time", None)))
-                    for s in self.sinks:
-                        s.on_advice(t, sug)
-                    fresh = getattr(sug, "leader", self.leader) == self.leader
-                    best = getattr(sug, "best", None)
-                    now = bool(getattr(sug, "switch_now", False)) and best is not None
-                    if fresh and best != last_best:
-                        self._emit(t, "suggestion", _suggestion_text(sug), vehicle=best,
-                                   merits={str(kk): float(v) for kk, v in
-                                           getattr(sug, "merits", {}).items()},
-                                   switch_in=_num(getattr(sug, "switch_in", None)))
-                        last_best = best
-                    if fresh and now and not last_now:
-                        stats.episodes.append({"t": t, "vehicle": best, "leader": self.leader})
-                        self._emit(t, "switch_now", f"switch to {best} now", vehicle=best,
-                                   leader=self.leader)
-                    last_now = now and fresh
-                    if self.advice_pilot is not None:
-                        self.advice_pilot.observe(t, sug, self.leader, self.pilot_flown)
+                    if sug is not None:
+                        published = sug
+                        stats.compute.append(_num(getattr(sug, "compute_time", None)))
+                        for s in self.sinks:
+                            s.on_advice(t, sug)
+                        fresh = getattr(sug, "leader", self.leader) == self.leader
+                        best = getattr(sug, "best", None)
+                        now = bool(getattr(sug, "switch_now", False)) and best is not None
+                        if fresh and best != last_best:
+                            self._emit(t, "suggestion", _suggestion_text(sug), vehicle=best,
+                                       merits={str(kk): float(v) for kk, v in
+                                               getattr(sug, "merits", {}).items()},
+                                       switch_in=_num(getattr(sug, "switch_in", None)))
+                            last_best = best
+                        if fresh and now and not last_now:
+                            stats.episodes.append({"t": t, "vehicle": best, "leader": self.leader})
+                            self._emit(t, "switch_now", f"switch to {best} now", vehicle=best,
+                                       leader=self.leader)
+                        last_now = now and fresh
+                        if self.advice_pilot is not None:
+                            self.advice_pilot.observe(t, sug, self.leader, self.pilot_flown)
                 # 2. pilot commands and guidance
                 g0 = time.perf_counter()
                 self.script.poll(t, self.queue)
@@ -666,7 +685,11 @@ class CoSimulation:
                         fut = executor.submit(self.advisor.update, t, snap, self.leader,
                                               pilot_velocity=pv)
                     else:
-                        fut = self.advisor.update(t, snap, self.leader, pilot_velocity=pv)
+                        try:
+                            fut = self.advisor.update(t, snap, self.leader,
+                                                      pilot_velocity=pv)
+                        except Exception as exc:  # reported at publication, as if threaded
+                            fut = _AdvisorFailure(exc)
                     pending = (fut, t)
                     stats.timing["advisor_main_thread_s"] += time.perf_counter() - w0
                 # 4. outputs
@@ -765,6 +788,8 @@ class CoSimulation:
             "manual_control_periods": stats.manual_takes,
             "final_leader": self.leader,
             "advisor_updates": len(stats.compute),
+            "advisor_errors": len(stats.advisor_errors),
+            "advisor_first_error": stats.advisor_errors[0] if stats.advisor_errors else None,
             "advisor_compute_s": {
                 "median": float(np.median(comp)) if comp.size else None,
                 "p99": float(np.percentile(comp, 99)) if comp.size else None,

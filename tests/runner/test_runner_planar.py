@@ -257,3 +257,25 @@ def test_cost_and_spacing_against_numpy():
         err = np.abs(d.min(axis=1) - 60.0)
         np.testing.assert_allclose([cost, mean, mx], [ref_cost, err.mean(), err.max()],
                                    rtol=1e-12, atol=1e-9)
+
+
+@pytest.mark.parametrize("threaded", ["true", "false"])
+def test_a_failing_advisor_update_is_logged_and_the_flight_goes_on(tmp_path, monkeypatch,
+                                                                   threaded):
+    class Flaky(FakeAdvisor):
+        def update(self, t, positions, leader, pilot_velocity=None):
+            if 5.0 <= t < 5.25:
+                raise ValueError("non-finite state during integration")
+            return super().update(t, positions, leader, pilot_velocity)
+
+    monkeypatch.setattr(cosim.advisor, "Advisor", Flaky)
+    FakeAdvisor.target, FakeAdvisor.t_on = 2, 100.0
+    res = run(_fig4("duration=10", f"advisor.threaded={threaded}"), out_dir=tmp_path)
+    assert res.status == "completed"
+    s = summary(tmp_path)
+    assert s["advisor_errors"] == 3 and "non-finite" in s["advisor_first_error"]
+    warn = [e for e in events(tmp_path) if e["kind"] == "warning" and "advisor" in e["message"]]
+    # published one advisor period after the failing snapshots at 5.0, 5.1, 5.2 s
+    assert [round(e["t"], 6) for e in warn] == [5.1, 5.2, 5.3]
+    adv = advisor_rows(tmp_path)
+    assert len(adv["t_s"]) == 100 - 3
