@@ -185,13 +185,21 @@ def _bench_problem(name, system, seq, x0, T, step, model, repeats, with_casadi):
     M = len(seq) - 1
     tau0 = T * np.arange(1, M + 1) / (M + 1)
     optimize(system, seq, x0, 0.0, T, step=step)  # compile / load the cache
-    t_cold, sol = _median_time(lambda: optimize(system, seq, x0, 0.0, T, step=step), repeats)
+
+    def cold():
+        system.clear_cache()  # no reuse of the previous run's last pass
+        return optimize(system, seq, x0, 0.0, T, step=step)
+
+    t_cold, sol = _median_time(cold, repeats)
     # Warm Algorithm-2 update: slide the window by dt, one projected Newton step from tau*.
     x1 = _flow(system, seq[0], x0, 0.0, dt, step)
     tau_w = np.clip(sol.tau, dt, T + dt)
-    t_warm, st = _median_time(
-        lambda: newton_step(system, seq, tau_w, x1, dt, T + dt, step), repeats * 20
-    )
+
+    def warm():
+        system.clear_cache()  # the on-line step always meets a new state and window
+        return newton_step(system, seq, tau_w, x1, dt, T + dt, step)
+
+    t_warm, st = _median_time(warm, repeats * 20)
     ref_w = optimize(system, seq, x1, dt, T + dt, tau0=tau_w, step=step, tol=1e-10)
     cold_ref = (sol.tau, sol.cost)
     warm_ref = (ref_w.tau, ref_w.cost)

@@ -497,6 +497,10 @@ class SwitchedSystem:
             _system=self,
         )
 
+    def clear_cache(self) -> None:
+        """Forget the kept forward pass (the next evaluation recomputes; for benchmarks)."""
+        self._last = None
+
     def _count(self, level):
         if level == 1:
             self.njev += 1
