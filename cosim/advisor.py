@@ -15,8 +15,9 @@ with T_s = T - t0 and takes one step per update. :meth:`Advisor.solve` converges
 fixed t with a line search (cold start), so the next update is already in phase 2 with
 T_s = ``window``.
 
-"Switch now" is raised when the best candidate's switching time falls before the next tick
-(tau - t < 1 / rate) in phase 2 and its merit exceeds ``threshold`` x the cost of staying; it is
+"Switch now" is raised when the best candidate's switching time is converged (its last Newton
+step below ``tol``; a switching time held at "now" by the constraint is), falls before the next
+tick (tau - t < 1 / rate) and its merit exceeds ``threshold`` x the cost of staying; it is
 withdrawn only when the merit drops below ``hysteresis`` x that level (or the best candidate
 changes), so it does not flicker.
 
@@ -89,7 +90,7 @@ class AdvisorConfig:
     window: float = 30.0
     step: float = 0.05
     rate: float = 10.0
-    threshold: float = 0.05
+    threshold: float = 0.02
     hysteresis: float = 0.5
     max_switches: int = 1
     tol: float = 1e-3
@@ -162,8 +163,9 @@ class Suggestion:
     switch_in : float or None
         tau of ``best`` minus t, s (0 = now); None with ``best``.
     switch_now : bool
-        Phase 2, the best switch falls before the next tick and its merit passes the threshold
-        (with hysteresis). Always False while pilot-flown (handing back is the pilot's call).
+        The best candidate's switching time is converged, falls before the next tick and its
+        merit passes the threshold (with hysteresis). Always False while pilot-flown (handing
+        back is the pilot's call).
     merits : dict[int, float]
         Cost saved over the window (m^2 s) by switching to each vehicle at its optimal time;
         0 for the leader. Pilot-flown: saving of handing back to each vehicle (the flown one
@@ -494,7 +496,7 @@ class Advisor:
             best = prev
         switch_in = None if best is None else max(0.0, taus[best] - t)
         now = False
-        if best is not None and not pilot and phase == 2:
+        if best is not None and not pilot and best_by_target[best].step_norm <= c.tol:
             due = switch_in < 1.0 / c.rate
             was = self._now is not None and self._now == (best, True)
             level = c.threshold * stay_cost * (c.hysteresis if was else 1.0)

@@ -34,6 +34,8 @@ def test_fig4_designating_a_follower_behind(params):
     leader = 2  # the pilot designates vehicle 2, which flies behind
     s = adv.update(fleet.t, fleet.positions, leader)
     assert s.phase == 1 and s.leader == 2
+    # at once: switch back to vehicle 1, now (its switching time is held at t by the bound)
+    assert s.best == 1 and s.switch_now and s.switch_in == 0.0
     for _ in range(5):
         fleet.step(0.1, leader)
         s = adv.update(fleet.t, fleet.positions, leader)
@@ -43,8 +45,6 @@ def test_fig4_designating_a_follower_behind(params):
     assert s.merits[2] == 0.0
     assert s.switch_in == pytest.approx(0.0, abs=0.1)
     assert s.tau[1] == pytest.approx(fleet.t, abs=0.1)
-    if params.speed_limit is not None:
-        assert s.switch_now
     # ignored: the formation reorganises with the new leader in front
     for _ in range(600):
         fleet.step(0.1, leader)
