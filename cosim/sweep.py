@@ -440,7 +440,7 @@ def load_sweep(source: str | Path, runs: int | None = None) -> Sweep:
         try:
             if "dist" in spec:
                 kind = spec["dist"]
-                if kind not in DISTRIBUTIONS:
+                if not isinstance(kind, str) or kind not in DISTRIBUTIONS:
                     raise SweepError(f"{where}: {here}.dist: unknown distribution {kind!r} "
                                      f"(known: {', '.join(DISTRIBUTIONS)})")
                 random.append((key, DISTRIBUTIONS[kind].model_validate(spec)))
@@ -713,9 +713,8 @@ def _pool_init() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
-def _lost_row(attempts: int, why: str) -> dict[str, Any]:
-    return {"status": "lost", "failure_kind": "worker_lost",
-            "message": f"worker died {attempts} times ({why})"}
+def _lost_row(why: str) -> dict[str, Any]:
+    return {"status": "lost", "failure_kind": "worker_lost", "message": why}
 
 
 def _drive_pool(tasks: list[RunTask], task_fn, workers: int, max_retries: int,
@@ -772,7 +771,8 @@ def _drive_pool(tasks: list[RunTask], task_fn, workers: int, max_retries: int,
                         suspects.add(t.index)
                         idle_breaks = 0
                         if attempts[t.index] > max_retries:
-                            yield t.index, _lost_row(attempts[t.index], "process pool broken")
+                            yield t.index, _lost_row(
+                                f"its worker process died on all {attempts[t.index]} attempts")
                         else:
                             pending.appendleft(t)
                         continue
@@ -822,7 +822,7 @@ def _drive_dask(tasks: list[RunTask], task_fn, address: str, workers: int, max_r
                 try:
                     row = fut.result()
                 except KilledWorker as exc:
-                    row = _lost_row(max_retries + 1, f"dask: {_one_line_msg(exc)}")
+                    row = _lost_row(f"dask: {_one_line_msg(exc)}")
                 except Exception as exc:
                     row = {"status": "error", "failure_kind": type(exc).__name__,
                            "message": _one_line_msg(exc)}

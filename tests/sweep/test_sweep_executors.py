@@ -217,3 +217,16 @@ def test_more_samples_extend_a_sweep_folder(tmp_path, reference):
     assert_same(out, reference)
     with pytest.raises(SweepError, match="only adding samples"):
         run_sweep(load_sweep(SMALL, runs=1), out)
+
+
+@pytest.mark.slow
+def test_dask_run_that_always_kills_its_worker_is_lost(tmp_path, reference):
+    out = tmp_path / "dask-lost"
+    res = run_sweep(SMALL, out, dask="local", workers=2, max_retries=1,
+                    task=KillingFly(str(tmp_path), kill=(6,), always=True))
+    assert not res.success
+    assert res.counts.get("lost") == 1 and res.counts.get("ok") == 7
+    d = read_table(out).to_pydict()
+    assert d["status"][6] == "lost" and "dask" in d["message"][6]
+    assert 2 <= flown(tmp_path).count(6) <= 3  # 1 + allowed-failures (worker-saturation)
+    assert sorted(journal_indices(out)) == list(range(8))
