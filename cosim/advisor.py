@@ -186,7 +186,8 @@ class Suggestion:
     compute_time : float
         Wall time of this call, s.
     predictions : dict[int, Prediction]
-        Predicted trajectory for each candidate, and for the leader meaning "stay".
+        Predicted trajectory for each candidate, and for the leader meaning "stay" (while
+        pilot-flown the leader's entry is "hand back to the leader at its tau").
     window : tuple[float, float]
         The horizon of this tick, s.
     sequences : dict[int, tuple[int, ...]]
