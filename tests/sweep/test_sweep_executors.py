@@ -230,3 +230,35 @@ def test_dask_run_that_always_kills_its_worker_is_lost(tmp_path, reference):
     assert d["status"][6] == "lost" and "dask" in d["message"][6]
     assert 2 <= flown(tmp_path).count(6) <= 3  # 1 + allowed-failures (worker-saturation)
     assert sorted(journal_indices(out)) == list(range(8))
+
+
+@pytest.mark.slow
+def test_running_dask_scheduler_over_tcp_gives_the_same_table(tmp_path, reference):
+    # A scheduler and a two-process worker started the way docs/sweep.md says, as separate
+    # programs; the sweep only gets the address.
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    dask_cli = str(Path(sys.executable).with_name("dask"))
+    addr = f"tcp://127.0.0.1:{port}"
+    env = {**os.environ, "PYTHONPATH": str(HERE)}
+    procs = [subprocess.Popen([dask_cli, "scheduler", "--host", "127.0.0.1", "--port",
+                               str(port), "--no-dashboard"], env=env,
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+    try:
+        procs.append(subprocess.Popen([dask_cli, "worker", addr, "--nworkers", "2",
+                                       "--nthreads", "1", "--no-dashboard"], env=env,
+                                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        import dask
+
+        with dask.config.set({"distributed.comm.timeouts.connect": "30s"}):
+            res = run_sweep(SMALL, tmp_path / "remote", dask=addr)
+        assert res.success, res.message
+        assert_same(tmp_path / "remote", reference)
+    finally:
+        for p in reversed(procs):
+            p.terminate()
+        for p in procs:
+            p.wait(timeout=30)
