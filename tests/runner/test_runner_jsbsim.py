@@ -24,6 +24,7 @@ def test_builtin_scenario_flies_without_failure(name, tmp_path, capsys):
     s = summary(out)
     assert s["status"] == "completed" and s["fdm"] == "jsbsim"
     assert s["failures"] == [] and not [e for e in events(out) if e["kind"] == "failure"]
+    assert s["advisor_errors"] == 0
     tel = telemetry(out)
     # the autopilots hold the layers and the airspeed of the air start
     for vid in range(1, s["vehicles"] + 1):
@@ -32,6 +33,17 @@ def test_builtin_scenario_flies_without_failure(name, tmp_path, capsys):
         cmd = np.array([tel["cmd_altitude_m"][i] for i in idx])
         assert np.all(np.abs(up - cmd) < 15.0)
         assert np.all(np.array([tel["airspeed_mps"][i] for i in idx]) > 12.0)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["windy", "team-of-5"])
+def test_full_flight_without_failure(name, tmp_path, capsys):
+    # survey, the advice pair, fig4 and fig5 fly in full in the tests below
+    out = tmp_path / name
+    code, _, err = cli(capsys, "run", name, "--out", out, "--no-rrd", "--no-png", "-q")
+    assert code == 0, err
+    s = summary(out)
+    assert s["status"] == "completed" and s["failures"] == [] and s["advisor_errors"] == 0
 
 
 @pytest.mark.slow
@@ -112,7 +124,7 @@ def test_advice_followed_costs_less_than_advice_ignored(tmp_path, capsys):
                            "--no-png", "-q")
         assert code == 0, err
         s = summary(tmp_path / name)
-        assert s["failures"] == []
+        assert s["failures"] == [] and s["advisor_errors"] == 0
         costs[name] = s["cost_integral_m2s"]
     s = summary(tmp_path / "advice-followed")
     assert s["suggestions_accepted"] >= 1
