@@ -129,3 +129,14 @@ def test_advice_followed_costs_less_than_advice_ignored(tmp_path, capsys):
     s = summary(tmp_path / "advice-followed")
     assert s["suggestions_accepted"] >= 1
     assert costs["advice-followed"] < costs["advice-ignored"], costs
+
+
+def test_replay_of_a_jsbsim_run_is_exact(tmp_path, capsys):
+    out = tmp_path / "orig"
+    code, _, err = cli(capsys, "run", "fig5-manual-explore", "--set", "duration=34", "--set",
+                       "advisor.enabled=false", "--set", "wind.turbulence=\"light\"",
+                       "--out", out, "--no-rrd", "--no-png", "-q")
+    assert code == 0, err
+    code, stdout, err = cli(capsys, "replay", out, "--out", tmp_path / "rep", "--no-rrd",
+                            "--no-png", "-q")
+    assert code == 0 and "identical" in stdout, err
