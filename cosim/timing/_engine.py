@@ -69,7 +69,7 @@ def _grid(seq, tau, t0, tf, step, T, modes, node_tau):
     return K
 
 
-def _forward(x0, data, T, modes, K, X):
+def _forward(x0, data, T, modes, K, X, KS):
     """RK4 of the state and of the running cost (as an extra state). Returns (status, J, t_bad).
 
     The hot loops copy rows into small work vectors instead of passing views of the big
@@ -110,6 +110,10 @@ def _forward(x0, data, T, modes, K, X):
         l4 = cost(xs, t + h, data)
         check = 0.0
         for i in range(n):
+            # Stage derivatives kept for the backward pass (saves three rhs calls per step).
+            KS[j, 0, i] = k1[i]
+            KS[j, 1, i] = k2[i]
+            KS[j, 2, i] = k3[i]
             x[i] = x[i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
             X[j + 1, i] = x[i]
             check += x[i]
@@ -207,7 +211,7 @@ def _adj_stage(kb, A, Lx, wl, yb, acc):
         acc[k] += s
 
 
-def _backward(seq, data, T, modes, K, X, XM, LAM, node_tau, G):
+def _backward(seq, data, T, modes, K, X, XM, LAM, node_tau, G, KS, AN, LN, store_A):
     """Discrete costate (the adjoint of the forward RK4 steps, with the running cost) and the
     exact gradient of the discrete cost; also the Hermite midpoints XM of the state.
 
@@ -239,6 +243,9 @@ def _backward(seq, data, T, modes, K, X, XM, LAM, node_tau, G):
     for i in range(n):
         LAM[K, i] = 0.0
         xn[i] = X[K, i]
+    cost_grad(xn, T[K], data, L1)
+    for i in range(n):
+        LN[K, i] = L1[i]
     have_F1 = False
     next_mode = -1
     for j in range(K - 1, -1, -1):
@@ -251,20 +258,28 @@ def _backward(seq, data, T, modes, K, X, XM, LAM, node_tau, G):
             for i in range(n):
                 LAM[j, i] = mu[i]
                 XM[j, i] = x[i]
+                LN[j, i] = LN[j + 1, i]
             have_F1 = False
             continue
         th = t + 0.5 * h
-        rhs(m, x, t, data, k1)
+        for i in range(n):
+            k1[i] = KS[j, 0, i]
+            k2[i] = KS[j, 1, i]
+            k3[i] = KS[j, 2, i]
         jac(m, x, t, data, A1)
         cost_grad(x, t, data, L1)
         for i in range(n):
+            LN[j, i] = L1[i]
+        if store_A:
+            for i in range(n):
+                for k in range(n):
+                    AN[j, i, k] = A1[i, k]
+        for i in range(n):
             y[i] = x[i] + 0.5 * h * k1[i]
-        rhs(m, y, th, data, k2)
         jac(m, y, th, data, A2)
         cost_grad(y, th, data, L2)
         for i in range(n):
             y[i] = x[i] + 0.5 * h * k2[i]
-        rhs(m, y, th, data, k3)
         jac(m, y, th, data, A3)
         cost_grad(y, th, data, L3)
         for i in range(n):
@@ -403,7 +418,7 @@ def _matvec_rows(A, S, s, out):
         out[i] = r
 
 
-def _hessian(seq, data, T, modes, K, X, XM, LAM, LAMM, node_tau, H):
+def _hessian(seq, data, T, modes, K, X, XM, LAM, LAMM, node_tau, H, AN, LN, store_A):
     """Hessian by forward sensitivities S_i (DESIGN.md, "Hessian"), on the forward grid.
 
     S_i is integrated by RK4 with the Jacobian at the step's ends and Hermite midpoint, the
@@ -472,7 +487,8 @@ def _hessian(seq, data, T, modes, K, X, XM, LAM, LAMM, node_tau, H):
             rhs(b_, x, t, data, fb)
             jac(a_, x, t, data, A0)
             jac(b_, x, t, data, Ab)
-            cost_grad(x, t, data, Lx0)
+            for i in range(n):
+                Lx0[i] = LN[j, i]
             _ft(a_, x, t, data, w1, w2, w3)
             _ft(b_, x, t, data, v, w2, w3)
             hii = 0.0
@@ -518,12 +534,24 @@ def _hessian(seq, data, T, modes, K, X, XM, LAM, LAMM, node_tau, H):
                 for b in range(na):
                     P0[a, b] = P1[a, b]
         else:
-            jac(m, x, t, data, A0)
-            cost_grad(x, t, data, Lx0)
+            if store_A:
+                for i in range(n):
+                    for k in range(n):
+                        A0[i, k] = AN[j, i, k]
+            else:
+                jac(m, x, t, data, A0)
+            for i in range(n):
+                Lx0[i] = LN[j, i]
             _phi(m, x, t, data, lam, S, na, P0, Lxx, Jp, Jm, xp, Sa, Sb)
         jac(m, xm, tm, data, Am)
-        jac(m, xn, T[j + 1], data, A1)
-        cost_grad(xn, T[j + 1], data, Lx1)
+        if store_A and j + 1 < K and modes[j + 1] == m and T[j + 2] > T[j + 1]:
+            for i in range(n):
+                for k in range(n):
+                    A1[i, k] = AN[j + 1, i, k]
+        else:
+            jac(m, xn, T[j + 1], data, A1)
+        for i in range(n):
+            Lx1[i] = LN[j + 1, i]
         for s in range(na):
             _matvec_rows(A0, S, s, k1)
             for i in range(n):
@@ -567,27 +595,33 @@ def _hessian(seq, data, T, modes, K, X, XM, LAM, LAMM, node_tau, H):
     return 0, 0.0
 
 
-def _evaluate(level, seq, tau, x0, t0, tf, step, data, T, modes, node_tau, X, XM, LAM, LAMM, G, H):
+def _evaluate(level, seq, tau, x0, t0, tf, step, data, T, modes, node_tau, X, XM, LAM, LAMM, G,
+              H, KS, AN, LN, store_A):  # fmt: skip
     """One call: grid, forward, and (level >= 1) costate + gradient, (level >= 2) Hessian.
 
+    KS (K, 3, n) keeps the forward stage derivatives, LN (K+1, n) the node cost gradients and,
+    when store_A, AN (K, n, n) the node Jacobians, for reuse by the later passes.
     Returns (status, K, J, t_bad).
     """
     K = _grid(seq, tau, t0, tf, step, T, modes, node_tau)
-    status, J, t_bad = _forward(x0, data, T, modes, K, X)
+    status, J, t_bad = _forward(x0, data, T, modes, K, X, KS)
     if status != 0 or level < 1:
         return status, K, J, t_bad
-    status, t_bad = _backward(seq, data, T, modes, K, X, XM, LAM, node_tau, G)
+    status, t_bad = _backward(seq, data, T, modes, K, X, XM, LAM, node_tau, G, KS, AN, LN,
+                              store_A)  # fmt: skip
     if status != 0 or level < 2:
         return status, K, J, t_bad
-    status, t_bad = _hessian(seq, data, T, modes, K, X, XM, LAM, LAMM, node_tau, H)
+    status, t_bad = _hessian(seq, data, T, modes, K, X, XM, LAM, LAMM, node_tau, H, AN, LN,
+                             store_A)  # fmt: skip
     return status, K, J, t_bad
 
 
-def _derivs(level, seq, data, T, modes, K, X, XM, LAM, LAMM, node_tau, G, H):
+def _derivs(level, seq, data, T, modes, K, X, XM, LAM, LAMM, node_tau, G, H, KS, AN, LN,
+            store_A):  # fmt: skip
     """Costate/gradient (level 1) and Hessian (level 2) on an existing forward pass."""
     if level == 1:
-        return _backward(seq, data, T, modes, K, X, XM, LAM, node_tau, G)
-    return _hessian(seq, data, T, modes, K, X, XM, LAM, LAMM, node_tau, H)
+        return _backward(seq, data, T, modes, K, X, XM, LAM, node_tau, G, KS, AN, LN, store_A)
+    return _hessian(seq, data, T, modes, K, X, XM, LAM, LAMM, node_tau, H, AN, LN, store_A)
 
 
 def _insertion(mode, data, T, modes, K, X, LAM, out):

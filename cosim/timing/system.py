@@ -405,7 +405,13 @@ class SwitchedSystem:
                 "LAMM": np.empty((max(cap - 1, 1), n)),
                 "G": np.empty(M),
                 "H": np.empty((M, M)),
+                "KS": np.empty((max(cap - 1, 1), 3, n)),
+                "LN": np.empty((cap, n)),
             }
+            # Node Jacobians are kept for the Hessian pass unless that takes too much memory.
+            store = (cap - 1) * n * n <= _MAX_STORED_JACOBIAN_ENTRIES
+            b["store_A"] = store
+            b["AN"] = np.empty((max(cap - 1, 1), n, n) if store else (1, n, n))
             self._buffers[key] = b
         return b
 
@@ -459,7 +465,8 @@ class SwitchedSystem:
                 level += 1
                 status, t_bad = eng.derivs(
                     level, seq, self.data, b["T"], b["modes"], K, b["X"], b["XM"], b["LAM"],
-                    b["LAMM"], b["node_tau"], b["G"], b["H"],
+                    b["LAMM"], b["node_tau"], b["G"], b["H"], b["KS"], b["AN"], b["LN"],
+                    b["store_A"],
                 )  # fmt: skip
                 self._count(level)
                 if status:
@@ -473,6 +480,7 @@ class SwitchedSystem:
                 status, K, J, t_bad = eng.evaluate(
                     order, seq, tau, x0, t0, tf, step, self.data, b["T"], b["modes"],
                     b["node_tau"], b["X"], b["XM"], b["LAM"], b["LAMM"], b["G"], b["H"],
+                    b["KS"], b["AN"], b["LN"], b["store_A"],
                 )  # fmt: skip
             self.nfev += 1
             for level in range(1, order + 1):
@@ -522,6 +530,8 @@ class SwitchedSystem:
         )  # fmt: skip
         return out
 
+
+_MAX_STORED_JACOBIAN_ENTRIES = 4_000_000  # 32 MB of float64
 
 _DUMMIES: dict = {}
 
