@@ -937,8 +937,11 @@ def _prepare_dir(sweep: Sweep, specs: list[RunSpec], out_dir: Path) -> None:
 
 @contextlib.contextmanager
 def _locked(out_dir: Path):
-    import fcntl
-
+    try:
+        import fcntl
+    except ImportError:  # not POSIX: no advisory locks; one driver per folder is on the user
+        yield
+        return
     with (out_dir / ".lock").open("w") as fh:
         try:
             fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -989,10 +992,15 @@ def _to_table(rows: list[dict[str, Any]], sweep: Sweep):
             "failure_kind", "message"]
     tail = ["rerun", *EXEC_COLUMNS]
     middle = sorted({k for r in rows for k in r} - set(head) - set(tail))
+    text = {"pair", "status", "failure_kind", "message", "rerun", "exec_host"}
     cols = {}
     for name in head + middle + tail:
         vals = [r.get(name) for r in rows]
         typ = _column_type(vals)
+        if typ == pa.null():
+            # No value in any row (no failure, an advice never accepted): give the column
+            # the type it has when it does have values, so tables of sweeps concatenate.
+            typ = pa.string() if name in text else pa.float64()
         if typ == pa.string():
             vals = [v if v is None or isinstance(v, str) else json.dumps(v) for v in vals]
         elif typ == pa.float64():
