@@ -207,3 +207,20 @@ def test_bad_calls():
         model.sequence([1, 2, 5])
     with pytest.raises(ValueError, match="params must be FormationParams"):
         Advisor({"k": 60.0}, STRAIGHT)
+
+
+@pytest.mark.parametrize("n", [2, 5])
+def test_other_team_sizes(n):
+    """N = 2 (one candidate) and N = 5 (four): a follower designated leader gets sent back."""
+    params = FormationParams()
+    start = np.array([[0.0, 0.0], [-60.0, 30.0], [-60.0, -30.0], [-120.0, 0.0],
+                      [-110.0, 50.0]])[:n]
+    fleet = PlanarFleet(params, STRAIGHT, start, max_step=0.01)
+    for _ in range(400):
+        fleet.step(0.1, 1)
+    back = int(np.argmin(fleet.positions[:, 0])) + 1
+    s = Advisor(params, STRAIGHT, AdvisorConfig(window=20.0, step=0.1)).solve(
+        fleet.t, fleet.positions, back)
+    assert set(s.merits) == set(range(1, n + 1)) and set(s.tau) == set(range(1, n + 1)) - {back}
+    assert s.best is not None and s.best != back and s.merits[s.best] > 0
+    assert s.predictions[back].positions.shape[1:] == (n, 2)

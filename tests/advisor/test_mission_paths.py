@@ -132,3 +132,38 @@ def test_bad_files_name_file_and_field(tmp_path, case):
 def test_unknown_builtin_lists_shipped():
     with pytest.raises(ValueError, match=r"shipped: .*racetrack"):
         MissionPath.builtin("nope")
+
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+
+@settings(max_examples=40, deadline=None)
+@given(pts=st.lists(st.tuples(st.floats(-3000, 3000), st.floats(-3000, 3000)), min_size=2,
+                    max_size=7),
+       radius=st.floats(0.0, 300.0), loop=st.booleans())
+def test_random_polylines_are_c1_or_rejected(pts, radius, loop):
+    """Any polyline either gives a C1 constant-speed path or a one-line ValueError."""
+    try:
+        p = MissionPath.from_waypoints(pts, speed=20.0, turn_radius=radius, loop=loop)
+    except ValueError as exc:
+        assert "\n" not in str(exc)
+        return
+    t = np.linspace(0.0, p.duration * 0.999, 4001)
+    vel = p.velocity(t)
+    np.testing.assert_allclose(np.hypot(vel[:, 0], vel[:, 1]), 20.0, rtol=1e-9)
+    if radius > 1.0:
+        dt = t[1] - t[0]
+        jump = np.max(np.linalg.norm(np.diff(vel, axis=0), axis=1))
+        assert jump <= 1.01 * 20.0 ** 2 / radius * dt + 1e-9
+    # the path passes through the fillet's tangent points, r tan(phi / 2) from each corner
+    pos = p.position(np.linspace(0.0, p.duration, 20001))
+    wp = p.waypoints
+    m = len(wp)
+    for c in range(0 if loop else 1, m if loop else m - 1):
+        din = wp[c] - wp[c - 1]
+        dout = wp[(c + 1) % m] - wp[c]
+        cosphi = din @ dout / np.linalg.norm(din) / np.linalg.norm(dout)
+        phi = np.arccos(np.clip(cosphi, -1.0, 1.0))
+        reach = radius * np.tan(phi / 2.0)
+        assert np.min(np.linalg.norm(pos - wp[c], axis=1)) <= reach + 1.0
