@@ -378,6 +378,8 @@ def _escape(system, ev, t0, tf, step):
     """
     seq, tau = ev.sequence, ev.tau
     M = tau.size
+    if M == 0:
+        return None
     tight = 1e-12 * max(1.0, abs(tf - t0), abs(tf))
     scale = max(1.0, abs(ev.cost))
     for i in range(M - 1):
@@ -415,14 +417,12 @@ def _escape(system, ev, t0, tf, step):
             gamma = min(room) if room else abs(tf - t0)
             if gamma <= tight:
                 continue
-            slope = min(float(ev.gradient @ dvec), 0.0)
             for _ in range(40):
                 trial = _project(tau + gamma * dvec, t0, tf)
                 evt = system.evaluate(seq, trial, ev.x0, t0, tf, step, order=0)
                 if evt.cost < ev.cost - 1e-14 * scale:
                     return trial, system.evaluate(seq, trial, ev.x0, t0, tf, step, order=2)
                 gamma *= 0.5
-            del slope
     return None
 
 

@@ -157,3 +157,18 @@ def test_tracker_phase1_converges_then_slides_with_fixed_length():
     assert trk.T_s == pytest.approx(20.0 - entered[0].t)
     lengths = [u.window[1] - u.window[0] for u in ups[k + 1 :]]
     np.testing.assert_allclose(lengths, trk.T_s)
+
+
+def test_no_switching_time_left():
+    system = P.fishing()
+    sol = optimize(system, [1], [0.5, 0.7], 0.0, 12.0, step=0.05)
+    assert sol.converged and sol.tau.size == 0 and sol.iterations == 0
+    ref = system.evaluate([1], [], [0.5, 0.7], 0.0, 12.0, 0.05, order=0).cost
+    assert sol.cost == ref
+    trk = RecedingHorizonTracker(system, [0, 1], horizon=5.0, step=0.05)
+    trk.reset(0.0, tau0=[0.0])
+    up = trk.update(0.0, [0.5, 0.7])
+    if up.switch_due:
+        trk.switch_taken()
+        up = trk.update(0.1, [0.5, 0.7])
+        assert up.tau.size == 0 and not up.switch_due
