@@ -262,3 +262,20 @@ def test_running_dask_scheduler_over_tcp_gives_the_same_table(tmp_path, referenc
             p.terminate()
         for p in procs:
             p.wait(timeout=30)
+
+
+def test_rerun_column_reflies_the_row_with_cosim_run(tmp_path, reference):
+    import shlex
+
+    from cosim.cli import main as cosim_main
+
+    row = {k: v[0] for k, v in read_table(reference).slice(5, 1).to_pydict().items()}
+    words = shlex.split(row["rerun"])
+    assert words[:2] == ["cosim", "run"]
+    out = tmp_path / "again"
+    code = cosim_main([*words[1:], "--out", str(out), "--no-rrd", "--no-png", "--quiet"])
+    assert code == 0
+    summary = json.loads((out / "summary.json").read_text())
+    for key in ("cost_integral_m2s", "spacing_error_mean_m", "spacing_error_max_m",
+                "leader_changes", "suggestions"):
+        assert summary[key] == row[key], key  # bit-identical: same scenario, same seed
