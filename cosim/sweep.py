@@ -23,10 +23,11 @@ pair member share the sample's seed and draws on purpose (common random numbers:
 comparison is flown in the same wind and turbulence). Any row can be re-flown alone with the
 ``rerun`` command stored in the table.
 
-Exactly once: only the driver writes the journal; a row is keyed by its index and a
-duplicate is dropped. A run whose worker process dies is resubmitted up to ``max_retries``
-times, then recorded with status ``lost``. Rerunning the same sweep into the same folder
-skips every run already in the journal.
+Exactly once: only the driver writes the journal (one driver per folder, a lock file); a row
+is keyed by its index, a duplicate completion is dropped, and only an ``error`` or ``lost``
+row can be superseded (``retry_failed``). A run whose worker process dies is resubmitted up
+to ``max_retries`` times, then recorded with status ``lost``. Rerunning the same sweep into
+the same folder skips every run already in the journal; a sweep with more samples extends it.
 """
 
 from __future__ import annotations
@@ -54,6 +55,7 @@ __all__ = [
     "RunSpec",
     "RunTask",
     "Sweep",
+    "SweepError",
     "SweepResult",
     "add_parser",
     "builtin_sweeps",
@@ -61,6 +63,7 @@ __all__ = [
     "fly",
     "load_sweep",
     "main",
+    "paired_differences",
     "plan_runs",
     "read_table",
     "run_sweep",

@@ -242,3 +242,27 @@ k = 55.0
     assert a.formation.k == b.formation.k == 55.0
     assert len(a.pilot.actions) == 1 and a.pilot.actions[0].vehicle == 2
     assert b.pilot.actions == ()
+
+
+def test_run_outcomes_become_status_and_failure_kind():
+    from cosim.runner import RunResult
+    from cosim.sweep import _classify
+
+    def result(status, message, **summary):
+        return RunResult(status=status, exit_code=0, message=message, out_dir=None,
+                         summary={"status": status, "message": message, "seed": 3,
+                                  "cost_integral_m2s": 1.5, **summary})
+
+    head, summary = _classify(result("completed", "flew 10 s", failures=[]))
+    assert head == {"status": "ok", "failure_kind": None, "message": None}
+    assert summary["cost_integral_m2s"] == 1.5 and "status" not in summary
+    assert "seed" not in summary  # the row's own seed column holds it
+    head, _ = _classify(result("failed", "flight failed at t = 3 s: vehicle 2: stalled",
+                               failures=[{"t": 3.0, "vehicle": 2, "kind": "stall",
+                                          "message": "stalled"}]))
+    assert head == {"status": "failed", "failure_kind": "stall",
+                    "message": "flight failed at t = 3 s: vehicle 2: stalled"}
+    head, _ = _classify(result("error", "ZeroDivisionError: division by zero"))
+    assert head["status"] == "error" and head["failure_kind"] == "ZeroDivisionError"
+    head, _ = _classify(result("interrupted", "interrupted by the user at t = 1.00 s"))
+    assert head["status"] == "error" and head["failure_kind"] == "interrupted"
