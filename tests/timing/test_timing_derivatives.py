@@ -122,11 +122,15 @@ def test_compiled_and_python_paths_agree():
 
 
 def test_difference_fallbacks_agree_with_analytic_second_derivatives():
-    x0 = P.formation_x0(3)
-    exact = P.formation(3, analytic=True).evaluate([0, 1], [7.013], x0, 0.0, 20.0, 0.05)
-    fd = P.formation(3, analytic=False).evaluate([0, 1], [7.013], x0, 0.0, 20.0, 0.05)
-    np.testing.assert_allclose(fd.gradient, exact.gradient, rtol=1e-7)
-    np.testing.assert_allclose(fd.hessian, exact.hessian, rtol=1e-6)
+    # Same random system with and without fxx/ft: central differences of jac and rhs instead.
+    rng = np.random.default_rng(7)
+    exact_sys = _system(7, 3, 3, analytic=True)
+    fd_sys = _system(7, 3, 3, analytic=False)
+    args = ([0, 2, 1], [0.613, 1.337], rng.uniform(-1, 1, 3), 0.0, 2.0, 0.01)
+    exact = exact_sys.evaluate(*args)
+    fd = fd_sys.evaluate(*args)
+    np.testing.assert_allclose(fd.gradient, exact.gradient, rtol=1e-8)
+    np.testing.assert_allclose(fd.hessian, exact.hessian, rtol=1e-6, atol=1e-9)
 
 
 def test_cached_forward_pass_is_reused():

@@ -167,8 +167,9 @@ def test_no_switching_time_left():
     assert sol.cost == ref
     trk = RecedingHorizonTracker(system, [0, 1], horizon=5.0, step=0.05)
     trk.reset(0.0, tau0=[0.0])
-    up = trk.update(0.0, [0.5, 0.7])
-    if up.switch_due:
+    trk.update(0.0, [0.5, 0.7])
+    trk.switch_taken()  # the pilot switched (advice or not): no switching time remains
+    up = trk.update(0.1, [0.5, 0.7])
+    assert trk.sequence == [1] and up.tau.size == 0 and not up.switch_due
+    with pytest.raises(ValueError, match="no switching time left"):
         trk.switch_taken()
-        up = trk.update(0.1, [0.5, 0.7])
-        assert up.tau.size == 0 and not up.switch_due
