@@ -194,6 +194,9 @@ class Suggestion:
         Leader ids of the best sequence found for each candidate, e.g. (1, 3) or (1, 3, 1).
     converged : bool
         Every candidate's last step was below ``tol``.
+    step : float
+        RK4 step of this tick's predictions, s: ``config.step``, or a fraction of it where the
+        follower law is stiff (vehicles far apart) or a prediction blew up.
     """
 
     t: float
@@ -213,6 +216,7 @@ class Suggestion:
     window: tuple[float, float] = (0.0, 0.0)
     sequences: dict[int, tuple[int, ...]] = field(default_factory=dict)
     converged: bool = False
+    step: float = 0.0
 
 
 @dataclass
@@ -271,6 +275,8 @@ class Advisor:
         self._T_s = math.nan
         self._hi = math.inf  # window end of the last tick
         self._stay: Any = None  # stay evaluation of this tick, when one was needed anyway
+        self._h = config.step  # RK4 step of this tick (split where the law is stiff)
+        self._h_div = 1  # step divisor after a blown-up prediction, until the next pilot action
         self._now: tuple[int, bool] | None = None  # (best, switch_now) of the last tick
 
     # -- public ----------------------------------------------------------------------------
@@ -283,16 +289,22 @@ class Advisor:
         """
         t0 = time.perf_counter()
         x, leader, pilot = self._inputs(t, positions, leader, pilot_velocity)
+        self._h_div = 1
+        return self._retrying(lambda: self._solve(t, x, leader, pilot, t0))
+
+    def _solve(self, t: float, x: np.ndarray, leader: int, pilot: bool,
+               t0: float) -> Suggestion:
         from cosim.timing import optimize
 
+        self._choose_step(x, t, leader, pilot)
         self._restart(t, x, leader, pilot)
         self._stay = None
         c = self.config
         tf = self._T_end
         iters = 0
         for s in self._seqs:
-            sol = optimize(self._system, s.modes, x, t, tf, tau0=s.tau, step=c.step, tol=c.tol,
-                           max_iter=c.max_iterations)
+            sol = optimize(self._system, s.modes, x, t, tf, tau0=s.tau, step=self._h,
+                           tol=c.tol, max_iter=c.max_iterations)
             s.tau = sol.tau.copy()
             s.cost = sol.cost
             s.evaluation = sol.evaluation
@@ -313,9 +325,41 @@ class Advisor:
         """
         t0 = time.perf_counter()
         x, leader, pilot = self._inputs(t, positions, leader, pilot_velocity)
+        if self._key != (leader, pilot) or t < self._t_last:
+            self._h_div = 1  # a pilot action: forget earlier step reductions
+        return self._retrying(lambda: self._update(t, x, leader, pilot, t0))
+
+    def _retrying(self, run: Any) -> Suggestion:
+        """Run one tick; if a prediction blew up (stiff law, far-spread vehicles), restart it
+        with half the RK4 step, up to twice (then the ValueError propagates)."""
+        for attempt in range(3):
+            try:
+                return run()
+            except ValueError as exc:
+                if "non-finite" not in str(exc) or attempt == 2:
+                    raise
+                self._h_div *= 2
+                self._phase = 0  # the failed tick may have moved some candidates: restart
+        raise AssertionError("unreachable")
+
+    def _choose_step(self, x: np.ndarray, t: float, leader: int, pilot: bool) -> None:
+        """RK4 step of this tick: the configured one, split when the law is stiff here.
+
+        Gershgorin's bound r >= |lambda| of the current mode's Jacobian; RK4 is stable for
+        h |lambda| < 2.78 on the real axis, so the step is split until h r <= 2.5.
+        """
+        assert self.model is not None
+        jac = self.model.dfdx(self._current_mode(leader, pilot), x, t)
+        r = float(np.max(np.sum(np.abs(jac), axis=1)))
+        split = max(1, math.ceil(r * self.config.step / 2.5))
+        self._h = self.config.step / max(split, self._h_div)
+
+    def _update(self, t: float, x: np.ndarray, leader: int, pilot: bool,
+                t0: float) -> Suggestion:
         from cosim.timing import newton_step
 
         c = self.config
+        self._choose_step(x, t, leader, pilot)
         if self._key != (leader, pilot) or t < self._t_last or self._phase == 0:
             self._restart(t, x, leader, pilot)
         min_w = c.min_window if c.min_window is not None else 0.5 * c.window
@@ -340,7 +384,7 @@ class Advisor:
                 continue
             for q in range(nsteps):
                 taken = max(taken, q + 1)
-                st = newton_step(self._system, s.modes, s.tau, x, lo, hi, c.step)
+                st = newton_step(self._system, s.modes, s.tau, x, lo, hi, self._h)
                 s.evaluation = st.evaluation
                 s.cost = st.evaluation.cost
                 s.tau = st.tau
@@ -350,7 +394,7 @@ class Advisor:
         self._stay = None
         if pinned:
             cur = self._current_mode(leader, pilot)
-            self._stay = self._system.evaluate([cur], [], x, lo, hi, c.step, order=1)
+            self._stay = self._system.evaluate([cur], [], x, lo, hi, self._h, order=1)
             for s in pinned:
                 s.evaluation = self._stay
                 s.cost = self._stay.cost
@@ -402,7 +446,7 @@ class Advisor:
         self._now = None
         cur = self._current_mode(leader, pilot)
         targets = [j for j in range(1, n + 1) if pilot or j != leader]
-        stay = self._system.evaluate([cur], [], x, t, tf, c.step, order=1)
+        stay = self._system.evaluate([cur], [], x, t, tf, self._h, order=1)
         seqs: list[_Seq] = []
         for j in targets:
             mj = self.model.mode(j)
@@ -433,7 +477,7 @@ class Advisor:
         if ev is None or ev.costate is None:
             return
         assert self.model is not None
-        step = self.config.step
+        step = self._h
         s_ins, d = ev.best_insertion(s.modes[1])
         if d < 0 and -d * (hi - lo) > 1e-5 * abs(ev.cost) and s_ins < hi - 0.5 * step:
             s.tau = np.array([s_ins])
@@ -454,7 +498,7 @@ class Advisor:
         if m == 0:
             return seed
         cands = [seed, *list(t + (tf - t) * np.arange(m) / m)]
-        costs = [self._system.evaluate([cur, mj], [s], x, t, tf, self.config.step,
+        costs = [self._system.evaluate([cur, mj], [s], x, t, tf, self._h,
                                        order=0).cost for s in cands]
         return float(cands[int(np.argmin(costs))])
 
@@ -467,7 +511,7 @@ class Advisor:
         cur = self._current_mode(leader, pilot)
         stay = self._stay
         if stay is None or stay.t0 != lo or stay.tf != hi:
-            stay = self._system.evaluate([cur], [], x, lo, hi, c.step, order=0)
+            stay = self._system.evaluate([cur], [], x, lo, hi, self._h, order=0)
         stay_cost = stay.cost
         best_by_target: dict[int, _Seq] = {}
         for s in self._seqs:
@@ -510,6 +554,7 @@ class Advisor:
             candidate_costs=costs, phase=phase, iterations=iterations,
             compute_time=time.perf_counter() - t_start, predictions=preds, window=(lo, hi),
             sequences=seqs, converged=all(s.step_norm <= c.tol for s in self._seqs),
+            step=self._h,
         )
 
     def _predictions(self, stay: Any, best_by_target: dict[int, _Seq],
@@ -517,7 +562,7 @@ class Advisor:
         ps = self.config.prediction_step
         if ps is None:
             return {}
-        stride = max(1, round(ps / self.config.step))
+        stride = max(1, round(ps / self._h))
         n = self.model.n_vehicles if self.model else 0
 
         def pick(ev: Any) -> Prediction:

@@ -224,3 +224,25 @@ def test_other_team_sizes(n):
     assert set(s.merits) == set(range(1, n + 1)) and set(s.tau) == set(range(1, n + 1)) - {back}
     assert s.best is not None and s.best != back and s.merits[s.best] > 0
     assert s.predictions[back].positions.shape[1:] == (n, 2)
+
+
+def test_stiff_spread_formation_gets_a_finer_step():
+    """Vehicles 1-2 km apart make the follower law stiff: the configured step would blow up."""
+    params = FormationParams()
+    pos = np.array([[0.0, 0.0], [-1500.0, 800.0], [900.0, -1200.0], [-400.0, -1800.0],
+                    [1600.0, 1000.0]])
+    cfg = AdvisorConfig(window=10.0, step=0.1)
+    model = FormationModel(params, STRAIGHT, 5)
+    with pytest.raises(ValueError, match="non-finite"):
+        model.system().evaluate([0], [], pos.ravel(), 0.0, 10.0, cfg.step, order=0)
+    adv = Advisor(params, STRAIGHT, cfg)
+    s = adv.solve(0.0, pos, 1)
+    assert s.step < cfg.step
+    assert np.isfinite(s.stay_cost) and all(np.isfinite(v) for v in s.merits.values())
+    u = adv.update(0.1, pos, 1)
+    assert u.step < cfg.step and np.isfinite(u.stay_cost)
+    # once settled, the configured step is used again
+    fleet = PlanarFleet(params, STRAIGHT, pos, max_step=0.002)
+    for _ in range(300):
+        fleet.step(0.1, 1)
+    assert adv.update(fleet.t, fleet.positions, 1).step == cfg.step
