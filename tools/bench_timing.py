@@ -248,6 +248,15 @@ def run(repeats: int, with_casadi: bool, out=sys.stdout):
     for prob in _problems():
         rows += _bench_problem(*prob, repeats=repeats, with_casadi=with_casadi)
     _print(rows, out)
+    if with_casadi:
+        print("\ntargets (issue 2): CasADi cold solve / our warm update >= 50x, "
+              "/ our cold solve >= 10x:", file=out)  # fmt: skip
+        for name in dict.fromkeys(r[0] for r in rows):
+            t = {r[1].split(" (")[0] + (" warm" if "warm" in r[1] else ""): r[4]
+                 for r in rows if r[0] == name}  # fmt: skip
+            ca_cold = t["casadi+ipopt"]
+            print(f"  {name:<12} warm: {ca_cold / t['cosim Alg.2 update warm']:7.0f}x   "
+                  f"cold: {ca_cold / t['cosim optimize']:6.0f}x", file=out)  # fmt: skip
     return rows
 
 
