@@ -66,7 +66,7 @@ def _run_info_from(rrd: Path):
 
     from cosim.sinks import RunInfo
 
-    ids, name, t_end, has_map = set(), "run", 0.0, False
+    ids, name, t_end, has_map, path = set(), "run", 0.0, False, None
     for c in RrdReader(str(rrd)).store().stream():
         parts = c.entity_path.strip("/").split("/")
         if parts[:2] == ["world", "uav"] and len(parts) == 3:
@@ -75,6 +75,9 @@ def _run_info_from(rrd: Path):
         if not c.is_static and "sim_time" in c.timeline_names:
             d = c.to_record_batch().to_pydict()
             t_end = max([t_end, *[t.total_seconds() for t in d["sim_time"]]])
+        if c.entity_path == "/world/mission_path" and c.is_static:
+            strip = c.to_record_batch().to_pydict()["LineStrips3D:strips"][0][0]
+            path = _Polyline(strip)
         if c.entity_path == "/__properties":
             d = c.to_record_batch().to_pydict()
             name = (d.get("RecordingInfo:name") or [[name]])[0][0] or name
@@ -83,8 +86,30 @@ def _run_info_from(rrd: Path):
     nan = math.nan
     return RunInfo(name=name, out_dir=None, vehicle_ids=tuple(sorted(ids)),
                    origin_lat_deg=0.0 if has_map else nan, origin_lon_deg=0.0 if has_map else nan,
-                   origin_alt_m=0.0, path=None, spacing_m=60.0, duration_s=t_end, fdm="?",
+                   origin_alt_m=0.0, path=path, spacing_m=60.0, duration_s=t_end, fdm="?",
                    realtime=False)
+
+
+class _Polyline:
+    """The recorded mission path as p(t): its vertices spread evenly over [0, duration]."""
+
+    def __init__(self, points):
+        import numpy as np
+
+        self.xy = np.asarray(points, dtype=float)[:, :2]
+
+    def position(self, t):
+        import numpy as np
+
+        t = np.asarray(t, dtype=float)
+        span = max(float(np.max(t)), 1e-9)
+        i = np.clip(np.round(t / span * (len(self.xy) - 1)).astype(int), 0, len(self.xy) - 1)
+        return self.xy[i]
+
+    def velocity(self, t):
+        import numpy as np
+
+        return np.zeros((*np.shape(t), 2))
 
 
 if __name__ == "__main__":

@@ -85,8 +85,7 @@ _GHOST_POINTS = 32      # samples per predicted trajectory (decimated from the a
 _LINE_UI = rr.components.Radius.ui_points(1.5)
 _GHOST_UI = rr.components.Radius.ui_points(1.0)
 
-_EVENT_LEVELS = {"failure": rr.TextLogLevel.ERROR, "warning": rr.TextLogLevel.WARN,
-                 "run": rr.TextLogLevel.DEBUG}
+_EVENT_LEVELS = {"failure": rr.TextLogLevel.ERROR, "warning": rr.TextLogLevel.WARN}
 
 # WGS-84 (NIMA TR8350.2): semi-major axis and first eccentricity squared.
 _WGS84_A = 6378137.0
@@ -180,7 +179,8 @@ def _has_map(run: RunInfo) -> bool:
 
 
 def build_blueprint(run: RunInfo, *, follow: bool = False) -> rrb.Blueprint:
-    """The viewer layout for ``run``: 3D scene and events left, map and plots right.
+    """The viewer layout for ``run``: formation close-up and events left; map (or the whole
+    mission in 3D, a second tab) and plots right.
 
     One time-series view per quantity; advice plots show a trailing minute (their quantities
     look a window ahead), flight plots two minutes, the cost plot the whole run so far.
@@ -207,20 +207,38 @@ def build_blueprint(run: RunInfo, *, follow: bool = False) -> rrb.Blueprint:
         plot("altitude", "Altitude MSL (m)", medium),
         grid_columns=1, name="Flight",
     )
-    scene = rrb.Spatial3DView(origin="world", name=f"{run.name}: formation (ENU, m)")
+    overview = rrb.Spatial3DView(origin="world", name=f"{run.name}: mission (ENU, m)")
+    # The main view: a close-up that follows the formation centroid, seen from the south-west
+    # and above at about eight spacings (in the mission overview the UAVs are specks).
+    layers = list(run.altitude_layers_m.values())
+    z = float(np.mean(layers)) if layers else 0.0
+    p0 = (np.asarray(_sample_path(run.path, np.array([0.0]))[0], dtype=float)
+          if run.path is not None else np.zeros(2))
+    d = 6.0 * max(run.spacing_m, 10.0)
+    closeup = rrb.Spatial3DView(
+        origin="world", name=f"{run.name}: formation (ENU, m; follows C x)",
+        eye_controls=rrb.EyeControls3D(
+            kind=rrb.Eye3DKind.Orbital, look_target=[p0[0], p0[1], z],
+            position=[p0[0] - d, p0[1] - d, z + 0.8 * d], eye_up=[0.0, 0.0, 1.0],
+            tracking_entity="world/centroid"))
+
     events = rrb.TextLogView(origin="events", name="Events")
-    right: list[Any] = []
-    if _has_map(run):
-        right.append(rrb.MapView(origin="map", name="Map"))
-    right.append(rrb.Tabs(advice, flight, name="Plots"))
-    shares = [2, 3] if len(right) == 2 else [1]
+    zoom = None
+    if run.path is not None and run.duration_s > 0 and _has_map(run):
+        # Web-Mercator zoom at which the path's extent spans ~500 px (156543 m/px at zoom 0).
+        pts = _sample_path(run.path, np.linspace(0.0, run.duration_s, 200))
+        extent = max(float(np.max(pts.max(axis=0) - pts.min(axis=0))), 200.0)
+        zoom = float(np.clip(np.log2(156543.0 * math.cos(math.radians(run.origin_lat_deg))
+                                     * 500.0 / extent), 1.0, 19.0))
+    top = (rrb.Tabs(rrb.MapView(origin="map", name="Map", zoom=zoom), overview,
+                    name="Map / mission") if _has_map(run) else overview)
     return rrb.Blueprint(
         rrb.Horizontal(
-            rrb.Vertical(scene, events, row_shares=[3, 1]),
-            rrb.Vertical(*right, row_shares=shares),
+            rrb.Vertical(closeup, events, row_shares=[3, 1]),
+            rrb.Vertical(top, rrb.Tabs(advice, flight, name="Plots"), row_shares=[2, 3]),
             column_shares=[3, 2],
         ),
-        rrb.TimePanel(state="expanded", timeline=TIMELINE,
+        rrb.TimePanel(state="collapsed", timeline=TIMELINE,
                       play_state="following" if follow else None),
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
@@ -386,6 +404,7 @@ class RerunSink:
         self._last_track_t = -math.inf
         self._last_ghost_t = -math.inf
         self._last_t = 0.0
+        self._last_event_kind: str | None = None
         self._up = {vid: float(self._run.altitude_layers_m.get(vid, 0.0)) for vid in self._ids}
 
     def _log_static(self, run: RunInfo) -> None:
@@ -430,9 +449,9 @@ class RerunSink:
                                                           radii=rr.components.Radius.ui_points(3.0),
                                                           labels=["C x"]), static=True)
 
-        # Bodies are drawn larger than life (span 0.35 k, at least 6 m) so that the formation
+        # Bodies are drawn larger than life (span k/2, at least 6 m) so that the formation
         # reads at mission scale; the real airframe would be a few pixels.
-        span = max(6.0, 0.35 * run.spacing_m)
+        span = max(6.0, 0.5 * run.spacing_m)
         self._span = span
         c = span / 2.0
         centers = [(0.0, 0.0, 0.0), (0.05 * c, 0.0, 0.0), (-0.55 * c, 0.0, 0.0),
@@ -692,6 +711,7 @@ class RerunSink:
         who = f"[UAV {event.vehicle}] " if event.vehicle is not None else ""
         level = _EVENT_LEVELS.get(event.kind, rr.TextLogLevel.INFO)
         rec.log("events", rr.TextLog(f"{event.kind}: {who}{event.message}", level=level))
+        self._last_event_kind = event.kind
 
     # ---------------------------------------------------------------- flush/close
     def _flush(self) -> None:
@@ -811,10 +831,11 @@ class RerunSink:
         try:
             try:
                 self._flush()
-                status = (summary or {}).get("status")
-                rec.set_time(TIMELINE, duration=self._last_t)
-                rec.log("events", rr.TextLog(f"run: ended ({status})" if status else
-                                             "run: ended", level=rr.TextLogLevel.INFO))
+                if self._last_event_kind != "run":   # the runner did not log the end itself
+                    status = (summary or {}).get("status")
+                    rec.set_time(TIMELINE, duration=self._last_t)
+                    rec.log("events", rr.TextLog(f"run: ended ({status})" if status else
+                                                 "run: ended", level=rr.TextLogLevel.INFO))
             finally:
                 self._rec = None
                 rec.flush(timeout_sec=5.0)
