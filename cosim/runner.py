@@ -143,17 +143,20 @@ def build_mission(sc: Scenario):
     from cosim.mission import MissionPath
 
     origin = (sc.origin.lat_deg, sc.origin.lon_deg, sc.origin.alt_m)
-    if sc.mission.waypoints is not None:
-        return MissionPath.from_waypoints([list(p) for p in sc.mission.waypoints],
-                                          speed=sc.mission.speed_mps, name=sc.name)
-    f = mission_file(sc)
-    if f is None:
-        raise ValueError(f"mission.path: no mission path {sc.mission.path!r}")
-    path = MissionPath.from_file(f, origin=origin)
-    if sc.mission.speed_mps is not None and sc.mission.speed_mps != path.speed:
-        path = MissionPath.from_waypoints(path.waypoints, speed=sc.mission.speed_mps,
-                                          turn_radius=path.turn_radius, loop=path.loop,
-                                          name=path.name)
+    try:
+        if sc.mission.waypoints is not None:
+            return MissionPath.from_waypoints([list(p) for p in sc.mission.waypoints],
+                                              speed=sc.mission.speed_mps, name=sc.name)
+        f = mission_file(sc)
+        if f is None:
+            raise ValueError(f"no mission path {sc.mission.path!r}")
+        path = MissionPath.from_file(f, origin=origin)
+        if sc.mission.speed_mps is not None and sc.mission.speed_mps != path.speed:
+            path = MissionPath.from_waypoints(path.waypoints, speed=sc.mission.speed_mps,
+                                              turn_radius=path.turn_radius, loop=path.loop,
+                                              name=path.name)
+    except ValueError as exc:
+        raise ValueError(f"mission: {exc}") from None
     return path
 
 
