@@ -85,43 +85,48 @@ def newton_direction(gradient, hessian, tau, lo, hi, *, tight_tol=None):
     if not tight:
         return _free_newton(g, H, slack, M)
     work = list(tight)
-    d = np.zeros(M)
-    regularized = False
-    for _ in range(4 * (M + 2)):
+
+    def solve(work):
+        """Newton direction on the null space of the working rows (floored eigenvalues)."""
         if work:
-            Aw = A[work]
             # Null space of the active rows (orthonormal, via SVD).
-            _, sv, vt = np.linalg.svd(Aw)
-            rank = int(np.sum(sv > 1e-10))
-            Z = vt[rank:].T
+            _, sv, vt = np.linalg.svd(A[work])
+            Z = vt[int(np.sum(sv > 1e-10)) :].T
         else:
             Z = np.eye(M)
         if Z.shape[1] == 0:
-            d = np.zeros(M)
-            reg = False
-        else:
-            B = Z.T @ H @ Z
-            w, V = np.linalg.eigh(0.5 * (B + B.T))
-            scale = max(1.0, float(np.max(np.abs(w))))
-            floor = 1e-8 * scale
-            reg = bool(np.any(w <= floor))
-            w = np.maximum(np.abs(w), floor)
-            zg = Z.T @ g
-            d = -Z @ (V @ ((V.T @ zg) / w))
+            return np.zeros(M), False
+        B = Z.T @ H @ Z
+        w, V = np.linalg.eigh(0.5 * (B + B.T))
+        floor = 1e-8 * max(1.0, float(np.max(np.abs(w))))
+        reg = bool(np.any(w <= floor))
+        return -Z @ (V @ ((V.T @ (Z.T @ g)) / np.maximum(np.abs(w), floor))), reg
+
+    seen = set()
+    settled = False
+    for _ in range(4 * (M + 2)):
+        key = frozenset(work)
+        if key in seen:
+            break  # cycling between working sets (possible with a modified Hessian)
+        seen.add(key)
+        d, regularized = solve(work)
         # A tight constraint left out of the working set must not be crossed.
         viol = [(float(A[k] @ d), k) for k in tight if k not in work and A[k] @ d < -1e-14]
         if viol:
             work.append(min(viol)[1])
             continue
         if work:
-            r = g + H @ d
-            mu, *_ = np.linalg.lstsq(A[work].T, r, rcond=None)
+            mu, *_ = np.linalg.lstsq(A[work].T, g + H @ d, rcond=None)
             kmin = int(np.argmin(mu))
             if mu[kmin] < -1e-12 * max(1.0, float(np.max(np.abs(g)))):
                 work.pop(kmin)
                 continue
-        regularized = reg
+        settled = True
         break
+    if not settled:
+        # Fall back to keeping every tight constraint: feasible and still a descent direction.
+        work = list(tight)
+        d, regularized = solve(work)
     ad = A @ d
     gamma = 1.0
     for k in range(M + 1):

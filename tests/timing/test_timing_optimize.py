@@ -2,6 +2,8 @@
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from cosim.timing import RecedingHorizonTracker, newton_direction, newton_step, optimize
 from cosim.timing import problems as P
@@ -173,3 +175,44 @@ def test_no_switching_time_left():
     assert trk.sequence == [1] and up.tau.size == 0 and not up.switch_due
     with pytest.raises(ValueError, match="no switching time left"):
         trk.switch_taken()
+
+
+@settings(max_examples=200, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), M=st.integers(1, 5))
+def test_newton_direction_is_feasible_and_descends(seed, M):
+    rng = np.random.default_rng(seed)
+    lo, hi = 0.0, 10.0
+    tau = np.sort(rng.uniform(lo, hi, M))
+    # Collapse some switching times onto each other and onto the bounds.
+    for i in range(M):
+        r = rng.uniform()
+        if r < 0.15:
+            tau[i] = lo
+        elif r < 0.3:
+            tau[i] = hi
+        elif r < 0.45 and i > 0:
+            tau[i] = tau[i - 1]
+    tau = np.sort(tau)
+    g = rng.normal(size=M)
+    B = rng.normal(size=(M, M))
+    H = B @ B.T if rng.uniform() < 0.5 else B + B.T  # PD or indefinite
+    d, gamma, _, _ = newton_direction(g, H, tau, lo, hi)
+    assert 0.0 <= gamma <= 1.0
+    assert g @ d <= 1e-12 * np.linalg.norm(g) * max(np.linalg.norm(d), 1.0)
+    new = tau + gamma * d
+    tol = 1e-9
+    assert new[0] >= lo - tol and new[-1] <= hi + tol and np.all(np.diff(new) >= -tol)
+
+
+def test_tracker_restarts_phase1_that_runs_out_of_horizon():
+    system = P.fishing()
+    trk = RecedingHorizonTracker(system, [0, 1, 0], horizon=1.0, step=0.05, tol=1e-12)
+    trk.reset(0.0)
+    x = np.array([0.5, 0.7])
+    first = trk.update(0.0, x)
+    assert first.phase == 1 and not first.restarted and first.window == (0.0, 1.0)
+    # Still in phase 1 when less than two RK4 steps of its horizon remain: start it again.
+    assert not first.entered_phase2  # one step from the default start is not converged
+    up = trk.update(0.95, x)
+    assert up.restarted and up.window == (0.95, 1.95) and up.phase in (1, 2)
+    assert np.all((up.tau >= 0.95) & (up.tau <= 1.95))
