@@ -1,0 +1,44 @@
+"""A real Ctrl-C (SIGINT) to a running `cosim run`: exit 130, a complete, readable folder."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pyarrow.parquet as pq
+
+
+def test_sigint_mid_flight(tmp_path):
+    out = tmp_path / "run"
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "cosim", "run", "survey", "--fdm", "planar", "--realtime",
+         "--set", "advisor.enabled=false",
+         "--out", str(out), "--no-rrd", "-q"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
+    try:
+        # wait until the flight is under way (realtime: it stays in the air long enough)
+        deadline = time.monotonic() + 60.0
+        while time.monotonic() < deadline:
+            ev = out / "events.jsonl"
+            if ev.is_file() and ev.read_text().count("\n") >= 1:
+                break
+            time.sleep(0.1)
+        time.sleep(1.5)
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, err.decode()
+    s = json.loads((out / "summary.json").read_text())
+    assert s["status"] == "interrupted" and 0.5 < s["duration_flown_s"] < 60.0
+    tel = pq.read_table(out / "telemetry.parquet")
+    assert tel.num_rows > 0 and max(tel.column("t_s").to_pylist()) <= s["duration_flown_s"]
+    last = json.loads((out / "events.jsonl").read_text().splitlines()[-1])
+    assert last["kind"] == "run" and last["data"]["status"] == "interrupted"
+    assert (out / "summary.png").is_file()
