@@ -559,6 +559,13 @@ class RunSpec:
 
         return load_scenario(self.base, list(self.overrides))
 
+    def task(self, out_dir: str | None = None) -> RunTask:
+        """The :class:`RunTask` that flies this run (its scenario resolved here)."""
+        from cosim.scenario import dump_toml
+
+        return RunTask(index=self.index, scenario_toml=dump_toml(self.scenario()),
+                       out_dir=out_dir)
+
     @property
     def rerun(self) -> str:
         """A shell command that flies this run alone with ``cosim run``."""
@@ -619,21 +626,22 @@ def _plan_digest(sweep: Sweep, specs: list[RunSpec]) -> str:
 class RunTask:
     """What a worker needs to fly one run: self-contained, picklable.
 
+    The scenario travels resolved, as TOML text (:func:`cosim.scenario.dump_toml`, which
+    loads back to the identical scenario), so a remote worker needs neither the sweep file
+    nor the base scenario file; only a mission path given as a file must exist there.
+
     Attributes
     ----------
     index : int
         Row index.
-    base : str
-        Base scenario (built-in name or absolute path; must be readable on the worker).
-    overrides : tuple of str
-        The run's overrides.
+    scenario_toml : str
+        The run's resolved scenario.
     out_dir : str or None
         Per-run output folder (``keep_runs``), else None: nothing is written by the run.
     """
 
     index: int
-    base: str
-    overrides: tuple[str, ...]
+    scenario_toml: str
     out_dir: str | None = None
 
 
@@ -668,9 +676,9 @@ def fly(task: RunTask) -> dict[str, Any]:
     row: dict[str, Any] = {}
     try:
         from cosim.runner import run
-        from cosim.scenario import load_scenario
+        from cosim.scenario import parse_scenario
 
-        sc = load_scenario(task.base, list(task.overrides))
+        sc = parse_scenario(tomllib.loads(task.scenario_toml), where=f"run {task.index}")
         out = Path(task.out_dir) if task.out_dir else None
         result = run(sc, out_dir=out, plot=out is not None)
         head, summary = _classify(result)
@@ -797,9 +805,13 @@ def _drive_dask(tasks: list[RunTask], task_fn, address: str, workers: int, max_r
     with contextlib.ExitStack() as stack:
         if address == "local":
             # The scheduler of a LocalCluster lives in this process: its allowed-failures is
-            # the retry bound. A remote scheduler applies its own setting.
+            # the retry bound (a remote scheduler applies its own settings). A dying worker
+            # charges a failure to every task assigned to it; worker-saturation 1.0 assigns
+            # a single-threaded worker one task at a time, so only the run that was flying
+            # is charged (no prefetch lost: runs take seconds, dispatch milliseconds).
             stack.enter_context(dask.config.set({
-                "distributed.scheduler.allowed-failures": max_retries}))
+                "distributed.scheduler.allowed-failures": max_retries,
+                "distributed.scheduler.worker-saturation": 1.0}))
             cluster = stack.enter_context(LocalCluster(
                 n_workers=workers, threads_per_worker=1, processes=True,
                 dashboard_address=None, silence_logs=logging.ERROR))
@@ -1134,9 +1146,8 @@ def run_sweep(sweep: Sweep | str | Path, out_dir: str | Path, *, dask: str | Non
         todo = [s for s in specs if s.index not in done]
         n_skipped = len(specs) - len(todo)
         by_index = {s.index: s for s in specs}
-        tasks = [RunTask(index=s.index, base=s.base, overrides=s.overrides,
-                         out_dir=str((out_dir / "runs" / f"{s.index:06d}").resolve())
-                         if keep_runs else None) for s in todo]
+        tasks = [s.task(str((out_dir / "runs" / f"{s.index:06d}").resolve())
+                        if keep_runs else None) for s in todo]
         attempts: Counter = Counter()
         bar = _Progress(len(specs), n_skipped, progress,
                         failed=sum(r.get("status") != "ok" for r in done.values()))

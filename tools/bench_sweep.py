@@ -101,23 +101,23 @@ def bench_overhead(tmp: Path, many: int) -> list:
 
 
 WARMUP = """
-import time
+import sys, time
 from cosim.sweep import RunTask, fly
-ov = {overrides!r}
+task = RunTask(0, sys.stdin.read())
 walls = []
 for _ in range(3):
     t0 = time.perf_counter()
-    fly(RunTask(0, "survey", ov))
+    fly(task)
     walls.append(time.perf_counter() - t0)
 print(walls[0] - min(walls[1:]))
 """
 
 
-def worker_warmup(overrides: tuple[str, ...]) -> float:
+def worker_warmup(task: RunTask) -> float:
     """Extra wall time of the first run in a fresh process (numba cache loads, imports)."""
     import subprocess
 
-    out = subprocess.run([sys.executable, "-c", WARMUP.format(overrides=overrides)],
+    out = subprocess.run([sys.executable, "-c", WARMUP], input=task.scenario_toml,
                          check=True, capture_output=True, text=True).stdout
     return float(out.split()[-1])
 
@@ -127,8 +127,7 @@ def bench(backend: str, runs: int, duration: float, advisor_hz: float, tmp: Path
     path.write_text(SWEEP.format(backend=backend, runs=runs, duration=duration,
                                  advisor_hz=advisor_hz))
     sweep = load_sweep(path)
-    tasks = [RunTask(index=s.index, base=s.base, overrides=s.overrides)
-             for s in plan_runs(sweep)]
+    tasks = [s.task() for s in plan_runs(sweep)]
     fly(tasks[0])  # warm this process's numba caches and imports, as a worker is warm
     # One throw-away pool sweep so that no measured executor pays a one-off numba compile
     # (the on-disk cache is shared; a kernel changed since the last run compiles once).
@@ -192,8 +191,8 @@ def main(argv: list[str] | None = None) -> int:
             for label in ("pool", "dask"):
                 eff = rpm[(label, 2)] / (2 * rpm[(label, 1)])
                 print(f"scaling efficiency {label}: {eff:.2f} (2 workers vs 1)")
-            ov = plan_runs(load_sweep(Path(d) / f"bench-{backend}.toml"))[0].overrides
-            print(f"first run in a fresh worker process: +{worker_warmup(ov):.2f} s "
+            first = plan_runs(load_sweep(Path(d) / f"bench-{backend}.toml"))[0].task()
+            print(f"first run in a fresh worker process: +{worker_warmup(first):.2f} s "
                   "(imports, numba cache loads; once per worker)")
         many = 50
         print(f"\nexecutor costs (no-op runs; start-up = 1-run sweep, dispatch = per run "

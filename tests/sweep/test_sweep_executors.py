@@ -228,7 +228,7 @@ def test_dask_run_that_always_kills_its_worker_is_lost(tmp_path, reference):
     assert res.counts.get("lost") == 1 and res.counts.get("ok") == 7
     d = read_table(out).to_pydict()
     assert d["status"][6] == "lost" and "dask" in d["message"][6]
-    assert 2 <= flown(tmp_path).count(6) <= 3  # 1 + allowed-failures (worker-saturation)
+    assert flown(tmp_path).count(6) == 2  # 1 + allowed-failures
     assert sorted(journal_indices(out)) == list(range(8))
 
 
