@@ -435,6 +435,7 @@ class CoSimulation:
             except ValueError as exc:
                 raise ValueError(f"advisor: {exc}") from None
             self.advisor = Advisor(self.params, self.path, cfg)
+            self._advisor_factory = lambda: Advisor(self.params, self.path, cfg)
         self.info = RunInfo(
             name=sc.name, out_dir=out_dir, vehicle_ids=tuple(range(1, self.n_vehicles + 1)),
             origin_lat_deg=sc.origin.lat_deg, origin_lon_deg=sc.origin.lon_deg,
@@ -535,6 +536,8 @@ class CoSimulation:
         published = None
         last_best: Any = ("init",)
         last_now = False
+        if self.realtime:
+            self._warm_up()
         wall0 = time.perf_counter()
         last_progress = -1.0
         last_behind_warn = -math.inf
@@ -732,6 +735,19 @@ class CoSimulation:
                 "error": EXIT_FAILED}[status]
         return RunResult(status=status, exit_code=code, message=message, summary=summary,
                          out_dir=self.out_dir)
+
+    def _warm_up(self) -> None:
+        # Load the compiled kernels before the wall clock starts, so a real-time run does not
+        # begin a second behind. A throwaway advisor: the real one's state is untouched, so
+        # the run is the same as in fast time.
+        pos = self.truth.positions()
+        t0 = 0.0
+        self._formation_velocity(pos, t0, self.leader, self.params, self.path)
+        if self.advisor is not None:
+            try:
+                self._advisor_factory().update(t0, pos.copy(), self.leader)
+            except Exception:
+                pass  # a failing update is reported by the run itself
 
     def _output(self, t: float, cost: float, stats: _Stats) -> None:
         o0 = time.perf_counter()
