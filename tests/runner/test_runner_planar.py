@@ -279,3 +279,21 @@ def test_a_failing_advisor_update_is_logged_and_the_flight_goes_on(tmp_path, mon
     assert [round(e["t"], 6) for e in warn] == [5.1, 5.2, 5.3]
     adv = advisor_rows(tmp_path)
     assert len(adv["t_s"]) == 100 - 3
+
+
+def test_realtime_paces_and_computes_what_fast_time_computes(tmp_path):
+    import time
+
+    sc = _fig4("duration=2")
+    run(sc, out_dir=tmp_path / "fast", plot=False)
+    w0 = time.perf_counter()
+    res = run(sc, out_dir=tmp_path / "rt", plot=False, realtime=True)
+    wall = time.perf_counter() - w0
+    assert wall >= 2.0 and res.summary["realtime"] is True
+    for name in ("telemetry.parquet", "advisor.parquet"):
+        a = pq.read_table(tmp_path / "fast" / name).drop_columns(
+            ["compute_time_s"] if name == "advisor.parquet" else [])
+        b = pq.read_table(tmp_path / "rt" / name).drop_columns(
+            ["compute_time_s"] if name == "advisor.parquet" else [])
+        same, why = tables_identical(a, b)
+        assert same, f"{name}: {why}"
