@@ -123,6 +123,17 @@ def test_two_switch_candidates_never_worse():
         assert two.merits[j] >= one.merits[j] - 1e-6 * one.stay_cost
         assert two.sequences[j][:2] == (leader, j)
         assert len(two.sequences[j]) in (2, 3)
+    # and on-line: phase-2 steps on the two-switch sequences keep their cost no worse
+    adv = Advisor(params, path, AdvisorConfig(window=20.0, step=0.1, max_switches=2))
+    adv.solve(t, pos, leader)
+    fleet = PlanarFleet(params, path, pos, t0=t)
+    for _ in range(3):
+        fleet.step(0.1, leader)
+        u = adv.update(fleet.t, fleet.positions, leader)
+        assert u.phase == 2
+        for j, cost in u.candidate_costs.items():
+            assert cost <= u.stay_cost * (1 + 1e-6)
+            assert len(u.sequences[j]) in (2, 3) and u.sequences[j][:2] == (leader, j)
 
 
 def test_plain_and_compiled_paths_agree():
