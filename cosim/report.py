@@ -102,11 +102,20 @@ def summary_png(run_dir: Path, out: Path | None = None) -> Path:
             ax_map.plot(x[-1], y[-1], "s", color=_vcol(vid), mec="k", ms=7, zorder=3)
             ax_map.annotate(str(vid), (x[-1], y[-1]), xytext=(5, 5),
                             textcoords="offset points", fontsize=10, weight="bold")
-    ax_map.set_aspect("equal", adjustable="datalim")
     ax_map.autoscale_view()
+    x0, x1 = ax_map.get_xlim()
+    y0, y1 = ax_map.get_ylim()
+    stretch = (x1 - x0) / max(y1 - y0, 1e-9) / 1.2
+    title = f"{name}: ground tracks by role"
+    if stretch > 4.0:
+        # a long straight route would leave an equal-aspect map empty: stretch north, say so
+        title += f"  (north stretched x{stretch:.0f})"
+    else:
+        ax_map.set_aspect("equal", adjustable="datalim")
+        ax_map.autoscale_view()
     ax_map.set_xlabel("east (m)")
     ax_map.set_ylabel("north (m)")
-    ax_map.set_title(f"{name}: ground tracks by role")
+    ax_map.set_title(title)
     ax_map.grid(alpha=0.3)
     ax_map.legend(handles=[
         Line2D([], [], color=ROLE_COLOURS["leader"], lw=2, label="leader"),
