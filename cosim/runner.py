@@ -2,20 +2,21 @@
 
 :func:`build` turns a :class:`~cosim.scenario.Scenario` into a :class:`CoSimulation`; its
 :meth:`~CoSimulation.run` flies it and returns a :class:`RunResult`. The runner owns an integer
-tick count, ``t = tick / fdm_hz``; every other rate divides the FDM rate (checked when the
-scenario is validated and again here). One tick, in order:
+tick count, ``t = tick / fdm_hz``; every other rate divides the FDM rate, and the advisor
+and sink rates divide the guidance rate (checked when the scenario is validated and again
+here). The loop runs once per guidance tick, in this order:
 
 1. at advisor rate: publish the suggestion computed from the previous advisor snapshot
    (a fixed latency of one advisor period, whether or not the update ran in a worker thread,
    so runs are deterministic), events for it, and the advice-following pilot sees it;
-2. at guidance rate: pilot sources put due commands into the one :class:`PilotQueue`; the
-   queue is drained, each command applied, stamped with ``t`` and recorded; planar positions
-   -> formation law (the pilot's velocity for a pilot-flown leader) -> guidance -> autopilot
-   setpoints (jsbsim) or one step of the planar model (planar); failures are checked;
+2. pilot sources put due commands into the one :class:`PilotQueue`; the queue is drained,
+   each command applied, stamped with ``t`` and recorded; planar positions -> formation law
+   (the pilot's velocity for a pilot-flown leader) -> guidance -> autopilot setpoints
+   (jsbsim) or one step of the planar model (planar); failures are checked;
 3. at advisor rate: a new advisor update starts on a snapshot (positions, leader, pilot
    velocity) at ``t``;
-4. at output rate: sinks get a :class:`~cosim.sinks.Snapshot`;
-5. the FDMs step to ``t + dt`` (jsbsim backend).
+4. at each sink's rate: sinks get a :class:`~cosim.sinks.Snapshot`;
+5. the FDMs step ``fdm_hz / guidance_hz`` times, to the next guidance tick (jsbsim).
 
 Ctrl-C (KeyboardInterrupt) or a failure ends the loop; sinks are always closed, so the files
 written so far are complete, and the summary says how the run ended.
