@@ -187,7 +187,7 @@ class Suggestion:
         Wall time of this call, s.
     predictions : dict[int, Prediction]
         Predicted trajectory for each candidate, and for the leader meaning "stay" (while
-        pilot-flown the leader's entry is "hand back to the leader at its tau").
+        pilot-flown: flying on at the pilot's velocity).
     window : tuple[float, float]
         The horizon of this tick, s.
     sequences : dict[int, tuple[int, ...]]
@@ -572,7 +572,6 @@ class Advisor:
             return Prediction(ev.times[k], ev.states[k].reshape(-1, n, 2))
 
         out = {j: pick(s.evaluation) for j, s in best_by_target.items()
-               if s.evaluation is not None}
-        if leader not in out:
-            out[leader] = pick(stay)
+               if s.evaluation is not None and j != leader}
+        out[leader] = pick(stay)
         return out

@@ -70,6 +70,9 @@ def test_fig5_manual_excursion_then_release():
     # while flown, the advice is about handing back: all three candidates, the flown one included
     assert set(s.tau) == {1, 2, 3} and s.best is not None
     assert min(s.merits.values()) > 0  # anything beats flying on north-west for 30 s
+    stay = s.predictions[1]  # the leader's entry: flying on at the pilot's velocity
+    np.testing.assert_allclose(stay.positions[:, 0] - stay.positions[0, 0],
+                               np.outer(stay.times - stay.times[0], v), atol=1e-6)
     pos = fleet.positions
     closest = int(np.argmin(np.linalg.norm(pos - STRAIGHT.position(fleet.t), axis=1))) + 1
     assert closest != 1 and pos[0, 1] > 600.0
