@@ -779,8 +779,11 @@ class CoSimulation:
                     if v == ep["vehicle"]:
                         accepted.append(t_c - ep["t"])
                     break
+        from cosim import __version__
+
         return {
             "scenario": sc.name,
+            "cosim_version": __version__,
             "status": status,
             "message": message,
             "exit_code": {"completed": 0, "failed": 1, "interrupted": 130, "error": 1}[status],
