@@ -678,6 +678,26 @@ def _copy(fn, g, qualname):
     return new
 
 
+def _stamp_deep(func) -> str:
+    """_stamp of a kernel and of every jitted function it reaches through its globals.
+
+    The engine inlines the kernels; a kernel calling a helper in another file (a mission path,
+    say) must invalidate the engine's cache entry when that file changes.
+    """
+    seen: dict = {}
+    todo = [func]
+    while todo:
+        f = todo.pop()
+        py = getattr(f, "py_func", None)
+        if py is None or id(py) in seen:
+            continue
+        seen[id(py)] = _stamp(f)
+        names = getattr(getattr(py, "__code__", None), "co_names", ())
+        glob = getattr(py, "__globals__", {})
+        todo.extend(glob[nm] for nm in names if nm in glob and hasattr(glob[nm], "py_func"))
+    return "|".join(sorted(seen.values()))
+
+
 def _stamp(func) -> str:
     """Identity of a kernel for the cache key: module, qualname, and its source file's stamp."""
     py = getattr(func, "py_func", func)
@@ -708,7 +728,9 @@ def bind_compiled(kernels: dict) -> Bound:
     """Bind the templates to numba kernels and jit them (cache=True). Memoised per kernel set."""
     from numba import njit
 
-    key = tuple(sorted((k, _stamp(v) if callable(v) else repr(v)) for k, v in kernels.items()))
+    key = tuple(
+        sorted((k, _stamp_deep(v) if callable(v) else repr(v)) for k, v in kernels.items())
+    )
     ident = tuple(sorted((k, id(v)) for k, v in kernels.items()))
     got = _COMPILED.get(ident)
     if got is not None:
