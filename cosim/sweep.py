@@ -1059,6 +1059,7 @@ class _Progress:
         self.failed = failed
         if not enabled:
             return
+        from rich.console import Console
         from rich.progress import (
             BarColumn,
             MofNCompleteColumn,
@@ -1071,7 +1072,7 @@ class _Progress:
         self._p = Progress(TextColumn("sweep"), BarColumn(), MofNCompleteColumn(),
                            TextColumn("{task.fields[fail]} failed"), TimeElapsedColumn(),
                            TextColumn("ETA"), TimeRemainingColumn(), transient=False,
-                           console=None)
+                           console=Console(stderr=True))  # stdout stays for the results
         self._task = self._p.add_task("sweep", total=total, completed=done, fail=failed)
         self._p.start()
 

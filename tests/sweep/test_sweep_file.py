@@ -266,3 +266,18 @@ def test_run_outcomes_become_status_and_failure_kind():
     assert head["status"] == "error" and head["failure_kind"] == "ZeroDivisionError"
     head, _ = _classify(result("interrupted", "interrupted by the user at t = 1.00 s"))
     assert head["status"] == "error" and head["failure_kind"] == "interrupted"
+
+
+def test_progress_shows_runs_done_failures_and_eta(capsys):
+    from cosim.sweep import _Progress
+
+    bar = _Progress(total=5, done=2, enabled=True, failed=1)  # resumed: 2 done, 1 failed
+    bar.advance(failed=True)
+    bar.advance(failed=False)
+    bar.close()
+    out = capsys.readouterr().err
+    assert "4/5" in out and "2 failed" in out and "ETA" in out
+    quiet = _Progress(total=5, done=0, enabled=False)
+    quiet.advance(failed=True)
+    quiet.close()
+    assert capsys.readouterr().err == ""
