@@ -29,6 +29,8 @@ happens.
 
 from __future__ import annotations
 
+import functools
+import itertools
 import math
 import shutil
 import subprocess
@@ -69,7 +71,7 @@ VEHICLE_PALETTE = [
     (227, 119, 194), (188, 189, 34), (127, 127, 127),
 ]
 
-_FLUSH_S = 20.0         # simulated seconds of samples per send_columns batch: each batch is a
+_FLUSH_S = 60.0         # simulated seconds of samples per send_columns batch: each batch is a
                         # chunk with ~1.4 kB of schema and a fixed cost per call, so fewer,
                         # longer chunks keep files small and logging cheap
 _LIVE_FLUSH_WALL_S = 0.5  # with a viewer attached, also flush this often in wall time
@@ -159,6 +161,22 @@ def _tcol(times: Any) -> rr.TimeColumn:
     return rr.TimeColumn(TIMELINE, duration=ns.astype("timedelta64[ns]"))
 
 
+_TRAIL_ALPHA = [int(40 + 215 * (k + 1) / _TRAIL_SEGMENTS) for k in range(_TRAIL_SEGMENTS)]
+
+
+@functools.lru_cache(maxsize=64)
+def _ghost_index(k: int) -> np.ndarray:
+    """At most _GHOST_POINTS sample indices of a K-point prediction, both ends kept."""
+    return np.unique(np.linspace(0, k - 1, min(k, _GHOST_POINTS)).round().astype(int))
+
+
+@functools.lru_cache(maxsize=256)
+def _trail_edges(n: int) -> tuple[tuple[int, int], ...]:
+    """(first, last) sample of each fading segment of an ``n``-point trail."""
+    e = np.linspace(0, n - 1, _TRAIL_SEGMENTS + 1).round().astype(int).tolist()
+    return tuple(itertools.pairwise(e))
+
+
 def _strips_array(strips: list, geo: bool) -> pa.Array:
     """Arrow array of line strips in one go (rerun converts strip by strip, ~50 us each)."""
     if geo:
@@ -168,8 +186,12 @@ def _strips_array(strips: list, geo: bool) -> pa.Array:
     lengths = np.fromiter((len(x) for x in strips), dtype=np.int32, count=len(strips))
     offsets = np.zeros(len(strips) + 1, dtype=np.int32)
     np.cumsum(lengths, out=offsets[1:])
-    flat = (np.concatenate([np.asarray(x, dtype=ftype).reshape(-1) for x in strips])
-            if strips else np.zeros(0, dtype=ftype))
+    if not strips:
+        flat = np.zeros(0, dtype=ftype)
+    elif all(isinstance(x, np.ndarray) for x in strips):
+        flat = np.concatenate([x.reshape(-1) for x in strips]).astype(ftype, copy=False)
+    else:   # lists of point tuples (trails, tracks): one conversion for the whole batch
+        flat = np.array([c for x in strips for p in x for c in p], dtype=ftype)
     inner = pa.FixedSizeListArray.from_arrays(pa.array(flat), type=dtype.value_type)
     return pa.ListArray.from_arrays(pa.array(offsets), inner, type=dtype)
 
@@ -406,6 +428,13 @@ class RerunSink:
         self._last_t = 0.0
         self._last_event_kind: str | None = None
         self._up = {vid: float(self._run.altitude_layers_m.get(vid, 0.0)) for vid in self._ids}
+        self._paths = {  # entity paths by vehicle id, formatted once
+            "trail": {v: f"world/trails/{v}" for v in self._ids},
+            "track": {v: f"map/track/{v}" for v in self._ids},
+            "cost": {v: f"plots/cost/switch_to_{v}" for v in self._ids},
+            "merit": {v: f"plots/merit/{v}" for v in self._ids},
+            "tts": {v: f"plots/time_to_switch/{v}" for v in self._ids},
+        }
 
     def _log_static(self, run: RunInfo) -> None:
         rec = self._rec
@@ -594,20 +623,17 @@ class RerunSink:
                 pts.append(now[1:4])
             strips, colors = [], []
             if len(pts) >= 2:
-                pts = np.asarray(pts)
-                edges = np.linspace(0, len(pts) - 1, _TRAIL_SEGMENTS + 1).round().astype(int)
-                for k in range(_TRAIL_SEGMENTS):
-                    a, b = edges[k], edges[k + 1]
+                for k, (a, b) in enumerate(_trail_edges(len(pts))):
                     if b > a:
                         strips.append(pts[a:b + 1])
-                        colors.append((*role_rgb, int(40 + 215 * (k + 1) / _TRAIL_SEGMENTS)))
-            self._add_rows(f"world/trails/{vid}", t, strips, colors)
+                        colors.append((*role_rgb, _TRAIL_ALPHA[k]))
+            self._add_rows(self._paths["trail"][vid], t, strips, colors)
             if track_due:
                 geo = [p[1:] for p in self._track[vid]]
                 if math.isfinite(now[4]) and math.isfinite(now[5]):
                     geo.append(now[4:6])
                 if len(geo) >= 2:
-                    self._add_rows(f"map/track/{vid}", t, [np.asarray(geo)], [(*role_rgb, 255)])
+                    self._add_rows(self._paths["track"][vid], t, [geo], [(*role_rgb, 255)])
 
     # ---------------------------------------------------------------- advice
     def on_advice(self, t: float, suggestion: Any) -> None:
@@ -642,15 +668,22 @@ class RerunSink:
 
         if s.stay_cost is not None and math.isfinite(s.stay_cost):
             self._append("plots/cost/stay", t, float(s.stay_cost))
+        paths = self._paths
+        unknown = ({*(s.candidate_costs or {}), *(s.merits or {}), *(s.tau or {})}
+                   - self._index.keys())
+        if unknown:
+            raise ValueError(f"RerunSink.on_advice: vehicles {sorted(unknown)} in the "
+                             f"suggestion are not in the run's vehicle_ids {self._ids}")
         for j, c in (s.candidate_costs or {}).items():
             if c is not None and math.isfinite(c):
-                self._append(f"plots/cost/switch_to_{int(j)}", t, float(c))
+                self._append(paths["cost"][j], t, float(c))
         for j, m in (s.merits or {}).items():
             if m is not None and math.isfinite(m):
-                self._append(f"plots/merit/{int(j)}", t, float(m))
+                self._append(paths["merit"][j], t, float(m))
+        leader = s.leader
         for j, tau in (s.tau or {}).items():
-            if tau is not None and math.isfinite(tau) and int(j) != int(s.leader):
-                self._append(f"plots/time_to_switch/{int(j)}", t, float(tau) - t)
+            if tau is not None and math.isfinite(tau) and j != leader:
+                self._append(paths["tts"][j], t, float(tau) - t)
         self._append("plots/advisor/compute_time_ms", t, 1e3 * float(s.compute_time))
         self._append("plots/advisor/iterations", t, float(s.iterations))
         preds = getattr(s, "predictions", None) or {}
@@ -670,11 +703,13 @@ class RerunSink:
             if pos.ndim != 3 or pos.shape[0] != len(times) or pos.shape[2] != 2:
                 raise ValueError(f"RerunSink.on_advice: prediction {key!r} positions have shape "
                                  f"{pos.shape}, expected (K, N, 2) with K = {len(times)}")
-            idx = np.unique(np.linspace(0, len(times) - 1, min(len(times), _GHOST_POINTS))
-                            .round().astype(int))
+            idx = _ghost_index(len(times))
             p = pos[idx]
-            strips = [np.column_stack([p[:, i, :], np.full(len(idx), self._up[vid])])
-                      for i, vid in enumerate(self._ids[:pos.shape[1]])]
+            z = np.array([self._up[vid] for vid in self._ids[:pos.shape[1]]])
+            ghost = np.concatenate([p.transpose(1, 0, 2),
+                                    np.broadcast_to(z[:, None, None], (len(z), len(idx), 1))],
+                                   axis=2).astype(np.float32)
+            strips = list(ghost)
             if stay:
                 rgb = ROLE_COLORS[ROLE_PILOT if s.pilot_flown else ROLE_LEADER][:3]
                 alpha = 150

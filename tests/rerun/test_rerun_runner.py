@@ -79,3 +79,34 @@ def test_survey_recording_matches_tables(run_dir):
         assert sorted(got) == want, vid
         changed += len(want) - 1
     assert changed >= 2, "the survey's first minute has a leader change"
+
+
+def test_ctrl_c_during_cosim_run_leaves_verifying_recording(tmp_path):
+    import os
+    import signal
+    import time
+
+    out = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "cosim", "run", "survey", "--fdm", "planar",
+                             "--out", str(out), "--quiet", "--no-png"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=dict(os.environ))
+    try:
+        deadline = time.monotonic() + 120
+        while not (out / "recording.rrd").exists() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        time.sleep(2.0)                    # well into the flight (400 s of planar survey)
+        assert proc.poll() is None, "the run ended before it could be interrupted"
+        proc.send_signal(signal.SIGINT)
+        proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] != "completed"
+    assert summary["duration_flown_s"] < summary["duration_planned_s"]
+    res = rrd_verify(out / "recording.rrd")
+    assert res.returncode == 0, res.stderr
+    chunks = read_chunks(out / "recording.rrd")
+    t = _times(chunks, "/plots/cost/L", "Scalars:scalars")
+    assert t[-1] >= summary["duration_flown_s"] - 0.2
