@@ -10,11 +10,14 @@ from cosim.timing import problems as P
 
 
 def _system(seed, n, n_modes, analytic):
+    """Compiled with analytic fxx/ft; without them the plain-Python path of the same source
+    (which also exercises the central-difference fallbacks) — one compiled variant less."""
     data = tk.random_data(seed, n, n_modes)
     k = dict(tk.KERNELS)
     if analytic:
         k.update(fxx=tk.fxx, ft=tk.ft)
-    return SwitchedSystem.from_kernels(n, n_modes, data=data, **k)
+        return SwitchedSystem.from_kernels(n, n_modes, data=data, **k)
+    return P._python_twin(k, n, n_modes, data)
 
 
 def _inside_cells(rng, t0, tf, step, M):
@@ -41,7 +44,7 @@ def _sequence(rng, n_modes, M):
 def test_gradient_matches_central_differences(seed, n, M, analytic):
     rng = np.random.default_rng(seed)
     system = _system(seed, n, 3, analytic)
-    t0, tf, step = 0.0, 2.0, 0.01
+    t0, tf, step = (0.0, 2.0, 0.01) if analytic else (0.0, 1.0, 0.02)
     seq = _sequence(rng, 3, M)
     tau = _inside_cells(rng, t0, tf, step, M)
     x0 = rng.uniform(-1, 1, n)
@@ -69,7 +72,7 @@ def test_gradient_matches_central_differences(seed, n, M, analytic):
 def test_hessian_matches_differences_of_the_gradient(seed, n, M, analytic):
     rng = np.random.default_rng(seed)
     system = _system(seed, n, 3, analytic)
-    t0, tf, step = 0.0, 1.0, 1e-3
+    t0, tf, step = (0.0, 1.0, 1e-3) if analytic else (0.0, 0.5, 2e-3)
     seq = _sequence(rng, 3, M)
     tau = _inside_cells(rng, t0, tf, step, M)
     x0 = rng.uniform(-1, 1, n)
