@@ -176,3 +176,28 @@ def test_insertion_gradient_predicts_the_effect_of_a_short_insertion():
         np.testing.assert_allclose(predicted, d[k], rtol=1e-4, atol=1e-6 * np.max(np.abs(d)))
     s_best, d_best = ev.best_insertion(1)
     assert d_best == np.min(d) and t0 <= s_best <= tf
+
+
+def test_cost_hessian_fallback_matches_the_given_one():
+    from cosim.timing import Mode
+
+    A1 = np.array([[-1.0, 0.0], [1.0, 2.0]])
+    A2 = np.array([[1.0, 1.0], [1.0, -2.0]])
+    modes = [Mode(lambda x, t: A1 @ x, lambda x, t: A1), Mode(lambda x, t: A2 @ x, lambda x, t: A2)]
+
+    def L(x, t):
+        return float(x @ x + 0.1 * x[0] ** 4 * np.cos(t))
+
+    def Lx(x, t):
+        return 2 * x + np.array([0.4 * x[0] ** 3 * np.cos(t), 0.0])
+
+    def Lxx(x, t):
+        return 2 * np.eye(2) + np.diag([1.2 * x[0] ** 2 * np.cos(t), 0.0])
+
+    given = SwitchedSystem(modes, cost=L, cost_grad=Lx, cost_hess=Lxx)
+    fallback = SwitchedSystem(modes, cost=L, cost_grad=Lx)
+    args = ([0, 1, 0], [0.3, 0.55], [1.0, 1.0], 0.0, 1.0, 0.01)
+    a, b = given.evaluate(*args), fallback.evaluate(*args)
+    assert a.cost == b.cost
+    np.testing.assert_array_equal(a.gradient, b.gradient)
+    np.testing.assert_allclose(b.hessian, a.hessian, rtol=1e-7)
