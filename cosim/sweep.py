@@ -791,6 +791,14 @@ def _drive_pool(tasks: list[RunTask], task_fn, workers: int, max_retries: int,
                         row = {"status": "error", "failure_kind": type(exc).__name__,
                                "message": _one_line_msg(exc)}
                     yield t.index, row
+        except BaseException:
+            # Interrupted (Ctrl-C, or the driver stopped reading): do not wait minutes for
+            # the runs in flight; they are not journaled and will be flown on resume.
+            # (ProcessPoolExecutor has no public terminate before Python 3.14.)
+            for proc in list(getattr(pool, "_processes", {}).values()):
+                with contextlib.suppress(Exception):
+                    proc.terminate()
+            raise
         finally:
             pool.shutdown(wait=True, cancel_futures=True)
 

@@ -48,12 +48,15 @@ def flown(marker_dir: Path) -> list[int]:
 
 @dataclass(frozen=True)
 class SlowFly:
-    """Fly the run after ``delay_s`` of wall time, so a test can interrupt a sweep midway."""
+    """Fly the run after ``delay_s`` of wall time, so a test can interrupt a sweep midway;
+    run ``long_index`` waits ``long_s`` instead (a long run in flight at the interrupt)."""
 
     delay_s: float
+    long_index: int = -1
+    long_s: float = 0.0
 
     def __call__(self, task: RunTask) -> dict:
         import time
 
-        time.sleep(self.delay_s)
+        time.sleep(self.long_s if task.index == self.long_index else self.delay_s)
         return fly(task)

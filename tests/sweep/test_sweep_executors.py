@@ -135,7 +135,8 @@ def test_interrupted_sweep_resumes(tmp_path, reference):
         "from sweep_helpers import SlowFly\n"
         "from cosim.sweep import run_sweep\n"
         "try:\n"
-        f"    run_sweep({str(SMALL)!r}, {str(out)!r}, workers=1, task=SlowFly(0.4))\n"
+        f"    run_sweep({str(SMALL)!r}, {str(out)!r}, workers=1,\n"
+        "              task=SlowFly(0.4, long_index=2, long_s=120.0))\n"
         "except KeyboardInterrupt:\n"
         "    sys.exit(130)\n")
     proc = subprocess.Popen([sys.executable, "-c", code])
@@ -145,10 +146,11 @@ def test_interrupted_sweep_resumes(tmp_path, reference):
         if journal.is_file() and len(journal.read_text().splitlines()) >= 2:
             break
         time.sleep(0.05)
+    # run 2 (120 s) is in flight: the driver stops its worker instead of waiting for it
     proc.send_signal(signal.SIGINT)
     assert proc.wait(timeout=60) == 130
     done = journal_indices(out)
-    assert 2 <= len(done) < 8 and len(set(done)) == len(done)
+    assert sorted(done) == [0, 1]
     # the partial table is readable
     assert pq.read_table(out / "results.parquet").num_rows == len(done)
     res = run_sweep(SMALL, out, workers=2, task=KillingFly(str(tmp_path)))
