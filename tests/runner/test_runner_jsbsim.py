@@ -119,8 +119,11 @@ def test_fig5_with_jsbsim(tmp_path, capsys):
 @pytest.mark.slow
 def test_advice_followed_costs_less_than_advice_ignored(tmp_path, capsys):
     costs = {}
-    for name in ("advice-followed", "advice-ignored"):
-        code, _, err = cli(capsys, "run", name, "--out", tmp_path / name, "--no-rrd",
+    # The ignored advice cannot change that flight, so it flies without the advisor (faster;
+    # the same telemetry: test_advice_nobody_follows_does_not_change_the_flight).
+    for name, extra in (("advice-followed", []), ("advice-ignored",
+                                                  ["--set", "advisor.enabled=false"])):
+        code, _, err = cli(capsys, "run", name, *extra, "--out", tmp_path / name, "--no-rrd",
                            "--no-png", "-q")
         assert code == 0, err
         s = summary(tmp_path / name)

@@ -297,3 +297,13 @@ def test_realtime_paces_and_computes_what_fast_time_computes(tmp_path):
             ["compute_time_s"] if name == "advisor.parquet" else [])
         same, why = tables_identical(a, b)
         assert same, f"{name}: {why}"
+
+
+def test_advice_nobody_follows_does_not_change_the_flight(tmp_path):
+    # Nothing downstream reads the advisor except the pilot: without an advice-following
+    # pilot the flight is the same with the advisor on or off.
+    run(_fig4("duration=40"), out_dir=tmp_path / "on", plot=False)
+    run(_fig4("duration=40", "advisor.enabled=false"), out_dir=tmp_path / "off", plot=False)
+    same, why = tables_identical(pq.read_table(tmp_path / "on" / "telemetry.parquet"),
+                                 pq.read_table(tmp_path / "off" / "telemetry.parquet"))
+    assert same, why
