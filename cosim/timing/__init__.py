@@ -7,7 +7,9 @@ Plain callables::
     from cosim.timing import Mode, SwitchedSystem, optimize
     # f(x, t) -> (n,), dfdx(x, t) -> (n, n); L(x, t) -> float, Lx -> (n,), Lxx -> (n, n)
     system = SwitchedSystem(modes=[Mode(f, dfdx), Mode(g, dgdx)],
-                            cost=L, cost_grad=Lx, cost_hess=Lxx)
+                            cost=L, cost_grad=Lx, cost_hess=Lxx,   # cost_hess optional
+                            n_states=None)                         # optional size check
+    # Mode(f, dfdx, fxx=None, ft=None): fxx(x, t, lam, u, v) -> lam . f_xx[u, v]; ft(x, t) -> (n,)
     ev = system.evaluate(sequence, tau, x0, t0, tf, step=1e-3)      # order=2 by default
     ev.cost, ev.gradient, ev.hessian          # float, (M,), (M, M)
     ev.times, ev.states, ev.costate, ev.modes # (K+1,), (K+1, n), (K+1, n), (K,): the trajectory
@@ -32,7 +34,8 @@ the caller owns and may change in place between evaluations)::
     ft(mode, x, t, data, out: f8[:]) -> None                     # partial f / partial t (optional)
 
 Both paths run the same algorithm source (cosim/timing/_engine.py): jitted for kernels, plain
-Python for callables.
+Python for callables. ``system.nfev/njev/nhev`` count passes; ``system.clear_cache()`` forgets the
+kept forward pass. One SwitchedSystem per thread (it owns its work buffers).
 
 On-line use (Algorithms 1 and 2)::
 
