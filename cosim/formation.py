@@ -607,8 +607,8 @@ class PlanarFleet:
     t0 : float
         Initial time, s.
     max_step : float
-        Largest RK4 sub-step, s; :meth:`step` splits longer steps (the follower law is stiff
-        when vehicles are far apart).
+        Largest RK4 sub-step, s; :meth:`step` splits longer steps, and splits further where
+        the follower law is stiff (vehicles far apart), so that h |lambda| <= 2.5.
     """
 
     def __init__(self, params: FormationParams, path: MissionPath, positions0: Any,
@@ -649,6 +649,10 @@ class PlanarFleet:
         mode = self.model.mode(leader, pilot=pilot_velocity is not None)
         self.model.set_pilot_velocity(pilot_velocity)
         nsteps = max(1, math.ceil(dt / self.max_step - 1e-9))
+        # the follower law is stiff when the vehicles are far apart: keep h |lambda| <= 2.5
+        # (RK4 is stable to 2.78), |lambda| bounded by the Jacobian's largest row sum
+        r = float(np.max(np.sum(np.abs(self.model.dfdx(mode, self._x, self.t)), axis=1)))
+        nsteps = max(nsteps, math.ceil(dt * r / 2.5 - 1e-9))
         rk4 = _rk4_fleet if self.model.params.speed_limit is None else _rk4_fleet_sat
         rk4(mode, self._x, self.t, dt / nsteps, nsteps, self.model.data, *self._buf)
         self.t += dt
