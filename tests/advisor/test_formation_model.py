@@ -153,3 +153,16 @@ def test_bad_vehicle_ids():
     with pytest.raises(ValueError, match=r"leader must be a vehicle id in 1\.\.3, got 0"):
         formation_velocity(np.array([[0, 0], [1, 0], [0, 1]]), 0.0, 0,
                            FormationParams(), PATH)
+
+
+def test_far_spread_start_stays_finite():
+    """Vehicles kilometres apart: the stiff follower law is sub-stepped, not blown up."""
+    pos = np.array([[0.0, 0.0], [-1500.0, 800.0], [900.0, -1200.0], [-400.0, -1800.0],
+                    [1600.0, 1000.0]])
+    fleet = PlanarFleet(FormationParams(), PATH, pos)  # max_step 0.05 s alone would diverge
+    for _ in range(100):
+        fleet.step(0.5, leader=1)
+    p = fleet.positions
+    assert np.all(np.isfinite(p))
+    assert max(np.linalg.norm(p[i] - p[j]) for i, j in itertools.combinations(range(5), 2)) \
+        < 300.0
