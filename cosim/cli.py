@@ -254,9 +254,11 @@ def _fly(args: argparse.Namespace, sc, out: Path, pilot_commands=None) -> tuple[
         print(f"cosim: warning: the run could not keep up with real time (up to "
               f"{s['max_behind_realtime_s']:.2f} s behind; see events.jsonl)", file=sys.stderr)
     if not args.quiet or result.exit_code:
+        n_sw, n_lc = s["suggestions"], s["leader_changes"]
         line = (f"{result.status}: {result.message}; cost integral "
-                f"{s['cost_integral_m2s']:.4g} m^2 s, {s['suggestions']} suggestions "
-                f"({s['suggestions_accepted']} accepted), {s['leader_changes']} leader changes, "
+                f"{s['cost_integral_m2s']:.4g} m^2 s, {n_sw} \"switch now\" "
+                f"suggestion{'' if n_sw == 1 else 's'} ({s['suggestions_accepted']} accepted), "
+                f"{n_lc} leader change{'' if n_lc == 1 else 's'}, "
                 f"x{(s['realtime_factor'] or 0):.1f} real time -> {out}")
         print(line, file=sys.stderr if result.exit_code else sys.stdout)
     return result.exit_code, result
