@@ -138,8 +138,9 @@ class AdvisorSection(_Section):
     min_window_s: float | None = Field(None, gt=0.0, le=600.0, description=(
         "floor of the phase-2 sliding window, s (default: window_s / 2)"))
     step_s: float = Field(0.05, gt=0.0, le=5.0, description="integration step of predictions, s")
-    switches: int = Field(1, ge=1, le=4, description="switches per candidate leader sequence")
-    merit_threshold: float = Field(0.05, ge=0.0, le=10.0, description=(
+    switches: int = Field(1, ge=1, le=2, description=(
+        "switches per candidate leader sequence: 1 = (c, j), 2 = also (c, j, k)"))
+    merit_threshold: float = Field(0.02, ge=0.0, le=10.0, description=(
         "'switch now' only when merit > this fraction of the cost of staying"))
     hysteresis: float = Field(0.5, ge=0.0, le=1.0, description=(
         "an active 'switch now' holds until merit < hysteresis * merit_threshold * stay cost"))
