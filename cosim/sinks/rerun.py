@@ -22,9 +22,10 @@ What a viewer sees (entity paths, all on the ``sim_time`` timeline in simulated 
 
 Roles are coloured as in the paper (leader red, follower green, pilot-flown blue, suggested
 leader black, drawn as an outline so the role colour stays visible); plots use one fixed
-colour per vehicle. High-rate data is buffered and sent with ``send_columns`` about once per
-simulated second (and on close); rare data (role changes, events, suggestions) is logged as it
-happens.
+colour per vehicle. High-rate data (poses, series, trails, predictions, suggested-leader
+marks) is buffered and sent with ``send_columns`` once per minute of simulated time, every
+half second of wall time when a viewer is attached, and on close; rare data (role colours,
+events) is logged as it happens. docs/rerun.md describes the views and the measured cost.
 """
 
 from __future__ import annotations
@@ -887,17 +888,6 @@ class RerunSink:
             raise ValueError("RerunSink: start() must be called first" if not self._closed
                              else "RerunSink: already closed")
         return self._rec
-
-
-def _decimate(t: np.ndarray, dt: float) -> np.ndarray:
-    """Indices of samples at least ``dt`` apart (time-bucketed), newest sample always kept."""
-    if len(t) == 0:
-        return np.zeros(0, dtype=int)
-    buckets = np.floor((t - t[0]) / dt)
-    keep = np.flatnonzero(np.r_[True, np.diff(buckets) > 0])
-    if keep[-1] != len(t) - 1:
-        keep = np.r_[keep, len(t) - 1]
-    return keep
 
 
 def view(path: Path | str, *, web: bool = False) -> int:
