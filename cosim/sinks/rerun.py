@@ -62,8 +62,10 @@ ROLE_COLORS: dict[str, tuple[int, int, int, int]] = {
 }
 SUGGESTED_COLOR = (0, 0, 0, 255)
 AOI_COLOR = (230, 40, 40, 255)          # the paper's red polygon of Fig. 5
-PATH_COLOR = (150, 150, 150, 255)
+PATH_COLOR = (120, 120, 120, 255)
 TARGET_COLOR = (255, 170, 0, 255)
+SCENE_BACKGROUND = (236, 236, 236, 255)  # light, as the paper's interface: black reads on it
+NEUTRAL_SERIES = (225, 225, 225)        # L(t), k, compute time on the viewer's dark plots
 
 # Identity colours for plots, chosen away from the role colours so a plot line is never read as
 # a role (matplotlib "tab10" orange, purple, cyan, brown, pink, olive, grey, then repeat).
@@ -230,7 +232,8 @@ def build_blueprint(run: RunInfo, *, follow: bool = False) -> rrb.Blueprint:
         plot("altitude", "Altitude MSL (m)", medium),
         grid_columns=1, name="Flight",
     )
-    overview = rrb.Spatial3DView(origin="world", name=f"{run.name}: mission (ENU, m)")
+    overview = rrb.Spatial3DView(origin="world", name=f"{run.name}: mission (ENU, m)",
+                                 background=SCENE_BACKGROUND)
     # The main view: a close-up that follows the formation centroid, seen from the south-west
     # and above at about eight spacings (in the mission overview the UAVs are specks).
     layers = list(run.altitude_layers_m.values())
@@ -240,6 +243,7 @@ def build_blueprint(run: RunInfo, *, follow: bool = False) -> rrb.Blueprint:
     d = 6.0 * max(run.spacing_m, 10.0)
     closeup = rrb.Spatial3DView(
         origin="world", name=f"{run.name}: formation (ENU, m; follows C x)",
+        background=SCENE_BACKGROUND,
         eye_controls=rrb.EyeControls3D(
             kind=rrb.Eye3DKind.Orbital, look_target=[p0[0], p0[1], z],
             position=[p0[0] - d, p0[1] - d, z + 0.8 * d], eye_up=[0.0, 0.0, 1.0],
@@ -519,14 +523,16 @@ class RerunSink:
                 rec.log(f"plots/spacing/{a}-{b}", rr.SeriesLines(colors=[mix],
                                                                  names=[f"|x{a} - x{b}|"]),
                         static=True)
-        rec.log("plots/spacing/k", rr.SeriesLines(colors=[(0, 0, 0)], names=["k"],
+        rec.log("plots/spacing/k", rr.SeriesLines(colors=[NEUTRAL_SERIES], names=["k"],
                                                   widths=[2.0]), static=True)
-        rec.log("plots/cost/L", rr.SeriesLines(colors=[(0, 0, 0)], names=["L(t)"], widths=[2.0]),
+        rec.log("plots/cost/L", rr.SeriesLines(colors=[NEUTRAL_SERIES], names=["L(t)"],
+                                               widths=[2.0]),
                 static=True)
         rec.log("plots/cost/stay", rr.SeriesLines(colors=[ROLE_COLORS[ROLE_LEADER][:3]],
                                                   names=["J stay"], widths=[2.0]), static=True)
         rec.log("plots/advisor/compute_time_ms",
-                rr.SeriesLines(colors=[(0, 0, 0)], names=["compute time (ms)"]), static=True)
+                rr.SeriesLines(colors=[NEUTRAL_SERIES], names=["compute time (ms)"]),
+                static=True)
         rec.log("plots/advisor/iterations",
                 rr.SeriesLines(colors=[(120, 120, 120)], names=["iterations"]), static=True)
 
