@@ -36,7 +36,14 @@ for the aerosonde). The formation law's follower modes are fast (eigenvalues dow
 -3.9 1/s for k = 60 m, k_c = 0.03), and fed with *current* positions the loop through the
 aircraft oscillates: followers swap sides. Evaluating the law at positions predicted
 ``DEFAULT_LEAD_S`` ahead along each ground velocity (:func:`lead_positions`) restores the
-planar equilibrium (tests/aircraft/test_aircraft_formation.py measures both).
+planar equilibrium (tests/aircraft/test_aircraft_formation.py measures both): evaluate it
+at time ``t + DEFAULT_LEAD_S`` and pass the leader's heading as ``heading_hint_rad``.
+
+Followers that cannot catch up
+------------------------------
+A holonomic follower catches any leader; a fixed-wing one flies at most V_max.
+:func:`wait_for_followers` slows the autonomous leader while followers lag behind it, so a
+leader chasing its path point at V_max (after a pilot release) does not leave them behind.
 """
 
 from __future__ import annotations
@@ -45,7 +52,8 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
-__all__ = ["DEFAULT_LEAD_S", "Guidance", "GuidanceConfig", "Setpoints", "lead_positions"]
+__all__ = ["DEFAULT_LEAD_S", "Guidance", "GuidanceConfig", "Setpoints", "lead_positions",
+           "wait_for_followers"]
 
 #: Default prediction horizon of :func:`lead_positions`, s (see there).
 DEFAULT_LEAD_S = 0.8
@@ -75,6 +83,56 @@ def lead_positions(states, lead_s: float = DEFAULT_LEAD_S):
         raise ValueError(f"lead_positions: lead_s={lead_s} must be >= 0")
     return np.array([[s.east_m + lead_s * s.ve_mps, s.north_m + lead_s * s.vn_mps]
                      for s in states], dtype=float).reshape(-1, 2)
+
+
+def wait_for_followers(velocity_en, positions, leader: int, k: float, v_min: float,
+                       v_max: float, gain: float = 0.1, slack: float = 1.5):
+    """The autonomous leader's velocity command, slowed while followers lag behind.
+
+    A holonomic follower catches up with any leader; a fixed-wing follower flies at most
+    V_max. A leader that chases its path point at V_max (after a pilot release, or after it
+    was designated from behind) would leave the followers behind for good, so its speed is
+    capped at ``v_max - gain * lag``, never below ``v_min``, where ``lag`` is how far the
+    last follower is behind the leader, measured along the command's direction, beyond
+    ``slack * k`` (the followers trail by about 1 k at the law's moving equilibrium).
+    Followers ahead of the leader (it was designated from behind) do not slow it, so it
+    can move to the front. The direction is kept.
+
+    Parameters
+    ----------
+    velocity_en : (2,) float
+        The formation law's leader command (east, north), m/s.
+    positions : (N, 2) float
+        Planar positions, m; row i = vehicle i + 1.
+    leader : int
+        Leader id, 1..N.
+    k : float
+        Formation spacing, m.
+    v_min, v_max : float
+        The followers' airspeed band, m/s.
+    gain : float
+        Speed given up per metre of lag, 1/s.
+    slack : float
+        Lag counts beyond ``slack * k``.
+
+    Returns
+    -------
+    (2,) tuple of float
+        The command, m/s (unchanged when its speed is below the cap).
+    """
+    ve, vn = float(velocity_en[0]), float(velocity_en[1])
+    speed = math.hypot(ve, vn)
+    if speed <= v_min:
+        return ve, vn
+    ue, un = ve / speed, vn / speed
+    el, nl = float(positions[leader - 1][0]), float(positions[leader - 1][1])
+    # how far behind the leader, along its direction of flight, the last follower is
+    behind = max(-((float(e) - el) * ue + (float(n) - nl) * un)
+                 for i, (e, n) in enumerate(positions) if i != leader - 1)
+    cap = max(v_min, v_max - gain * max(0.0, behind - slack * k))
+    if speed <= cap:
+        return ve, vn
+    return ve * cap / speed, vn * cap / speed
 
 
 def _wrap_pi(a: float) -> float:

@@ -276,7 +276,6 @@ class _JsbsimTruth:
             self._layers.append(a.altitude_m)
             self._cmd.append((math.radians(a.heading_deg), a.airspeed_mps, a.altitude_m))
         self._states = [u.state() for u in self._uavs]
-        self._n_failures = 0
 
     def positions(self) -> np.ndarray:
         return np.array([[s.east_m, s.north_m] for s in self._states], dtype=np.float64)
@@ -300,12 +299,11 @@ class _JsbsimTruth:
         return any(u.terminated is not None for u in self._uavs)
 
     def failures(self) -> list:
+        # UAV.failures() returns only the failures since its previous call
         out = []
         for u in self._uavs:
             out.extend(u.failures())
-        new = out[self._n_failures:]
-        self._n_failures = len(out)
-        return new
+        return out
 
     def samples(self, roles: Sequence[str]) -> tuple[VehicleSample, ...]:
         out = []
@@ -319,6 +317,33 @@ class _JsbsimTruth:
                 groundspeed_mps=s.groundspeed_mps, cmd_heading_rad=ch, cmd_airspeed_mps=ca,
                 cmd_altitude_m=calt))
         return tuple(out)
+
+
+class _FormationLaw:
+    """``cosim.formation.formation_velocity`` with its FormationModel built once: the runner
+    evaluates the law at every guidance tick, where building the model (a copy of the path
+    data) and its argument checks cost more than the compiled law itself."""
+
+    def __init__(self, params, path, n: int):
+        from cosim.formation import FormationModel, formation_rhs, formation_rhs_sat
+
+        self._model = FormationModel(params, path, n)
+        self._rhs = formation_rhs if params.speed_limit is None else formation_rhs_sat
+        self._n = n
+        self._out = np.empty(2 * n)
+        self._pilot = None
+
+    def __call__(self, positions: np.ndarray, t: float, leader: int,
+                 pilot_velocity: np.ndarray | None = None) -> np.ndarray:
+        """Commanded velocities (N, 2) m/s at ``positions`` (N, 2) m and time ``t`` s;
+        ``leader`` is 1..N, pilot-flown at ``pilot_velocity`` (2,) m/s when given."""
+        x = np.ascontiguousarray(positions, dtype=np.float64).reshape(-1)
+        if pilot_velocity is not None or self._pilot is not None:
+            self._model.set_pilot_velocity(pilot_velocity)
+            self._pilot = pilot_velocity
+        mode = leader - 1 + (self._n if pilot_velocity is not None else 0)
+        self._rhs(mode, x, float(t), self._model.data, self._out)
+        return self._out.reshape(-1, 2).copy()
 
 
 # ------------------------------------------------------------------------------------------
@@ -385,7 +410,7 @@ class CoSimulation:
     def __init__(self, sc: Scenario, *, out_dir: Path | None, sinks: Sequence[Any],
                  realtime: bool, pilot_commands: Sequence[tuple[float, PilotCommand]] | None,
                  progress: Callable[[Progress], None] | None):
-        from cosim.formation import FormationParams, formation_velocity
+        from cosim.formation import FormationParams
 
         self.scenario = sc
         self.out_dir = out_dir
@@ -410,7 +435,7 @@ class CoSimulation:
         self.params = FormationParams(k=sc.formation.k, k_p=sc.formation.k_p,
                                       k_c=sc.formation.k_c,
                                       speed_limit=sc.formation.speed_limit_mps)
-        self._formation_velocity = formation_velocity
+        self._law = _FormationLaw(self.params, self.path, self.n_vehicles)
         self.sinks = list(sinks)
         self.queue = PilotQueue()
         replay = pilot_commands is not None
@@ -571,6 +596,7 @@ class CoSimulation:
             prev_cost = None
             dt_g = self.n_guid * self.dt
             velocities = np.zeros((self.n_vehicles, 2))
+            jsbsim = isinstance(self.truth, _JsbsimTruth)
             while True:
                 t = tick / self.fdm_hz  # exact multiples of the rate print as such
                 # 1. publish the advisor result started one advisor period ago
@@ -618,7 +644,7 @@ class CoSimulation:
                 self.script.poll(t, self.queue)
                 if self.advice_pilot is not None:
                     self.advice_pilot.poll(t, self.queue, self.leader, self.pilot_flown)
-                if isinstance(self.truth, _JsbsimTruth):
+                if jsbsim:
                     self.truth.refresh()
                 leader_before, manual_before = self.leader, self.pilot_flown
                 for cmd in self.queue.drain():
@@ -639,8 +665,8 @@ class CoSimulation:
                 stats.spacing_n += 1
                 if tick < self.n_ticks:
                     pv = self.pilot_velocity.copy() if self.pilot_flown else None
-                    velocities = np.asarray(self._formation_velocity(
-                        pos, t, self.leader, self.params, self.path, pilot_velocity=pv))
+                    if jsbsim:
+                        velocities = self._law(pos, t, self.leader, pv)
                     self.truth.guide(t, self.leader, pv, velocities)
                 fails = self.truth.failures()
                 stats.timing["guidance_s"] += time.perf_counter() - g0
@@ -743,7 +769,7 @@ class CoSimulation:
         # the run is the same as in fast time.
         pos = self.truth.positions()
         t0 = 0.0
-        self._formation_velocity(pos, t0, self.leader, self.params, self.path)
+        self._law(pos, t0, self.leader)
         if self.advisor is not None:
             try:
                 self._advisor_factory().update(t0, pos.copy(), self.leader)

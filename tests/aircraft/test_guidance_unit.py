@@ -145,3 +145,21 @@ def test_imports_are_cheap():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True).stdout.strip()
     assert out == "[]"
+
+
+def test_wait_for_followers_slows_the_leader_only_for_followers_behind():
+    from cosim.guidance import wait_for_followers
+
+    pos = [(0.0, 0.0), (-60.0, 10.0), (-60.0, -10.0)]   # leader 1 in front, heading east
+    v = (25.0, 0.0)
+    # followers within slack * k behind: the command is untouched
+    assert wait_for_followers(v, pos, 1, 60.0, 19.0, 25.5) == v
+    # the last follower 190 m behind: 100 m beyond 1.5 k -> cap 25.5 - 0.1 * 100 < v_min
+    far = [(0.0, 0.0), (-60.0, 10.0), (-190.0, 0.0)]
+    ve, vn = wait_for_followers(v, far, 1, 60.0, 19.0, 25.5)
+    assert (ve, vn) == pytest.approx((19.0, 0.0))
+    mid = [(0.0, 0.0), (-60.0, 10.0), (-120.0, 0.0)]   # 30 m beyond: cap 22.5 m/s
+    assert wait_for_followers(v, mid, 1, 60.0, 19.0, 25.5) == pytest.approx((22.5, 0.0))
+    # the same followers ahead of the leader (designated from behind) do not slow it
+    ahead = [(0.0, 0.0), (60.0, 10.0), (190.0, 0.0)]
+    assert wait_for_followers(v, ahead, 1, 60.0, 19.0, 25.5) == v

@@ -1,0 +1,92 @@
+"""Formation flight through the runner with JSBSim aircraft, and the runner's bookkeeping of
+the aircraft layer (failures, the formation law it evaluates).
+
+The planar law's moving equilibrium on a straight path at 22 m/s with k = 60 m, k_p = 0.5,
+k_c = 0.03 is not the static triangle of side k: followers only move when their spacing is
+off, so they trail the leader at 71.2 m from it and 54.4 m from each other (an isosceles
+triangle, leader in front; tests/aircraft/test_aircraft_formation.py). Both lie within
+issue 4's formation criterion, every pairwise distance within 35 % of k.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from cosim.aircraft import Failure
+from cosim.formation import formation_velocity
+from cosim.runner import _FormationLaw, build, build_mission
+from cosim.scenario import load_scenario
+
+
+class _Recorder:
+    """A sink that keeps the planar positions (N, 2) at each output tick."""
+
+    rate_hz = 10.0
+
+    def __init__(self):
+        self.t, self.x, self.kinds = [], [], []
+
+    def start(self, info, queue):
+        pass
+
+    def on_tick(self, snap):
+        self.t.append(snap.t)
+        self.x.append([[v.east_m, v.north_m] for v in snap.vehicles])
+
+    def on_event(self, ev):
+        self.kinds.append(ev.kind)
+
+    def on_advice(self, t, sug):
+        pass
+
+    def close(self, summary):
+        pass
+
+
+def _fly(name, *overrides):
+    sc = load_scenario(name, ["advisor.enabled=false", *overrides])
+    rec = _Recorder()
+    res = build(sc, sinks=[rec]).run()
+    x = np.array(rec.x)
+    n = x.shape[1]
+    d = np.stack([np.linalg.norm(x[:, i] - x[:, j], axis=1)
+                  for i in range(n) for j in range(i + 1, n)], axis=1)
+    return res, np.array(rec.t), d, sc.formation.k
+
+
+def test_formation_law_built_once_matches_formation_velocity():
+    sc = load_scenario("survey", [])
+    path = build_mission(sc)
+    from cosim.formation import FormationParams
+
+    params = FormationParams(k=60.0, k_p=0.5, k_c=0.03)
+    law = _FormationLaw(params, path, 3)
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        pos = rng.uniform(-200.0, 200.0, (3, 2))
+        t = float(rng.uniform(0.0, 300.0))
+        for leader in (1, 2, 3):
+            np.testing.assert_allclose(law(pos, t, leader),
+                                       formation_velocity(pos, t, leader, params, path),
+                                       rtol=1e-12, atol=1e-12)
+        pv = np.array([3.0, -20.0])
+        np.testing.assert_allclose(law(pos, t, 2, pv),
+                                   formation_velocity(pos, t, 2, params, path, pv),
+                                   rtol=1e-12, atol=1e-12)
+        # the pilot's velocity does not leak into the next autonomous evaluation
+        np.testing.assert_allclose(law(pos, t, 2), formation_velocity(pos, t, 2, params, path),
+                                   rtol=1e-12, atol=1e-12)
+
+
+def test_every_failure_of_every_vehicle_is_reported_once():
+    sim = build(load_scenario("survey", ["duration=1", "advisor.enabled=false"]))
+    truth = sim.truth
+    queued = {1: [[Failure(1.0, 1, "stall", "a")], [], [Failure(3.0, 1, "overspeed", "c")]],
+              2: [[Failure(1.0, 2, "stall", "b")], [Failure(2.0, 2, "ground", "d")], []],
+              3: [[], [], []]}
+    for u in truth._uavs:
+        calls = iter(queued[u.vehicle_id])
+        u.failures = lambda calls=calls: next(calls)
+    got = [[f.message for f in truth.failures()] for _ in range(3)]
+    assert got == [["a", "b"], ["d"], ["c"]]
+
