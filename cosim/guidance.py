@@ -170,6 +170,14 @@ class GuidanceConfig:
         Heading error beyond which the turn direction is kept, rad.
     max_lead_rad : float
         Largest heading-setpoint lead over the current heading in a turn, rad.
+    slow_down_speed : float
+        A command behind the aircraft slower than this, m/s, is flown as a small one (held
+        heading, V_min) instead of a turn back: a formation follower a little ahead of its
+        slot gets a small backward command, and slowing down lets the slot catch up, where a
+        turn back flies a loop and loses hundreds of metres. The held heading is the
+        ``heading_hint_rad`` (the leader's heading), so when the leader itself has turned
+        round the follower turns round too. 0 (the default) turns back on every behind
+        command.
     wind_compensation : bool
         Fly the wind triangle (heading of ``v - w``, airspeed ``|v - w|``). The wind is
         the ``wind_en`` argument of :meth:`Guidance.command` or, if that is None, the
@@ -183,6 +191,7 @@ class GuidanceConfig:
     behind_rad: float = math.pi / 2
     latch_rad: float = math.radians(150.0)
     max_lead_rad: float = math.radians(60.0)
+    slow_down_speed: float = 0.0
     wind_compensation: bool = True
 
     def __post_init__(self):
@@ -200,6 +209,9 @@ class GuidanceConfig:
         if not 0.0 < self.v_min < self.v_max:
             raise ValueError(f"{where}: need 0 < v_min < v_max, got v_min={self.v_min}, "
                              f"v_max={self.v_max}")
+        _num(where, "slow_down_speed", self.slow_down_speed)
+        if self.slow_down_speed < 0.0:
+            raise ValueError(f"{where}: slow_down_speed={self.slow_down_speed} must be >= 0")
         if self.v_small <= 0.0:
             raise ValueError(f"{where}: v_small={self.v_small} must be positive")
         if not 0.0 < self.behind_rad <= self.latch_rad < math.pi:
@@ -320,12 +332,17 @@ class Guidance:
             held = self._held_heading
         else:
             held = psi
-        if speed < cfg.v_small:
+        small = cfg.v_small
+        if speed >= small and cfg.slow_down_speed > small:
+            direction = math.atan2(ae, an)
+            if abs(_wrap_pi(direction - psi)) > cfg.behind_rad:
+                small = cfg.slow_down_speed    # behind and slow: slow down, do not loop
+        if speed < small:
             target = held
             heading_held = True
         else:
             direction = math.atan2(ae, an)
-            w = min(1.0, speed / cfg.v_small - 1.0)  # 0 at v_small, 1 from 2 v_small
+            w = min(1.0, speed / small - 1.0)  # 0 at the threshold, 1 from twice it
             target = held + w * _wrap_pi(direction - held)
             heading_held = False
             if w >= 1.0:

@@ -12,7 +12,10 @@ here). The loop runs once per guidance tick, in this order:
 2. pilot sources put due commands into the one :class:`PilotQueue`; the queue is drained,
    each command applied, stamped with ``t`` and recorded; planar positions -> formation law
    (the pilot's velocity for a pilot-flown leader) -> guidance -> autopilot setpoints
-   (jsbsim) or one step of the planar model (planar); failures are checked;
+   (jsbsim) or one step of the planar model (planar); failures are checked. With JSBSim
+   aircraft the law sees the team 0.8 s ahead (lag compensation), an autonomous leader slows
+   while followers lag behind it, and followers hold the leader's heading when their command
+   is small or slow and backwards (cosim.guidance; docs/runner.md, "Formation flight");
 3. at advisor rate: a new advisor update starts on a snapshot (positions, leader, pilot
    velocity) at ``t``;
 4. at each sink's rate: sinks get a :class:`~cosim.sinks.Snapshot`;
@@ -81,6 +84,10 @@ EXIT_OK = 0
 EXIT_FAILED = 1
 EXIT_BAD_INPUT = 2
 EXIT_INTERRUPTED = 130   # 128 + SIGINT, the shell convention
+
+#: Followers' backward commands slower than this are flown as "slow down", m/s (half the
+#: aerosonde's V_min; docs/runner.md, formation section, compares 0, 5, 10 and 15 m/s).
+_SLOW_DOWN_SPEED = 10.0
 
 _WGS84_A = 6378137.0
 _WGS84_E2 = 6.69437999014e-3
@@ -209,6 +216,8 @@ class _PlanarTruth:
         self._layers = [a.altitude_m for a in sorted(sc.aircraft, key=lambda a: a.id)]
         self._origin = (sc.origin.lat_deg, sc.origin.lon_deg, sc.origin.alt_m)
 
+    lead_s = 0.0   # the planar model has no lag to compensate
+
     def positions(self) -> np.ndarray:
         return np.array(self._fleet.positions, dtype=np.float64).reshape(-1, 2)
 
@@ -250,12 +259,21 @@ class _JsbsimTruth:
 
     def __init__(self, sc: Scenario, fdm_hz: float):
         from cosim.aircraft import UAV, AirStart, Atmosphere, GeoOrigin
-        from cosim.guidance import Guidance, GuidanceConfig
+        from cosim.guidance import (
+            DEFAULT_LEAD_S,
+            Guidance,
+            GuidanceConfig,
+            lead_positions,
+            wait_for_followers,
+        )
 
         origin = GeoOrigin(sc.origin.lat_deg, sc.origin.lon_deg, sc.origin.alt_m)
         w = sc.wind
         self._uavs = []
         self._guidance = []
+        # A follower a little ahead of its slot slows down instead of flying a loop
+        # (cosim.guidance.GuidanceConfig.slow_down_speed; measured in docs/runner.md).
+        self.slow_down_speed = _SLOW_DOWN_SPEED
         self._layers = []
         self._cmd = []
         for a in sorted(sc.aircraft, key=lambda a: a.id):
@@ -272,17 +290,36 @@ class _JsbsimTruth:
             except ValueError as exc:  # name the scenario keys, not the library's arguments
                 raise ValueError(f"aircraft.{a.id - 1} (with rates.fdm_hz = {fdm_hz:g}, "
                                  f"[wind]): {exc}") from None
-            self._guidance.append(Guidance(GuidanceConfig(model=a.model)))
+            self._guidance.append(Guidance(GuidanceConfig(
+                model=a.model, slow_down_speed=self.slow_down_speed)))
             self._layers.append(a.altitude_m)
             self._cmd.append((math.radians(a.heading_deg), a.airspeed_mps, a.altitude_m))
         self._states = [u.state() for u in self._uavs]
+        self._lead_positions = lead_positions
+        self._wait = wait_for_followers
+        #: Lag compensation: the law sees the team this far ahead, s (cosim.guidance).
+        self.lead_s = DEFAULT_LEAD_S
 
     def positions(self) -> np.ndarray:
         return np.array([[s.east_m, s.north_m] for s in self._states], dtype=np.float64)
 
+    def law_positions(self) -> np.ndarray:
+        """Where the formation law is evaluated: positions ``lead_s`` ahead (see
+        cosim.guidance.lead_positions), at time ``t + lead_s``."""
+        return self._lead_positions(self._states, self.lead_s)
+
+    def wait_for_followers(self, velocity_en, positions, leader: int, k: float):
+        """The leader's command slowed while followers lag (cosim.guidance)."""
+        cfg = self._guidance[leader - 1].config
+        return self._wait(velocity_en, positions, leader, k, cfg.v_min, cfg.v_max)
+
     def guide(self, t: float, leader: int, pilot_velocity, velocities) -> None:
+        # A follower near its equilibrium gets a tiny, directionless command: it then holds
+        # the leader's heading rather than its own last one.
+        hint = self._states[leader - 1].heading_rad
         for i, (uav, g) in enumerate(zip(self._uavs, self._guidance)):
-            sp = g.command(velocities[i], self._states[i], self._layers[i])
+            sp = g.command(velocities[i], self._states[i], self._layers[i],
+                           heading_hint_rad=hint)
             uav.set_setpoints(sp.heading_rad, sp.altitude_m, sp.airspeed_mps)
             self._cmd[i] = (sp.heading_rad, sp.airspeed_mps, sp.altitude_m)
 
@@ -666,7 +703,11 @@ class CoSimulation:
                 if tick < self.n_ticks:
                     pv = self.pilot_velocity.copy() if self.pilot_flown else None
                     if jsbsim:
-                        velocities = self._law(pos, t, self.leader, pv)
+                        velocities = self._law(self.truth.law_positions(),
+                                               t + self.truth.lead_s, self.leader, pv)
+                        if pv is None:
+                            velocities[self.leader - 1] = self.truth.wait_for_followers(
+                                velocities[self.leader - 1], pos, self.leader, k)
                     self.truth.guide(t, self.leader, pv, velocities)
                 fails = self.truth.failures()
                 stats.timing["guidance_s"] += time.perf_counter() - g0

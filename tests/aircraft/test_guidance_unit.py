@@ -163,3 +163,24 @@ def test_wait_for_followers_slows_the_leader_only_for_followers_behind():
     # the same followers ahead of the leader (designated from behind) do not slow it
     ahead = [(0.0, 0.0), (60.0, 10.0), (190.0, 0.0)]
     assert wait_for_followers(v, ahead, 1, 60.0, 19.0, 25.5) == v
+
+
+def test_slow_backward_command_slows_down_instead_of_turning_back():
+    slow = Guidance(GuidanceConfig(slow_down_speed=10.0))
+    # 5 m/s backwards (a follower just ahead of its slot): keep the leader's heading at V_min
+    sp = slow.command((0.0, -5.0), state(0.0), altitude_m=100.0, heading_hint_rad=0.0)
+    assert not sp.turning_back and sp.heading_held
+    assert deg(sp) == pytest.approx(0.0, abs=1e-9) and sp.airspeed_mps == ENV.v_min_mps
+    # the leader has turned round: the held heading is its heading, so the follower turns too
+    sp = slow.command((0.0, -5.0), state(0.0), altitude_m=100.0,
+                      heading_hint_rad=math.radians(180.0))
+    assert sp.turning_back
+    # a fast backward command is a real turn back
+    sp = Guidance(GuidanceConfig(slow_down_speed=10.0)).command(
+        (0.0, -22.0), state(0.0), altitude_m=100.0, heading_hint_rad=0.0)
+    assert sp.turning_back and sp.airspeed_mps == ENV.v_min_mps
+    # off (the default): the slow backward command turns back
+    sp = Guidance().command((0.0, -5.0), state(0.0), altitude_m=100.0, heading_hint_rad=0.0)
+    assert sp.turning_back
+    with pytest.raises(ValueError, match="slow_down_speed"):
+        GuidanceConfig(slow_down_speed=-1.0)

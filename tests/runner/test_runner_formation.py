@@ -11,6 +11,7 @@ issue 4's formation criterion, every pairwise distance within 35 % of k.
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from cosim.aircraft import Failure
 from cosim.formation import formation_velocity
@@ -90,3 +91,25 @@ def test_every_failure_of_every_vehicle_is_reported_once():
     got = [[f.message for f in truth.failures()] for _ in range(3)]
     assert got == [["a", "b"], ["d"], ["c"]]
 
+
+def test_straight_flight_holds_the_formation():
+    """fig4's first 29 s (before its leader switch): a straight route from a near-equilibrium
+    triangle. Fed current positions, the followers used to weave and swap sides (2.3 m apart
+    at one point); with the lag compensation every pair stays within 35 % of k."""
+    res, t, d, k = _fly("fig4-leader-switch", "duration=29")
+    assert res.success
+    settled = d[t >= 10.0]
+    assert np.all(np.abs(settled - k) < 0.35 * k), (settled.min(axis=0), settled.max(axis=0))
+    # at the law's moving equilibrium: the followers trail the leader by 71.2 m
+    np.testing.assert_allclose(d[-1, :2], [71.2, 71.2], atol=3.0)
+
+
+@pytest.mark.slow
+def test_followers_rejoin_a_released_leader():
+    """fig5: after the pilot releases the leader far from its path point, the leader chases
+    the point; it slows while followers lag (wait_for_followers), so the team is whole again
+    by the end instead of strung out over 500 m."""
+    res, t, d, k = _fly("fig5-manual-explore")
+    assert res.success
+    assert res.summary["failures"] == []
+    assert np.all(d[t >= 170.0] < 2.0 * k), d[-1]
