@@ -16,6 +16,10 @@ state. Usage::
     python tools/bench_runner.py                      # survey, 120 s of simulated time
     python tools/bench_runner.py --duration 400 --json bench.json
     python tools/bench_runner.py --rrd                # also with the Rerun recording on
+    python tools/bench_runner.py --formation          # formation quality, not speed
+
+``--formation`` flies survey, fig4-leader-switch and fig5-manual-explore in full (advisor
+off: their pilots are scripted) and prints the spacing table of docs/runner.md.
 """
 
 from __future__ import annotations
@@ -62,13 +66,69 @@ def runner(sc, out: Path | None, sinks=()) -> dict:
     return res.summary
 
 
+class _Positions:
+    """A sink keeping the planar positions (N, 2) at 10 Hz."""
+
+    rate_hz = 10.0
+
+    def __init__(self):
+        self.t, self.x = [], []
+
+    def start(self, info, queue):
+        pass
+
+    def on_tick(self, snap):
+        self.t.append(snap.t)
+        self.x.append([[v.east_m, v.north_m] for v in snap.vehicles])
+
+    def on_event(self, ev):
+        pass
+
+    def on_advice(self, t, sug):
+        pass
+
+    def close(self, summary):
+        pass
+
+
+def formation_quality(names=("survey", "fig4-leader-switch", "fig5-manual-explore"),
+                      settle_s: float = 30.0) -> None:
+    """Print spacing statistics of full flights (advisor off)."""
+    import numpy as np
+
+    from cosim.runner import build
+    from cosim.scenario import load_scenario
+
+    print("scenario | spacing error mean / max (m) | pairwise |d - k| mean / max (m) | "
+          "median pairwise d (m) | all pairs within 35 % of k")
+    for name in names:
+        sc = load_scenario(name, ["advisor.enabled=false"])
+        rec = _Positions()
+        res = build(sc, sinks=[rec]).run()
+        t, x, k = np.array(rec.t), np.array(rec.x), sc.formation.k
+        n = x.shape[1]
+        d = np.stack([np.linalg.norm(x[:, i] - x[:, j], axis=1)
+                      for i in range(n) for j in range(i + 1, n)], axis=1)[t > settle_s]
+        err = np.abs(d - k)
+        s = res.summary
+        print(f"{name} ({res.status}) | {s['spacing_error_mean_m']:.1f} / "
+              f"{s['spacing_error_max_m']:.0f} | {err.mean():.1f} / {err.max():.0f} | "
+              f"{', '.join(f'{v:.0f}' for v in np.median(d, axis=0))} | "
+              f"{100 * np.mean(np.all(err < 0.35 * k, axis=1)):.0f} %")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", default="survey")
     ap.add_argument("--duration", type=float, default=120.0, help="simulated seconds")
     ap.add_argument("--rrd", action="store_true", help="also measure with the Rerun recording")
     ap.add_argument("--json", type=Path, help="write the numbers here")
+    ap.add_argument("--formation", action="store_true",
+                    help="measure formation quality (spacing) instead of speed")
     args = ap.parse_args(argv)
+    if args.formation:
+        formation_quality()
+        return 0
 
     from cosim.scenario import load_scenario
 
