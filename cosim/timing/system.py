@@ -74,7 +74,7 @@ class Evaluation:
     hessian: np.ndarray | None
     times: np.ndarray
     states: np.ndarray
-    costate: np.ndarray | None
+    _costate: np.ndarray | None = field(repr=False)
     modes: np.ndarray
     sequence: tuple[int, ...]
     tau: np.ndarray
@@ -83,6 +83,24 @@ class Evaluation:
     tf: float
     step: float
     _system: SwitchedSystem = field(repr=False)
+    # (j_lo, data): the costate sweep stopped at node j_lo (the first switching time); the rows
+    # before it are computed on first access, with the model data as it was at evaluation.
+    _head: tuple | None = field(default=None, repr=False)
+
+    @property
+    def costate(self) -> np.ndarray | None:
+        """lam at the nodes, (K+1, n) (None without the gradient)."""
+        if self._head is not None:
+            j_lo, data = self._head
+            lam = self._costate
+            eng = self._system._engine(self.states.shape[1])
+            with np.errstate(all="ignore"):
+                status, t_bad = eng.costate_head(data, self.times, self.modes, j_lo,
+                                                 self.states, lam)  # fmt: skip
+            if status:
+                raise ValueError(f"non-finite costate during integration at t = {t_bad:.9g} s")
+            object.__setattr__(self, "_head", None)
+        return self._costate
 
     def insertion_gradient(self, mode: int) -> np.ndarray:
         """Mode-insertion gradient d(s) = lam(s) (f_mode - f_c)(x(s), s) at the grid nodes.
@@ -488,13 +506,16 @@ class SwitchedSystem:
             if status:
                 self._fail(status, t_bad, b, K)
             self._last = {"key": key, "buf": b, "K": K, "J": J, "level": order}
+        head = None
+        if order >= 1 and M > 0 and b["node_tau"][0] > 0:
+            head = (int(b["node_tau"][0]), self.data.copy())
         return Evaluation(
             cost=float(J),
             gradient=b["G"].copy() if order >= 1 else None,
             hessian=b["H"].copy() if order >= 2 else None,
             times=b["T"][: K + 1].copy(),
             states=b["X"][: K + 1].copy(),
-            costate=b["LAM"][: K + 1].copy() if order >= 1 else None,
+            _costate=b["LAM"][: K + 1].copy() if order >= 1 else None,
             modes=b["modes"][:K].copy(),
             sequence=tuple(int(s) for s in seq),
             tau=tau,
@@ -503,6 +524,7 @@ class SwitchedSystem:
             tf=tf,
             step=step,
             _system=self,
+            _head=head,
         )
 
     def clear_cache(self) -> None:

@@ -201,3 +201,32 @@ def test_cost_hessian_fallback_matches_the_given_one():
     assert a.cost == b.cost
     np.testing.assert_array_equal(a.gradient, b.gradient)
     np.testing.assert_allclose(b.hessian, a.hessian, rtol=1e-7)
+
+
+def test_costate_before_the_first_switch_is_the_full_discrete_adjoint():
+    # The costate sweep stops at the first switching time; the rows before it are filled when
+    # .costate is read. Reference: the same trajectory with a switch (to the same mode) at t0,
+    # whose sweep covers every step of the horizon.
+    data = P.formation_data()
+    system = P.formation(3, data=data)
+    x0 = P.formation_x0(3)
+    t0, tf, step, tau = 0.0, 20.0, 0.05, 13.917
+    ev = system.evaluate([0, 1], [tau], x0, t0, tf, step, order=2)
+    data[4] = 10.0  # changed after the evaluation: the costate still belongs to the old data
+    ref = P.formation(3, data=P.formation_data()).evaluate(
+        [0, 0, 1], [t0, tau], x0, t0, tf, step, order=1
+    )
+    np.testing.assert_array_equal(ref.times[1:], ev.times)
+    lam = ev.costate
+    assert np.all(np.isfinite(lam)) and np.max(np.abs(lam[:10])) > 1.0
+    np.testing.assert_allclose(lam, ref.costate[1:], rtol=1e-14, atol=1e-14 * np.max(np.abs(lam)))
+    assert ev.costate is lam  # completed once
+    # dJ/dx0 is lam(t0): check it against a central difference of the cost in x0.
+    system = P.formation(3)
+    h = 1e-4
+    for i in (0, 3):
+        e = np.zeros(6)
+        e[i] = h
+        jp = system.evaluate([0, 1], [tau], x0 + e, t0, tf, step, order=0).cost
+        jm = system.evaluate([0, 1], [tau], x0 - e, t0, tf, step, order=0).cost
+        np.testing.assert_allclose((jp - jm) / (2 * h), lam[0, i], rtol=1e-6)
