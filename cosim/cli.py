@@ -38,7 +38,8 @@ def _add_run_flags(p: argparse.ArgumentParser, replay: bool = False) -> None:
     rr.add_argument("--spawn", action="store_true", help="open a local Rerun viewer, live")
     rr.add_argument("--connect", metavar="URL", help="stream to a running Rerun viewer")
     rr.add_argument("--serve", action="store_true",
-                    help="serve a Rerun web viewer on localhost and print its address")
+                    help="serve a Rerun web viewer on localhost and print its address; it "
+                         "stays up after the run until Ctrl-C")
     if replay:
         return
     mv = p.add_argument_group("MAVLink ground stations")
@@ -224,7 +225,8 @@ class _ProgressBar:
                        info=f"x{pr.realtime_factor:5.1f} real time  {lead}  {pr.suggestion}")
 
 
-def _fly(args: argparse.Namespace, sc, out: Path, pilot_commands=None) -> tuple[int, object]:
+def _fly(args: argparse.Namespace, sc, out: Path, pilot_commands=None) -> tuple[int, list]:
+    """Fly ``sc`` into ``out``; returns the exit code and the sinks (closed)."""
     from cosim.runner import build
 
     _check_out(out)
@@ -261,7 +263,31 @@ def _fly(args: argparse.Namespace, sc, out: Path, pilot_commands=None) -> tuple[
                 f"{n_lc} leader change{'' if n_lc == 1 else 's'}, "
                 f"x{(s['realtime_factor'] or 0):.1f} real time -> {out}")
         print(line, file=sys.stderr if result.exit_code else sys.stdout)
-    return result.exit_code, result
+    return result.exit_code, sim.sinks
+
+
+def _keep_serving(sinks: list, code: int) -> None:
+    """With --serve, keep the web viewer up after the run until Ctrl-C (else it would vanish
+    with the process); then finish the served recording. Not after an interrupted run."""
+    import time
+
+    served = [s for s in sinks if getattr(s, "web_url", None) and hasattr(s, "stop_serving")]
+    if not served:
+        return
+    if code == 130:
+        for s in served:
+            s.stop_serving()
+        return
+    try:
+        print(f"cosim: the run has ended; serving the Rerun web viewer at {served[0].web_url} "
+              f"until Ctrl-C", file=sys.stderr, flush=True)
+        while True:
+            time.sleep(0.5)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        for s in served:
+            s.stop_serving()
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
@@ -275,15 +301,14 @@ def _cmd_run(args: argparse.Namespace) -> int:
     except ScenarioError as exc:
         raise _BadInput(str(exc)) from None
     out = args.out if args.out is not None else _default_out(sc.name)
-    code, _ = _fly(args, sc, out)
+    code, sinks = _fly(args, sc, out)
+    _keep_serving(sinks, code)
     return code
 
 
 def _cmd_replay(args: argparse.Namespace) -> int:
-    import pyarrow.parquet as pq
-
     from cosim.scenario import ScenarioError, load_scenario
-    from cosim.sinks.tables import read_pilot_commands, tables_identical
+    from cosim.sinks.tables import read_pilot_commands
 
     run_dir = args.run_dir
     if not (run_dir / "scenario.toml").is_file():
@@ -294,13 +319,27 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     except (ScenarioError, ValueError) as exc:
         raise _BadInput(str(exc)) from None
     out = args.out if args.out is not None else run_dir / f"replay-{datetime.now():%Y%m%d-%H%M%S}"
-    code, _ = _fly(args, sc, out, pilot_commands=commands)
-    ref_file = run_dir / "telemetry.parquet"
+    code, sinks = _fly(args, sc, out, pilot_commands=commands)
+    try:
+        return _compare_replay(run_dir, out, code)
+    finally:
+        _keep_serving(sinks, code)
+
+
+def _compare_replay(run_dir: Path, out: Path, code: int) -> int:
+    import pyarrow.parquet as pq
+
+    from cosim.sinks.tables import tables_identical
+
+    ref_file, new_file = run_dir / "telemetry.parquet", out / "telemetry.parquet"
     if not ref_file.is_file():
         print(f"cosim: note: {run_dir} has no telemetry.parquet to compare with", file=sys.stderr)
         return code
+    if not new_file.is_file():
+        print(f"replay: wrote no telemetry to compare ({out})", file=sys.stderr)
+        return code or 1
     ref = pq.read_table(ref_file)
-    new = pq.read_table(out / "telemetry.parquet")
+    new = pq.read_table(new_file)
     if new.num_rows < ref.num_rows and code:
         ref = ref.slice(0, new.num_rows)  # the replay stopped early: compare what it flew
     same, why = tables_identical(ref, new)

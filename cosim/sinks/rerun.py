@@ -329,7 +329,8 @@ class RerunSink:
         Stream to a running viewer or server, e.g. ``rerun+http://127.0.0.1:9876/proxy``.
     serve : bool
         Serve the stream over gRPC on localhost and a web viewer connected to it; the address
-        is printed to stderr and kept in :attr:`web_url`. Both live as long as the process.
+        is printed to stderr and kept in :attr:`web_url`. Both stay up after :meth:`close`
+        until :meth:`stop_serving` (or the process exits).
     rate_hz : float
         Rate at which the runner calls :meth:`on_tick`, Hz of simulated time.
 
@@ -358,6 +359,7 @@ class RerunSink:
         self.web_url: str | None = None
         self.close_error: str | None = None  # what went wrong in close(), if anything
         self._rec: rr.RecordingStream | None = None
+        self._served: rr.RecordingStream | None = None   # kept by close() while serving
         self._closed = False
 
     # ---------------------------------------------------------------- start
@@ -874,7 +876,8 @@ class RerunSink:
     def close(self, summary: dict[str, Any]) -> None:
         """Flush every buffer, log how the run ended and finish the file; never raises.
 
-        With ``serve`` the gRPC server stays up (for late viewers) until the process exits.
+        With ``serve`` the gRPC server stays up (for late viewers) until :meth:`stop_serving`
+        or the process exits; the ``.rrd`` file gets its footer then.
         """
         if self._closed or self._rec is None:
             self._closed = True
@@ -899,6 +902,19 @@ class RerunSink:
         except BaseException as exc:       # close must not raise, not even on a second Ctrl-C
             self.close_error = f"{type(exc).__name__}: {exc}"
             warnings.warn(f"RerunSink.close: {self.close_error}", RuntimeWarning, stacklevel=2)
+
+    def stop_serving(self) -> None:
+        """Stop the gRPC server and web viewer kept up by :meth:`close` and finish the
+        ``.rrd`` file; a no-op when not serving. Never raises."""
+        rec, self._served = self._served, None
+        if rec is None:
+            return
+        try:
+            rec.disconnect()
+        except BaseException as exc:      # a second Ctrl-C while disconnecting
+            self.close_error = f"{type(exc).__name__}: {exc}"
+            warnings.warn(f"RerunSink.stop_serving: {self.close_error}", RuntimeWarning,
+                          stacklevel=2)
 
     def _require(self) -> rr.RecordingStream:
         if self._rec is None:

@@ -110,3 +110,43 @@ def test_ctrl_c_during_cosim_run_leaves_verifying_recording(tmp_path):
     chunks = read_chunks(out / "recording.rrd")
     t = _times(chunks, "/plots/cost/L", "Scalars:scalars")
     assert t[-1] >= summary["duration_flown_s"] - 0.2
+
+
+def test_serve_keeps_the_web_viewer_up_after_the_run_until_ctrl_c(tmp_path):
+    import os
+    import signal
+    import time
+    import urllib.request
+
+    out = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "cosim", "run", "survey", "--fdm", "planar",
+                             "--set", "duration=5", "--set", "advisor.enabled=false",
+                             "--serve", "--out", str(out), "--quiet", "--no-png"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    try:
+        lines = []
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:
+            line = proc.stderr.readline()
+            if not line:
+                break
+            lines.append(line)
+            if "until Ctrl-C" in line:
+                break
+        assert any("until Ctrl-C" in ln for ln in lines), "".join(lines)
+        # the run is over (its summary is written last) and the process still serves
+        assert json.loads((out / "summary.json").read_text())["status"] == "completed"
+        time.sleep(1.0)
+        assert proc.poll() is None, "cosim exited instead of serving"
+        with urllib.request.urlopen("http://127.0.0.1:9090/", timeout=10) as r:
+            assert r.status == 200
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err           # Ctrl-C ends the serving, not the run
+    assert "Traceback" not in err, err
+    res = rrd_verify(out / "recording.rrd")    # stopping the server finished the file
+    assert res.returncode == 0, res.stderr
