@@ -45,6 +45,7 @@ __all__ = [
     "formation_ft",
     "formation_ft_sat",
     "formation_fxx",
+    "formation_fxx_sat",
     "formation_jac",
     "formation_jac_sat",
     "formation_rhs",
@@ -52,7 +53,8 @@ __all__ = [
     "formation_velocity",
 ]
 
-_SAT_P = 8.0  # knee sharpness of the speed saturation (even, so sat is smooth at 0)
+_SAT_P = 8.0  # knee sharpness of the speed saturation (even, so sat is smooth at 0;
+# _sat_factor takes the 8th root as three square roots)
 _OFF = 8  # the path data starts here in the kernels' data array
 _N, _K, _KP, _KC, _VMAX, _PVE, _PVN = range(7)
 
@@ -108,7 +110,8 @@ def _sat_factor(ux, uy, vmax):
     q4 = r2 * r2
     qp = q4 * q4  # (r/V)^8
     base = 1.0 + qp
-    g = base ** (-1.0 / _SAT_P)
+    # base^(-1/8) as three square roots: pow() cost ~10x more here (measured)
+    g = 1.0 / math.sqrt(math.sqrt(math.sqrt(base)))
     # h = g'(r) / r = -(r/V)^(P-2) / V^2 * base^(-1/P - 1)
     h = -(q4 * r2) / (vmax * vmax) * g / base
     return g, h
@@ -270,20 +273,59 @@ def formation_jac_sat(mode, x, t, data, out):
     _jac_impl(mode, x, t, data, out, True)
 
 
-@njit(cache=True, nogil=True)
-def formation_fxx(mode, x, t, data, lam, u, v):
-    """``lam . f_xx[u, v]`` for the unsaturated model (the leader's law is linear in x).
+@njit(cache=True, nogil=True, inline="always")
+def _sat_second(ux, uy, g, h, vmax, px, py, qx, qy):
+    """d2 sat/du2 [p, q] at u (2-vector), given g and h of :func:`_sat_factor`.
 
-    There is no saturated variant: with the saturation the engine differences the Jacobian.
+    sat(u) = g u, d sat[p] = g p + h (u.p) u, so
+    d2 sat[p, q] = h ((u.q) p + (u.p) q + (p.q) u) + h2 (u.p)(u.q) u with h2 = h'(r) / r
+    = h^2 / g + (h / r^2) (P - 2 - P z / (1 + z)), z = (r/V)^P; h / r^2 is formed without
+    dividing by r^2 (finite at u = 0).
     """
+    r2 = (ux * ux + uy * uy) / (vmax * vmax)
+    q4 = r2 * r2
+    z = q4 * q4
+    base = 1.0 + z
+    h_r2 = -q4 / (vmax * vmax * vmax * vmax) * g / base
+    h2 = h * h / g + h_r2 * (_SAT_P - 2.0 - _SAT_P * z / base)
+    up = ux * px + uy * py
+    uq = ux * qx + uy * qy
+    pq = px * qx + py * qy
+    c = h * pq + h2 * up * uq
+    return h * (uq * px + up * qx) + c * ux, h * (uq * py + up * qy) + c * uy
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _fxx_impl(mode, x, t, data, lam, u, v, sat):
     n = int(data[_N])
     leader = mode if mode < n else mode - n
+    k = data[_K]
     kc = data[_KC]
+    vmax = data[_VMAX]
     acc = 0.0
     for i in range(n):
-        if i == leader:
-            continue
         a = 2 * i
+        if i == leader:
+            if sat and mode < n:
+                # f = sat(k_p (p - x_l)): linear inside, so only d2 sat contributes
+                kp = data[_KP]
+                px, py, _, _ = path_state(data, _OFF, t)
+                ux = kp * (px - x[a])
+                uy = kp * (py - x[a + 1])
+                g, h = _sat_factor(ux, uy, vmax)
+                sx, sy = _sat_second(ux, uy, g, h, vmax, -kp * u[a], -kp * u[a + 1],
+                                     -kp * v[a], -kp * v[a + 1])
+                acc += lam[a] * sx + lam[a + 1] * sy
+            continue
+        # follower: f_i = k_c sat(w_i) (identity without saturation), w_i = sum_j (|r|-k) r
+        wx = 0.0
+        wy = 0.0
+        dux = 0.0  # d w_i [u]
+        duy = 0.0
+        dvx = 0.0  # d w_i [v]
+        dvy = 0.0
+        gx = 0.0  # d2 w_i [u, v]
+        gy = 0.0
         for j in range(n):
             if j == i:
                 continue
@@ -291,20 +333,59 @@ def formation_fxx(mode, x, t, data, lam, u, v):
             rx = x[b] - x[a]
             ry = x[b + 1] - x[a + 1]
             d = math.sqrt(rx * rx + ry * ry)
-            if d < 1e-12:
-                continue
             ax = u[b] - u[a]
             ay = u[b + 1] - u[a + 1]
             bx = v[b] - v[a]
             by = v[b + 1] - v[a + 1]
+            w = d - k
+            if sat:
+                wx += w * rx
+                wy += w * ry
+            if d < 1e-12:
+                if sat:
+                    dux += w * ax
+                    duy += w * ay
+                    dvx += w * bx
+                    dvy += w * by
+                continue
             ra = (rx * ax + ry * ay) / d
             rb = (rx * bx + ry * by) / d
+            if sat:
+                # M a = (|r| - k) a + (r.a / |r|) r
+                dux += w * ax + ra * rx
+                duy += w * ay + ra * ry
+                dvx += w * bx + rb * rx
+                dvy += w * by + rb * ry
             ab = (ax * bx + ay * by) / d
             # d2/dr2 [(|r| - k) r][a, b] = (r.b/d) a + (r.a/d) b + (a.b/d) r - (r.a)(r.b)/d^3 r
-            gx = rb * ax + ra * bx + (ab - ra * rb / d) * rx
-            gy = rb * ay + ra * by + (ab - ra * rb / d) * ry
+            gx += rb * ax + ra * bx + (ab - ra * rb / d) * rx
+            gy += rb * ay + ra * by + (ab - ra * rb / d) * ry
+        if sat:
+            # d2 [k_c sat(k_c w)] = k_c (S(k_c w) k_c d2w + d2 sat[k_c dw_u, k_c dw_v])
+            ux = kc * wx
+            uy = kc * wy
+            g, h = _sat_factor(ux, uy, vmax)
+            s00 = g + h * ux * ux
+            s01 = h * ux * uy
+            s11 = g + h * uy * uy
+            sx, sy = _sat_second(ux, uy, g, h, vmax, kc * dux, kc * duy, kc * dvx, kc * dvy)
+            acc += lam[a] * (kc * (s00 * gx + s01 * gy) + sx) \
+                + lam[a + 1] * (kc * (s01 * gx + s11 * gy) + sy)
+        else:
             acc += kc * (lam[a] * gx + lam[a + 1] * gy)
     return acc
+
+
+@njit(cache=True, nogil=True)
+def formation_fxx(mode, x, t, data, lam, u, v):
+    """``lam . f_xx[u, v]`` for the unsaturated model (the leader's law is linear in x)."""
+    return _fxx_impl(mode, x, t, data, lam, u, v, False)
+
+
+@njit(cache=True, nogil=True)
+def formation_fxx_sat(mode, x, t, data, lam, u, v):
+    """As :func:`formation_fxx`, with the speed saturation (chain rule through sat)."""
+    return _fxx_impl(mode, x, t, data, lam, u, v, True)
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -540,13 +621,14 @@ class FormationModel:
         return out
 
     def kernels(self) -> dict[str, Any]:
-        """The compiled kernels as keyword arguments for the engine (fxx only when exact)."""
+        """The compiled kernels as keyword arguments for the engine."""
         common = dict(cost=formation_cost, cost_grad=formation_cost_grad,
                       cost_hess=formation_cost_hess)
         if self.params.speed_limit is None:
             return dict(rhs=formation_rhs, jac=formation_jac, fxx=formation_fxx,
                         ft=formation_ft, **common)
-        return dict(rhs=formation_rhs_sat, jac=formation_jac_sat, fxx=None, ft=formation_ft_sat,
+        return dict(rhs=formation_rhs_sat, jac=formation_jac_sat, fxx=formation_fxx_sat,
+                    ft=formation_ft_sat,
                     **common)
 
     def system(self) -> Any:

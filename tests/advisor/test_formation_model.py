@@ -12,6 +12,7 @@ from cosim.formation import (
     FormationParams,
     PlanarFleet,
     formation_fxx,
+    formation_fxx_sat,
     formation_velocity,
 )
 from cosim.mission import MissionPath
@@ -43,18 +44,37 @@ def test_jacobian_matches_central_differences(n, speed_limit):
         np.testing.assert_allclose(jac, fd, atol=1e-6, rtol=1e-6)
 
 
-def test_second_derivative_and_time_derivative():
+@pytest.mark.parametrize("speed_limit", [None, 25.0])
+@pytest.mark.parametrize("spread", [80.0, 15.0])
+def test_second_derivative_matches_central_differences(speed_limit, spread):
+    """lam . f_xx[u, v] against central differences of the analytic Jacobian, every mode.
+
+    spread 80 m: most commands saturated (25 m/s); 15 m: in the knee and below it.
+    """
     rng = np.random.default_rng(7)
     n = 4
-    model = FormationModel(FormationParams(), PATH, n)
+    model = FormationModel(FormationParams(speed_limit=speed_limit), PATH, n)
+    model.set_pilot_velocity([5.0, -18.0])
+    fxx = model.kernels()["fxx"]
+    assert fxx is (formation_fxx if speed_limit is None else formation_fxx_sat)
     h = 1e-5
     for mode in range(model.n_modes):
-        x = _random_state(rng, n)
-        t = rng.uniform(0, 300)
-        lam, u, v = rng.normal(size=(3, 2 * n))
-        got = formation_fxx(mode, x, t, model.data, lam, u, v)
-        fd = lam @ (model.dfdx(mode, x + h * v, t) - model.dfdx(mode, x - h * v, t)) @ u / (2 * h)
-        assert got == pytest.approx(fd, rel=1e-6, abs=1e-8)
+        for _ in range(3):
+            x = rng.normal(0.0, spread, 2 * n) + np.tile(PATH.position(20.0), n)
+            t = rng.uniform(0, 300) if spread > 50 else 20.0
+            lam, u, v = rng.normal(size=(3, 2 * n))
+            got = fxx(mode, x, t, model.data, lam, u, v)
+            fd = lam @ (model.dfdx(mode, x + h * v, t)
+                        - model.dfdx(mode, x - h * v, t)) @ u / (2 * h)
+            assert got == pytest.approx(fd, rel=1e-6, abs=1e-8)
+            # symmetric in (u, v)
+            assert fxx(mode, x, t, model.data, lam, v, u) == pytest.approx(got, rel=1e-12,
+                                                                           abs=1e-14)
+
+
+def test_time_derivative():
+    rng = np.random.default_rng(7)
+    n = 4
     for speed_limit in (None, 25.0):
         model = FormationModel(FormationParams(speed_limit=speed_limit), PATH, n)
         out = np.empty(2 * n)
