@@ -24,11 +24,11 @@ import subprocess
 import sys
 import tempfile
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from cosim.advisor import Prediction, Suggestion
 from cosim.sinks import ROLE_FOLLOWER, ROLE_LEADER, Event, RunInfo, Snapshot, VehicleSample
 from cosim.sinks.rerun import RerunSink
 
@@ -43,30 +43,6 @@ class _Line:
     def velocity(self, t):
         t = np.asarray(t, dtype=float)
         return np.stack([22.0 + 0.0 * t, 0.0 * t], axis=-1)
-
-
-@dataclass(frozen=True)
-class _Prediction:
-    times: np.ndarray
-    positions: np.ndarray
-
-
-@dataclass(frozen=True)
-class _Suggestion:
-    t: float
-    leader: int
-    pilot_flown: bool
-    best: int | None
-    switch_in: float | None
-    switch_now: bool
-    merits: dict = field(default_factory=dict)
-    tau: dict = field(default_factory=dict)
-    stay_cost: float = 0.0
-    candidate_costs: dict = field(default_factory=dict)
-    phase: int = 2
-    iterations: int = 1
-    compute_time: float = 2e-3
-    predictions: dict = field(default_factory=dict)
 
 
 def _build(duration: float, n: int = 3, rate: float = 10.0, k_pred: int = 601):
@@ -97,14 +73,15 @@ def _build(duration: float, n: int = 3, rate: float = 10.0, k_pred: int = 601):
         base = np.stack([22.0 * times, 0.0 * times], axis=-1)
         pos = np.repeat(base[:, None, :], n, axis=1)
         others = [j for j in run.vehicle_ids if j != leader]
-        preds = {"stay": _Prediction(times, pos)}
-        preds.update({j: _Prediction(times, pos + j) for j in others})
+        preds = {leader: Prediction(times, pos)}      # the leader's entry is "stay"
+        preds.update({j: Prediction(times, pos + j) for j in others})
         best = others[0] if (t % 60.0) < 20.0 else None
-        sug = _Suggestion(t=t, leader=leader, pilot_flown=False, best=best,
-                          switch_in=None if best is None else 3.0, switch_now=False,
-                          merits={j: 1.0 for j in run.vehicle_ids},
-                          tau={j: t + 3.0 for j in others}, stay_cost=100.0,
-                          candidate_costs={j: 90.0 for j in others}, predictions=preds)
+        sug = Suggestion(t=t, leader=leader, pilot_flown=False, best=best,
+                         switch_in=None if best is None else 3.0, switch_now=False,
+                         merits={j: 1.0 for j in run.vehicle_ids},
+                         tau={j: t + 3.0 for j in others}, stay_cost=100.0,
+                         candidate_costs={j: 90.0 for j in others}, phase=2, iterations=1,
+                         compute_time=2e-3, predictions=preds)
         ev = (Event(t=t, kind="suggestion", message=f"switch to {best} in 3.0 s", vehicle=best)
               if best is not None and (t % 60.0) == 0.0 else None)
         steps.append((snap, sug, ev))

@@ -9,11 +9,12 @@ from __future__ import annotations
 import math
 import subprocess
 import sys
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from cosim.advisor import Prediction, Suggestion
 from cosim.sinks import (
     ROLE_FOLLOWER,
     ROLE_LEADER,
@@ -39,30 +40,6 @@ class CirclePath:
     def velocity(self, t):
         t = np.asarray(t, dtype=float)
         return self.r * self.w * np.stack([-np.sin(self.w * t), np.cos(self.w * t)], axis=-1)
-
-
-@dataclass(frozen=True)
-class Prediction:
-    times: np.ndarray
-    positions: np.ndarray
-
-
-@dataclass(frozen=True)
-class Suggestion:
-    t: float
-    leader: int
-    pilot_flown: bool
-    best: int | None
-    switch_in: float | None
-    switch_now: bool
-    merits: dict = field(default_factory=dict)
-    tau: dict = field(default_factory=dict)
-    stay_cost: float = 0.0
-    candidate_costs: dict = field(default_factory=dict)
-    phase: int = 2
-    iterations: int = 1
-    compute_time: float = 1e-3
-    predictions: dict = field(default_factory=dict)
 
 
 def run_info(out_dir: Path | None, duration: float, n: int = 3, **kw) -> RunInfo:
@@ -145,8 +122,8 @@ def fly(sink, run: RunInfo, script: Script | None = None, rate_hz: float = 10.0,
             now = any(abs(t - s) < 1e-9 for s in script.switch_now_at) and best is not None
             times = t + np.linspace(0.0, 30.0, K)
             preds = {}
-            for key in ["stay", *[j for j in run.vehicle_ids if j != leader]]:
-                shift = 0.0 if key == "stay" else 5.0 * key
+            for key in run.vehicle_ids:     # the leader's entry is "stay" (advisor contract)
+                shift = 0.0 if key == leader else 5.0 * key
                 base = path.position(times)
                 preds[key] = Prediction(times, np.repeat(base[:, None, :], n, axis=1)
                                         + shift + np.arange(n)[None, :, None] * 20.0)
@@ -157,7 +134,7 @@ def fly(sink, run: RunInfo, script: Script | None = None, rate_hz: float = 10.0,
                            merits={j: (5.0 if j == best else 0.5) for j in run.vehicle_ids},
                            tau={j: t + 4.0 for j in others}, stay_cost=100.0 + t,
                            candidate_costs={j: 95.0 + t for j in others},
-                           predictions=preds)
+                           phase=2, iterations=1, compute_time=1e-3, predictions=preds)
             sink.on_advice(t, s)
             sent["suggestions"].append((t, best))
             if best is not None:

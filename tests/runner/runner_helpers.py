@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import ClassVar
 
 import pyarrow.parquet as pq
 
+from cosim.advisor import Suggestion
 from cosim.cli import main
 
 
@@ -44,22 +44,14 @@ def track(tel: dict[str, list], vid: int) -> tuple[list[float], list[float], lis
             [tel["north_m"][i] for i in idx])
 
 
-@dataclass
-class FakeSuggestion:
-    t: float
-    leader: int
-    pilot_flown: bool
-    best: int | None
-    switch_in: float | None
-    switch_now: bool
-    merits: dict[int, float]
-    tau: dict[int, float]
-    stay_cost: float = 1.0
-    candidate_costs: dict[int, float] = field(default_factory=dict)
-    phase: int = 2
-    iterations: int = 1
-    compute_time: float = 1e-4
-    predictions: dict = field(default_factory=dict)
+def make_suggestion(t, leader, pilot_flown, best, switch_in, switch_now, merits, tau, *,
+                   stay_cost=1.0, phase=2, compute_time=1e-4):
+    """A real :class:`cosim.advisor.Suggestion` with the fields plumbing tests do not use
+    filled in."""
+    return Suggestion(t=t, leader=leader, pilot_flown=pilot_flown, best=best,
+                      switch_in=switch_in, switch_now=switch_now, merits=merits, tau=tau,
+                      stay_cost=stay_cost, candidate_costs={}, phase=phase, iterations=1,
+                      compute_time=compute_time)
 
 
 class FakeAdvisor:
@@ -82,11 +74,11 @@ class FakeAdvisor:
         n = positions.shape[0]
         tgt = FakeAdvisor.target
         if leader == tgt:
-            return FakeSuggestion(t, leader, pilot_velocity is not None, None, None, False,
+            return make_suggestion(t, leader, pilot_velocity is not None, None, None, False,
                                   {v: 0.0 for v in range(1, n + 1)}, {})
         now = t >= FakeAdvisor.t_on
         merits = {v: (5.0 if v == tgt else 0.0) for v in range(1, n + 1)}
-        return FakeSuggestion(t, leader, pilot_velocity is not None, tgt,
+        return make_suggestion(t, leader, pilot_velocity is not None, tgt,
                               0.0 if now else FakeAdvisor.t_on - t, now, merits,
                               {tgt: max(t, FakeAdvisor.t_on)},
                               phase=2, compute_time=1e-4 * (1 + math.sin(t)) )

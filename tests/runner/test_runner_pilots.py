@@ -6,7 +6,7 @@ import json
 import math
 
 import pytest
-from runner_helpers import FakeSuggestion
+from runner_helpers import make_suggestion
 
 from cosim.pilot import (
     AdviceFollowingPilot,
@@ -24,7 +24,7 @@ from cosim.sinks.tables import read_pilot_commands
 
 
 def _sug(t, leader, best, now):
-    return FakeSuggestion(t, leader, False, best, 0.0 if now else 3.0, now, {}, {})
+    return make_suggestion(t, leader, False, best, 0.0 if now else 3.0, now, {}, {})
 
 
 def test_scripted_pilot_releases_commands_on_the_tick_they_are_due():
