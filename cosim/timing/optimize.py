@@ -38,7 +38,7 @@ def _slacks(tau, lo, hi):
     M = tau.size
     s = np.empty(M + 1)
     s[0] = tau[0] - lo
-    s[1:M] = np.diff(tau)
+    s[1:M] = tau[1:] - tau[:-1]
     s[M] = hi - tau[-1]
     return s
 
@@ -76,14 +76,21 @@ def newton_direction(gradient, hessian, tau, lo, hi, *, tight_tol=None):
     M = tau.size
     if M == 0:
         return np.zeros(0), 1.0, False, ()
-    H = 0.5 * (H + H.T)
-    A = _constraints(M)
-    slack = _slacks(tau, lo, hi)
     if tight_tol is None:
         tight_tol = 1e-12 * max(1.0, abs(hi - lo), abs(hi), abs(lo))
-    tight = [k for k in range(M + 1) if slack[k] <= tight_tol]
+    if M == 1 and g.shape == (1,) and H.shape == (1, 1):
+        # The on-line case, in plain floats (the same IEEE operations as the array code).
+        t1 = float(tau[0])
+        sl = [t1 - lo, hi - t1]
+        if sl[0] > tight_tol and sl[1] > tight_tol:
+            h = float(H[0, 0])
+            return _free_newton_1(float(g[0]), 0.5 * (h + h), sl)
+    H = 0.5 * (H + H.T)
+    slack = _slacks(tau, lo, hi)
+    tight = [k for k, s in enumerate(slack.tolist()) if s <= tight_tol]
     if not tight:
         return _free_newton(g, H, slack, M)
+    A = _constraints(M)
     work = list(tight)
 
     def solve(work):
@@ -135,13 +142,21 @@ def newton_direction(gradient, hessian, tau, lo, hi, *, tight_tol=None):
     return d, float(gamma), regularized, tuple(sorted(work))
 
 
+def _free_newton_1(g, h, slack):
+    """_free_newton for one switching time, on floats."""
+    floor = 1e-8 * max(1.0, abs(h))
+    d = -g / max(abs(h), floor)
+    gamma = 1.0
+    for ad, sk in ((d, slack[0]), (-d, slack[1])):
+        if ad < 0.0:
+            gamma = min(gamma, max(float(sk), 0.0) / -ad)
+    return np.array([d]), float(gamma), bool(h <= floor), ()
+
+
 def _free_newton(g, H, slack, M):
     """newton_direction when no constraint is tight (the common on-line case): no projection."""
     if M == 1:
-        h = float(H[0, 0])
-        floor = 1e-8 * max(1.0, abs(h))
-        reg = h <= floor
-        d = np.array([-float(g[0]) / max(abs(h), floor)])
+        return _free_newton_1(float(g[0]), float(H[0, 0]), slack)
     else:
         w, V = np.linalg.eigh(H)
         floor = 1e-8 * max(1.0, float(np.max(np.abs(w))))
@@ -183,7 +198,13 @@ class NewtonStep:
 
 def _project(tau, lo, hi):
     """Nearest point of the feasible set in the max-norm sense used here: sort, then clip."""
-    return np.clip(np.sort(np.asarray(tau, dtype=float)), lo, hi)
+    tau = np.asarray(tau, dtype=float)
+    if tau.ndim == 1 and tau.size <= 8:
+        # The on-line case (a few switching times): plain Python, the same values as NumPy's.
+        tl = tau.tolist()
+        if all(v == v for v in tl):  # NaN: NumPy's semantics below
+            return np.array([min(max(v, lo), hi) for v in sorted(tl)], dtype=float)
+    return np.clip(np.sort(tau), lo, hi)
 
 
 def newton_step(
@@ -205,7 +226,8 @@ def newton_step(
     d, gamma, reg, active = newton_direction(ev.gradient, ev.hessian, ev.tau, ev.t0, ev.tf)
     new = ev.tau + gamma * d
     new = _project(new, ev.t0, ev.tf)  # removes rounding outside the set
-    norm = float(np.max(np.abs(gamma * d))) if d.size else 0.0
+    steps = [abs(v) for v in (gamma * d).tolist()]
+    norm = (max(steps) if all(v == v for v in steps) else math.nan) if steps else 0.0
     return NewtonStep(
         tau=new, direction=d, gamma=gamma, step_norm=norm, regularized=reg, active=active,
         evaluation=ev,

@@ -355,6 +355,9 @@ class SwitchedSystem:
 
         Returns (seq int64 (M+1,), tau (M,), x0 (n,), t0, tf, step).
         """
+        got = self._check_fast(sequence, tau, x0, t0, tf, step)
+        if got is not None:
+            return got
         # Plain Python on the small inputs: this runs on every evaluation of the on-line loop.
         try:
             items = list(np.asarray(sequence).reshape(-1).tolist())
@@ -405,6 +408,55 @@ class SwitchedSystem:
         if not np.all(np.isfinite(x0)):
             raise ValueError(f"x0 must be finite, got {x0}")
         return seq, tau, x0, t0, tf, step
+
+    def _check_fast(self, sequence, tau, x0, t0, tf, step):
+        """check() for the on-line loop's input types (lists/tuples of int, float64 arrays,
+        floats), in a third of the time; None when anything is unusual or invalid, and then the
+        general path validates (and words the error)."""
+        if type(sequence) is list or type(sequence) is tuple:
+            items = sequence
+        elif type(sequence) is np.ndarray and sequence.ndim == 1 and sequence.dtype.kind in "iu":
+            items = sequence.tolist()
+        else:
+            return None
+        if not items:
+            return None
+        nm = self.n_modes
+        for v in items:
+            if type(v) is not int or not 0 <= v < nm:
+                return None
+        for v in (t0, tf, step):
+            if not (type(v) is float or type(v) is int or type(v) is np.float64):
+                return None
+        t0, tf, step = float(t0), float(tf), float(step)
+        if not (math.isfinite(t0) and math.isfinite(tf) and math.isfinite(step)):
+            return None
+        if not (step > 0 and tf > t0):
+            return None
+        if type(tau) is np.ndarray and tau.ndim == 1 and tau.dtype == np.float64:
+            tl = tau.tolist()
+        elif type(tau) is list or type(tau) is tuple:
+            tl = list(tau)
+        else:
+            return None
+        if len(tl) != len(items) - 1:
+            return None
+        prev = t0
+        for v in tl:
+            if type(v) is not float and type(v) is not int:
+                return None
+            # also rejects NaN (all comparisons false)
+            if not (prev <= v <= tf):
+                return None
+            prev = v
+        if not (type(x0) is np.ndarray and x0.ndim == 1 and x0.dtype == np.float64):
+            return None
+        if self.n_states is not None and x0.size != self.n_states:
+            return None
+        x0 = x0.copy()
+        if not math.isfinite(float(np.dot(x0, x0))) and not np.all(np.isfinite(x0)):
+            return None
+        return np.array(items, dtype=np.int64), np.array(tl, dtype=float), x0, t0, tf, step
 
     # -- evaluation ------------------------------------------------------------------------
 

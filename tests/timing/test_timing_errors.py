@@ -134,3 +134,45 @@ def test_compiled_engine_is_loaded_from_the_cache_by_a_new_process():
     out = subprocess.run(env_run, check=True, capture_output=True, text=True, env=env).stdout
     assert "_evaluate_" in out and "data loaded" in out
     assert "data saved" not in out, out
+
+
+def test_fast_input_check_agrees_with_the_general_one(system):
+    # check() has a fast path for the on-line loop's input types; it must give the same
+    # normalised inputs and leave everything unusual (and every error) to the general path.
+    general = SwitchedSystem.check.__get__(system)
+    system_slow = P.switchtimeopt_linear()
+    system_slow._check_fast = lambda *a: None
+    x = np.array(X0)
+    valid = [
+        ([0, 1, 0], [0.2, 0.5], x, 0.0, 1.0, 1e-2),
+        ((0, 1, 0), np.array([0.2, 0.5]), x, 0, 1, 0.01),
+        (np.array([0, 1, 0]), (0.0, 1.0), x, np.float64(0.0), 1.0, 1e-2),
+        ([1], [], x, 0.5, 1.0, 1e-2),
+        ([0, 1, 0], [0.2, 0.5], [1.0, 1.0], 0.0, 1.0, 1e-2),  # x0 a list: general path
+        ([0, True, 0], [0.2, 0.5], x, 0.0, 1.0, 1e-2),  # NumPy makes the list all-int
+    ]
+    for args in valid:
+        a = general(*args)
+        b = system_slow.check(*args)
+        assert len(a) == len(b) == 6
+        for u, v in zip(a, b, strict=True):
+            assert type(u) is type(v)
+            np.testing.assert_array_equal(u, v)
+            assert getattr(u, "dtype", None) == getattr(v, "dtype", None)
+    invalid = [
+        ([0, 1, 0], [0.6, 0.3], x, 0.0, 1.0, 1e-2),
+        ([0, 1, 0], [0.2, 1.5], x, 0.0, 1.0, 1e-2),
+        ([0, 1, 0], [0.2, float("nan")], x, 0.0, 1.0, 1e-2),
+        ([0, 1, 0], [0.2], x, 0.0, 1.0, 1e-2),
+        ([0, 2, 1], [0.2, 0.5], x, 0.0, 1.0, 1e-2),
+        ([], [], x, 0.0, 1.0, 1e-2),
+        ([0, 1, 0], [0.2, 0.5], x, 0.0, 1.0, 0.0),
+        ([0, 1, 0], [0.2, 0.5], x, 0.0, 1.0, float("inf")),
+        ([0, 1, 0], [0.2, 0.5], x, 1.0, 1.0, 1e-2),
+        ([0, 1, 0], [0.2, 0.5], np.array([1.0, np.inf]), 0.0, 1.0, 1e-2),
+        ([0, 1, 0], [0.2, 0.5], np.array([1.0, 1.0, 1.0]), 0.0, 1.0, 1e-2),
+    ]
+    for args in invalid:
+        assert system._check_fast(*args) is None
+        with pytest.raises(ValueError):
+            general(*args)

@@ -216,3 +216,22 @@ def test_tracker_restarts_phase1_that_runs_out_of_horizon():
     up = trk.update(0.95, x)
     assert up.restarted and up.window == (0.95, 1.95) and up.phase in (1, 2)
     assert np.all((up.tau >= 0.95) & (up.tau <= 1.95))
+
+
+@settings(max_examples=200, deadline=None)
+@given(g=st.floats(-1e3, 1e3), h=st.floats(-1e3, 1e3), t1=st.floats(0.0, 10.0))
+def test_newton_direction_one_switch_is_the_floored_newton_step(g, h, t1):
+    # One switching time (the on-line case has its own scalar path): the step -g / |h| with |h|
+    # floored at 1e-8 max(1, |h|), cut to stay inside [lo, hi]; no constraint active unless tight.
+    lo, hi = 0.0, 10.0
+    d, gamma, reg, active = newton_direction(np.array([g]), np.array([[h]]), np.array([t1]), lo, hi)
+    floor = 1e-8 * max(1.0, abs(h))
+    tight = 1e-12 * (hi - lo)  # newton_direction's default tolerance for a tight constraint
+    if lo + tight < t1 < hi - tight:
+        assert active == ()
+        assert reg == (h <= floor)
+        assert d[0] == -g / max(abs(h), floor)
+        room = (hi - t1) if d[0] > 0 else (t1 - lo)
+        expected = 1.0 if d[0] == 0 else min(1.0, room / abs(d[0]))
+        assert gamma == pytest.approx(expected, rel=1e-15)
+    assert lo - 1e-9 <= t1 + gamma * d[0] <= hi + 1e-9
