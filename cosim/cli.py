@@ -313,20 +313,38 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     run_dir = args.run_dir
     if not (run_dir / "scenario.toml").is_file():
         raise _BadInput(f"{run_dir}: not a cosim run folder (no scenario.toml)")
+    cut = _interrupted_at(run_dir)
     try:
-        sc = load_scenario(run_dir / "scenario.toml")
+        # an interrupted run is replayed up to where it stopped, not to its planned end
+        sc = load_scenario(run_dir / "scenario.toml",
+                           [] if cut is None else [f"duration={cut!r}"])
         commands = read_pilot_commands(run_dir)
     except (ScenarioError, ValueError) as exc:
         raise _BadInput(str(exc)) from None
+    if cut is not None and not args.quiet:
+        print(f"replay: {run_dir} was interrupted at t = {cut:g} s; replaying up to there",
+              file=sys.stderr)
     out = args.out if args.out is not None else run_dir / f"replay-{datetime.now():%Y%m%d-%H%M%S}"
     code, sinks = _fly(args, sc, out, pilot_commands=commands)
     try:
-        return _compare_replay(run_dir, out, code)
+        return _compare_replay(run_dir, out, code, interrupted=cut is not None)
     finally:
         _keep_serving(sinks, code)
 
 
-def _compare_replay(run_dir: Path, out: Path, code: int) -> int:
+def _interrupted_at(run_dir: Path) -> float | None:
+    """Simulation time at which the run in ``run_dir`` was interrupted, or None."""
+    import json
+
+    try:
+        s = json.loads((run_dir / "summary.json").read_text(encoding="utf-8"))
+        flown = float(s["duration_flown_s"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    return flown if s.get("status") == "interrupted" and flown > 0 else None
+
+
+def _compare_replay(run_dir: Path, out: Path, code: int, interrupted: bool = False) -> int:
     import pyarrow.parquet as pq
 
     from cosim.sinks.tables import tables_identical
@@ -342,6 +360,8 @@ def _compare_replay(run_dir: Path, out: Path, code: int) -> int:
     new = pq.read_table(new_file)
     if new.num_rows < ref.num_rows and code:
         ref = ref.slice(0, new.num_rows)  # the replay stopped early: compare what it flew
+    if new.num_rows > ref.num_rows and interrupted:
+        new = new.slice(0, ref.num_rows)  # the original stopped between output ticks
     same, why = tables_identical(ref, new)
     if same:
         print(f"replay: telemetry identical to {run_dir} ({new.num_rows} rows) -> {out}")

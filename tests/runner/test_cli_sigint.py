@@ -11,8 +11,10 @@ import time
 
 import pyarrow.parquet as pq
 
+from cosim.cli import main
 
-def test_sigint_mid_flight(tmp_path):
+
+def test_sigint_mid_flight(tmp_path, capsys):
     out = tmp_path / "run"
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     proc = subprocess.Popen(
@@ -42,3 +44,10 @@ def test_sigint_mid_flight(tmp_path):
     last = json.loads((out / "events.jsonl").read_text().splitlines()[-1])
     assert last["kind"] == "run" and last["data"]["status"] == "interrupted"
     assert (out / "summary.png").is_file()
+    # the interrupted run replays up to where it stopped, identically (not to its planned end)
+    code = main(["replay", str(out), "--out", str(tmp_path / "replay"), "--no-rrd", "--no-png"])
+    err = capsys.readouterr().err
+    assert code == 0, err
+    assert "interrupted at t = " in err
+    r = json.loads((tmp_path / "replay" / "summary.json").read_text())
+    assert r["status"] == "completed" and r["duration_flown_s"] == s["duration_flown_s"]
