@@ -89,6 +89,13 @@ EXIT_INTERRUPTED = 130   # 128 + SIGINT, the shell convention
 #: aerosonde's V_min; docs/runner.md, formation section, compares 0, 5, 10 and 15 m/s).
 _SLOW_DOWN_SPEED = 10.0
 
+#: Share of the leader's ground velocity added to each follower's command. The law's
+#: followers move only when their spacing is off, so a fixed-wing follower that must keep
+#: pace at 22 m/s sits far from its slot and cuts inside the leader's turns (loops at the
+#: survey's U-turns); with this feed-forward the law supplies only the remaining 40 %.
+#: docs/runner.md, formation section, compares 0, 0.3, 0.6 and 1.
+_LEADER_FEED_FORWARD = 0.6
+
 _WGS84_A = 6378137.0
 _WGS84_E2 = 6.69437999014e-3
 
@@ -263,7 +270,6 @@ class _JsbsimTruth:
             DEFAULT_LEAD_S,
             Guidance,
             GuidanceConfig,
-            lead_positions,
             wait_for_followers,
         )
 
@@ -295,7 +301,6 @@ class _JsbsimTruth:
             self._layers.append(a.altitude_m)
             self._cmd.append((math.radians(a.heading_deg), a.airspeed_mps, a.altitude_m))
         self._states = [u.state() for u in self._uavs]
-        self._lead_positions = lead_positions
         self._wait = wait_for_followers
         #: Lag compensation: the law sees the team this far ahead, s (cosim.guidance).
         self.lead_s = DEFAULT_LEAD_S
@@ -304,14 +309,27 @@ class _JsbsimTruth:
         return np.array([[s.east_m, s.north_m] for s in self._states], dtype=np.float64)
 
     def law_positions(self) -> np.ndarray:
-        """Where the formation law is evaluated: positions ``lead_s`` ahead (see
+        """Where the formation law is evaluated, (2N,) m: positions ``lead_s`` ahead (see
         cosim.guidance.lead_positions), at time ``t + lead_s``."""
-        return self._lead_positions(self._states, self.lead_s)
+        # guidance.lead_positions, flattened to (2N,) without its checks (guidance rate)
+        h = self.lead_s
+        return np.array([c for s in self._states
+                         for c in (s.east_m + h * s.ve_mps, s.north_m + h * s.vn_mps)])
 
     def wait_for_followers(self, velocity_en, positions, leader: int, k: float):
         """The leader's command slowed while followers lag (cosim.guidance)."""
         cfg = self._guidance[leader - 1].config
         return self._wait(velocity_en, positions, leader, k, cfg.v_min, cfg.v_max)
+
+    def feed_forward(self, velocities: np.ndarray, leader: int) -> None:
+        """Add ``_LEADER_FEED_FORWARD`` times the leader's ground velocity to every
+        follower's command, in place (velocities (N, 2) m/s)."""
+        s = self._states[leader - 1]
+        ve, vn = _LEADER_FEED_FORWARD * s.ve_mps, _LEADER_FEED_FORWARD * s.vn_mps
+        for i in range(velocities.shape[0]):
+            if i != leader - 1:
+                velocities[i, 0] += ve
+                velocities[i, 1] += vn
 
     def guide(self, t: float, leader: int, pilot_velocity, velocities) -> None:
         # A follower near its equilibrium gets a tiny, directionless command: it then holds
@@ -416,13 +434,23 @@ def _cost_and_spacing(pos: list[list[float]], pe: float, pn: float,
     |distance to the nearest neighbour - k| (m). Plain Python: N is small and this runs
     every guidance tick, where NumPy's per-call overhead would dominate."""
     n = len(pos)
-    ce = sum(q[0] for q in pos) / n
-    cn = sum(q[1] for q in pos) / n
+    ce = cn = 0.0
+    for e, nn in pos:
+        ce += e
+        cn += nn
+    ce /= n
+    cn /= n
     cost = 0.5 * ((ce - pe) ** 2 + (cn - pn) ** 2)
-    errs = []
-    for i, (ei, ni) in enumerate(pos):
-        dmin = min(math.hypot(ei - ej, ni - nj) for j, (ej, nj) in enumerate(pos) if j != i)
-        errs.append(abs(dmin - k))
+    dmin = [math.inf] * n
+    for i in range(n):   # each pair once
+        ei, ni = pos[i]
+        for j in range(i + 1, n):
+            d = math.hypot(ei - pos[j][0], ni - pos[j][1])
+            if d < dmin[i]:
+                dmin[i] = d
+            if d < dmin[j]:
+                dmin[j] = d
+    errs = [abs(d - k) for d in dmin]
     return cost, sum(errs) / n, max(errs)
 
 
@@ -708,6 +736,7 @@ class CoSimulation:
                         if pv is None:
                             velocities[self.leader - 1] = self.truth.wait_for_followers(
                                 velocities[self.leader - 1], pos, self.leader, k)
+                        self.truth.feed_forward(velocities, self.leader)
                     self.truth.guide(t, self.leader, pv, velocities)
                 fails = self.truth.failures()
                 stats.timing["guidance_s"] += time.perf_counter() - g0

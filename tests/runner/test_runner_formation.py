@@ -4,8 +4,10 @@ the aircraft layer (failures, the formation law it evaluates).
 The planar law's moving equilibrium on a straight path at 22 m/s with k = 60 m, k_p = 0.5,
 k_c = 0.03 is not the static triangle of side k: followers only move when their spacing is
 off, so they trail the leader at 71.2 m from it and 54.4 m from each other (an isosceles
-triangle, leader in front; tests/aircraft/test_aircraft_formation.py). Both lie within
-issue 4's formation criterion, every pairwise distance within 35 % of k.
+triangle, leader in front; tests/aircraft/test_aircraft_formation.py). With the runner's
+leader feed-forward (followers fly the law plus 0.6 x the leader's velocity) the law supplies
+only 40 % of the pace and the triangle is closer to side k. Both lie within issue 4's
+formation criterion, every pairwise distance within 35 % of k.
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ import pytest
 
 from cosim.aircraft import Failure
 from cosim.formation import formation_velocity
-from cosim.runner import _FormationLaw, build, build_mission
+from cosim.runner import _LEADER_FEED_FORWARD, _FormationLaw, build, build_mission
 from cosim.scenario import load_scenario
 
 
@@ -100,8 +102,29 @@ def test_straight_flight_holds_the_formation():
     assert res.success
     settled = d[t >= 10.0]
     assert np.all(np.abs(settled - k) < 0.35 * k), (settled.min(axis=0), settled.max(axis=0))
-    # at the law's moving equilibrium: the followers trail the leader by 71.2 m
-    np.testing.assert_allclose(d[-1, :2], [71.2, 71.2], atol=3.0)
+    # and it sits at the moving equilibrium of the law the runner flies (the planar law
+    # plus the leader feed-forward), integrated here in the plane
+    np.testing.assert_allclose(d[-1], _planar_equilibrium(k), atol=3.0)
+
+
+def _planar_equilibrium(k, v=22.0, k_c=0.03):
+    """Pairwise distances (1-2, 1-3, 2-3) of the runner's follower law, leader 1 flying
+    north at ``v``: followers move at law + _LEADER_FEED_FORWARD * v."""
+    x = np.array([[0.0, 0.0], [-30.0, -50.0], [30.0, -50.0]])
+    lead_v = np.array([0.0, v])
+    dt = 0.01
+    for _ in range(20000):
+        u = np.zeros_like(x)
+        for i in (1, 2):
+            for j in range(3):
+                if j != i:
+                    dd = x[j] - x[i]
+                    u[i] += k_c * (np.linalg.norm(dd) - k) * dd
+            u[i] += _LEADER_FEED_FORWARD * lead_v
+        u[0] = lead_v
+        x = x + dt * u
+    return [np.linalg.norm(x[0] - x[1]), np.linalg.norm(x[0] - x[2]),
+            np.linalg.norm(x[1] - x[2])]
 
 
 @pytest.mark.slow
@@ -113,3 +136,29 @@ def test_followers_rejoin_a_released_leader():
     assert res.success
     assert res.summary["failures"] == []
     assert np.all(d[t >= 170.0] < 2.0 * k), d[-1]
+
+
+@pytest.mark.slow
+def test_survey_keeps_the_triangle_through_switches_turns_and_manual_flight():
+    """The default scenario, in full: a leader designated from behind (40 s), the lawnmower's
+    U-turns, the pilot flying the leader off the path (150-190 s). Followers used to loop at
+    the U-turns and end up to 470 m apart. The path ends at 387 s, where the team bunches up
+    behind the stopped path point, so the check ends at 380 s."""
+    res, t, d, k = _fly("survey")
+    assert res.success and res.summary["failures"] == []
+    window = (t >= 60.0) & (t <= 380.0)
+    err = np.abs(d[window] - k)
+    assert np.all(err < 0.35 * k), (t[window][np.argmax(err.max(axis=1))], err.max())
+
+
+def test_law_sees_the_team_lead_s_ahead():
+    from cosim.guidance import DEFAULT_LEAD_S, lead_positions
+
+    sim = build(load_scenario("survey", ["duration=1", "advisor.enabled=false"]))
+    truth = sim.truth
+    truth.step_fdm(30)
+    truth.refresh()
+    assert truth.lead_s == DEFAULT_LEAD_S
+    np.testing.assert_allclose(truth.law_positions(),
+                               lead_positions(truth._states, DEFAULT_LEAD_S).ravel(),
+                               rtol=0, atol=1e-9)
