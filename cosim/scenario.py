@@ -60,7 +60,7 @@ def _tuple(v: Any) -> Any:
 
 
 Point = Annotated[tuple[float, float], BeforeValidator(_tuple)]
-_CFG = ConfigDict(extra="forbid", strict=True, frozen=True)
+_CFG = ConfigDict(extra="forbid", strict=True, frozen=True, allow_inf_nan=False)  # NaN never flies
 
 
 class _Section(BaseModel):

@@ -66,6 +66,11 @@ def test_overrides_are_typed_and_validated():
         load_scenario("survey", ["aircraft.7.east_m=0"])
     with pytest.raises(ScenarioError, match=r"duration: Input should be a valid number"):
         load_scenario("survey", ["duration=sixty"])
+    # NaN/inf in a field without bounds would fly silently as NaN
+    with pytest.raises(ScenarioError, match=r"aircraft\.0\.east_m: Input should be a finite"):
+        load_scenario("survey", ["aircraft.0.east_m=nan"])
+    with pytest.raises(ScenarioError, match=r"aircraft\.2\.north_m: Input should be a finite"):
+        load_scenario("survey", ["aircraft.2.north_m=-inf"])
 
 
 def test_apply_overrides_does_not_touch_its_input():
