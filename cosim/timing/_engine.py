@@ -473,7 +473,7 @@ def _ft(m, x, t, data, out, w1, w2):
             out[i] = (w1[i] - w2[i]) / (2.0 * d)
 
 
-def _phi(m, x, t, data, lam, S, na, P, Lxx, Jp, Jm, xp, Sa, Sb):
+def _phi(m, x, t, data, lam, S, na, P, Lxx, Jp, Jm, xp, Sa, Sb, LSb):
     """P[a, b] = S_a' L_xx S_b + lam f_xx[S_a, S_b] for a, b < na (both triangles)."""
     n = x.shape[0]
     cost_hess(x, t, data, Lxx)
@@ -502,15 +502,14 @@ def _phi(m, x, t, data, lam, S, na, P, Lxx, Jp, Jm, xp, Sa, Sb):
                 for i in range(n):
                     for k in range(n):
                         Jp[i, k] = 0.0
+        # Lxx S_b (each row summed in ascending k, as before: bit-identical, 4 rows at a time).
+        _matvec(Lxx, Sb, LSb)
         for a in range(b + 1):
             for i in range(n):
                 Sa[i] = S[a, i]
             s = 0.0
             for i in range(n):
-                r = 0.0
-                for k in range(n):
-                    r += Lxx[i, k] * Sb[k]
-                s += Sa[i] * r
+                s += Sa[i] * LSb[i]
             if HAS_FXX:
                 s += fxx(m, x, t, data, lam, Sa, Sb)
             else:
@@ -624,6 +623,7 @@ def _hessian(seq, data, T, modes, K, X, XM, LAM, LAMM, node_tau, H, AN, LN, stor
     xp = np.empty(n)
     Sa = np.empty(n)
     Sb = np.empty(n)
+    LSb = np.empty(n)
     x = np.empty(n)
     xm = np.empty(n)
     xn = np.empty(n)
@@ -691,13 +691,10 @@ def _hessian(seq, data, T, modes, K, X, XM, LAM, LAMM, node_tau, H, AN, LN, stor
         for i in range(n):
             xm[i] = XM[j, i]
         if have_end:
-            for i in range(n):
-                Lx0[i] = Lx1[i]
-                for k in range(n):
-                    A0[i, k] = A1[i, k]
-            for a in range(na):
-                for b in range(na):
-                    P0[a, b] = P1[a, b]
+            # The previous step's end values become this step's start: swap, not copy.
+            Lx0, Lx1 = Lx1, Lx0
+            A0, A1 = A1, A0
+            P0, P1 = P1, P0
         else:
             if store_A:
                 for i in range(n):
@@ -707,7 +704,7 @@ def _hessian(seq, data, T, modes, K, X, XM, LAM, LAMM, node_tau, H, AN, LN, stor
                 jac(m, x, t, data, A0)
             for i in range(n):
                 Lx0[i] = LN[j, i]
-            _phi(m, x, t, data, lam, S, na, P0, Lxx, Jp, Jm, xp, Sa, Sb)
+            _phi(m, x, t, data, lam, S, na, P0, Lxx, Jp, Jm, xp, Sa, Sb, LSb)
         jac(m, xm, tm, data, Am)
         if store_A and j + 1 < K and modes[j + 1] == m and T[j + 2] > T[j + 1]:
             for i in range(n):
@@ -738,8 +735,8 @@ def _hessian(seq, data, T, modes, K, X, XM, LAM, LAMM, node_tau, H, AN, LN, stor
         _vecmat(lamn, A1, k3)
         for i in range(n):
             lamm[i] = 0.5 * (lam[i] + lamn[i]) - 0.125 * h * (k1[i] + Lx0[i] - k3[i] - Lx1[i])
-        _phi(m, xm, tm, data, lamm, Smid, na, Pm, Lxx, Jp, Jm, xp, Sa, Sb)
-        _phi(m, xn, T[j + 1], data, lamn, Snew, na, P1, Lxx, Jp, Jm, xp, Sa, Sb)
+        _phi(m, xm, tm, data, lamm, Smid, na, Pm, Lxx, Jp, Jm, xp, Sa, Sb, LSb)
+        _phi(m, xn, T[j + 1], data, lamn, Snew, na, P1, Lxx, Jp, Jm, xp, Sa, Sb, LSb)
         # Simpson on the step (same order as RK4).
         for a in range(na):
             for b in range(a, na):
