@@ -448,7 +448,10 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
     if not (args.run_dir / "telemetry.parquet").is_file():
         raise _BadInput(f"{args.run_dir}: no telemetry.parquet")
-    print(summary_png(args.run_dir))
+    try:
+        print(summary_png(args.run_dir))
+    except ValueError as exc:          # unreadable or empty tables (pyarrow errors included)
+        raise _BadInput(str(exc)) from None
     return 0
 
 

@@ -31,6 +31,8 @@ def summary_png(run_dir: Path, out: Path | None = None) -> Path:
     ------
     FileNotFoundError
         telemetry.parquet is missing.
+    ValueError
+        telemetry.parquet is unreadable or has no rows.
     """
     import matplotlib
 
@@ -38,12 +40,16 @@ def summary_png(run_dir: Path, out: Path | None = None) -> Path:
     import matplotlib.pyplot as plt
     import numpy as np
     import pyarrow.parquet as pq
-    from matplotlib.collections import LineCollection
-    from matplotlib.lines import Line2D
-    from matplotlib.patches import Patch, Polygon
 
     run_dir = Path(run_dir)
     tel = pq.read_table(run_dir / "telemetry.parquet").to_pydict()
+    missing = [c for c in ("t_s", "id", "role", "leader", "pilot_flown", "east_m", "north_m",
+                           "cost_m2", "path_east_m", "path_north_m") if c not in tel]
+    if missing:
+        raise ValueError(f"{run_dir / 'telemetry.parquet'}: not a cosim telemetry table "
+                         f"(no column {', '.join(missing)})")
+    if not tel["t_s"]:
+        raise ValueError(f"{run_dir / 'telemetry.parquet'}: no rows to draw")
     adv_file = run_dir / "advisor.parquet"
     adv = pq.read_table(adv_file).to_pydict() if adv_file.is_file() else {}
     if not adv.get("t_s"):
@@ -74,6 +80,19 @@ def summary_png(run_dir: Path, out: Path | None = None) -> Path:
     vids = sorted(set(ids.tolist()))
 
     fig = plt.figure(figsize=(14, 9), dpi=100, layout="constrained")
+    try:
+        return _draw(fig, run_dir, out, tel, adv, events, areas, k, name, t, ids, roles, e, n,
+                     vids)
+    finally:
+        plt.close(fig)      # also on errors: a sweep draws many runs in one process
+
+
+def _draw(fig, run_dir, out, tel, adv, events, areas, k, name, t, ids, roles, e, n, vids):
+    import numpy as np
+    from matplotlib.collections import LineCollection
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch, Polygon
+
     gs = fig.add_gridspec(3, 2, width_ratios=(1.15, 1.0))
     ax_map = fig.add_subplot(gs[:, 0])
     ax_cost = fig.add_subplot(gs[0, 1])
@@ -209,5 +228,4 @@ def summary_png(run_dir: Path, out: Path | None = None) -> Path:
     fig.suptitle(f"cosim run {name}   {sub}", fontsize=12)
     out = Path(out) if out is not None else run_dir / "summary.png"
     fig.savefig(out)
-    plt.close(fig)
     return out

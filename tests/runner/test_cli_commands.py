@@ -19,7 +19,8 @@ def test_no_command_prints_help_and_exits_2(capsys):
     assert code == 2 and "usage: cosim" in err
 
 
-@pytest.mark.parametrize("cmd", ["run", "list", "show", "validate", "replay", "view", "report"])
+@pytest.mark.parametrize("cmd", ["run", "list", "show", "validate", "replay", "view", "report",
+                                 "sweep"])
 def test_help_everywhere(cmd, capsys):
     with pytest.raises(SystemExit) as exc:
         build_parser().parse_args([cmd, "--help"])
@@ -48,6 +49,21 @@ def test_validate_ok_and_overrides(capsys):
     assert code == 0 and out.startswith("OK: survey: 3 UAVs")
     code, _, err = cli(capsys, "validate", "survey", "--set", "rates.guidance_hz=7")
     assert code == 2 and "rates.guidance_hz" in err
+
+
+def test_report_on_broken_tables_is_one_line_exit_2(capsys, tmp_path):
+    (tmp_path / "garbage").mkdir()
+    (tmp_path / "garbage" / "telemetry.parquet").write_text("not parquet")
+    code, _, err = cli(capsys, "report", tmp_path / "garbage")
+    assert code == 2 and "telemetry.parquet" in err and len(err.strip().splitlines()) == 1
+    import pyarrow as pa
+
+    (tmp_path / "empty").mkdir()
+    pq.write_table(pa.table({"t_s": pa.array([], pa.float64()), "id": pa.array([], pa.int32())}),
+                   tmp_path / "empty" / "telemetry.parquet")
+    code, _, err = cli(capsys, "report", tmp_path / "empty")
+    assert code == 2 and "not a cosim telemetry table" in err and "role" in err
+    assert len(err.strip().splitlines()) == 1
 
 
 def test_unknown_scenario_exit_2(capsys, tmp_path):
