@@ -1493,6 +1493,10 @@ def main(args) -> int:
     except ValueError as exc:
         print(f"cosim sweep: error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:          # e.g. an --out that cannot be created or written
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"cosim sweep: error: {where}{exc.strerror or exc}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print("cosim sweep: interrupted; rerun the same command to resume", file=sys.stderr)
         return 130

@@ -228,6 +228,16 @@ def test_cosim_cli_sweep_bad_file_exit_2_and_show(tmp_path, capsys):
     assert "# 8 runs = 2 samples x 2 grid cells x 2 pair members" in capsys.readouterr().out
 
 
+def test_unwritable_out_is_one_line_exit_2(tmp_path, capsys):
+    from cosim.cli import main as cosim_main
+
+    blocker = tmp_path / "file"
+    blocker.write_text("x")        # --out below a file: the folder cannot be created
+    assert cosim_main(["sweep", str(HERE / "small.toml"), "--out", str(blocker / "s")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err and str(blocker) in err
+
+
 def test_pair_members_may_set_tables_and_arrays(tmp_path):
     path = write(tmp_path, """runs = 1
 seed = 0
