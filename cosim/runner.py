@@ -13,9 +13,10 @@ here). The loop runs once per guidance tick, in this order:
    each command applied, stamped with ``t`` and recorded; planar positions -> formation law
    (the pilot's velocity for a pilot-flown leader) -> guidance -> autopilot setpoints
    (jsbsim) or one step of the planar model (planar); failures are checked. With JSBSim
-   aircraft the law sees the team 0.8 s ahead (lag compensation), an autonomous leader slows
-   while followers lag behind it, and followers hold the leader's heading when their command
-   is small or slow and backwards (cosim.guidance; docs/runner.md, "Formation flight");
+   aircraft the law sees the team 0.8 s ahead (lag compensation), followers add 0.6 x the
+   leader's velocity to their command, an autonomous leader slows while followers lag behind
+   it, and followers hold the leader's heading when their command is small or slow and
+   backwards (cosim.guidance; docs/runner.md, "Formation flight");
 3. at advisor rate: a new advisor update starts on a snapshot (positions, leader, pilot
    velocity) at ``t``;
 4. at each sink's rate: sinks get a :class:`~cosim.sinks.Snapshot`;
