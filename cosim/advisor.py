@@ -278,6 +278,7 @@ class Advisor:
         self._h = config.step  # RK4 step of this tick (split where the law is stiff)
         self._h_div = 1  # step divisor after a blown-up prediction, until the next pilot action
         self._now: tuple[int, bool] | None = None  # (best, switch_now) of the last tick
+        self._ins: tuple[Any, np.ndarray] | None = None  # (evaluation, insertion gradients)
 
     # -- public ----------------------------------------------------------------------------
 
@@ -450,7 +451,7 @@ class Advisor:
         seqs: list[_Seq] = []
         for j in targets:
             mj = self.model.mode(j)
-            s_ins, d_ins = stay.best_insertion(mj)
+            s_ins, d_ins = self._best_insertion(stay, mj)
             seed = s_ins if d_ins < 0 else tf
             seed = self._scan(cur, mj, x, t, tf, seed)
             seqs.append(_Seq(j, (leader, j), [cur, mj], np.array([seed])))
@@ -463,6 +464,19 @@ class Advisor:
                     seqs.append(_Seq(j, (leader, j, k), [cur, mj, mk],
                                      np.array([seed, 0.5 * (seed + tf)])))
         self._seqs = seqs
+
+    def _best_insertion(self, ev: Any, mode: int) -> tuple[float, float]:
+        """``ev.best_insertion(mode)`` for a single-mode evaluation, every candidate's
+        insertion gradient from one fused pass (kept for the other candidates of the tick)."""
+        assert self.model is not None
+        if len(ev.sequence) != 1:
+            return ev.best_insertion(mode)
+        if self._ins is None or self._ins[0] is not ev:
+            self._ins = (ev, self.model.insertion_gradients(ev.sequence[0], ev.times,
+                                                             ev.states, ev.costate))
+        d = self._ins[1][:, mode]
+        k = int(np.argmin(d))
+        return float(ev.times[k]), float(d[k])
 
     def _reseed(self, s: _Seq, lo: float, hi: float) -> None:
         """Bring a candidate pinned at the window end back in when switching inside helps.
@@ -478,7 +492,7 @@ class Advisor:
             return
         assert self.model is not None
         step = self._h
-        s_ins, d = ev.best_insertion(s.modes[1])
+        s_ins, d = self._best_insertion(ev, s.modes[1])
         if d < 0 and -d * (hi - lo) > 1e-5 * abs(ev.cost) and s_ins < hi - 0.5 * step:
             s.tau = np.array([s_ins])
             s.step_norm = math.inf  # not converged: the next tick takes Newton steps from here

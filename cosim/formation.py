@@ -46,6 +46,8 @@ __all__ = [
     "formation_ft_sat",
     "formation_fxx",
     "formation_fxx_sat",
+    "formation_insertion",
+    "formation_insertion_sat",
     "formation_jac",
     "formation_jac_sat",
     "formation_rhs",
@@ -462,6 +464,95 @@ def formation_cost_hess(x, t, data, out):
 
 
 @njit(cache=True, nogil=True, inline="always")
+def _insertion_impl(cur, data, T, X, LAM, out, sat):
+    n = int(data[_N])
+    leader = cur if cur < n else cur - n
+    k = data[_K]
+    kc = data[_KC]
+    kp = data[_KP]
+    vmax = data[_VMAX]
+    fol = np.empty((n, 2))  # each vehicle's follower command (the same in every mode)
+    lead = np.empty((n, 2))  # each vehicle's autonomous-leader command
+    for q in range(T.shape[0]):
+        x = X[q]
+        t = T[q]
+        px, py, _, _ = path_state(data, _OFF, t)
+        for i in range(n):
+            ax, ay = _follower_sum(x, i, n, k)
+            ux = kc * ax
+            uy = kc * ay
+            if sat:
+                g, _ = _sat_factor(ux, uy, vmax)
+                ux *= g
+                uy *= g
+            fol[i, 0] = ux
+            fol[i, 1] = uy
+            ux = kp * (px - x[2 * i])
+            uy = kp * (py - x[2 * i + 1])
+            if sat:
+                g, _ = _sat_factor(ux, uy, vmax)
+                ux *= g
+                uy *= g
+            lead[i, 0] = ux
+            lead[i, 1] = uy
+        if cur < n:
+            ce = lead[leader, 0]
+            cn = lead[leader, 1]
+        else:
+            ce = data[_PVE]
+            cn = data[_PVN]
+        a = 2 * leader
+        for j in range(n):
+            if j == leader:
+                if cur < n:
+                    out[q, j] = 0.0
+                else:  # hand back to the flown vehicle: only its own row changes
+                    out[q, j] = LAM[q, a] * (lead[j, 0] - ce) \
+                        + LAM[q, a + 1] * (lead[j, 1] - cn)
+                continue
+            b = 2 * j
+            # f_j - f_c is zero but in the rows of the two vehicles that swap roles; summed
+            # in row order, as the engine's full dot product does
+            tl0 = LAM[q, a] * (fol[leader, 0] - ce)
+            tl1 = LAM[q, a + 1] * (fol[leader, 1] - cn)
+            tj0 = LAM[q, b] * (lead[j, 0] - fol[j, 0])
+            tj1 = LAM[q, b + 1] * (lead[j, 1] - fol[j, 1])
+            if a < b:
+                out[q, j] = tl0 + tl1 + tj0 + tj1
+            else:
+                out[q, j] = tj0 + tj1 + tl0 + tl1
+
+
+@njit(cache=True, nogil=True)
+def formation_insertion(cur, data, T, X, LAM, out):
+    """Mode-insertion gradients of every autonomous leader into the running mode ``cur``.
+
+    ``out[q, j] = lam(t_q) . (f_j - f_cur)(x(t_q), t_q)`` for every vehicle index j
+    (0 for the running leader; while pilot-flown, column of the flown vehicle = handing it
+    back to itself). The same numbers as the engine's insertion gradient mode by mode, for all
+    N modes in one O(N^2) pass per node instead of N: f_j - f_cur is nonzero only in the rows
+    of the two vehicles that swap roles.
+
+    Parameters
+    ----------
+    cur : int
+        Mode running over the whole trajectory.
+    data : kernels' data array
+    T : (K+1,) node times, s.
+    X : (K+1, 2N) states, m.
+    LAM : (K+1, 2N) costates.
+    out : (K+1, N) float64, written.
+    """
+    _insertion_impl(cur, data, T, X, LAM, out, False)
+
+
+@njit(cache=True, nogil=True)
+def formation_insertion_sat(cur, data, T, X, LAM, out):
+    """As :func:`formation_insertion`, with the speed saturation."""
+    _insertion_impl(cur, data, T, X, LAM, out, True)
+
+
+@njit(cache=True, nogil=True, inline="always")
 def _rk4_impl(mode, x, t, h, nsteps, data, k1, k2, k3, k4, tmp, sat):
     m = x.shape[0]
     for _ in range(nsteps):
@@ -618,6 +709,40 @@ class FormationModel:
         """L_xx: (2N, 2N)."""
         out = np.empty((self.n_states, self.n_states))
         formation_cost_hess(np.asarray(x, dtype=np.float64), float(t), self.data, out)
+        return out
+
+    def insertion_gradients(self, mode: int, times: np.ndarray, states: np.ndarray,
+                            costate: np.ndarray) -> np.ndarray:
+        """Insertion gradients of every autonomous leader into ``mode``, in one pass.
+
+        Parameters
+        ----------
+        mode : int
+            The mode running over the whole trajectory (a single-mode evaluation).
+        times : (K+1,) float64, s.
+        states, costate : (K+1, 2N) float64, e.g. ``Evaluation.states`` and ``.costate``.
+
+        Returns
+        -------
+        (K+1, N) float64
+            Column j = ``Evaluation.insertion_gradient(j)`` (bit for bit), mode j = vehicle
+            j + 1 leading; O(N^2) per node for all N columns instead of O(N^2) per column.
+        """
+        if not 0 <= int(mode) < self.n_modes:
+            raise ValueError(f"FormationModel.insertion_gradients: mode {mode!r} does not "
+                             f"exist (modes 0..{self.n_modes - 1})")
+        times = np.ascontiguousarray(times, dtype=np.float64)
+        states = np.ascontiguousarray(states, dtype=np.float64)
+        costate = np.ascontiguousarray(costate, dtype=np.float64)
+        k = times.shape[0]
+        if states.shape != (k, self.n_states) or costate.shape != (k, self.n_states):
+            raise ValueError(f"FormationModel.insertion_gradients: states and costate must "
+                             f"be ({k}, {self.n_states}), got {states.shape} and "
+                             f"{costate.shape}")
+        out = np.empty((k, self.n_vehicles))
+        fn = formation_insertion if self.params.speed_limit is None else \
+            formation_insertion_sat
+        fn(int(mode), self.data, times, states, costate, out)
         return out
 
     def kernels(self) -> dict[str, Any]:

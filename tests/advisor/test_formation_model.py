@@ -186,3 +186,26 @@ def test_far_spread_start_stays_finite():
     assert np.all(np.isfinite(p))
     assert max(np.linalg.norm(p[i] - p[j]) for i, j in itertools.combinations(range(5), 2)) \
         < 300.0
+
+
+@pytest.mark.parametrize("speed_limit", [None, 25.0])
+def test_fused_insertion_gradients_equal_the_engines(speed_limit):
+    """FormationModel.insertion_gradients (all N modes in one pass) = the engine's, per mode."""
+    rng = np.random.default_rng(11)
+    n = 4
+    model = FormationModel(FormationParams(speed_limit=speed_limit), PATH, n)
+    model.set_pilot_velocity([4.0, -9.0])
+    system = model.system()
+    for cur in range(model.n_modes):
+        x0 = _random_state(rng, n)
+        ev = system.evaluate([cur], [], x0, 30.0, 45.0, 0.05, order=1)
+        got = model.insertion_gradients(cur, ev.times, ev.states, ev.costate)
+        assert got.shape == (ev.times.size, n)
+        for j in range(n):
+            ref = ev.insertion_gradient(j)
+            assert np.any(ref != 0.0) or j == cur
+            np.testing.assert_array_equal(got[:, j], ref)
+    with pytest.raises(ValueError, match="mode 8 does not exist"):
+        model.insertion_gradients(8, ev.times, ev.states, ev.costate)
+    with pytest.raises(ValueError, match="states and costate must be"):
+        model.insertion_gradients(0, ev.times, ev.states[1:], ev.costate)
