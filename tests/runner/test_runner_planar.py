@@ -61,8 +61,10 @@ def test_fig4_advisor_suggests_the_vehicle_in_front(tmp_path):
                for e in events(tmp_path))
 
 
-def test_same_seed_same_telemetry(tmp_path):
-    sc = _fig4("duration=40", "advisor.enabled=false")
+def test_same_inputs_same_telemetry_and_advice(tmp_path):
+    # The planar model has no random process: what could differ is the real advisor in its
+    # worker thread (its result must take effect on the same tick whatever the wall clock).
+    sc = _fig4("duration=40")
     run(sc, out_dir=tmp_path / "a", plot=False)
     run(sc, out_dir=tmp_path / "b", plot=False)
     a = pq.read_table(tmp_path / "a" / "telemetry.parquet")
@@ -70,6 +72,11 @@ def test_same_seed_same_telemetry(tmp_path):
     same, why = tables_identical(a, b)
     assert same, why
     assert a.num_rows == 3 * (40 * 10 + 1)   # 10 Hz output including t = 0 and t = duration
+    a, b = (pq.read_table(tmp_path / d / "advisor.parquet").drop_columns(["compute_time_s"])
+            for d in ("a", "b"))
+    same, why = tables_identical(a, b)
+    assert same, why
+    assert a.num_rows == 400 and max(a.column("best").to_pylist()) > 0   # it did advise
 
 
 def test_replay_reproduces_a_run(tmp_path, capsys):
@@ -198,6 +205,19 @@ def test_threaded_and_unthreaded_advisor_give_identical_runs(tmp_path, monkeypat
         same, why = tables_identical(a, b)
         assert same, f"{name}: {why}"
     assert summary(tmp_path / "a")["leader_changes"] == 1
+
+
+def test_threaded_and_unthreaded_real_advisor_give_identical_runs(tmp_path):
+    # The fake above answers at once; the real advisor takes milliseconds in its thread.
+    base = ["duration=45", "pilot.advice.reaction_delay_s=1.5"]
+    run(_fig4(*base, "advisor.threaded=true"), out_dir=tmp_path / "a", plot=False)
+    run(_fig4(*base, "advisor.threaded=false"), out_dir=tmp_path / "b", plot=False)
+    for name, drop in (("telemetry.parquet", []), ("advisor.parquet", ["compute_time_s"])):
+        a = pq.read_table(tmp_path / "a" / name).drop_columns(drop)
+        b = pq.read_table(tmp_path / "b" / name).drop_columns(drop)
+        same, why = tables_identical(a, b)
+        assert same, f"{name}: {why}"
+    assert summary(tmp_path / "a")["suggestions_accepted"] >= 1   # the advice changed the flight
 
 
 def test_advice_following_pilot_switches_after_its_reaction_delay(tmp_path, monkeypatch):
