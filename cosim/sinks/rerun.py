@@ -283,6 +283,21 @@ def _check_url(url: str) -> str:
     return url
 
 
+def _free_port(host: str, first: int, tries: int = 20) -> int:
+    """``first`` or the next port up that ``host`` can bind now."""
+    import socket
+
+    for port in range(first, first + tries):
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+            try:
+                s.bind((host, port))
+            except OSError:
+                continue
+            return port
+    raise ValueError(f"RerunSink: serve: ports {first}-{first + tries - 1} on {host} are all "
+                     "in use")
+
+
 def _rerun_executable() -> str | None:
     here = Path(sys.executable).with_name("rerun")
     return str(here) if here.exists() else shutil.which("rerun")
@@ -398,15 +413,19 @@ class RerunSink:
         if self.connect_url is not None:
             sinks.append(rr.GrpcSink(self.connect_url))
         if self.serve:
-            port = 9876 if not self.spawn else 9877
+            # Rerun's default ports, or the next free ones (a second served run alongside);
+            # the addresses are printed, so nobody needs to guess them.
+            port = _free_port("127.0.0.1", 9876 if not self.spawn else 9877)
+            web_port = _free_port("0.0.0.0", 9090)   # the web viewer binds every interface
             sinks.append(rr.GrpcServerSink(bind_ip="127.0.0.1", port=port))
         rec.set_sinks(*sinks)
         self._rec = rec
         if self.serve:
             self.grpc_url = f"rerun+http://127.0.0.1:{port}/proxy"
-            rr.serve_web_viewer(open_browser=False, connect_to=self.grpc_url)
+            rr.serve_web_viewer(web_port=web_port, open_browser=False, connect_to=self.grpc_url)
             # "+" in a query string reads as a space: encode the gRPC URL.
-            self.web_url = f"http://127.0.0.1:9090/?url={quote(self.grpc_url, safe=':/')}"
+            self.web_url = (f"http://127.0.0.1:{web_port}/?url="
+                            f"{quote(self.grpc_url, safe=':/')}")
             print(f"Rerun web viewer: {self.web_url}", file=sys.stderr)
 
         rec.send_recording_name(run.name)

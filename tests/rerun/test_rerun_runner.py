@@ -139,7 +139,8 @@ def test_serve_keeps_the_web_viewer_up_after_the_run_until_ctrl_c(tmp_path):
         assert json.loads((out / "summary.json").read_text())["status"] == "completed"
         time.sleep(1.0)
         assert proc.poll() is None, "cosim exited instead of serving"
-        with urllib.request.urlopen("http://127.0.0.1:9090/", timeout=10) as r:
+        url = next(ln for ln in lines if "until Ctrl-C" in ln).split(" at ")[1].split()[0]
+        with urllib.request.urlopen(url.partition("?")[0], timeout=10) as r:
             assert r.status == 200
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=60)

@@ -122,3 +122,18 @@ def test_view_opens_run_folder(tmp_path, monkeypatch):
     assert view(tmp_path / "recording.rrd", web=True) == 0
     assert calls[0][-1] == str(tmp_path / "recording.rrd")
     assert "--web-viewer" in calls[1]
+
+
+def test_served_ports_move_up_when_taken():
+    import socket
+
+    from cosim.sinks.rerun import _free_port
+
+    with socket.socket() as held:
+        held.bind(("127.0.0.1", 0))
+        busy = held.getsockname()[1]
+        held.listen()
+        port = _free_port("127.0.0.1", busy, tries=50)
+        assert busy < port < busy + 50
+        with pytest.raises(ValueError, match="in use"):
+            _free_port("127.0.0.1", busy, tries=1)
