@@ -10,6 +10,7 @@ Commands are frozen dataclasses; vehicle ids are 1..N as users see them.
 
 from __future__ import annotations
 
+import math
 import queue
 from dataclasses import dataclass
 
@@ -121,9 +122,21 @@ def command_from_dict(record: dict) -> PilotCommand:
     if cls is None:
         raise ValueError(f"unknown pilot command {name!r} (known: {', '.join(_COMMAND_TYPES)})")
     try:
-        return cls(**rec)
+        cmd = cls(**rec)
     except TypeError as exc:
         raise ValueError(f"pilot command {name}: {exc}") from None
+    from dataclasses import fields
+
+    for f in fields(cmd):
+        v = getattr(cmd, f.name)
+        ok = {"int": isinstance(v, int) and not isinstance(v, bool),
+              "float": isinstance(v, int | float) and not isinstance(v, bool)
+              and math.isfinite(v),
+              "str": isinstance(v, str)}.get(str(f.type), True)
+        if not ok:
+            what = {"int": "an integer", "float": "a finite number"}.get(str(f.type), "a string")
+            raise ValueError(f"pilot command {name}: {f.name} = {v!r} is not {what}")
+    return cmd
 
 
 # ------------------------------------------------------------------------------------------

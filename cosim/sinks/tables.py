@@ -233,7 +233,11 @@ def read_pilot_commands(run_dir: Path) -> list[tuple[float, Any]]:
             continue
         try:
             rec = json.loads(line)
+            if not isinstance(rec, dict):
+                raise ValueError(f"expected a JSON object, got {type(rec).__name__}")
             t = float(rec.pop("t"))
+            if not (math.isfinite(t) and t >= 0.0):
+                raise ValueError(f"t = {t!r} must be a finite time >= 0 s")
             rec.pop("tick", None)
             out.append((t, command_from_dict(rec)))
         except (ValueError, KeyError, TypeError) as exc:

@@ -92,5 +92,14 @@ def test_bad_command_records_are_named(tmp_path):
                  '{"t": 2.0, "command": "Nope"}\n')
     with pytest.raises(ValueError, match=r"pilot_commands.jsonl:2"):
         read_pilot_commands(tmp_path)
+    for bad, why in (('[1, 2]', "expected a JSON object"),
+                     ('{"t": NaN, "command": "Release"}', "finite time"),
+                     ('{"t": 1.0, "command": "SelectLeader", "vehicle": "two"}',
+                      "vehicle = 'two' is not an integer"),
+                     ('{"t": 1.0, "command": "ManualVelocity", "east_mps": Infinity, '
+                      '"north_mps": 0}', "east_mps = inf is not a finite number")):
+        f.write_text(bad + "\n")
+        with pytest.raises(ValueError, match=r"pilot_commands.jsonl:1: .*" + why):
+            read_pilot_commands(tmp_path)
     f.write_text('{"t": 1.0, "tick": 120, "command": "Release", "source": "script"}\n')
     assert read_pilot_commands(tmp_path) == [(1.0, Release())]
