@@ -287,36 +287,51 @@ def _print(rows, out):
 
 
 def bench_evaluate(out=sys.stdout, repeats=2000):
-    """Per-evaluation cost of the compiled path (the advisor's per-tick work)."""
+    """Per-evaluation cost of the compiled path (the advisor's per-tick work).
+
+    Two switching times: 13.9 s (near the optimum) and 2 s. The costate sweep runs from tf back
+    to the first switching time only (the rest is filled when ``costate`` is read), so the
+    gradient and the Hessian cost more the earlier the switch. "tick" is the advisor's work per
+    10 Hz tick with three vehicles: a Newton step for each of two candidates plus a stay
+    evaluation (order 0).
+    """
     print("\nCPU time per call (process time; the machine may be shared), compiled path:", file=out)
     for N in (3, 20):
         system = P.formation(N)
         x0 = P.formation_x0(N)
-        seq, tau = [0, 1], [13.9]
-        system.evaluate(seq, tau, x0, 0.0, 20.0, 0.05)
+        seq = [0, 1]
+        system.evaluate(seq, [13.9], x0, 0.0, 20.0, 0.05)
         reps = repeats if N == 3 else repeats // 10
-        res = {}
-        for order in (0, 1, 2):
+        for tau in ([13.9], [2.0]):
+            res = {}
+            for order in (0, 1, 2):
+                ts = []
+                for r in range(reps):
+                    tt = [tau[0] + 1e-9 * (r % 7 + 1)]  # a new point: no cached pass
+                    t = time.process_time()
+                    system.evaluate(seq, tt, x0, 0.0, 20.0, 0.05, order=order)
+                    ts.append(time.process_time() - t)
+                res[order] = statistics.median(ts)
             ts = []
+            tick = []
             for r in range(reps):
-                tt = [tau[0] + 1e-9 * (r % 7 + 1)]  # a new point: no cached pass
+                tt = [tau[0] + 1e-9 * (r % 7 + 1)]
                 t = time.process_time()
-                system.evaluate(seq, tt, x0, 0.0, 20.0, 0.05, order=order)
-                ts.append(time.process_time() - t)
-            res[order] = statistics.median(ts)
-        ts = []
-        for r in range(reps):
-            tt = [tau[0] + 1e-9 * (r % 7 + 1)]
-            t = time.process_time()
-            newton_step(system, seq, tt, x0, 0.0, 20.0, 0.05)
-            ts.append(time.process_time() - t)
-        step_t = statistics.median(ts)
-        print(
-            f"  N={N:2d} (n={2 * N:2d}), 1 switch, 20 s, step 0.05 s: cost {res[0] * 1e6:7.1f} us, "
-            f"+gradient {res[1] * 1e6:7.1f} us, +Hessian {res[2] * 1e6:7.1f} us, "
-            f"Newton step {step_t * 1e6:7.1f} us, 2 candidates {2 * step_t * 1e3:.3f} ms",
-            file=out,
-        )
+                newton_step(system, seq, tt, x0, 0.0, 20.0, 0.05)
+                t1 = time.process_time()
+                newton_step(system, [0, 2], tt, x0, 0.0, 20.0, 0.05)
+                system.evaluate([0], [], x0, 0.0, 20.0 + 1e-9 * (r % 7 + 1), 0.05, order=0)
+                t2 = time.process_time()
+                ts.append(t1 - t)
+                tick.append(t2 - t)
+            step_t = statistics.median(ts)
+            print(
+                f"  N={N:2d} (n={2 * N:2d}), 1 switch at {tau[0]:4.1f} s, 20 s, step 0.05 s: "
+                f"cost {res[0] * 1e6:7.1f} us, +gradient {res[1] * 1e6:7.1f} us, "
+                f"+Hessian {res[2] * 1e6:7.1f} us, Newton step {step_t * 1e6:7.1f} us, "
+                f"tick (2 steps + stay) {statistics.median(tick) * 1e3:.3f} ms",
+                file=out,
+            )
 
 
 def main(argv=None):

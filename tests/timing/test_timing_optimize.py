@@ -232,6 +232,6 @@ def test_newton_direction_one_switch_is_the_floored_newton_step(g, h, t1):
         assert reg == (h <= floor)
         assert d[0] == -g / max(abs(h), floor)
         room = (hi - t1) if d[0] > 0 else (t1 - lo)
-        expected = 1.0 if d[0] == 0 else min(1.0, room / abs(d[0]))
+        expected = 1.0 if d[0] == 0 else min(1.0, room / abs(float(d[0])))  # floats: no warning
         assert gamma == pytest.approx(expected, rel=1e-15)
     assert lo - 1e-9 <= t1 + gamma * d[0] <= hi + 1e-9
