@@ -125,7 +125,11 @@ class UdpEndpoint:
     def open(self) -> None:
         """Create the socket and start the receive thread."""
         u = self.url
-        infos = socket.getaddrinfo(u.host, u.port, socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            infos = socket.getaddrinfo(u.host, u.port, socket.AF_INET, socket.SOCK_DGRAM)
+        except OSError as exc:          # socket.gaierror: unknown host
+            raise ValueError(f"MAVLink URL {u}: cannot resolve host {u.host!r}: "
+                             f"{exc.strerror or exc}") from None
         if not infos:
             raise ValueError(f"MAVLink URL {u}: cannot resolve host {u.host!r}")
         addr = infos[0][4]

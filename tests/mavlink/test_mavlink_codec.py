@@ -294,6 +294,10 @@ def test_url_parsing():
             parse_url(bad)
     with pytest.raises(ValueError, match="port 65540"):
         parse_url("udpout:h:65530+5").for_vehicle(2)
+    from cosim.sinks.mavlink_transport import UdpEndpoint
+    ep = UdpEndpoint(parse_url("udpout:no-such-host.invalid:14550"), lambda data, sender: None)
+    with pytest.raises(ValueError, match=r"udpout:no-such-host.invalid:14550: cannot resolve"):
+        ep.open()       # names the URL (was a bare socket.gaierror)
 
 
 def test_rate_limiter_buckets_and_bound():
