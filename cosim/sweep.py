@@ -1095,7 +1095,8 @@ class _Progress:
 
 
 def run_sweep(sweep: Sweep | str | Path, out_dir: str | Path, *, dask: str | None = None,
-              workers: int | None = None, keep_runs: bool = False, max_retries: int = 2,
+              workers: int | None = None, keep_runs: bool = False,
+              max_retries: int | None = None,
               retry_failed: bool = False, progress: bool = False, report: bool = True,
               task: Callable[[RunTask], dict] | None = None) -> SweepResult:
     """Fly every run of a sweep that is not yet in ``out_dir``, then write the table.
@@ -1115,8 +1116,10 @@ def run_sweep(sweep: Sweep | str | Path, out_dir: str | Path, *, dask: str | Non
         with a remote scheduler (giving it is an error).
     keep_runs : bool
         Write a full run folder per run under ``out_dir/runs/``.
-    max_retries : int
-        How many times a run whose worker died is resubmitted before it is ``lost``.
+    max_retries : int or None
+        How many times a run whose worker died is resubmitted before it is ``lost``
+        (default 2). Not with a remote scheduler, whose ``allowed-failures`` setting rules
+        (giving it is an error).
     retry_failed : bool
         On resume, fly again the runs recorded as ``error`` or ``lost``.
     progress : bool
@@ -1134,6 +1137,11 @@ def run_sweep(sweep: Sweep | str | Path, out_dir: str | Path, *, dask: str | Non
     """
     if not isinstance(sweep, Sweep):
         sweep = load_sweep(sweep)
+    if max_retries is not None and dask not in (None, "local"):
+        raise SweepError("--max-retries applies to the local pool and --dask local; a remote "
+                         "scheduler retries as its distributed.scheduler.allowed-failures "
+                         "says")
+    max_retries = 2 if max_retries is None else max_retries
     if max_retries < 0:
         raise SweepError(f"max_retries must be >= 0 (got {max_retries})")
     if workers is not None and workers < 1:
@@ -1449,8 +1457,9 @@ def add_parser(subparsers) -> Any:
                         "cores)")
     p.add_argument("--keep-runs", action="store_true",
                    help="write a full run folder per run under DIR/runs/")
-    p.add_argument("--max-retries", type=int, default=2, metavar="N",
-                   help="resubmit a run whose worker died at most N times (default 2)")
+    p.add_argument("--max-retries", type=int, default=None, metavar="N",
+                   help="resubmit a run whose worker died at most N times (default 2; local "
+                        "pool and --dask local)")
     p.add_argument("--retry-failed", action="store_true",
                    help="on resume, fly again the runs recorded as error or lost")
     p.add_argument("--no-report", action="store_true", help="skip report.md and plots")

@@ -195,6 +195,8 @@ def test_remote_scheduler_unreachable_is_bad_input(tmp_path):
         run_sweep(SMALL, tmp_path / "out", dask="tcp://127.0.0.1:9")
     with pytest.raises(SweepError, match="--workers applies"):
         run_sweep(SMALL, tmp_path / "out2", dask="tcp://127.0.0.1:9", workers=2)
+    with pytest.raises(SweepError, match="--max-retries applies"):   # not silently ignored
+        run_sweep(SMALL, tmp_path / "out3", dask="tcp://127.0.0.1:9", max_retries=5)
 
 
 @pytest.mark.skipif(os.name != "posix", reason="fcntl lock")
