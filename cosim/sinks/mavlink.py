@@ -356,7 +356,7 @@ def encode(msgid: int, v: VehicleSample, t: float, ctx: TelemetryContext) -> Any
             q=[1.0, 0.0, 0.0, 0.0], approach_x=0.0, approach_y=0.0, approach_z=0.0,
             time_usec=_int(t * 1e6, 0, 2**63 - 1))
     if msgid == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-        major, minor, patch = (int(x) for x in [*cosim.__version__.split("."), "0", "0"][:3])
+        major, minor, patch = _version_triple(cosim.__version__)
         # flight_sw_version: major<<24 | minor<<16 | patch<<8 | FIRMWARE_VERSION_TYPE (common.xml)
         sw = (major << 24) | (minor << 16) | (patch << 8) | M.FIRMWARE_VERSION_TYPE_DEV
         return M.MAVLink_autopilot_version_message(
@@ -365,6 +365,16 @@ def encode(msgid: int, v: VehicleSample, t: float, ctx: TelemetryContext) -> Any
             middleware_custom_version=b"\0" * 8, os_custom_version=b"\0" * 8, vendor_id=0,
             product_id=0, uid=v.id)
     raise ValueError(f"encode: message id {msgid} is not produced by the MAVLink bridge")
+
+
+def _version_triple(version: str) -> tuple[int, int, int]:
+    """(major, minor, patch) of a PEP 440 version, e.g. '0.2.0rc1' -> (0, 2, 0); each
+    clamped to the byte it gets in flight_sw_version."""
+    import re
+
+    nums = [int(m.group()) if (m := re.match(r"\d+", x)) else 0 for x in version.split(".")[:3]]
+    nums += [0] * (3 - len(nums))
+    return tuple(min(n, 255) for n in nums)  # type: ignore[return-value]
 
 
 def statustext_messages(text: str, severity: int, chunk_id: int = 1) -> list[Any]:

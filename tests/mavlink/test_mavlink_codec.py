@@ -246,6 +246,16 @@ def test_autopilot_version_claims_no_ftp():
     assert not m.capabilities & M.MAV_PROTOCOL_CAPABILITY_MISSION_INT
 
 
+def test_autopilot_version_of_pre_release_and_dev_versions(monkeypatch):
+    import cosim
+
+    for version, want in (("0.2.0rc1", (0, 2, 0)), ("1.4.dev3", (1, 4, 0)), ("2", (2, 0, 0))):
+        monkeypatch.setattr(cosim, "__version__", version)
+        m = roundtrip(encode(M.MAVLINK_MSG_ID_AUTOPILOT_VERSION, make_sample(1, 0, 1), 0.0, CTX))
+        sw = m.flight_sw_version
+        assert ((sw >> 24) & 255, (sw >> 16) & 255, (sw >> 8) & 255) == want, version
+
+
 def test_split_datagram_recovers_after_truncated_frame():
     g = Gcs()
     a, b = g.set_mode(2, MODE_AUTO), g.set_mode(3, MODE_AUTO)
