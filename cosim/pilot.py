@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 import queue
+import threading
 from dataclasses import dataclass
 
 
@@ -70,6 +71,7 @@ class PilotQueue:
 
     def __init__(self, maxsize: int = 1024):
         self._q: queue.Queue[PilotCommand] = queue.Queue(maxsize=maxsize)
+        self._lock = threading.Lock()   # `dropped += 1` is not atomic across producers
         self.dropped = 0
 
     def put(self, command: PilotCommand) -> bool:
@@ -77,7 +79,8 @@ class PilotQueue:
         try:
             self._q.put_nowait(command)
         except queue.Full:
-            self.dropped += 1
+            with self._lock:
+                self.dropped += 1
             return False
         return True
 
