@@ -279,7 +279,7 @@ class Advisor:
         self._h_div = 1  # step divisor after a blown-up prediction, until the next pilot action
         self._now: tuple[int, bool] | None = None  # (best, switch_now) of the last tick
         self._ins: tuple[Any, np.ndarray] | None = None  # (evaluation, insertion gradients)
-        self._end: tuple[Any, int, np.ndarray, np.ndarray] | None = None  # (ev, c, f_c, L_x)
+        self._end: tuple[Any, np.ndarray] | None = None  # (ev, curvature at tf per mode)
 
     # -- public ----------------------------------------------------------------------------
 
@@ -500,12 +500,13 @@ class Advisor:
             return
         xf = ev.states[-1]
         tf = float(ev.times[-1])
-        if self._end is None or self._end[0] is not ev or self._end[1] != s.modes[0]:
-            # f_c and L_x at the window end: the same for every candidate pinned on ev
-            self._end = (ev, s.modes[0], self.model.f(s.modes[0], xf, tf),
-                         self.model.cost_grad(xf, tf))
-        _, _, fc, lx = self._end
-        curvature = -float(lx @ (fc - self.model.f(s.modes[1], xf, tf)))
+        if self._end is None or self._end[0] is not ev:
+            # L_x . (f_j - f_c) at the window end for every j at once: the insertion-gradient
+            # kernel with L_x in place of the costate
+            lx = self.model.cost_grad(xf, tf)
+            self._end = (ev, self.model.insertion_gradients(
+                ev.sequence[0], ev.times[-1:], ev.states[-1:], lx[None, :])[0])
+        curvature = float(self._end[1][s.modes[1]])
         if curvature < 0:
             s.tau = np.array([hi - step])
             s.step_norm = math.inf
