@@ -136,15 +136,20 @@ def test_two_switch_candidates_never_worse():
             assert len(u.sequences[j]) in (2, 3) and u.sequences[j][:2] == (leader, j)
 
 
-def test_plain_and_compiled_paths_agree():
-    model = FormationModel(FormationParams(), SURVEY, 3)
+@pytest.mark.parametrize("speed_limit", [None, 30.0])
+def test_plain_and_compiled_paths_agree(speed_limit):
+    """Compiled kernels (analytic f_xx, saturated too) against plain callables (the engine
+    differences their Jacobian for f_xx)."""
+    model = FormationModel(FormationParams(speed_limit=speed_limit), SURVEY, 3)
+    # with the saturation on, the commands here (36, 41, 20 m/s unsaturated) are in its knee
     x = np.array([10.0, 5.0, -50.0, 40.0, -55.0, -20.0])
-    args = ([0, 1], [2.0], x, 0.0, 5.0, 0.1)
+    args = ([0, 1, 2], [1.5, 3.0], x, 0.0, 5.0, 0.1)
     a = model.system().evaluate(*args)
     b = model.plain_system().evaluate(*args)
     assert a.cost == pytest.approx(b.cost, rel=1e-12)
     np.testing.assert_allclose(a.gradient, b.gradient, rtol=1e-10)
-    np.testing.assert_allclose(a.hessian, b.hessian, rtol=1e-6)
+    np.testing.assert_allclose(a.hessian, b.hessian, rtol=1e-6,
+                               atol=1e-9 * np.abs(b.hessian).max())
 
 
 def test_restarts_phase1_on_pilot_actions():
