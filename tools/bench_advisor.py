@@ -16,6 +16,7 @@ Analyses quoted in docs/advisor.md (not timings):
     python tools/bench_advisor.py --gains          # steady formation for the default gains
     python tools/bench_advisor.py --saturation     # how much the speed saturation changes things
     python tools/bench_advisor.py --survey         # behaviour 4: advice followed vs never switch
+    python tools/bench_advisor.py --kernels        # formation kernels vs cosim.timing's reference
 """
 
 from __future__ import annotations
@@ -174,11 +175,42 @@ def survey() -> None:
           f"switches (t, new leader): {log}")
 
 
+def kernels(repeats: int = 30) -> None:
+    """One engine evaluation (order 0, 1, 2) of the formation model against the reference
+    formation-like problem of cosim.timing.problems, same size, horizon and step."""
+    from cosim.timing import problems
+
+    path = MissionPath.from_waypoints([(0.0, 0.0), (5000.0, 0.0), (5000.0, 3000.0)], speed=22.0,
+                                      turn_radius=200.0)
+    print("one evaluation, sequence (1, 2), switch at 10 s, horizon 30 s, step 0.05 s; best of "
+          f"{repeats}, ms")
+    print(f"{'N':>3} {'system':>24} {'order 0':>8} {'order 1':>8} {'order 2':>8}")
+    for n in (3, 5):
+        x0 = problems.formation_x0(n) * 4.0
+        systems = [("formation (paper)", FormationModel(FormationParams(), path, n).system()),
+                   ("formation (sat 30 m/s)",
+                    FormationModel(FormationParams(speed_limit=30.0), path, n).system()),
+                   ("timing.problems", problems.formation(n))]
+        for name, system in systems:
+            system.evaluate([0, 1], [10.0], x0, 0.0, 30.0, 0.05, order=2)
+            best = []
+            for order in (0, 1, 2):
+                ts = []
+                for k in range(repeats):
+                    t0 = time.perf_counter()
+                    system.evaluate([0, 1], [10.0 + 1e-6 * k], x0, 0.0, 30.0, 0.05, order=order)
+                    ts.append(time.perf_counter() - t0)
+                best.append(min(ts))
+            print(f"{n:>3} {name:>24} " + " ".join(f"{b * 1e3:>8.3f}" for b in best))
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--gains", action="store_true", help="print the default-gain analysis")
     ap.add_argument("--saturation", action="store_true", help="print the saturation analysis")
     ap.add_argument("--survey", action="store_true", help="print the behaviour-4 numbers")
+    ap.add_argument("--kernels", action="store_true",
+                    help="time engine evaluations of the formation vs the reference problem")
     ap.add_argument("--n", type=int, nargs="+", default=[3, 5, 10, 20])
     ap.add_argument("--updates", type=int, default=200,
                     help="timed updates for N = 3 (scaled down as 600 / N for larger N)")
@@ -187,8 +219,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--speed-limit", type=float, default=None,
                     help="smooth speed saturation V, m/s (default: off, the paper's model)")
     a = ap.parse_args(argv)
-    if a.gains or a.saturation or a.survey:
-        for flag, fn in ((a.gains, gains), (a.saturation, saturation), (a.survey, survey)):
+    if a.gains or a.saturation or a.survey or a.kernels:
+        for flag, fn in ((a.gains, gains), (a.saturation, saturation), (a.survey, survey),
+                         (a.kernels, kernels)):
             if flag:
                 fn()
         return
