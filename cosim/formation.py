@@ -8,17 +8,26 @@ N vehicles, planar state x = [e1, n1, ..., eN, nN] (ENU metres). In mode "vehicl
 and in mode "vehicle l pilot-flown" dx_l/dt = v (the pilot's planar velocity, held constant over
 a prediction window). The cost is L(x, t) = 1/2 ||C x - p(t)||^2 with C x the centroid.
 
+An optional leader feed-forward ``feed_forward`` = c (0 by default: the paper's model) adds
+c dx_l/dt, the leader's own velocity in that mode, to every follower's velocity: what the
+JSBSim runner commands its followers (cosim.runner), so that the advisor predicts the formation
+the aircraft fly.
+
 An optional smooth speed saturation ``speed_limit`` (off by default: the paper's model) maps
 each commanded velocity u of the formation law to u / (1 + (|u| / V)^8)^(1/8): within 1 % of the
 identity below 0.73 V, never faster than V, infinitely differentiable (a polynomial in u at 0).
-The pilot's velocity is not saturated.
+The pilot's velocity is not saturated. With both, a follower's velocity is
+sat(k_c sum_j ...) + c sat(k_p (p - x_l)): the saturation bounds each law's command and the
+feed-forward is added afterwards, as the runner adds it to the saturated law's command (a
+follower may so reach (1 + c) V; the aircraft's own airspeed limits clamp the sum).
 
 Mode numbering (the ``mode`` argument of the kernels): ``0 .. N-1`` = vehicle ``m + 1`` leads,
 ``N .. 2N-1`` = vehicle ``m - N + 1`` pilot-flown. Use :meth:`FormationModel.mode` rather than
 the numbers.
 
 The kernels follow the compiled-kernel contract of :mod:`cosim.timing`; their ``data`` array is
-``[N, k, k_p, k_c, speed_limit (0 = off), v_pilot_e, v_pilot_n, 0, <MissionPath.data>]``.
+``[N, k, k_p, k_c, speed_limit (0 = off), v_pilot_e, v_pilot_n, feed_forward,
+<MissionPath.data>]``.
 
 Default gains (for 20-25 m/s fixed-wing UAVs; derivation in docs/advisor.md):
 k = 60 m, k_p = 0.5 1/s, k_c = 0.03 1/(m s).
@@ -58,7 +67,7 @@ __all__ = [
 _SAT_P = 8.0  # knee sharpness of the speed saturation (even, so sat is smooth at 0;
 # _sat_factor takes the 8th root as three square roots)
 _OFF = 8  # the path data starts here in the kernels' data array
-_N, _K, _KP, _KC, _VMAX, _PVE, _PVN = range(7)
+_N, _K, _KP, _KC, _VMAX, _PVE, _PVN, _FF = range(8)
 
 
 @dataclass(frozen=True)
@@ -76,12 +85,16 @@ class FormationParams:
         Follower consensus gain, 1/(m s) (> 0).
     speed_limit : float or None
         Smooth saturation speed V, m/s (None = off, the paper's model).
+    feed_forward : float
+        Leader feed-forward c in [0, 1]: every follower's velocity gets c times the leader's
+        velocity added (0 = the paper's model).
     """
 
     k: float = 60.0
     k_p: float = 0.5
     k_c: float = 0.03
     speed_limit: float | None = None
+    feed_forward: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("k", "k_p", "k_c"):
@@ -94,6 +107,10 @@ class FormationParams:
         if v is not None and (isinstance(v, bool) or not isinstance(v, int | float)
                               or not math.isfinite(v) or v <= 0):
             raise ValueError(f"FormationParams: speed_limit must be None or a number > 0 m/s, "
+                             f"got {v!r}")
+        v = self.feed_forward
+        if isinstance(v, bool) or not isinstance(v, int | float) or not 0.0 <= v <= 1.0:
+            raise ValueError(f"FormationParams: feed_forward must be a number in [0, 1], "
                              f"got {v!r}")
 
 
@@ -174,6 +191,21 @@ def _rhs_impl(mode, x, t, data, out, sat):
     else:
         out[a] = data[_PVE]
         out[a + 1] = data[_PVN]
+    ff = data[_FF]
+    if ff != 0.0:  # skipped at c = 0: the paper's model, bit for bit
+        _add_leader_rows(out, leader, n, ff)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _add_leader_rows(out, leader, n, ff):
+    """Follower rows (pairs) of the 1-D ``out`` += ff * the leader's pair."""
+    a = 2 * leader
+    le = ff * out[a]
+    ln = ff * out[a + 1]
+    for i in range(n):
+        if i != leader:
+            out[2 * i] += le
+            out[2 * i + 1] += ln
 
 
 @njit(cache=True, nogil=True)
@@ -217,10 +249,20 @@ def _jac_impl(mode, x, t, data, out, sat):
                 out[a + 1, a] = -kp * s01
                 out[a + 1, a + 1] = -kp * s11
             continue
+        # S = d sat / du at this follower's command (identity without saturation)
+        s00 = 1.0
+        s01 = 0.0
+        s11 = 1.0
+        if sat:
+            ax, ay = _follower_sum(x, i, n, k)
+            ux = kc * ax
+            uy = kc * ay
+            g, h = _sat_factor(ux, uy, vmax)
+            s00 = g + h * ux * ux
+            s01 = h * ux * uy
+            s11 = g + h * uy * uy
         xi = x[a]
         yi = x[a + 1]
-        wx = 0.0  # the follower sum, for the saturation's S (one pass over the pairs)
-        wy = 0.0
         for j in range(n):
             if j == i:
                 continue
@@ -229,9 +271,6 @@ def _jac_impl(mode, x, t, data, out, sat):
             dy = x[b + 1] - yi
             d = math.sqrt(dx * dx + dy * dy)
             w = d - k
-            if sat:
-                wx += w * dx
-                wy += w * dy
             # M = d/dr [(|r| - k) r] = w I + r r^T / |r|
             if d > 1e-12:
                 m00 = w + dx * dx / d
@@ -241,30 +280,34 @@ def _jac_impl(mode, x, t, data, out, sat):
                 m00 = w
                 m01 = 0.0
                 m11 = w
-            c00 = kc * m00
-            c01 = kc * m01
-            c11 = kc * m11
+            # rows of S M, times k_c
+            c00 = kc * (s00 * m00 + s01 * m01)
+            c01 = kc * (s00 * m01 + s01 * m11)
+            c10 = kc * (s01 * m00 + s11 * m01)
+            c11 = kc * (s01 * m01 + s11 * m11)
             out[a, b] += c00
             out[a, b + 1] += c01
-            out[a + 1, b] += c01
+            out[a + 1, b] += c10
             out[a + 1, b + 1] += c11
             out[a, a] -= c00
             out[a, a + 1] -= c01
-            out[a + 1, a] -= c01
+            out[a + 1, a] -= c10
             out[a + 1, a + 1] -= c11
-        if sat:
-            # rows a, a+1 times S = d sat / du at this follower's command
-            ux = kc * wx
-            uy = kc * wy
-            g, h = _sat_factor(ux, uy, vmax)
-            s00 = g + h * ux * ux
-            s01 = h * ux * uy
-            s11 = g + h * uy * uy
-            for q in range(2 * n):
-                r0 = out[a, q]
-                r1 = out[a + 1, q]
-                out[a, q] = s00 * r0 + s01 * r1
-                out[a + 1, q] = s01 * r0 + s11 * r1
+    ff = data[_FF]
+    if ff != 0.0 and mode < n:
+        # followers += c * the leader's rows, nonzero only in the leader's own 2x2 block
+        # (a pilot-flown leader's velocity does not depend on x)
+        la = 2 * leader
+        j00 = ff * out[la, la]
+        j01 = ff * out[la, la + 1]
+        j10 = ff * out[la + 1, la]
+        j11 = ff * out[la + 1, la + 1]
+        for i in range(n):
+            if i != leader:
+                out[2 * i, la] += j00
+                out[2 * i, la + 1] += j01
+                out[2 * i + 1, la] += j10
+                out[2 * i + 1, la + 1] += j11
 
 
 @njit(cache=True, nogil=True)
@@ -321,7 +364,20 @@ def _fxx_impl(mode, x, t, data, lam, u, v, sat):
                 g, h = _sat_factor(ux, uy, vmax)
                 sx, sy = _sat_second(ux, uy, g, h, vmax, -kp * u[a], -kp * u[a + 1],
                                      -kp * v[a], -kp * v[a + 1])
-                acc += lam[a] * sx + lam[a + 1] * sy
+                le = lam[a]
+                ln = lam[a + 1]
+                ff = data[_FF]
+                if ff != 0.0:
+                    # every follower's row carries c * the leader's: weight by their costates
+                    se = 0.0
+                    sn = 0.0
+                    for q in range(n):
+                        if q != leader:
+                            se += lam[2 * q]
+                            sn += lam[2 * q + 1]
+                    le += ff * se
+                    ln += ff * sn
+                acc += le * sx + ln * sy
             continue
         # follower: f_i = k_c sat(w_i) (identity without saturation), w_i = sum_j (|r|-k) r
         wx = 0.0
@@ -384,7 +440,8 @@ def _fxx_impl(mode, x, t, data, lam, u, v, sat):
 
 @njit(cache=True, nogil=True)
 def formation_fxx(mode, x, t, data, lam, u, v):
-    """``lam . f_xx[u, v]`` for the unsaturated model (the leader's law is linear in x)."""
+    """``lam . f_xx[u, v]`` for the unsaturated model (the leader's law is linear in x, and
+    so is the feed-forward of it)."""
     return _fxx_impl(mode, x, t, data, lam, u, v, False)
 
 
@@ -413,11 +470,15 @@ def _ft_impl(mode, x, t, data, out, sat):
         dx, dy = g * dx + proj * ux, g * dy + proj * uy
     out[a] = dx
     out[a + 1] = dy
+    ff = data[_FF]
+    if ff != 0.0:  # followers: c k_p p'(t) (through the saturation's S when on)
+        _add_leader_rows(out, mode, n, ff)
 
 
 @njit(cache=True, nogil=True)
 def formation_ft(mode, x, t, data, out):
-    """``out = partial f_mode / partial t``: only the autonomous leader sees p(t) move."""
+    """``out = partial f_mode / partial t``: only the autonomous leader sees p(t) move (and,
+    through the feed-forward, its followers)."""
     _ft_impl(mode, x, t, data, out, False)
 
 
@@ -475,6 +536,7 @@ def _insertion_impl(cur, data, T, X, LAM, out, sat):
     kc = data[_KC]
     kp = data[_KP]
     vmax = data[_VMAX]
+    ff = data[_FF]
     fol = np.empty((n, 2))  # each vehicle's follower command (the same in every mode)
     lead = np.empty((n, 2))  # each vehicle's autonomous-leader command
     for q in range(T.shape[0]):
@@ -506,6 +568,9 @@ def _insertion_impl(cur, data, T, X, LAM, out, sat):
             ce = data[_PVE]
             cn = data[_PVN]
         a = 2 * leader
+        if ff != 0.0:
+            _insertion_ff_node(q, leader, cur < n, ce, cn, fol, lead, LAM, out, n, ff)
+            continue
         for j in range(n):
             if j == leader:
                 if cur < n:
@@ -527,6 +592,34 @@ def _insertion_impl(cur, data, T, X, LAM, out, sat):
                 out[q, j] = tj0 + tj1 + tl0 + tl1
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _insertion_ff_node(q, leader, autonomous, ce, cn, fol, lead, LAM, out, n, ff):
+    """Row q of the insertion gradients with the leader feed-forward: every follower's row
+    changes with the leader's velocity, so sum all rows (in row order, with the rhs kernel's
+    operations, so that the result is the engine's bit for bit)."""
+    for j in range(n):
+        if j == leader and autonomous:
+            out[q, j] = 0.0
+            continue
+        s = 0.0
+        for i in range(n):
+            if i == j:  # leads in mode j
+                fje = lead[j, 0]
+                fjn = lead[j, 1]
+            else:
+                fje = fol[i, 0] + ff * lead[j, 0]
+                fjn = fol[i, 1] + ff * lead[j, 1]
+            if i == leader:  # leads (or is flown) in the running mode
+                fce = ce
+                fcn = cn
+            else:
+                fce = fol[i, 0] + ff * ce
+                fcn = fol[i, 1] + ff * cn
+            s += LAM[q, 2 * i] * (fje - fce)
+            s += LAM[q, 2 * i + 1] * (fjn - fcn)
+        out[q, j] = s
+
+
 @njit(cache=True, nogil=True)
 def formation_insertion(cur, data, T, X, LAM, out):
     """Mode-insertion gradients of every autonomous leader into the running mode ``cur``.
@@ -535,7 +628,7 @@ def formation_insertion(cur, data, T, X, LAM, out):
     (0 for the running leader; while pilot-flown, column of the flown vehicle = handing it
     back to itself). The same numbers as the engine's insertion gradient mode by mode, for all
     N modes in one O(N^2) pass per node instead of N: f_j - f_cur is nonzero only in the rows
-    of the two vehicles that swap roles.
+    of the two vehicles that swap roles (in every row with the feed-forward on: still O(N^2)).
 
     Parameters
     ----------
@@ -653,7 +746,7 @@ class FormationModel:
         self.n_states = 2 * self.n_vehicles
         self.n_modes = 2 * self.n_vehicles
         head = np.array([self.n_vehicles, params.k, params.k_p, params.k_c,
-                         params.speed_limit or 0.0, 0.0, 0.0, 0.0])
+                         params.speed_limit or 0.0, 0.0, 0.0, float(params.feed_forward)])
         self.data = np.concatenate([head, path.data])
 
     def mode(self, leader: int, pilot: bool = False) -> int:

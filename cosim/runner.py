@@ -31,7 +31,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -77,6 +77,7 @@ __all__ = [
     "RunResult",
     "build",
     "build_mission",
+    "feed_forward_of",
     "run",
     "scripted_timeline",
 ]
@@ -90,12 +91,23 @@ EXIT_INTERRUPTED = 130   # 128 + SIGINT, the shell convention
 #: aerosonde's V_min; docs/runner.md, formation section, compares 0, 5, 10 and 15 m/s).
 _SLOW_DOWN_SPEED = 10.0
 
-#: Share of the leader's ground velocity added to each follower's command. The law's
-#: followers move only when their spacing is off, so a fixed-wing follower that must keep
-#: pace at 22 m/s sits far from its slot and cuts inside the leader's turns (loops at the
-#: survey's U-turns); with this feed-forward the law supplies only the remaining 40 %.
-#: docs/runner.md, formation section, compares 0, 0.3, 0.6 and 1.
+#: Share of the leader's ground velocity added to each follower's command with fdm = jsbsim
+#: when the scenario leaves ``formation.feed_forward`` unset. The law's followers move only
+#: when their spacing is off, so a fixed-wing follower that must keep pace at 22 m/s sits far
+#: from its slot and cuts inside the leader's turns (loops at the survey's U-turns); with
+#: this feed-forward the law supplies only the remaining 40 %. docs/runner.md, formation
+#: section, compares 0, 0.3, 0.6 and 1.
 _LEADER_FEED_FORWARD = 0.6
+
+
+def feed_forward_of(sc: Scenario) -> float:
+    """The leader feed-forward c a run uses: ``formation.feed_forward``, or when unset
+    0.6 with fdm = jsbsim and 0 (the paper's model) with fdm = planar. The same c drives the
+    truth (the JSBSim followers' commands, or the planar model) and the advisor's model."""
+    c = sc.formation.feed_forward
+    if c is not None:
+        return float(c)
+    return _LEADER_FEED_FORWARD if sc.fdm == "jsbsim" else 0.0
 
 _WGS84_A = 6378137.0
 _WGS84_E2 = 6.69437999014e-3
@@ -265,7 +277,7 @@ class _JsbsimTruth:
 
     name = "jsbsim"
 
-    def __init__(self, sc: Scenario, fdm_hz: float):
+    def __init__(self, sc: Scenario, fdm_hz: float, feed_forward: float):
         from cosim.aircraft import UAV, AirStart, Atmosphere, GeoOrigin
         from cosim.guidance import (
             DEFAULT_LEAD_S,
@@ -281,6 +293,8 @@ class _JsbsimTruth:
         # A follower a little ahead of its slot slows down instead of flying a loop
         # (cosim.guidance.GuidanceConfig.slow_down_speed; measured in docs/runner.md).
         self.slow_down_speed = _SLOW_DOWN_SPEED
+        #: Share c of the leader's ground velocity added to every follower's command.
+        self.feed_forward_gain = float(feed_forward)
         self._layers = []
         self._cmd = []
         for a in sorted(sc.aircraft, key=lambda a: a.id):
@@ -323,10 +337,13 @@ class _JsbsimTruth:
         return self._wait(velocity_en, positions, leader, k, cfg.v_min, cfg.v_max)
 
     def feed_forward(self, velocities: np.ndarray, leader: int) -> None:
-        """Add ``_LEADER_FEED_FORWARD`` times the leader's ground velocity to every
-        follower's command, in place (velocities (N, 2) m/s)."""
+        """Add ``feed_forward_gain`` times the leader's ground velocity to every follower's
+        command, in place (velocities (N, 2) m/s)."""
+        c = self.feed_forward_gain
+        if c == 0.0:
+            return
         s = self._states[leader - 1]
-        ve, vn = _LEADER_FEED_FORWARD * s.ve_mps, _LEADER_FEED_FORWARD * s.vn_mps
+        ve, vn = c * s.ve_mps, c * s.vn_mps
         for i in range(velocities.shape[0]):
             if i != leader - 1:
                 velocities[i, 0] += ve
@@ -498,10 +515,15 @@ class CoSimulation:
         self.n_ticks = round(sc.duration * g_hz) * self.n_guid
         self.n_vehicles = sc.n_vehicles
         self.path = build_mission(sc)
+        # One feed-forward c for the truth and the advisor's model (feed_forward_of)
         self.params = FormationParams(k=sc.formation.k, k_p=sc.formation.k_p,
                                       k_c=sc.formation.k_c,
-                                      speed_limit=sc.formation.speed_limit_mps)
-        self._law = _FormationLaw(self.params, self.path, self.n_vehicles)
+                                      speed_limit=sc.formation.speed_limit_mps,
+                                      feed_forward=feed_forward_of(sc))
+        # The JSBSim followers get c times the leader's measured ground velocity
+        # (_JsbsimTruth.feed_forward), so the law they are commanded from has none of its own.
+        self._law = _FormationLaw(replace(self.params, feed_forward=0.0), self.path,
+                                  self.n_vehicles)
         self.sinks = list(sinks)
         self.queue = PilotQueue()
         replay = pilot_commands is not None
@@ -540,7 +562,7 @@ class CoSimulation:
             self.truth: Any = _PlanarTruth(sc, self.params, self.path,
                                            self.n_guid / self.fdm_hz)
         else:
-            self.truth = _JsbsimTruth(sc, self.fdm_hz)
+            self.truth = _JsbsimTruth(sc, self.fdm_hz, self.params.feed_forward)
         self._ran = False
 
     # -- events ------------------------------------------------------------------------------

@@ -111,6 +111,11 @@ class FormationSection(_Section):
     speed_limit_mps: float | None = Field(None, gt=0.0, le=100.0, description=(
         "smooth speed saturation of the planar model (and the advisor's predictions), m/s; "
         "unset = the paper's model"))
+    feed_forward: float | None = Field(None, ge=0.0, le=1.0, description=(
+        "leader feed-forward c: every follower's velocity gets c times the leader's added, in "
+        "the truth (JSBSim followers' commands, or the planar model) and in the advisor's "
+        "predictions alike; unset = 0.6 with fdm = jsbsim, 0 (the paper's model) with "
+        "fdm = planar"))
 
 
 class AircraftSpec(_Section):

@@ -27,9 +27,11 @@ def _random_state(rng, n):
 
 @pytest.mark.parametrize("n", [2, 3, 5])
 @pytest.mark.parametrize("speed_limit", [None, 25.0])
-def test_jacobian_matches_central_differences(n, speed_limit):
+@pytest.mark.parametrize("feed_forward", [0.0, 0.6])
+def test_jacobian_matches_central_differences(n, speed_limit, feed_forward):
     rng = np.random.default_rng(n)
-    model = FormationModel(FormationParams(speed_limit=speed_limit), PATH, n)
+    model = FormationModel(FormationParams(speed_limit=speed_limit, feed_forward=feed_forward),
+                           PATH, n)
     model.set_pilot_velocity([5.0, -18.0])
     h = 1e-5
     for mode in range(model.n_modes):
@@ -46,14 +48,16 @@ def test_jacobian_matches_central_differences(n, speed_limit):
 
 @pytest.mark.parametrize("speed_limit", [None, 25.0])
 @pytest.mark.parametrize("spread", [80.0, 15.0])
-def test_second_derivative_matches_central_differences(speed_limit, spread):
+@pytest.mark.parametrize("feed_forward", [0.0, 0.6])
+def test_second_derivative_matches_central_differences(speed_limit, spread, feed_forward):
     """lam . f_xx[u, v] against central differences of the analytic Jacobian, every mode.
 
     spread 80 m: most commands saturated (25 m/s); 15 m: in the knee and below it.
     """
     rng = np.random.default_rng(7)
     n = 4
-    model = FormationModel(FormationParams(speed_limit=speed_limit), PATH, n)
+    model = FormationModel(FormationParams(speed_limit=speed_limit, feed_forward=feed_forward),
+                           PATH, n)
     model.set_pilot_velocity([5.0, -18.0])
     fxx = model.kernels()["fxx"]
     assert fxx is (formation_fxx if speed_limit is None else formation_fxx_sat)
@@ -72,11 +76,13 @@ def test_second_derivative_matches_central_differences(speed_limit, spread):
                                                                            abs=1e-14)
 
 
-def test_time_derivative():
+@pytest.mark.parametrize("feed_forward", [0.0, 0.6])
+def test_time_derivative(feed_forward):
     rng = np.random.default_rng(7)
     n = 4
     for speed_limit in (None, 25.0):
-        model = FormationModel(FormationParams(speed_limit=speed_limit), PATH, n)
+        model = FormationModel(FormationParams(speed_limit=speed_limit,
+                                               feed_forward=feed_forward), PATH, n)
         out = np.empty(2 * n)
         for mode in range(model.n_modes):
             x = _random_state(rng, n)
@@ -156,6 +162,9 @@ def test_pilot_mode_and_fleet_agree_with_velocity_function():
 @pytest.mark.parametrize(("kwargs", "pattern"), [
     (dict(k=0.0), "k must be"), (dict(k=-5.0), "k must be"), (dict(k_p=0.0), "k_p must be"),
     (dict(k_c=float("nan")), "k_c must be"), (dict(speed_limit=0.0), "speed_limit must be"),
+    (dict(feed_forward=-0.1), "feed_forward must be"),
+    (dict(feed_forward=1.5), "feed_forward must be"),
+    (dict(feed_forward=float("nan")), "feed_forward must be"),
 ])
 def test_bad_params(kwargs, pattern):
     with pytest.raises(ValueError, match=pattern):
@@ -189,11 +198,13 @@ def test_far_spread_start_stays_finite():
 
 
 @pytest.mark.parametrize("speed_limit", [None, 25.0])
-def test_fused_insertion_gradients_equal_the_engines(speed_limit):
+@pytest.mark.parametrize("feed_forward", [0.0, 0.6])
+def test_fused_insertion_gradients_equal_the_engines(speed_limit, feed_forward):
     """FormationModel.insertion_gradients (all N modes in one pass) = the engine's, per mode."""
     rng = np.random.default_rng(11)
     n = 4
-    model = FormationModel(FormationParams(speed_limit=speed_limit), PATH, n)
+    model = FormationModel(FormationParams(speed_limit=speed_limit, feed_forward=feed_forward),
+                           PATH, n)
     model.set_pilot_velocity([4.0, -9.0])
     system = model.system()
     for cur in range(model.n_modes):
@@ -209,3 +220,53 @@ def test_fused_insertion_gradients_equal_the_engines(speed_limit):
         model.insertion_gradients(8, ev.times, ev.states, ev.costate)
     with pytest.raises(ValueError, match="states and costate must be"):
         model.insertion_gradients(0, ev.times, ev.states[1:], ev.costate)
+
+
+@pytest.mark.parametrize("speed_limit", [None, 25.0])
+def test_feed_forward_adds_the_leaders_velocity_to_every_follower(speed_limit):
+    """f with c = the paper's f (c = 0) + c * the leader's velocity in every follower's row,
+    in every mode (pilot modes: c * the pilot's velocity); the leader's own row unchanged."""
+    rng = np.random.default_rng(5)
+    n = 4
+    c = 0.6
+    paper = FormationModel(FormationParams(speed_limit=speed_limit), PATH, n)
+    ff = FormationModel(FormationParams(speed_limit=speed_limit, feed_forward=c), PATH, n)
+    for m in (paper, ff):
+        m.set_pilot_velocity([5.0, -18.0])
+    for mode in range(paper.n_modes):
+        x = _random_state(rng, n)
+        t = rng.uniform(0, 300)
+        f0 = paper.f(mode, x, t).reshape(-1, 2)
+        lead = mode % n
+        want = f0 + c * f0[lead]
+        want[lead] = f0[lead]
+        np.testing.assert_allclose(ff.f(mode, x, t).reshape(-1, 2), want, rtol=1e-14,
+                                   atol=1e-12)
+    # the fleet and the velocity function use it
+    pos = _random_state(rng, 3).reshape(-1, 2)
+    params = FormationParams(speed_limit=speed_limit, feed_forward=c)
+    v = formation_velocity(pos, 12.0, 2, params, PATH, pilot_velocity=[-3.0, 20.0])
+    np.testing.assert_allclose(v[0] - formation_velocity(pos, 12.0, 2, FormationParams(
+        speed_limit=speed_limit), PATH, pilot_velocity=[-3.0, 20.0])[0], [-1.8, 12.0],
+        rtol=1e-12)
+    np.testing.assert_array_equal(PlanarFleet(params, PATH, pos, t0=12.0).velocities(
+        2, [-3.0, 20.0]), v)
+
+
+def test_feed_forward_shrinks_the_followers_lag():
+    """On a straight path the followers' equilibrium needs only (1 - c) of the leader's speed
+    from the spacing law, so they settle closer to their slots: smaller spacing error."""
+    straight = MissionPath.from_waypoints([(0, 0), (20000, 0)], speed=22.0)
+    start = [[0.0, 0.0], [-200.0, 150.0], [-100.0, -250.0]]
+    err = {}
+    for c in (0.0, 0.6):
+        params = FormationParams(feed_forward=c)
+        fleet = PlanarFleet(params, straight, start)
+        for _ in range(1200):
+            fleet.step(0.1, leader=1)
+        pos = fleet.positions
+        np.testing.assert_allclose(fleet.velocities(leader=1), np.tile([22.0, 0.0], (3, 1)),
+                                   atol=0.05)
+        err[c] = max(abs(np.linalg.norm(pos[i] - pos[j]) - params.k)
+                     for i, j in itertools.combinations(range(3), 2))
+    assert err[0.6] < 0.6 * err[0.0], err
