@@ -17,9 +17,11 @@ An optional smooth speed saturation ``speed_limit`` (off by default: the paper's
 each commanded velocity u of the formation law to u / (1 + (|u| / V)^8)^(1/8): within 1 % of the
 identity below 0.73 V, never faster than V, infinitely differentiable (a polynomial in u at 0).
 The pilot's velocity is not saturated. With both, a follower's velocity is
-sat(k_c sum_j ...) + c sat(k_p (p - x_l)): the saturation bounds each law's command and the
-feed-forward is added afterwards, as the runner adds it to the saturated law's command (a
-follower may so reach (1 + c) V; the aircraft's own airspeed limits clamp the sum).
+sat(k_c sum_j ... + c v_l), v_l = sat(k_p (p - x_l)) the leader's (saturated) velocity or the
+pilot's: the saturation bounds the follower's whole command, as the aircraft's airspeed limit
+bounds the runner's law-plus-feed-forward command. (Saturating the law alone and adding c v_l
+after let the model's followers fly at (1 + c) V, and a leader change to a vehicle far behind
+then looked like a speed-up of the whole team: the advisor kept suggesting it.)
 
 Mode numbering (the ``mode`` argument of the kernels): ``0 .. N-1`` = vehicle ``m + 1`` leads,
 ``N .. 2N-1`` = vehicle ``m - N + 1`` pilot-flown. Use :meth:`FormationModel.mode` rather than
@@ -164,18 +166,7 @@ def _rhs_impl(mode, x, t, data, out, sat):
     k = data[_K]
     kc = data[_KC]
     vmax = data[_VMAX]
-    for i in range(n):
-        if i == leader:
-            continue
-        ax, ay = _follower_sum(x, i, n, k)
-        ux = kc * ax
-        uy = kc * ay
-        if sat:
-            g, _ = _sat_factor(ux, uy, vmax)
-            ux *= g
-            uy *= g
-        out[2 * i] = ux
-        out[2 * i + 1] = uy
+    ff = data[_FF]
     a = 2 * leader
     if mode < n:
         px, py, _, _ = path_state(data, _OFF, t)
@@ -191,21 +182,23 @@ def _rhs_impl(mode, x, t, data, out, sat):
     else:
         out[a] = data[_PVE]
         out[a + 1] = data[_PVN]
-    ff = data[_FF]
-    if ff != 0.0:  # skipped at c = 0: the paper's model, bit for bit
-        _add_leader_rows(out, leader, n, ff)
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _add_leader_rows(out, leader, n, ff):
-    """Follower rows (pairs) of the 1-D ``out`` += ff * the leader's pair."""
-    a = 2 * leader
-    le = ff * out[a]
-    ln = ff * out[a + 1]
+    lve = ff * out[a]
+    lvn = ff * out[a + 1]
     for i in range(n):
-        if i != leader:
-            out[2 * i] += le
-            out[2 * i + 1] += ln
+        if i == leader:
+            continue
+        ax, ay = _follower_sum(x, i, n, k)
+        ux = kc * ax
+        uy = kc * ay
+        if ff != 0.0:  # skipped at c = 0: the paper's model, bit for bit
+            ux += lve
+            uy += lvn
+        if sat:
+            g, _ = _sat_factor(ux, uy, vmax)
+            ux *= g
+            uy *= g
+        out[2 * i] = ux
+        out[2 * i + 1] = uy
 
 
 @njit(cache=True, nogil=True)
@@ -227,27 +220,43 @@ def _jac_impl(mode, x, t, data, out, sat):
     k = data[_K]
     kc = data[_KC]
     vmax = data[_VMAX]
+    ff = data[_FF]
     out[:, :] = 0.0
+    # the leader first: its velocity (times c) enters every follower's command, and c times
+    # its Jacobian block every follower's rows (a pilot-flown leader's velocity is constant)
+    la = 2 * leader
+    lve = 0.0
+    lvn = 0.0
+    if mode < n:
+        kp = data[_KP]
+        s00 = 1.0
+        s01 = 0.0
+        s11 = 1.0
+        px, py, _, _ = path_state(data, _OFF, t)
+        ux = kp * (px - x[la])
+        uy = kp * (py - x[la + 1])
+        if sat:
+            g, h = _sat_factor(ux, uy, vmax)
+            s00 = g + h * ux * ux
+            s01 = h * ux * uy
+            s11 = g + h * uy * uy
+            ux *= g
+            uy *= g
+        lve = ff * ux
+        lvn = ff * uy
+        out[la, la] = -kp * s00
+        out[la, la + 1] = -kp * s01
+        out[la + 1, la] = -kp * s01
+        out[la + 1, la + 1] = -kp * s11
+    else:
+        lve = ff * data[_PVE]
+        lvn = ff * data[_PVN]
+    l00 = ff * out[la, la]
+    l01 = ff * out[la, la + 1]
+    l11 = ff * out[la + 1, la + 1]
     for i in range(n):
         a = 2 * i
         if i == leader:
-            if mode < n:
-                kp = data[_KP]
-                s00 = 1.0
-                s01 = 0.0
-                s11 = 1.0
-                if sat:
-                    px, py, _, _ = path_state(data, _OFF, t)
-                    ux = kp * (px - x[a])
-                    uy = kp * (py - x[a + 1])
-                    g, h = _sat_factor(ux, uy, vmax)
-                    s00 = g + h * ux * ux
-                    s01 = h * ux * uy
-                    s11 = g + h * uy * uy
-                out[a, a] = -kp * s00
-                out[a, a + 1] = -kp * s01
-                out[a + 1, a] = -kp * s01
-                out[a + 1, a + 1] = -kp * s11
             continue
         # S = d sat / du at this follower's command (identity without saturation)
         s00 = 1.0
@@ -257,6 +266,9 @@ def _jac_impl(mode, x, t, data, out, sat):
             ax, ay = _follower_sum(x, i, n, k)
             ux = kc * ax
             uy = kc * ay
+            if ff != 0.0:
+                ux += lve
+                uy += lvn
             g, h = _sat_factor(ux, uy, vmax)
             s00 = g + h * ux * ux
             s01 = h * ux * uy
@@ -293,21 +305,12 @@ def _jac_impl(mode, x, t, data, out, sat):
             out[a, a + 1] -= c01
             out[a + 1, a] -= c10
             out[a + 1, a + 1] -= c11
-    ff = data[_FF]
-    if ff != 0.0 and mode < n:
-        # followers += c * the leader's rows, nonzero only in the leader's own 2x2 block
-        # (a pilot-flown leader's velocity does not depend on x)
-        la = 2 * leader
-        j00 = ff * out[la, la]
-        j01 = ff * out[la, la + 1]
-        j10 = ff * out[la + 1, la]
-        j11 = ff * out[la + 1, la + 1]
-        for i in range(n):
-            if i != leader:
-                out[2 * i, la] += j00
-                out[2 * i, la + 1] += j01
-                out[2 * i + 1, la] += j10
-                out[2 * i + 1, la + 1] += j11
+        if ff != 0.0 and mode < n:
+            # + S (c J_leader), in the leader's columns
+            out[a, la] += s00 * l00 + s01 * l01
+            out[a, la + 1] += s00 * l01 + s01 * l11
+            out[a + 1, la] += s01 * l00 + s11 * l01
+            out[a + 1, la + 1] += s01 * l01 + s11 * l11
 
 
 @njit(cache=True, nogil=True)
@@ -351,33 +354,55 @@ def _fxx_impl(mode, x, t, data, lam, u, v, sat):
     k = data[_K]
     kc = data[_KC]
     vmax = data[_VMAX]
+    ff = data[_FF]
     acc = 0.0
+    # the leader's velocity v_l and its first and second derivatives along u, v (c times
+    # them enter every follower's command; a pilot-flown leader's velocity is constant)
+    la = 2 * leader
+    vle = 0.0
+    vln = 0.0
+    due = 0.0
+    dun = 0.0
+    dve = 0.0
+    dvn = 0.0
+    d2e = 0.0
+    d2n = 0.0
+    if mode < n:
+        kp = data[_KP]
+        px, py, _, _ = path_state(data, _OFF, t)
+        ux = kp * (px - x[la])
+        uy = kp * (py - x[la + 1])
+        pe = -kp * u[la]
+        pn = -kp * u[la + 1]
+        qe = -kp * v[la]
+        qn = -kp * v[la + 1]
+        if sat:
+            # f = sat(k_p (p - x_l)): linear inside, so only d2 sat contributes
+            g, h = _sat_factor(ux, uy, vmax)
+            d2e, d2n = _sat_second(ux, uy, g, h, vmax, pe, pn, qe, qn)
+            vle = g * ux
+            vln = g * uy
+            hp = h * (ux * pe + uy * pn)
+            hq = h * (ux * qe + uy * qn)
+            due = g * pe + hp * ux
+            dun = g * pn + hp * uy
+            dve = g * qe + hq * ux
+            dvn = g * qn + hq * uy
+        else:
+            vle = ux
+            vln = uy
+            due = pe
+            dun = pn
+            dve = qe
+            dvn = qn
+    else:
+        vle = data[_PVE]
+        vln = data[_PVN]
     for i in range(n):
         a = 2 * i
         if i == leader:
-            if sat and mode < n:
-                # f = sat(k_p (p - x_l)): linear inside, so only d2 sat contributes
-                kp = data[_KP]
-                px, py, _, _ = path_state(data, _OFF, t)
-                ux = kp * (px - x[a])
-                uy = kp * (py - x[a + 1])
-                g, h = _sat_factor(ux, uy, vmax)
-                sx, sy = _sat_second(ux, uy, g, h, vmax, -kp * u[a], -kp * u[a + 1],
-                                     -kp * v[a], -kp * v[a + 1])
-                le = lam[a]
-                ln = lam[a + 1]
-                ff = data[_FF]
-                if ff != 0.0:
-                    # every follower's row carries c * the leader's: weight by their costates
-                    se = 0.0
-                    sn = 0.0
-                    for q in range(n):
-                        if q != leader:
-                            se += lam[2 * q]
-                            sn += lam[2 * q + 1]
-                    le += ff * se
-                    ln += ff * sn
-                acc += le * sx + ln * sy
+            if sat and mode < n:  # summed in row order (c = 0: the paper's, bit for bit)
+                acc += lam[a] * d2e + lam[a + 1] * d2n
             continue
         # follower: f_i = k_c sat(w_i) (identity without saturation), w_i = sum_j (|r|-k) r
         wx = 0.0
@@ -422,7 +447,20 @@ def _fxx_impl(mode, x, t, data, lam, u, v, sat):
             # d2/dr2 [(|r| - k) r][a, b] = (r.b/d) a + (r.a/d) b + (a.b/d) r - (r.a)(r.b)/d^3 r
             gx += rb * ax + ra * bx + (ab - ra * rb / d) * rx
             gy += rb * ay + ra * by + (ab - ra * rb / d) * ry
-        if sat:
+        if sat and ff != 0.0:
+            # f_i = sat(U), U = k_c w + c v_l: d2 f_i = S(U) d2U + d2 sat[dU_u, dU_v]
+            ux = kc * wx + ff * vle
+            uy = kc * wy + ff * vln
+            g, h = _sat_factor(ux, uy, vmax)
+            s00 = g + h * ux * ux
+            s01 = h * ux * uy
+            s11 = g + h * uy * uy
+            sx, sy = _sat_second(ux, uy, g, h, vmax, kc * dux + ff * due, kc * duy + ff * dun,
+                                 kc * dvx + ff * dve, kc * dvy + ff * dvn)
+            hx = kc * gx + ff * d2e
+            hy = kc * gy + ff * d2n
+            acc += lam[a] * (s00 * hx + s01 * hy + sx) + lam[a + 1] * (s01 * hx + s11 * hy + sy)
+        elif sat:
             # d2 [k_c sat(k_c w)] = k_c (S(k_c w) k_c d2w + d2 sat[k_c dw_u, k_c dw_v])
             ux = kc * wx
             uy = kc * wy
@@ -433,7 +471,7 @@ def _fxx_impl(mode, x, t, data, lam, u, v, sat):
             sx, sy = _sat_second(ux, uy, g, h, vmax, kc * dux, kc * duy, kc * dvx, kc * dvy)
             acc += lam[a] * (kc * (s00 * gx + s01 * gy) + sx) \
                 + lam[a + 1] * (kc * (s01 * gx + s11 * gy) + sy)
-        else:
+        else:  # the leader's law is linear: c v_l adds nothing here
             acc += kc * (lam[a] * gx + lam[a + 1] * gy)
     return acc
 
@@ -462,17 +500,40 @@ def _ft_impl(mode, x, t, data, out, sat):
     px, py, vx, vy = path_state(data, _OFF, t)
     dx = kp * vx
     dy = kp * vy
+    ux = kp * (px - x[a])
+    uy = kp * (py - x[a + 1])
     if sat:
-        ux = kp * (px - x[a])
-        uy = kp * (py - x[a + 1])
         g, h = _sat_factor(ux, uy, data[_VMAX])
         proj = h * (ux * dx + uy * dy)
         dx, dy = g * dx + proj * ux, g * dy + proj * uy
+        ux *= g
+        uy *= g
     out[a] = dx
     out[a + 1] = dy
     ff = data[_FF]
-    if ff != 0.0:  # followers: c k_p p'(t) (through the saturation's S when on)
-        _add_leader_rows(out, mode, n, ff)
+    if ff == 0.0:
+        return
+    # followers: c times the leader's d/dt, through S at their own command when saturated
+    k = data[_K]
+    kc = data[_KC]
+    lve = ff * ux
+    lvn = ff * uy
+    fe = ff * dx
+    fn = ff * dy
+    for i in range(n):
+        if i == mode:
+            continue
+        if sat:
+            ax, ay = _follower_sum(x, i, n, k)
+            wx = kc * ax + lve
+            wy = kc * ay + lvn
+            g, h = _sat_factor(wx, wy, data[_VMAX])
+            proj = h * (wx * fe + wy * fn)
+            out[2 * i] = g * fe + proj * wx
+            out[2 * i + 1] = g * fn + proj * wy
+        else:
+            out[2 * i] = fe
+            out[2 * i + 1] = fn
 
 
 @njit(cache=True, nogil=True)
@@ -538,6 +599,7 @@ def _insertion_impl(cur, data, T, X, LAM, out, sat):
     vmax = data[_VMAX]
     ff = data[_FF]
     fol = np.empty((n, 2))  # each vehicle's follower command (the same in every mode)
+    raw = np.empty((n, 2))  # ... before the feed-forward and the saturation
     lead = np.empty((n, 2))  # each vehicle's autonomous-leader command
     for q in range(T.shape[0]):
         x = X[q]
@@ -547,6 +609,8 @@ def _insertion_impl(cur, data, T, X, LAM, out, sat):
             ax, ay = _follower_sum(x, i, n, k)
             ux = kc * ax
             uy = kc * ay
+            raw[i, 0] = ux
+            raw[i, 1] = uy
             if sat:
                 g, _ = _sat_factor(ux, uy, vmax)
                 ux *= g
@@ -569,7 +633,8 @@ def _insertion_impl(cur, data, T, X, LAM, out, sat):
             cn = data[_PVN]
         a = 2 * leader
         if ff != 0.0:
-            _insertion_ff_node(q, leader, cur < n, ce, cn, fol, lead, LAM, out, n, ff)
+            _insertion_ff_node(q, leader, cur < n, ce, cn, raw, lead, LAM, out, n, ff, sat,
+                               vmax)
             continue
         for j in range(n):
             if j == leader:
@@ -593,7 +658,19 @@ def _insertion_impl(cur, data, T, X, LAM, out, sat):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _insertion_ff_node(q, leader, autonomous, ce, cn, fol, lead, LAM, out, n, ff):
+def _ff_follower(raw, i, lve, lvn, sat, vmax):
+    """Follower i's velocity given c times its leader's, as :func:`_rhs_impl` forms it."""
+    ux = raw[i, 0] + lve
+    uy = raw[i, 1] + lvn
+    if sat:
+        g, _ = _sat_factor(ux, uy, vmax)
+        ux *= g
+        uy *= g
+    return ux, uy
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _insertion_ff_node(q, leader, autonomous, ce, cn, raw, lead, LAM, out, n, ff, sat, vmax):
     """Row q of the insertion gradients with the leader feed-forward: every follower's row
     changes with the leader's velocity, so sum all rows (in row order, with the rhs kernel's
     operations, so that the result is the engine's bit for bit)."""
@@ -607,14 +684,12 @@ def _insertion_ff_node(q, leader, autonomous, ce, cn, fol, lead, LAM, out, n, ff
                 fje = lead[j, 0]
                 fjn = lead[j, 1]
             else:
-                fje = fol[i, 0] + ff * lead[j, 0]
-                fjn = fol[i, 1] + ff * lead[j, 1]
+                fje, fjn = _ff_follower(raw, i, ff * lead[j, 0], ff * lead[j, 1], sat, vmax)
             if i == leader:  # leads (or is flown) in the running mode
                 fce = ce
                 fcn = cn
             else:
-                fce = fol[i, 0] + ff * ce
-                fcn = fol[i, 1] + ff * cn
+                fce, fcn = _ff_follower(raw, i, ff * ce, ff * cn, sat, vmax)
             s += LAM[q, 2 * i] * (fje - fce)
             s += LAM[q, 2 * i + 1] * (fjn - fcn)
         out[q, j] = s

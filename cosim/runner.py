@@ -100,14 +100,20 @@ _SLOW_DOWN_SPEED = 10.0
 _LEADER_FEED_FORWARD = 0.6
 
 
-def feed_forward_of(sc: Scenario) -> float:
-    """The leader feed-forward c a run uses: ``formation.feed_forward``, or when unset
-    0.6 with fdm = jsbsim and 0 (the paper's model) with fdm = planar. The same c drives the
-    truth (the JSBSim followers' commands, or the planar model) and the advisor's model."""
+def feed_forward_of(sc: Scenario) -> tuple[float, float]:
+    """The leader feed-forward c of a run: (truth, advisor's model).
+
+    ``formation.feed_forward`` when set, for both: the JSBSim followers' commands (or the
+    planar model) and the advisor's predictions. Unset: 0.6 for the JSBSim followers and 0
+    (the paper's model) for the planar backend and the advisor. The advisor stays on the
+    paper's law by default because with c = 0.6 it no longer names the vehicle in front in
+    paper Fig. 4 (tests/runner/test_runner_jsbsim.py::test_fig4_with_jsbsim), although it
+    predicts the aircraft better and its advice then pays (docs/runner.md, "The advice pair").
+    """
     c = sc.formation.feed_forward
     if c is not None:
-        return float(c)
-    return _LEADER_FEED_FORWARD if sc.fdm == "jsbsim" else 0.0
+        return float(c), float(c)
+    return (_LEADER_FEED_FORWARD if sc.fdm == "jsbsim" else 0.0), 0.0
 
 _WGS84_A = 6378137.0
 _WGS84_E2 = 6.69437999014e-3
@@ -316,6 +322,8 @@ class _JsbsimTruth:
             self._layers.append(a.altitude_m)
             self._cmd.append((math.radians(a.heading_deg), a.airspeed_mps, a.altitude_m))
         self._states = [u.state() for u in self._uavs]
+        #: The slowest aircraft's top airspeed, m/s (its guidance's v_max).
+        self.v_max = min(g.config.v_max for g in self._guidance)
         self._wait = wait_for_followers
         #: Lag compensation: the law sees the team this far ahead, s (cosim.guidance).
         self.lead_s = DEFAULT_LEAD_S
@@ -515,11 +523,12 @@ class CoSimulation:
         self.n_ticks = round(sc.duration * g_hz) * self.n_guid
         self.n_vehicles = sc.n_vehicles
         self.path = build_mission(sc)
-        # One feed-forward c for the truth and the advisor's model (feed_forward_of)
+        # The leader feed-forward of the truth and of the advisor's model (feed_forward_of)
+        c_truth, c_advisor = feed_forward_of(sc)
         self.params = FormationParams(k=sc.formation.k, k_p=sc.formation.k_p,
                                       k_c=sc.formation.k_c,
                                       speed_limit=sc.formation.speed_limit_mps,
-                                      feed_forward=feed_forward_of(sc))
+                                      feed_forward=c_truth)
         # The JSBSim followers get c times the leader's measured ground velocity
         # (_JsbsimTruth.feed_forward), so the law they are commanded from has none of its own.
         self._law = _FormationLaw(replace(self.params, feed_forward=0.0), self.path,
@@ -548,8 +557,6 @@ class CoSimulation:
                                     max_switches=a.switches, min_window=a.min_window_s)
             except ValueError as exc:
                 raise ValueError(f"advisor: {exc}") from None
-            self.advisor = Advisor(self.params, self.path, cfg)
-            self._advisor_factory = lambda: Advisor(self.params, self.path, cfg)
         self.info = RunInfo(
             name=sc.name, out_dir=out_dir, vehicle_ids=tuple(range(1, self.n_vehicles + 1)),
             origin_lat_deg=sc.origin.lat_deg, origin_lon_deg=sc.origin.lon_deg,
@@ -563,6 +570,19 @@ class CoSimulation:
                                            self.n_guid / self.fdm_hz)
         else:
             self.truth = _JsbsimTruth(sc, self.fdm_hz, self.params.feed_forward)
+        #: The advisor's model: the truth's law with the advisor's feed-forward; on JSBSim
+        #: with a feed-forward and without a scenario speed limit, saturated at the
+        #: aircraft's top airspeed. The paper's law lets a leader far behind p(t) fly
+        #: arbitrarily fast and the feed-forward carries every follower along, so the
+        #: unsaturated model favours the laggard as leader (docs/runner.md, "The advice
+        #: pair"); the aircraft cannot go faster than v_max.
+        self.advisor_params = replace(self.params, feed_forward=c_advisor)
+        if sc.fdm == "jsbsim" and c_advisor > 0.0 and self.params.speed_limit is None:
+            self.advisor_params = replace(self.advisor_params, speed_limit=self.truth.v_max)
+        if sc.advisor.enabled:
+            p = self.advisor_params
+            self.advisor = Advisor(p, self.path, cfg)
+            self._advisor_factory = lambda: Advisor(p, self.path, cfg)
         self._ran = False
 
     # -- events ------------------------------------------------------------------------------

@@ -109,13 +109,14 @@ class FormationSection(_Section):
                        description="follower spacing gain k_c, 1/(m s)")
     initial_leader: int = Field(1, ge=1, description="vehicle id that leads at t = 0")
     speed_limit_mps: float | None = Field(None, gt=0.0, le=100.0, description=(
-        "smooth speed saturation of the planar model (and the advisor's predictions), m/s; "
-        "unset = the paper's model"))
+        "smooth speed saturation of the formation law (and the advisor's predictions), m/s; "
+        "unset = the paper's model, except that with fdm = jsbsim and formation.feed_forward "
+        "> 0 the advisor predicts with the slowest aircraft's top airspeed"))
     feed_forward: float | None = Field(None, ge=0.0, le=1.0, description=(
         "leader feed-forward c: every follower's velocity gets c times the leader's added, in "
         "the truth (JSBSim followers' commands, or the planar model) and in the advisor's "
-        "predictions alike; unset = 0.6 with fdm = jsbsim, 0 (the paper's model) with "
-        "fdm = planar"))
+        "predictions alike; unset = 0.6 for the JSBSim followers, 0 (the paper's model) for "
+        "the planar backend and the advisor"))
 
 
 class AircraftSpec(_Section):

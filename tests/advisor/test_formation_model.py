@@ -224,31 +224,42 @@ def test_fused_insertion_gradients_equal_the_engines(speed_limit, feed_forward):
 
 @pytest.mark.parametrize("speed_limit", [None, 25.0])
 def test_feed_forward_adds_the_leaders_velocity_to_every_follower(speed_limit):
-    """f with c = the paper's f (c = 0) + c * the leader's velocity in every follower's row,
-    in every mode (pilot modes: c * the pilot's velocity); the leader's own row unchanged."""
+    """Every follower's command = the paper's law + c * the leader's velocity (pilot modes:
+    the pilot's), the sum saturated when the limit is on; the leader's own row unchanged."""
     rng = np.random.default_rng(5)
     n = 4
     c = 0.6
+
+    def sat(u):
+        if speed_limit is None:
+            return u
+        r = np.linalg.norm(u, axis=-1, keepdims=True) / speed_limit
+        return u / (1.0 + r ** 8) ** 0.125
+
+    raw = FormationModel(FormationParams(), PATH, n)  # the unsaturated law
     paper = FormationModel(FormationParams(speed_limit=speed_limit), PATH, n)
     ff = FormationModel(FormationParams(speed_limit=speed_limit, feed_forward=c), PATH, n)
-    for m in (paper, ff):
+    for m in (raw, paper, ff):
         m.set_pilot_velocity([5.0, -18.0])
+    fastest = 0.0
     for mode in range(paper.n_modes):
-        x = _random_state(rng, n)
-        t = rng.uniform(0, 300)
-        f0 = paper.f(mode, x, t).reshape(-1, 2)
-        lead = mode % n
-        want = f0 + c * f0[lead]
-        want[lead] = f0[lead]
-        np.testing.assert_allclose(ff.f(mode, x, t).reshape(-1, 2), want, rtol=1e-14,
-                                   atol=1e-12)
+        for spread in (80.0, 400.0):
+            x = rng.normal(0.0, spread, 2 * n) + np.tile(PATH.position(100.0), n)
+            t = rng.uniform(0, 300)
+            v_lead = paper.f(mode, x, t).reshape(-1, 2)[mode % n]
+            want = sat(raw.f(mode, x, t).reshape(-1, 2) + c * v_lead)
+            want[mode % n] = v_lead
+            got = ff.f(mode, x, t).reshape(-1, 2)
+            np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-10)
+            fastest = max(fastest, np.max(np.linalg.norm(got, axis=1)))
+    if speed_limit is not None:  # the limit bounds the feed-forward too
+        assert speed_limit * 0.9 < fastest <= speed_limit * (1 + 1e-12)
     # the fleet and the velocity function use it
     pos = _random_state(rng, 3).reshape(-1, 2)
     params = FormationParams(speed_limit=speed_limit, feed_forward=c)
     v = formation_velocity(pos, 12.0, 2, params, PATH, pilot_velocity=[-3.0, 20.0])
-    np.testing.assert_allclose(v[0] - formation_velocity(pos, 12.0, 2, FormationParams(
-        speed_limit=speed_limit), PATH, pilot_velocity=[-3.0, 20.0])[0], [-1.8, 12.0],
-        rtol=1e-12)
+    law = formation_velocity(pos, 12.0, 2, FormationParams(), PATH, pilot_velocity=[-3.0, 20.0])
+    np.testing.assert_allclose(v[0], sat(law[0] + [-1.8, 12.0]), rtol=1e-12)
     np.testing.assert_array_equal(PlanarFleet(params, PATH, pos, t0=12.0).velocities(
         2, [-3.0, 20.0]), v)
 

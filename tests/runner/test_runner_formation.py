@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from cosim.aircraft import Failure
-from cosim.formation import formation_velocity
+from cosim.formation import FormationParams, formation_velocity
 from cosim.runner import _LEADER_FEED_FORWARD, _FormationLaw, build, build_mission
 from cosim.scenario import load_scenario
 
@@ -162,3 +162,36 @@ def test_law_sees_the_team_lead_s_ahead():
     np.testing.assert_allclose(truth.law_positions(),
                                lead_positions(truth._states, DEFAULT_LEAD_S).ravel(),
                                rtol=0, atol=1e-9)
+
+
+def test_one_feed_forward_drives_the_aircraft_and_the_advisor():
+    """formation.feed_forward: unset = 0.6 for the JSBSim followers, the paper's model (0)
+    for the advisor and the planar backend; a value given is used by the truth and the
+    advisor alike (on JSBSim the advisor then saturated at the aircraft's top airspeed)."""
+    from cosim.scenario import ScenarioError
+
+    sim = build(load_scenario("survey", ["duration=1"]))
+    assert sim.params.feed_forward == _LEADER_FEED_FORWARD == sim.truth.feed_forward_gain
+    assert sim.advisor.params == sim.advisor_params
+    assert sim.advisor_params == FormationParams()  # the paper's law (k, k_p, k_c defaults)
+    sim = build(load_scenario("survey", ["duration=1", "formation.feed_forward=0.6"]))
+    assert sim.truth.feed_forward_gain == sim.advisor_params.feed_forward == 0.6
+    assert sim.advisor_params.speed_limit == sim.truth.v_max == 25.5  # aerosonde V_max
+    # the followers' command gets c times the leader's measured ground velocity
+    sim = build(load_scenario("survey", ["duration=1", "formation.feed_forward=0.3",
+                                         "formation.speed_limit_mps=28"]))
+    assert sim.advisor_params.feed_forward == 0.3 and sim.advisor_params.speed_limit == 28.0
+    s = sim.truth._states[0]
+    v = np.zeros((3, 2))
+    sim.truth.feed_forward(v, 1)
+    np.testing.assert_allclose(v, [[0.0, 0.0], [0.3 * s.ve_mps, 0.3 * s.vn_mps],
+                                   [0.3 * s.ve_mps, 0.3 * s.vn_mps]], rtol=1e-15)
+    assert abs(s.ve_mps) > 20.0  # flying east at the start
+    planar = build(load_scenario("survey", ["duration=1", "fdm=planar"]))
+    assert planar.params.feed_forward == 0.0 and planar.advisor_params.speed_limit is None
+    planar = build(load_scenario("survey", ["duration=1", "fdm=planar",
+                                            "formation.feed_forward=0.4"]))
+    assert planar.truth._fleet.model.params.feed_forward == 0.4
+    assert planar.advisor_params == planar.params
+    with pytest.raises(ScenarioError, match=r"formation\.feed_forward"):
+        load_scenario("survey", ["formation.feed_forward=1.5"])

@@ -118,16 +118,28 @@ def test_fig5_with_jsbsim(tmp_path, capsys):
 
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason=(
-    "known regression, docs/runner.md 'Formation flight': with the runner's leader "
-    "feed-forward the aircraft keep formation far better than the advisor's planar model "
-    "predicts, and following its advice costs 1.9 % more (4.87e6 vs 4.78e6 m^2 s); the "
-    "advisor's model needs the same feed-forward (cosim/formation.py)"))
+    "known regression, docs/runner.md 'The advice pair': by default the advisor predicts "
+    "with the paper's law, whose followers lag much more than the aircraft with the runner's "
+    "feed-forward, and following its advice costs 1.9 % more (4.870e6 vs 4.781e6 m^2 s); "
+    "with formation.feed_forward = 0.6 it pays (the next test), but the advisor then fails "
+    "paper Fig. 4 (test_fig4_with_jsbsim), so that is not the default"))
 def test_advice_followed_costs_less_than_advice_ignored(tmp_path, capsys):
+    _advice_pair_costs_less(tmp_path, capsys, [])
+
+
+@pytest.mark.slow
+def test_advice_from_the_feed_forward_model_costs_less_than_advice_ignored(tmp_path, capsys):
+    """formation.feed_forward = 0.6 (the runner's default): the advisor predicts with the
+    feed-forward the followers fly and the aircraft's top airspeed; following it pays."""
+    _advice_pair_costs_less(tmp_path, capsys, ["--set", "formation.feed_forward=0.6"])
+
+
+def _advice_pair_costs_less(tmp_path, capsys, extra_followed):
     costs = {}
     # The ignored advice cannot change that flight, so it flies without the advisor (faster;
     # the same telemetry: test_advice_nobody_follows_does_not_change_the_flight).
-    for name, extra in (("advice-followed", []), ("advice-ignored",
-                                                  ["--set", "advisor.enabled=false"])):
+    for name, extra in (("advice-followed", extra_followed),
+                        ("advice-ignored", ["--set", "advisor.enabled=false"])):
         code, _, err = cli(capsys, "run", name, *extra, "--out", tmp_path / name, "--no-rrd",
                            "--no-png", "-q")
         assert code == 0, err
