@@ -258,23 +258,10 @@ def _jac_impl(mode, x, t, data, out, sat):
         a = 2 * i
         if i == leader:
             continue
-        # S = d sat / du at this follower's command (identity without saturation)
-        s00 = 1.0
-        s01 = 0.0
-        s11 = 1.0
-        if sat:
-            ax, ay = _follower_sum(x, i, n, k)
-            ux = kc * ax
-            uy = kc * ay
-            if ff != 0.0:
-                ux += lve
-                uy += lvn
-            g, h = _sat_factor(ux, uy, vmax)
-            s00 = g + h * ux * ux
-            s01 = h * ux * uy
-            s11 = g + h * uy * uy
         xi = x[a]
         yi = x[a + 1]
+        wx = 0.0  # the follower sum, for the saturation's S (one pass over the pairs)
+        wy = 0.0
         for j in range(n):
             if j == i:
                 continue
@@ -283,6 +270,9 @@ def _jac_impl(mode, x, t, data, out, sat):
             dy = x[b + 1] - yi
             d = math.sqrt(dx * dx + dy * dy)
             w = d - k
+            if sat:
+                wx += w * dx
+                wy += w * dy
             # M = d/dr [(|r| - k) r] = w I + r r^T / |r|
             if d > 1e-12:
                 m00 = w + dx * dx / d
@@ -292,25 +282,39 @@ def _jac_impl(mode, x, t, data, out, sat):
                 m00 = w
                 m01 = 0.0
                 m11 = w
-            # rows of S M, times k_c
-            c00 = kc * (s00 * m00 + s01 * m01)
-            c01 = kc * (s00 * m01 + s01 * m11)
-            c10 = kc * (s01 * m00 + s11 * m01)
-            c11 = kc * (s01 * m01 + s11 * m11)
+            c00 = kc * m00
+            c01 = kc * m01
+            c11 = kc * m11
             out[a, b] += c00
             out[a, b + 1] += c01
-            out[a + 1, b] += c10
+            out[a + 1, b] += c01
             out[a + 1, b + 1] += c11
             out[a, a] -= c00
             out[a, a + 1] -= c01
-            out[a + 1, a] -= c10
+            out[a + 1, a] -= c01
             out[a + 1, a + 1] -= c11
         if ff != 0.0 and mode < n:
-            # + S (c J_leader), in the leader's columns
-            out[a, la] += s00 * l00 + s01 * l01
-            out[a, la + 1] += s00 * l01 + s01 * l11
-            out[a + 1, la] += s01 * l00 + s11 * l01
-            out[a + 1, la + 1] += s01 * l01 + s11 * l11
+            # + c J_leader, in the leader's columns
+            out[a, la] += l00
+            out[a, la + 1] += l01
+            out[a + 1, la] += l01
+            out[a + 1, la + 1] += l11
+        if sat:
+            # rows a, a+1 times S = d sat / du at this follower's command k_c w + c v_l
+            ux = kc * wx
+            uy = kc * wy
+            if ff != 0.0:
+                ux += lve
+                uy += lvn
+            g, h = _sat_factor(ux, uy, vmax)
+            s00 = g + h * ux * ux
+            s01 = h * ux * uy
+            s11 = g + h * uy * uy
+            for q in range(2 * n):
+                r0 = out[a, q]
+                r1 = out[a + 1, q]
+                out[a, q] = s00 * r0 + s01 * r1
+                out[a + 1, q] = s01 * r0 + s11 * r1
 
 
 @njit(cache=True, nogil=True)
