@@ -247,6 +247,43 @@ def _adj_stage(kb, A, Lx, wl, yb, acc):
         acc[k] += yb[k]
 
 
+def _adj_step(m, x, t, h, k1, k2, k3, data, mu, A1, A2, A3, A4, L1, L2, L3, L4, y, kb, yb,
+              acc):
+    """The discrete adjoint of one RK4 step from (t, x) with stage slopes k1..k3: the stage
+    Jacobians A1..A4 and cost gradients L1..L4, and acc = the costate at the step's start
+    given ``mu`` at its end (shared by the costate sweep and its head)."""
+    n = x.shape[0]
+    th = t + 0.5 * h
+    jac(m, x, t, data, A1)
+    cost_grad(x, t, data, L1)
+    for i in range(n):
+        y[i] = x[i] + 0.5 * h * k1[i]
+    jac(m, y, th, data, A2)
+    cost_grad(y, th, data, L2)
+    for i in range(n):
+        y[i] = x[i] + 0.5 * h * k2[i]
+    jac(m, y, th, data, A3)
+    cost_grad(y, th, data, L3)
+    for i in range(n):
+        y[i] = x[i] + h * k3[i]
+    jac(m, y, t + h, data, A4)
+    cost_grad(y, t + h, data, L4)
+    # Reverse sweep through stages 4, 3, 2, 1; kb is the cotangent of k_s.
+    for i in range(n):
+        acc[i] = mu[i]
+        kb[i] = h / 6.0 * mu[i]
+    _adj_stage(kb, A4, L4, h / 6.0, yb, acc)
+    for i in range(n):
+        kb[i] = h / 3.0 * mu[i] + h * yb[i]
+    _adj_stage(kb, A3, L3, h / 3.0, yb, acc)
+    for i in range(n):
+        kb[i] = h / 3.0 * mu[i] + 0.5 * h * yb[i]
+    _adj_stage(kb, A2, L2, h / 3.0, yb, acc)
+    for i in range(n):
+        kb[i] = h / 6.0 * mu[i] + 0.5 * h * yb[i]
+    _adj_stage(kb, A1, L1, h / 6.0, yb, acc)
+
+
 def _backward(seq, data, T, modes, K, X, XM, LAM, node_tau, G, KS, AN, LN, store_A):
     """Discrete costate (the adjoint of the forward RK4 steps, with the running cost) and the
     exact gradient of the discrete cost; also the Hermite midpoints XM of the state.
@@ -305,35 +342,8 @@ def _backward(seq, data, T, modes, K, X, XM, LAM, node_tau, G, KS, AN, LN, store
             k1[i] = KS[j, 0, i]
             k2[i] = KS[j, 1, i]
             k3[i] = KS[j, 2, i]
-        th = t + 0.5 * h
-        jac(m, x, t, data, A1)
-        cost_grad(x, t, data, L1)
-        for i in range(n):
-            y[i] = x[i] + 0.5 * h * k1[i]
-        jac(m, y, th, data, A2)
-        cost_grad(y, th, data, L2)
-        for i in range(n):
-            y[i] = x[i] + 0.5 * h * k2[i]
-        jac(m, y, th, data, A3)
-        cost_grad(y, th, data, L3)
-        for i in range(n):
-            y[i] = x[i] + h * k3[i]
-        jac(m, y, t + h, data, A4)
-        cost_grad(y, t + h, data, L4)
-        # Reverse sweep through stages 4, 3, 2, 1; kb is the cotangent of k_s.
-        for i in range(n):
-            acc[i] = mu[i]
-            kb[i] = h / 6.0 * mu[i]
-        _adj_stage(kb, A4, L4, h / 6.0, yb, acc)
-        for i in range(n):
-            kb[i] = h / 3.0 * mu[i] + h * yb[i]
-        _adj_stage(kb, A3, L3, h / 3.0, yb, acc)
-        for i in range(n):
-            kb[i] = h / 3.0 * mu[i] + 0.5 * h * yb[i]
-        _adj_stage(kb, A2, L2, h / 3.0, yb, acc)
-        for i in range(n):
-            kb[i] = h / 6.0 * mu[i] + 0.5 * h * yb[i]
-        _adj_stage(kb, A1, L1, h / 6.0, yb, acc)
+        _adj_step(m, x, t, h, k1, k2, k3, data, mu, A1, A2, A3, A4, L1, L2, L3, L4, y, kb, yb,
+                  acc)
         for i in range(n):
             LN[j, i] = L1[i]
         if store_A:
@@ -422,35 +432,8 @@ def _costate_head(data, T, modes, j_lo, X, LAM):
         for i in range(n):
             xs[i] = x[i] + 0.5 * h * k2[i]
         rhs(m, xs, t + 0.5 * h, data, k3)
-        th = t + 0.5 * h
-        jac(m, x, t, data, A1)
-        cost_grad(x, t, data, L1)
-        for i in range(n):
-            y[i] = x[i] + 0.5 * h * k1[i]
-        jac(m, y, th, data, A2)
-        cost_grad(y, th, data, L2)
-        for i in range(n):
-            y[i] = x[i] + 0.5 * h * k2[i]
-        jac(m, y, th, data, A3)
-        cost_grad(y, th, data, L3)
-        for i in range(n):
-            y[i] = x[i] + h * k3[i]
-        jac(m, y, t + h, data, A4)
-        cost_grad(y, t + h, data, L4)
-        # Reverse sweep through stages 4, 3, 2, 1; kb is the cotangent of k_s.
-        for i in range(n):
-            acc[i] = mu[i]
-            kb[i] = h / 6.0 * mu[i]
-        _adj_stage(kb, A4, L4, h / 6.0, yb, acc)
-        for i in range(n):
-            kb[i] = h / 3.0 * mu[i] + h * yb[i]
-        _adj_stage(kb, A3, L3, h / 3.0, yb, acc)
-        for i in range(n):
-            kb[i] = h / 3.0 * mu[i] + 0.5 * h * yb[i]
-        _adj_stage(kb, A2, L2, h / 3.0, yb, acc)
-        for i in range(n):
-            kb[i] = h / 6.0 * mu[i] + 0.5 * h * yb[i]
-        _adj_stage(kb, A1, L1, h / 6.0, yb, acc)
+        _adj_step(m, x, t, h, k1, k2, k3, data, mu, A1, A2, A3, A4, L1, L2, L3, L4, y, kb, yb,
+                  acc)
         check = 0.0
         for i in range(n):
             mu[i] = acc[i]
@@ -810,6 +793,7 @@ _TEMPLATES = (
     "_ft",
     "_step_tangent",
     "_adj_stage",
+    "_adj_step",
     "_backward",
     "_costate_head",
     "_phi",
@@ -823,7 +807,7 @@ _TEMPLATES = (
 
 
 _INLINE = frozenset(
-    {"_vecmat", "_vecmat_acc", "_adj_stage", "_phi", "_matvec", "_matvec_rows", "_ft"}
+    {"_vecmat", "_vecmat_acc", "_adj_stage", "_adj_step", "_phi", "_matvec", "_matvec_rows", "_ft"}
 )
 
 
