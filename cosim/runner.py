@@ -103,17 +103,18 @@ _LEADER_FEED_FORWARD = 0.6
 def feed_forward_of(sc: Scenario) -> tuple[float, float]:
     """The leader feed-forward c of a run: (truth, advisor's model).
 
-    ``formation.feed_forward`` when set, for both: the JSBSim followers' commands (or the
-    planar model) and the advisor's predictions. Unset: 0.6 for the JSBSim followers and 0
-    (the paper's model) for the planar backend and the advisor. The advisor stays on the
-    paper's law by default because with c = 0.6 it no longer names the vehicle in front in
-    paper Fig. 4 (tests/runner/test_runner_jsbsim.py::test_fig4_with_jsbsim), although it
-    predicts the aircraft better and its advice then pays (docs/runner.md, "The advice pair").
+    The advisor predicts with the law the vehicles are commanded with, so both are the same:
+    ``formation.feed_forward`` when set; unset, 0.6 on JSBSim (the runner's follower
+    feed-forward, ``_LEADER_FEED_FORWARD``) and 0 (the paper's model) on the planar backend.
+    An advisor on the paper's law (c = 0) while the aircraft fly c = 0.6 mispredicts them by
+    28.6 m RMS over 10 s against 11.4 m and its advice costs more than ignoring it
+    (docs/runner.md, "The advice pair").
     """
     c = sc.formation.feed_forward
-    if c is not None:
-        return float(c), float(c)
-    return (_LEADER_FEED_FORWARD if sc.fdm == "jsbsim" else 0.0), 0.0
+    if c is None:
+        c = _LEADER_FEED_FORWARD if sc.fdm == "jsbsim" else 0.0
+    return float(c), float(c)
+
 
 _WGS84_A = 6378137.0
 _WGS84_E2 = 6.69437999014e-3
@@ -173,22 +174,26 @@ def _enu_to_geodetic(east: float, north: float, up: float,
 
 
 def build_mission(sc: Scenario):
-    """The scenario's :class:`cosim.mission.MissionPath` (speed override applied)."""
+    """The scenario's :class:`cosim.mission.MissionPath` (speed, turn radius and loop
+    overrides applied)."""
     from cosim.mission import MissionPath
 
     origin = (sc.origin.lat_deg, sc.origin.lon_deg, sc.origin.alt_m)
+    m = sc.mission
     try:
-        if sc.mission.waypoints is not None:
-            return MissionPath.from_waypoints([list(p) for p in sc.mission.waypoints],
-                                              speed=sc.mission.speed_mps, name=sc.name)
+        if m.waypoints is not None:
+            return MissionPath.from_waypoints(
+                [list(p) for p in m.waypoints], speed=m.speed_mps,
+                turn_radius=m.turn_radius_m if m.turn_radius_m is not None else 0.0,
+                loop=bool(m.loop), name=sc.name)
         f = mission_file(sc)
         if f is None:
-            raise ValueError(f"no mission path {sc.mission.path!r}")
+            raise ValueError(f"no mission path {m.path!r}")
         path = MissionPath.from_file(f, origin=origin)
-        if sc.mission.speed_mps is not None and sc.mission.speed_mps != path.speed:
-            path = MissionPath.from_waypoints(path.waypoints, speed=sc.mission.speed_mps,
-                                              turn_radius=path.turn_radius, loop=path.loop,
-                                              name=path.name)
+        override = {"speed": m.speed_mps, "turn_radius": m.turn_radius_m, "loop": m.loop}
+        if any(v is not None and v != getattr(path, k) for k, v in override.items()):
+            kw = {k: (getattr(path, k) if v is None else v) for k, v in override.items()}
+            path = MissionPath.from_waypoints(path.waypoints, name=path.name, **kw)
     except ValueError as exc:
         raise ValueError(f"mission: {exc}") from None
     return path

@@ -87,6 +87,12 @@ class MissionSection(_Section):
         None, description="inline ENU waypoints [[east_m, north_m], ...] instead of `path`")
     speed_mps: float | None = Field(None, gt=0.0, le=100.0, description=(
         "path ground speed, m/s (required with `waypoints`; overrides the file's speed)"))
+    turn_radius_m: float | None = Field(None, ge=0.0, le=100000.0, description=(
+        "fillet radius at every corner, m (inline `waypoints`: default 0 = sharp corners; "
+        "overrides the file's turn_radius)"))
+    loop: bool | None = Field(None, description=(
+        "the path closes back to its first waypoint and repeats (inline `waypoints`: "
+        "default false; overrides the file's loop)"))
 
     @model_validator(mode="after")
     def _one_source(self) -> MissionSection:
@@ -115,8 +121,8 @@ class FormationSection(_Section):
     feed_forward: float | None = Field(None, ge=0.0, le=1.0, description=(
         "leader feed-forward c: every follower's velocity gets c times the leader's added, in "
         "the truth (JSBSim followers' commands, or the planar model) and in the advisor's "
-        "predictions alike; unset = 0.6 for the JSBSim followers, 0 (the paper's model) for "
-        "the planar backend and the advisor"))
+        "predictions alike (the advisor predicts with the law the vehicles fly); unset = 0.6 "
+        "with fdm = jsbsim, 0 (the paper's model) with fdm = planar"))
 
 
 class AircraftSpec(_Section):

@@ -67,9 +67,17 @@ def test_same_seed_same_telemetry_with_turbulence(tmp_path, capsys):
 
 @pytest.mark.slow
 def test_fig4_with_jsbsim(tmp_path, capsys):
+    """Paper Fig. 4 on the aircraft: the pilot designates vehicle 3 from behind at 30 s.
+
+    The advisor predicts with the law the aircraft fly (the runner's leader feed-forward):
+    switching back to vehicle 1 in front pays at once, and it suggests leaving vehicle 3;
+    ignored, the formation reorganises with vehicle 3 in front; followed, the advice costs
+    less than ignoring it. (It ranks handing over to vehicle 2, the rearmost by then, above
+    vehicle 1: docs/runner.md, "The advice pair".)
+    """
     out = tmp_path / "fig4"
     code, _, err = cli(capsys, "run", "fig4-leader-switch", "--set", "duration=110", "--out",
-                       out, "--no-rrd", "-q")
+                       out, "--no-rrd", "--no-png", "-q")
     assert code == 0, err
     tel = telemetry(out)
     t, e1, _ = track(tel, 1)
@@ -78,10 +86,21 @@ def test_fig4_with_jsbsim(tmp_path, capsys):
     assert e3[i30] < e1[i30] - 20.0          # vehicle 3 is behind when designated
     assert e3[-1] > e1[-1] + 20.0            # ... and in front at the end
     adv = advisor_rows(out)
-    back = [i for i, tt in enumerate(adv["t_s"])
-            if tt > 30.0 and adv["leader"][i] == 3 and adv["best"][i] == 1]
-    assert back, "the advisor never suggested switching back to vehicle 1"
+    first = [i for i, tt in enumerate(adv["t_s"]) if 30.0 < tt <= 31.0 and adv["leader"][i] == 3]
+    assert first, "no advisor update in the second after the designation"
+    for i in first:
+        assert adv["merit_1"][i] > 0.0                   # switching back to 1 pays ...
+        assert adv["tau_1"][i] - adv["t_s"][i] < 0.2     # ... at once
+        assert adv["best"][i] in (1, 2)                  # leave vehicle 3
     assert summary(out)["failures"] == []
+    followed = tmp_path / "fig4-followed"
+    code, _, err = cli(capsys, "run", "fig4-leader-switch", "--set", "duration=110", "--set",
+                       "pilot.advice.reaction_delay_s=2", "--out", followed, "--no-rrd",
+                       "--no-png", "-q")
+    assert code == 0, err
+    s = summary(followed)
+    assert s["failures"] == [] and s["suggestions_accepted"] >= 1
+    assert s["cost_integral_m2s"] < 0.9 * summary(out)["cost_integral_m2s"]
 
 
 @pytest.mark.slow
@@ -117,21 +136,9 @@ def test_fig5_with_jsbsim(tmp_path, capsys):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason=(
-    "known regression, docs/runner.md 'The advice pair': by default the advisor predicts "
-    "with the paper's law, whose followers lag much more than the aircraft with the runner's "
-    "feed-forward, and following its advice costs 1.9 % more (4.870e6 vs 4.781e6 m^2 s); "
-    "with formation.feed_forward = 0.6 it pays (the next test), but the advisor then fails "
-    "paper Fig. 4 (test_fig4_with_jsbsim), so that is not the default"))
 def test_advice_followed_costs_less_than_advice_ignored(tmp_path, capsys):
+    """The survey pair: accepting every "switch now" after 2 s saves cost over ignoring it."""
     _advice_pair_costs_less(tmp_path, capsys, [])
-
-
-@pytest.mark.slow
-def test_advice_from_the_feed_forward_model_costs_less_than_advice_ignored(tmp_path, capsys):
-    """formation.feed_forward = 0.6 (the runner's default): the advisor predicts with the
-    feed-forward the followers fly and the aircraft's top airspeed; following it pays."""
-    _advice_pair_costs_less(tmp_path, capsys, ["--set", "formation.feed_forward=0.6"])
 
 
 def _advice_pair_costs_less(tmp_path, capsys, extra_followed):
@@ -148,7 +155,7 @@ def _advice_pair_costs_less(tmp_path, capsys, extra_followed):
         costs[name] = s["cost_integral_m2s"]
     s = summary(tmp_path / "advice-followed")
     assert s["suggestions_accepted"] >= 1
-    assert costs["advice-followed"] < costs["advice-ignored"], costs
+    assert costs["advice-followed"] < 0.995 * costs["advice-ignored"], costs  # saves >= 0.5 %
 
 
 def test_replay_of_a_jsbsim_run_is_exact(tmp_path, capsys):

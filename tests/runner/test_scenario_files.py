@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 from runner_helpers import cli
 
+from cosim.runner import build_mission
 from cosim.scenario import (
     Scenario,
     ScenarioError,
@@ -100,6 +103,25 @@ def test_mission_file_relative_to_the_scenario(tmp_path):
     # resolved to an absolute file, so the copy in the run folder still finds it
     assert Path(sc.mission.path) == (tmp_path / "paths" / "line.toml").resolve()
     assert load_scenario(_write(tmp_path / "again.toml", dump_toml(sc))) == sc
+
+
+def test_inline_waypoints_take_turn_radius_and_loop(tmp_path):
+    text = builtin_scenarios()["fig4-leader-switch"].read_text()
+    square = ("waypoints = [[0.0, 0.0], [2000.0, 0.0], [2000.0, 2000.0], [0.0, 2000.0]]\n"
+              "speed_mps = 22.0\nturn_radius_m = 200.0\nloop = true")
+    text = text.replace("waypoints = [[0.0, 0.0], [6000.0, 0.0]]\nspeed_mps = 22.0", square)
+    path = build_mission(load_scenario(_write(tmp_path / "sq.toml", text)))
+    assert path.turn_radius == 200.0 and path.loop
+    # a loop of 4 legs of 2 km, each corner cut by a 90-degree fillet: 8 km - 4 (2 r - r pi/2)
+    assert path.length == pytest.approx(8000.0 - 4.0 * 200.0 * (2.0 - math.pi / 2.0))
+    # the loop repeats: p(t) comes back to its start after one lap
+    lap = path.length / 22.0
+    assert np.allclose(path.position(lap + 10.0), path.position(10.0), atol=1e-6)
+    # a shipped path file's turn radius is overridden the same way
+    base = build_mission(load_scenario("survey"))
+    tighter = build_mission(load_scenario("survey", ["mission.turn_radius_m=60"]))
+    assert tighter.turn_radius == 60.0 != base.turn_radius
+    assert tighter.speed == base.speed and tighter.loop == base.loop
 
 
 def _write(p: Path, text: str) -> Path:
