@@ -374,6 +374,7 @@ class Advisor:
         hi = self._T_end if phase == 1 else lo + self._T_s
         nsteps = c.phase1_steps if phase == 1 else 1
         pinned = []
+        active = []
         taken = 0
         for s in self._seqs:
             # a switching time pinned at the window end ("not within the window") slides with it
@@ -383,25 +384,30 @@ class Advisor:
                 # dJ/dtau = lam(tf) D = 0 there: a Newton step would not move it, and its
                 # trajectory is the stay prediction, shared by all such candidates (below)
                 pinned.append(s)
-                continue
+            else:
+                active.append(s)
+        # The stay prediction first: its cost is the merits' reference, its costate the pinned
+        # candidates' re-seeding test, and its trajectory up to a candidate's first switch is
+        # that candidate's too (the forward pass of each Newton step starts there).
+        cur = self._current_mode(leader, pilot)
+        self._stay = self._system.evaluate([cur], [], x, lo, hi, self._h,
+                                           order=1 if pinned else 0)
+        for s in active:
             for q in range(nsteps):
                 taken = max(taken, q + 1)
-                st = newton_step(self._system, s.modes, s.tau, x, lo, hi, self._h)
+                st = newton_step(self._system, s.modes, s.tau, x, lo, hi, self._h,
+                                 prefix=self._stay)
                 s.evaluation = st.evaluation
                 s.cost = st.evaluation.cost
                 s.tau = st.tau
                 s.step_norm = st.step_norm
                 if st.step_norm <= c.tol:
                     break
-        self._stay = None
-        if pinned:
-            cur = self._current_mode(leader, pilot)
-            self._stay = self._system.evaluate([cur], [], x, lo, hi, self._h, order=1)
-            for s in pinned:
-                s.evaluation = self._stay
-                s.cost = self._stay.cost
-                s.step_norm = 0.0
-                self._reseed(s, lo, hi)
+        for s in pinned:
+            s.evaluation = self._stay
+            s.cost = self._stay.cost
+            s.step_norm = 0.0
+            self._reseed(s, lo, hi)
         if phase == 1 and all(s.step_norm <= c.tol for s in self._seqs):
             self._phase = 2
             self._T_s = max(self._T_end - t, min_w)
@@ -454,7 +460,7 @@ class Advisor:
             mj = self.model.mode(j)
             s_ins, d_ins = self._best_insertion(stay, mj)
             seed = s_ins if d_ins < 0 else tf
-            seed = self._scan(cur, mj, x, t, tf, seed)
+            seed = self._scan(cur, mj, x, t, tf, seed, stay)
             seqs.append(_Seq(j, (leader, j), [cur, mj], np.array([seed])))
             if c.max_switches >= 2:
                 for k in range(1, n + 1):
@@ -512,14 +518,15 @@ class Advisor:
             s.step_norm = math.inf
 
     def _scan(self, cur: int, mj: int, x: np.ndarray, t: float, tf: float,
-              seed: float) -> float:
-        """Keep ``seed`` unless a coarse scan of single switching times finds a lower cost."""
+              seed: float, stay: Any) -> float:
+        """Keep ``seed`` unless a coarse scan of single switching times finds a lower cost
+        (each evaluation shares the ``stay`` prediction's trajectory up to its switch)."""
         m = self.config.scan_points
         if m == 0:
             return seed
         cands = [seed, *list(t + (tf - t) * np.arange(m) / m)]
-        costs = [self._system.evaluate([cur, mj], [s], x, t, tf, self._h,
-                                       order=0).cost for s in cands]
+        costs = [self._system.evaluate([cur, mj], [s], x, t, tf, self._h, order=0,
+                                       prefix=stay).cost for s in cands]
         return float(cands[int(np.argmin(costs))])
 
     def _suggest(self, t: float, x: np.ndarray, leader: int, pilot: bool,

@@ -64,6 +64,8 @@ __all__ = [
     "formation_rhs",
     "formation_rhs_sat",
     "formation_velocity",
+    "formation_vjp",
+    "formation_vjp_sat",
 ]
 
 _SAT_P = 8.0  # knee sharpness of the speed saturation (even, so sat is smooth at 0;
@@ -167,6 +169,24 @@ def _rhs_impl(mode, x, t, data, out, sat):
     kc = data[_KC]
     vmax = data[_VMAX]
     ff = data[_FF]
+    # the follower sums sum_j (|r_ij| - k) r_ij, accumulated in out: one square root per pair
+    # of vehicles (r_ji = -r_ij). Each vehicle receives its terms in ascending j, as
+    # _follower_sum adds them, and -(w r) is exact: the same sums bit for bit.
+    for q in range(2 * n):
+        out[q] = 0.0
+    for i in range(n):
+        xi = x[2 * i]
+        yi = x[2 * i + 1]
+        for j in range(i + 1, n):
+            dx = x[2 * j] - xi
+            dy = x[2 * j + 1] - yi
+            w = math.sqrt(dx * dx + dy * dy) - k
+            if i != leader:
+                out[2 * i] += w * dx
+                out[2 * i + 1] += w * dy
+            if j != leader:
+                out[2 * j] -= w * dx
+                out[2 * j + 1] -= w * dy
     a = 2 * leader
     if mode < n:
         px, py, _, _ = path_state(data, _OFF, t)
@@ -187,9 +207,8 @@ def _rhs_impl(mode, x, t, data, out, sat):
     for i in range(n):
         if i == leader:
             continue
-        ax, ay = _follower_sum(x, i, n, k)
-        ux = kc * ax
-        uy = kc * ay
+        ux = kc * out[2 * i]
+        uy = kc * out[2 * i + 1]
         if ff != 0.0:  # skipped at c = 0: the paper's model, bit for bit
             ux += lve
             uy += lvn
@@ -327,6 +346,145 @@ def formation_jac(mode, x, t, data, out):
 def formation_jac_sat(mode, x, t, data, out):
     """As :func:`formation_jac`, with the speed saturation."""
     _jac_impl(mode, x, t, data, out, True)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _vjp_impl(mode, x, t, data, v, out, sat):
+    n = int(data[_N])
+    leader = mode if mode < n else mode - n
+    k = data[_K]
+    kc = data[_KC]
+    vmax = data[_VMAX]
+    ff = data[_FF]
+    la = 2 * leader
+    # the leader's S_l = d sat/du at its command (the identity unsaturated)
+    s00 = 1.0
+    s01 = 0.0
+    s11 = 1.0
+    lve = 0.0
+    lvn = 0.0
+    kp = data[_KP]
+    if mode < n:
+        px, py, _, _ = path_state(data, _OFF, t)
+        ux = kp * (px - x[la])
+        uy = kp * (py - x[la + 1])
+        if sat:
+            g, h = _sat_factor(ux, uy, vmax)
+            s00 = g + h * ux * ux
+            s01 = h * ux * uy
+            s11 = g + h * uy * uy
+            ux *= g
+            uy *= g
+        lve = ff * ux
+        lvn = ff * uy
+    else:
+        lve = ff * data[_PVE]
+        lvn = ff * data[_PVN]
+    # u_i = S_i v_i: follower i's rows of f_x are S_i dU_i/dx (S_i symmetric); u_l = 0.
+    # Unsaturated, u is v with the leader's entries zeroed (read from v, no work array).
+    u = np.empty(2 * n) if sat else v
+    if sat:
+        # every follower's command first, for its S (one square root per pair)
+        for q in range(2 * n):
+            u[q] = 0.0
+        for i in range(n):
+            xi = x[2 * i]
+            yi = x[2 * i + 1]
+            for j in range(i + 1, n):
+                dx = x[2 * j] - xi
+                dy = x[2 * j + 1] - yi
+                w = math.sqrt(dx * dx + dy * dy) - k
+                u[2 * i] += w * dx
+                u[2 * i + 1] += w * dy
+                u[2 * j] -= w * dx
+                u[2 * j + 1] -= w * dy
+    sue = 0.0  # sum of the followers' u_i: the feed-forward's c J_l in the leader's columns
+    sun = 0.0
+    for i in range(n):
+        a = 2 * i
+        if i == leader:
+            if sat:
+                u[a] = 0.0
+                u[a + 1] = 0.0
+            continue
+        if sat:
+            ux = kc * u[a]
+            uy = kc * u[a + 1]
+            if ff != 0.0:
+                ux += lve
+                uy += lvn
+            g, h = _sat_factor(ux, uy, vmax)
+            f00 = g + h * ux * ux
+            f01 = h * ux * uy
+            f11 = g + h * uy * uy
+            ue = f00 * v[a] + f01 * v[a + 1]
+            un = f01 * v[a] + f11 * v[a + 1]
+        else:
+            ue = v[a]
+            un = v[a + 1]
+        if sat:
+            u[a] = ue
+            u[a + 1] = un
+        sue += ue
+        sun += un
+    for q in range(2 * n):
+        out[q] = 0.0
+    # pair (i, j): follower i's rows hold k_c M on j's columns and -k_c M on its own, and
+    # M = w I + r r^T / |r| is even in r, so the pair adds q = k_c M (u_i - u_j) to j's
+    # columns and -q to i's (one square root per pair)
+    for i in range(n):
+        xi = x[2 * i]
+        yi = x[2 * i + 1]
+        for j in range(i + 1, n):
+            dx = x[2 * j] - xi
+            dy = x[2 * j + 1] - yi
+            d = math.sqrt(dx * dx + dy * dy)
+            w = d - k
+            if d > 1e-12:
+                m00 = w + dx * dx / d
+                m01 = dx * dy / d
+                m11 = w + dy * dy / d
+            else:
+                m00 = w
+                m01 = 0.0
+                m11 = w
+            if sat or (i != leader and j != leader):
+                ee = u[2 * i] - u[2 * j]
+                en = u[2 * i + 1] - u[2 * j + 1]
+            elif i == leader:
+                ee = -u[2 * j]
+                en = -u[2 * j + 1]
+            else:
+                ee = u[2 * i]
+                en = u[2 * i + 1]
+            qe = kc * (m00 * ee + m01 * en)
+            qn = kc * (m01 * ee + m11 * en)
+            out[2 * j] += qe
+            out[2 * j + 1] += qn
+            out[2 * i] -= qe
+            out[2 * i + 1] -= qn
+    if mode < n:
+        # the leader's rows -k_p S_l, and c times them in every follower's rows (S_l symmetric)
+        we = v[la]
+        wn = v[la + 1]
+        if ff != 0.0:
+            we += ff * sue
+            wn += ff * sun
+        out[la] -= kp * (s00 * we + s01 * wn)
+        out[la + 1] -= kp * (s01 * we + s11 * wn)
+
+
+@njit(cache=True, nogil=True)
+def formation_vjp(mode, x, t, data, v, out):
+    """``out[:] = v . df_mode/dx`` (2N,) without forming the Jacobian: O(N^2), one square
+    root per pair of vehicles (no saturation)."""
+    _vjp_impl(mode, x, t, data, v, out, False)
+
+
+@njit(cache=True, nogil=True)
+def formation_vjp_sat(mode, x, t, data, v, out):
+    """As :func:`formation_vjp`, with the speed saturation."""
+    _vjp_impl(mode, x, t, data, v, out, True)
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -871,6 +1029,14 @@ class FormationModel:
         jac(mode, np.asarray(x, dtype=np.float64), float(t), self.data, out)
         return out
 
+    def vjp(self, mode: int, x: np.ndarray, t: float, v: np.ndarray) -> np.ndarray:
+        """v . df_mode/dx: (2N,)."""
+        out = np.empty(self.n_states)
+        fn = formation_vjp if self.params.speed_limit is None else formation_vjp_sat
+        fn(mode, np.asarray(x, dtype=np.float64), float(t), self.data,
+           np.asarray(v, dtype=np.float64), out)
+        return out
+
     def cost(self, x: np.ndarray, t: float) -> float:
         """L(x, t), m^2."""
         return float(formation_cost(np.asarray(x, dtype=np.float64), float(t), self.data))
@@ -927,10 +1093,9 @@ class FormationModel:
                       cost_hess=formation_cost_hess)
         if self.params.speed_limit is None:
             return dict(rhs=formation_rhs, jac=formation_jac, fxx=formation_fxx,
-                        ft=formation_ft, **common)
+                        ft=formation_ft, vjp=formation_vjp, **common)
         return dict(rhs=formation_rhs_sat, jac=formation_jac_sat, fxx=formation_fxx_sat,
-                    ft=formation_ft_sat,
-                    **common)
+                    ft=formation_ft_sat, vjp=formation_vjp_sat, **common)
 
     def system(self) -> Any:
         """A compiled :class:`cosim.timing.SwitchedSystem` over all 2N modes."""

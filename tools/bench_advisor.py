@@ -9,7 +9,8 @@ candidate measured in the same run: the baseline that says what the advisor adds
 
     python tools/bench_advisor.py                      # window 30 s, step 0.05 s
     python tools/bench_advisor.py --n 3 --window 20    # the issue's target case variants
-    python tools/bench_advisor.py --speed-limit 30     # the saturated model (as the runs use)
+    python tools/bench_advisor.py --speed-limit 30     # the saturated model
+    python tools/bench_advisor.py --speed-limit 25.5 --feed-forward 0.6   # the JSBSim runner's
 
 Analyses quoted in docs/advisor.md (not timings):
 
@@ -55,9 +56,9 @@ def _percentile(a: list[float], q: float) -> float:
 
 
 def bench(n: int, updates: int, window: float, step: float, active: bool,
-          speed_limit: float | None = None) -> dict:
+          speed_limit: float | None = None, feed_forward: float = 0.0) -> dict:
     """Time ``updates`` phase-2 updates; ``active``: every candidate's optimum in the window."""
-    params = FormationParams(speed_limit=speed_limit)
+    params = FormationParams(speed_limit=speed_limit, feed_forward=feed_forward)
     # "steady": a long straight path, no switch pays off, every candidate rests at the window
     # end (they share one stay evaluation). "active": the path ends 20 s after the formation
     # settled, so switching to a follower pays off and every candidate takes a Newton step.
@@ -218,6 +219,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--step", type=float, default=0.05)
     ap.add_argument("--speed-limit", type=float, default=None,
                     help="smooth speed saturation V, m/s (default: off, the paper's model)")
+    ap.add_argument("--feed-forward", type=float, default=0.0,
+                    help="leader feed-forward c in [0, 1] (default 0, the paper's model)")
     a = ap.parse_args(argv)
     if a.gains or a.saturation or a.survey or a.kernels:
         for flag, fn in ((a.gains, gains), (a.saturation, saturation), (a.survey, survey),
@@ -229,10 +232,11 @@ def main(argv: list[str] | None = None) -> None:
     for n in a.n:
         m = a.updates if n <= 3 else max(20, min(a.updates, round(600 / n)))
         for active in (False, True):
-            rows.append(bench(n, m, a.window, a.step, active, a.speed_limit))
+            rows.append(bench(n, m, a.window, a.step, active, a.speed_limit, a.feed_forward))
     sat = "off" if a.speed_limit is None else f"{a.speed_limit:g} m/s"
     print(f"Advisor.update, phase 2, window {a.window:g} s, step {a.step:g} s "
-          f"({round(a.window / a.step)} RK4 steps), 1 switch per candidate, saturation {sat}")
+          f"({round(a.window / a.step)} RK4 steps), 1 switch per candidate, saturation {sat}, "
+          f"feed-forward {a.feed_forward:g}")
     print(f"{'N':>3} {'case':>7} {'cand':>4} {'inside':>6} {'median ms':>10} {'p99 ms':>8} "
           f"{'x N=3':>6} {'eval ms':>8} {'update/eval':>11}")
     for case in ("steady", "active"):

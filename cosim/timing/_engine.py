@@ -1,9 +1,9 @@
 """The numerical core: forward RK4, costate, Hessian, insertion gradient — written once.
 
 The functions below are *templates*: they call the model through the module-level names
-``rhs, jac, cost, cost_grad, cost_hess, fxx, ft`` (kernel signatures in the package docstring) and
-the flags ``HAS_FXX, HAS_FT``. :func:`bind` makes a copy of every template whose globals point at
-one concrete kernel set:
+``rhs, jac, cost, cost_grad, cost_hess, fxx, ft, vjp`` (kernel signatures in the package
+docstring) and the flags ``HAS_FXX, HAS_FT, HAS_VJP``. :func:`bind` makes a copy of every template
+whose globals point at one concrete kernel set:
 
 * compiled kernels (numba dispatchers): the copies are jitted with ``cache=True, nogil=True``; the
   kernels are inlined like any global jitted callee, and the copies get a qualified name derived
@@ -34,9 +34,10 @@ import types as _pytypes
 import numpy as np
 
 # Placeholders so the module imports and linters see the names; bind() replaces them.
-rhs = jac = cost = cost_grad = cost_hess = fxx = ft = None
+rhs = jac = cost = cost_grad = cost_hess = fxx = ft = vjp = None
 HAS_FXX = False
 HAS_FT = False
+HAS_VJP = False
 
 # Relative steps of the central differences used when a model gives no f_xx or f_t: about the
 # cube root of machine epsilon, which balances truncation and rounding error.
@@ -69,9 +70,11 @@ def _grid(seq, tau, t0, tf, step, T, modes, node_tau):
     return K
 
 
-def _forward(x0, data, T, modes, K, X, KS):
+def _forward(x0, data, T, modes, K, X, KS, JC, j0):
     """RK4 of the state and of the running cost (as an extra state). Returns (status, J, t_bad).
 
+    Starts at step ``j0``: X[:j0 + 1] and JC[:j0 + 1] are given (a shared prefix, see
+    :func:`_evaluate`); JC[j] is the running cost at node j (the partial sums of J).
     The hot loops copy rows into small work vectors instead of passing views of the big
     buffers: each numba view costs reference-count updates, which dominated at n = 6.
     """
@@ -82,17 +85,24 @@ def _forward(x0, data, T, modes, K, X, KS):
     k3 = np.empty(n)
     k4 = np.empty(n)
     xs = np.empty(n)
-    for i in range(n):
-        x[i] = x0[i]
-        X[0, i] = x0[i]
-    J = 0.0
-    for j in range(K):
+    if j0 == 0:
+        for i in range(n):
+            x[i] = x0[i]
+            X[0, i] = x0[i]
+        J = 0.0
+        JC[0] = 0.0
+    else:
+        for i in range(n):
+            x[i] = X[j0, i]
+        J = JC[j0]
+    for j in range(j0, K):
         t = T[j]
         h = T[j + 1] - t
         m = modes[j]
         if h == 0.0:
             for i in range(n):
                 X[j + 1, i] = x[i]
+            JC[j + 1] = J
             continue
         rhs(m, x, t, data, k1)
         l1 = cost(x, t, data)
@@ -119,6 +129,7 @@ def _forward(x0, data, T, modes, K, X, KS):
             check += x[i]
         dJ = h / 6.0 * (l1 + 2.0 * l2 + 2.0 * l3 + l4)
         J += dJ
+        JC[j + 1] = J
         check += dJ
         if not math.isfinite(check):
             return 1, J, T[j + 1]
@@ -247,13 +258,52 @@ def _adj_stage(kb, A, Lx, wl, yb, acc):
         acc[k] += yb[k]
 
 
+def _adj_vjp(m, y, t, data, kb, Lx, wl, yb, acc):
+    """yb = kb f_y + wl L_x; acc += yb (one stage of the reverse sweep, by the model's vjp)."""
+    n = kb.shape[0]
+    vjp(m, y, t, data, kb, yb)
+    for k in range(n):
+        yb[k] += wl * Lx[k]
+        acc[k] += yb[k]
+
+
 def _adj_step(m, x, t, h, k1, k2, k3, data, mu, A1, A2, A3, A4, L1, L2, L3, L4, y, kb, yb,
-              acc):
+              acc, Y2, Y3, Y4, need_A1):
     """The discrete adjoint of one RK4 step from (t, x) with stage slopes k1..k3: the stage
-    Jacobians A1..A4 and cost gradients L1..L4, and acc = the costate at the step's start
-    given ``mu`` at its end (shared by the costate sweep and its head)."""
+    cost gradients L1..L4, and acc = the costate at the step's start given ``mu`` at its end
+    (shared by the costate sweep and its head).
+
+    With the model's vector-Jacobian product (HAS_VJP) the stages are swept by it and no
+    Jacobian is formed, but A1 = f_x at the step's start when ``need_A1`` (the Hessian pass
+    reuses it); without, the stage Jacobians A1..A4 are formed and multiplied.
+    """
     n = x.shape[0]
     th = t + 0.5 * h
+    if HAS_VJP:
+        for i in range(n):
+            Y2[i] = x[i] + 0.5 * h * k1[i]
+            Y3[i] = x[i] + 0.5 * h * k2[i]
+            Y4[i] = x[i] + h * k3[i]
+        if need_A1:
+            jac(m, x, t, data, A1)
+        cost_grad(x, t, data, L1)
+        cost_grad(Y2, th, data, L2)
+        cost_grad(Y3, th, data, L3)
+        cost_grad(Y4, t + h, data, L4)
+        for i in range(n):
+            acc[i] = mu[i]
+            kb[i] = h / 6.0 * mu[i]
+        _adj_vjp(m, Y4, t + h, data, kb, L4, h / 6.0, yb, acc)
+        for i in range(n):
+            kb[i] = h / 3.0 * mu[i] + h * yb[i]
+        _adj_vjp(m, Y3, th, data, kb, L3, h / 3.0, yb, acc)
+        for i in range(n):
+            kb[i] = h / 3.0 * mu[i] + 0.5 * h * yb[i]
+        _adj_vjp(m, Y2, th, data, kb, L2, h / 3.0, yb, acc)
+        for i in range(n):
+            kb[i] = h / 6.0 * mu[i] + 0.5 * h * yb[i]
+        _adj_vjp(m, x, t, data, kb, L1, h / 6.0, yb, acc)
+        return
     jac(m, x, t, data, A1)
     cost_grad(x, t, data, L1)
     for i in range(n):
@@ -317,6 +367,9 @@ def _backward(seq, data, T, modes, K, X, XM, LAM, node_tau, G, KS, AN, LN, store
     kb = np.empty(n)
     yb = np.empty(n)
     acc = np.empty(n)
+    Y2 = np.empty(n)
+    Y3 = np.empty(n)
+    Y4 = np.empty(n)
     for i in range(n):
         LAM[K, i] = 0.0
         xn[i] = X[K, i]
@@ -343,7 +396,7 @@ def _backward(seq, data, T, modes, K, X, XM, LAM, node_tau, G, KS, AN, LN, store
             k2[i] = KS[j, 1, i]
             k3[i] = KS[j, 2, i]
         _adj_step(m, x, t, h, k1, k2, k3, data, mu, A1, A2, A3, A4, L1, L2, L3, L4, y, kb, yb,
-                  acc)
+                  acc, Y2, Y3, Y4, store_A)
         for i in range(n):
             LN[j, i] = L1[i]
         if store_A:
@@ -412,6 +465,9 @@ def _costate_head(data, T, modes, j_lo, X, LAM):
     kb = np.empty(n)
     yb = np.empty(n)
     acc = np.empty(n)
+    Y2 = np.empty(n)
+    Y3 = np.empty(n)
+    Y4 = np.empty(n)
     for i in range(n):
         mu[i] = LAM[j_lo, i]
     for j in range(j_lo - 1, -1, -1):
@@ -433,7 +489,7 @@ def _costate_head(data, T, modes, j_lo, X, LAM):
             xs[i] = x[i] + 0.5 * h * k2[i]
         rhs(m, xs, t + 0.5 * h, data, k3)
         _adj_step(m, x, t, h, k1, k2, k3, data, mu, A1, A2, A3, A4, L1, L2, L3, L4, y, kb, yb,
-                  acc)
+                  acc, Y2, Y3, Y4, False)
         check = 0.0
         for i in range(n):
             mu[i] = acc[i]
@@ -741,15 +797,32 @@ def _hessian(seq, data, T, modes, K, X, XM, LAM, LAMM, node_tau, H, AN, LN, stor
 
 
 def _evaluate(level, seq, tau, x0, t0, tf, step, data, T, modes, node_tau, X, XM, LAM, LAMM, G,
-              H, KS, AN, LN, store_A):  # fmt: skip
+              H, KS, AN, LN, store_A, JC, PT, PX, PJ, npre):  # fmt: skip
     """One call: grid, forward, and (level >= 1) costate + gradient, (level >= 2) Hessian.
 
-    KS (K, 3, n) keeps the forward stage derivatives, LN (K+1, n) the node cost gradients and,
-    when store_A, AN (K, n, n) the node Jacobians, for reuse by the later passes.
+    KS (K, 3, n) keeps the forward stage derivatives, LN (K+1, n) the node cost gradients,
+    JC (K+1,) the running cost at the nodes and, when store_A, AN (K, n, n) the node Jacobians,
+    for reuse by the later passes.
+
+    Shared prefix: PT, PX, PJ (npre nodes: times, states, running costs) of an earlier
+    forward pass from the same x0 in the first mode seq[0]. The nodes before the one ahead of
+    the first switching time are the same computation, so they are copied where their times
+    agree bit for bit, and the forward pass starts from there (the results are identical to a
+    full pass). npre = 0: no prefix.
     Returns (status, K, J, t_bad).
     """
     K = _grid(seq, tau, t0, tf, step, T, modes, node_tau)
-    status, J, t_bad = _forward(x0, data, T, modes, K, X, KS)
+    j0 = 0
+    if npre > 0:
+        jmax = min(node_tau[0] - 1, npre - 1) if tau.shape[0] > 0 else min(K, npre - 1)
+        while j0 < jmax and T[j0 + 1] == PT[j0 + 1]:
+            j0 += 1
+        n = x0.shape[0]
+        for j in range(j0 + 1):
+            for i in range(n):
+                X[j, i] = PX[j, i]
+            JC[j] = PJ[j]
+    status, J, t_bad = _forward(x0, data, T, modes, K, X, KS, JC, j0)
     if status != 0 or level < 1:
         return status, K, J, t_bad
     status, t_bad = _backward(seq, data, T, modes, K, X, XM, LAM, node_tau, G, KS, AN, LN,
@@ -793,6 +866,7 @@ _TEMPLATES = (
     "_ft",
     "_step_tangent",
     "_adj_stage",
+    "_adj_vjp",
     "_adj_step",
     "_backward",
     "_costate_head",
@@ -807,7 +881,8 @@ _TEMPLATES = (
 
 
 _INLINE = frozenset(
-    {"_vecmat", "_vecmat_acc", "_adj_stage", "_adj_step", "_phi", "_matvec", "_matvec_rows", "_ft"}
+    {"_vecmat", "_vecmat_acc", "_adj_stage", "_adj_vjp", "_adj_step", "_phi", "_matvec",
+     "_matvec_rows", "_ft"}
 )
 
 

@@ -327,6 +327,7 @@ def _python_twin(k, n, n_modes, data) -> SwitchedSystem:
     rhs, jac = k["rhs"].py_func, k["jac"].py_func
     fxx = k["fxx"].py_func if "fxx" in k else None
     ft = k["ft"].py_func if "ft" in k else None
+    vjp = k["vjp"].py_func if "vjp" in k else None
 
     def mode(m):
         def f(x, t):
@@ -350,6 +351,14 @@ def _python_twin(k, n, n_modes, data) -> SwitchedSystem:
                 return out
 
             extra["ft"] = ftm
+        if vjp is not None:
+
+            def vjpm(x, t, v):
+                out = np.empty(n)
+                vjp(m, x, t, data, v, out)
+                return out
+
+            extra["vjp"] = vjpm
         return Mode(f, dfdx, **extra)
 
     cg, ch, c = k["cost_grad"].py_func, k["cost_hess"].py_func, k["cost"].py_func

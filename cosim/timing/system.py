@@ -28,18 +28,22 @@ class Mode:
         Without it the engine takes a central difference of ``dfdx``.
     ft : callable, optional
         ``ft(x, t) -> (n,)``, the partial derivative in t. Without it: a central difference of f.
+    vjp : callable, optional
+        ``vjp(x, t, v) -> (n,)``, the vector-Jacobian product ``v . dfdx(x, t)``; the costate
+        sweep uses it instead of forming Jacobians (when every mode gives one).
     """
 
     f: Callable
     dfdx: Callable
     fxx: Callable | None = None
     ft: Callable | None = None
+    vjp: Callable | None = None
 
     def __post_init__(self):
         for name in ("f", "dfdx"):
             if not callable(getattr(self, name)):
                 raise ValueError(f"Mode.{name} must be callable")
-        for name in ("fxx", "ft"):
+        for name in ("fxx", "ft", "vjp"):
             v = getattr(self, name)
             if v is not None and not callable(v):
                 raise ValueError(f"Mode.{name} must be callable or None")
@@ -86,6 +90,10 @@ class Evaluation:
     # (j_lo, data): the costate sweep stopped at node j_lo (the first switching time); the rows
     # before it are computed on first access, with the model data as it was at evaluation.
     _head: tuple | None = field(default=None, repr=False)
+    # Running cost at the nodes (K+1,) and the model data's bytes at evaluation, for a
+    # single-mode evaluation: what a later evaluation needs to share its forward prefix.
+    _running: np.ndarray | None = field(default=None, repr=False)
+    _data: bytes | None = field(default=None, repr=False)
 
     @property
     def costate(self) -> np.ndarray | None:
@@ -124,8 +132,8 @@ class Evaluation:
 
 
 def _as_vector_fn(fn, n, what):
-    def call(x, t):
-        v = np.asarray(fn(x, t), dtype=float)
+    def call(x, t, *args):
+        v = np.asarray(fn(x, t, *args), dtype=float)
         if v.shape != (n,):
             raise ValueError(f"{what} returned shape {v.shape}, expected ({n},)")
         return v
@@ -209,6 +217,7 @@ class SwitchedSystem:
         cost_hess,
         fxx=None,
         ft=None,
+        vjp=None,
         data: np.ndarray | None = None,
     ) -> SwitchedSystem:
         """The compiled fast path: a system from numba ``@njit`` kernels.
@@ -222,6 +231,8 @@ class SwitchedSystem:
             cost_hess(x, t, data, out)        out[:, :] = L_xx
             fxx(mode, x, t, data, lam, u, v) -> float   lam . f_xx[u, v]   (optional)
             ft(mode, x, t, data, out)         out[:] = partial f_mode / partial t (optional)
+            vjp(mode, x, t, data, v, out)     out[:] = v . df_mode/dx (optional; the costate
+                                              sweep then forms no Jacobians)
 
         ``data`` (1-D float64) is read by the kernels on every evaluation; the caller may change
         its contents in place between evaluations (it must keep the same array object).
@@ -244,7 +255,7 @@ class SwitchedSystem:
         for name, k in kernels.items():
             if not hasattr(k, "py_func"):
                 raise ValueError(f"{name} must be a numba @njit function, got {type(k).__name__}")
-        for name, k in (("fxx", fxx), ("ft", ft)):
+        for name, k in (("fxx", fxx), ("ft", ft), ("vjp", vjp)):
             if k is not None and not hasattr(k, "py_func"):
                 raise ValueError(f"{name} must be a numba @njit function or None")
         if data is None:
@@ -255,8 +266,10 @@ class SwitchedSystem:
             raise ValueError("data must have at least one element (numba needs a typed array)")
         kernels["fxx"] = fxx if fxx is not None else _no_fxx()
         kernels["ft"] = ft if ft is not None else _no_ft()
+        kernels["vjp"] = vjp if vjp is not None else _no_vjp()
         kernels["HAS_FXX"] = fxx is not None
         kernels["HAS_FT"] = ft is not None
+        kernels["HAS_VJP"] = vjp is not None
         self.modes = ()
         self.n_modes = n_modes
         self.n_states = n_states
@@ -325,6 +338,12 @@ class SwitchedSystem:
 
         has_fxx = all(m.fxx is not None for m in modes)
         has_ft = all(m.ft is not None for m in modes)
+        has_vjp = all(m.vjp is not None for m in modes)
+        vjps = [_as_vector_fn(m.vjp, n, f"mode {i} vjp") if m.vjp else None
+                for i, m in enumerate(modes)]
+
+        def vjp(mode, x, t, data, v, out):
+            out[:] = vjps[mode](x, t, v)
 
         def fxx(mode, x, t, data, lam, u, v):
             return float(modes[mode].fxx(x, t, lam, u, v))
@@ -344,8 +363,10 @@ class SwitchedSystem:
             "cost_hess": cost_hess,
             "fxx": fxx,
             "ft": ft,
+            "vjp": vjp,
             "HAS_FXX": has_fxx,
             "HAS_FT": has_ft,
+            "HAS_VJP": has_vjp,
         }
 
     # -- validation ------------------------------------------------------------------------
@@ -477,6 +498,7 @@ class SwitchedSystem:
                 "H": np.empty((M, M)),
                 "KS": np.empty((max(cap - 1, 1), 3, n)),
                 "LN": np.empty((cap, n)),
+                "JC": np.empty(cap),
             }
             # Node Jacobians are kept for the Hessian pass unless that takes too much memory.
             store = (cap - 1) * n * n <= _MAX_STORED_JACOBIAN_ENTRIES
@@ -495,6 +517,7 @@ class SwitchedSystem:
         step: float = 1e-3,
         *,
         order: int = 2,
+        prefix: Evaluation | None = None,
     ) -> Evaluation:
         """Cost, gradient and Hessian of J(tau) for a mode sequence.
 
@@ -512,11 +535,18 @@ class SwitchedSystem:
             RK4 step, s (the step containing a switching time is split there).
         order : {0, 1, 2}
             0: cost only; 1: + gradient and costate; 2: + Hessian.
+        prefix : Evaluation, optional
+            An evaluation of this system of the single mode ``sequence[0]`` from the same
+            ``x0``, ``t0`` and ``step`` with the model data unchanged (e.g. the "stay"
+            prediction of a receding-horizon loop): its trajectory up to the grid node before
+            ``tau_1`` is this one's too, so the forward pass starts there. The results are the
+            same as without (bit for bit); only the work is less.
 
         Raises
         ------
         ValueError
-            Bad input, or a non-finite state, cost or costate during integration (with the time).
+            Bad input, a ``prefix`` that does not fit, or a non-finite state, cost or costate
+            during integration (with the time).
         """
         if order not in (0, 1, 2):
             raise ValueError(f"order must be 0, 1 or 2, got {order!r}")
@@ -525,7 +555,8 @@ class SwitchedSystem:
         M = tau.size
         n_base = (tf - t0) / step
         kmax = max(math.ceil(n_base - 1e-9 * n_base), 1) + M
-        key = (seq.tobytes(), tau.tobytes(), x0.tobytes(), t0, tf, step, self.data.tobytes())
+        data_bytes = self.data.tobytes()
+        key = (seq.tobytes(), tau.tobytes(), x0.tobytes(), t0, tf, step, data_bytes)
         b = self._buf(n, M, kmax)
         eng = self._engine(n)
         last = self._last
@@ -533,10 +564,12 @@ class SwitchedSystem:
             K, J, level = last["K"], last["J"], last["level"]
             while level < order:
                 level += 1
+                if level == 1:
+                    last["stored_A"] = b["store_A"] and (order >= 2 or not self._has_vjp())
                 status, t_bad = eng.derivs(
                     level, seq, self.data, b["T"], b["modes"], K, b["X"], b["XM"], b["LAM"],
                     b["LAMM"], b["node_tau"], b["G"], b["H"], b["KS"], b["AN"], b["LN"],
-                    b["store_A"],
+                    last["stored_A"],
                 )  # fmt: skip
                 self._count(level)
                 if status:
@@ -545,19 +578,27 @@ class SwitchedSystem:
                 last["level"] = level
         else:
             self._last = None
+            if prefix is not None:
+                pt, px, pj, npre = self._prefix(prefix, seq, x0, t0, step, data_bytes)
+            else:
+                pt, px, pj, npre = _NO_PREFIX_T, _no_prefix_x(n), _NO_PREFIX_T, 0
+            # The node Jacobians are a by-product of the costate sweep without a vjp kernel;
+            # with one they cost a Jacobian per step, formed only for the Hessian pass.
+            stored = b["store_A"] and (order >= 2 or not self._has_vjp())
             # Overflow is detected and reported with its time below; numpy need not warn.
             with np.errstate(all="ignore"):
                 status, K, J, t_bad = eng.evaluate(
                     order, seq, tau, x0, t0, tf, step, self.data, b["T"], b["modes"],
                     b["node_tau"], b["X"], b["XM"], b["LAM"], b["LAMM"], b["G"], b["H"],
-                    b["KS"], b["AN"], b["LN"], b["store_A"],
+                    b["KS"], b["AN"], b["LN"], stored, b["JC"], pt, px, pj, npre,
                 )  # fmt: skip
             self.nfev += 1
             for level in range(1, order + 1):
                 self._count(level)
             if status:
                 self._fail(status, t_bad, b, K)
-            self._last = {"key": key, "buf": b, "K": K, "J": J, "level": order}
+            self._last = {"key": key, "buf": b, "K": K, "J": J, "level": order,
+                          "stored_A": stored}
         head = None
         if order >= 1 and M > 0 and b["node_tau"][0] > 0:
             head = (int(b["node_tau"][0]), self.data.copy())
@@ -577,7 +618,27 @@ class SwitchedSystem:
             step=step,
             _system=self,
             _head=head,
+            _running=b["JC"][: K + 1].copy() if M == 0 else None,
+            _data=data_bytes if M == 0 else None,
         )
+
+    def _has_vjp(self) -> bool:
+        if self._compiled:
+            return bool(self._kernels["HAS_VJP"])
+        return all(m.vjp is not None for m in self.modes)
+
+    def _prefix(self, ev, seq, x0, t0, step, data_bytes):
+        """Check that ``ev`` can be this evaluation's forward prefix; its arrays."""
+        if not isinstance(ev, Evaluation) or ev._system is not self:
+            raise ValueError("prefix must be an Evaluation of this system")
+        if ev._running is None or len(ev.sequence) != 1 or ev.sequence[0] != int(seq[0]):
+            raise ValueError(f"prefix must evaluate the single mode {int(seq[0])} (the "
+                             f"sequence's first), got the sequence {ev.sequence}")
+        if ev.t0 != t0 or ev.step != step or not np.array_equal(ev.x0, x0):
+            raise ValueError("prefix must start from the same x0 and t0 with the same step")
+        if ev._data != data_bytes:
+            raise ValueError("prefix was evaluated with other model data")
+        return ev.times, ev.states, ev._running, ev.times.size
 
     def clear_cache(self) -> None:
         """Forget the kept forward pass (the next evaluation recomputes; for benchmarks)."""
@@ -607,6 +668,17 @@ class SwitchedSystem:
 
 _MAX_STORED_JACOBIAN_ENTRIES = 4_000_000  # 32 MB of float64
 
+_NO_PREFIX_T = np.zeros(1)
+_NO_PREFIX_X: dict = {}
+
+
+def _no_prefix_x(n):
+    """A typed (1, n) stand-in for absent prefix states (npre = 0: never read)."""
+    got = _NO_PREFIX_X.get(n)
+    if got is None:
+        got = _NO_PREFIX_X[n] = np.zeros((1, n))
+    return got
+
 _DUMMIES: dict = {}
 
 
@@ -621,6 +693,19 @@ def _no_fxx():
 
         _DUMMIES["fxx"] = no_fxx
     return _DUMMIES["fxx"]
+
+
+def _no_vjp():
+    """A typed stand-in for an absent vjp kernel (never called: HAS_VJP is False)."""
+    if "vjp" not in _DUMMIES:
+        from numba import njit
+
+        @njit(cache=True, nogil=True)
+        def no_vjp(mode, x, t, data, v, out):
+            out[0] = 0.0
+
+        _DUMMIES["vjp"] = no_vjp
+    return _DUMMIES["vjp"]
 
 
 def _no_ft():

@@ -46,6 +46,25 @@ def test_jacobian_matches_central_differences(n, speed_limit, feed_forward):
         np.testing.assert_allclose(jac, fd, atol=1e-6, rtol=1e-6)
 
 
+@pytest.mark.parametrize("n", [2, 3, 6])
+@pytest.mark.parametrize("speed_limit", [None, 25.0])
+@pytest.mark.parametrize("feed_forward", [0.0, 0.6])
+def test_vector_jacobian_product_is_v_times_the_jacobian(n, speed_limit, feed_forward):
+    rng = np.random.default_rng(n + 11)
+    model = FormationModel(FormationParams(speed_limit=speed_limit, feed_forward=feed_forward),
+                           PATH, n)
+    model.set_pilot_velocity([5.0, -18.0])
+    for mode in range(model.n_modes):
+        for spread in (80.0, 15.0):
+            x = rng.normal(0.0, spread, 2 * n) + 500.0
+            x[2:4] = x[0:2]  # two vehicles at one point: M = (|r| - k) I there
+            t = rng.uniform(0, 300)
+            v = rng.normal(size=2 * n)
+            ref = v @ model.dfdx(mode, x, t)
+            np.testing.assert_allclose(model.vjp(mode, x, t, v), ref, rtol=1e-12,
+                                       atol=1e-12 * np.abs(ref).max())
+
+
 @pytest.mark.parametrize("speed_limit", [None, 25.0])
 @pytest.mark.parametrize("spread", [80.0, 15.0])
 @pytest.mark.parametrize("feed_forward", [0.0, 0.6])

@@ -230,3 +230,77 @@ def test_costate_before_the_first_switch_is_the_full_discrete_adjoint():
         jp = system.evaluate([0, 1], [tau], x0 + e, t0, tf, step, order=0).cost
         jm = system.evaluate([0, 1], [tau], x0 - e, t0, tf, step, order=0).cost
         np.testing.assert_allclose((jp - jm) / (2 * h), lam[0, i], rtol=1e-6)
+
+
+def test_vector_jacobian_product_path_agrees_with_the_jacobian_path():
+    """With a vjp kernel the costate sweep forms no Jacobians: the same derivatives to
+    rounding, compiled and plain."""
+    rng = np.random.default_rng(11)
+    data = tk.random_data(11, 4, 3)
+    k = dict(tk.KERNELS, fxx=tk.fxx, ft=tk.ft)
+    with_jac = SwitchedSystem.from_kernels(4, 3, data=data, **k)
+    with_vjp = SwitchedSystem.from_kernels(4, 3, data=data, vjp=tk.vjp, **k)
+    plain_vjp = P._python_twin(dict(k, vjp=tk.vjp), 4, 3, data)
+    args = ([0, 2, 1], [0.613, 1.337], rng.uniform(-1, 1, 4), 0.0, 2.0, 0.01)
+    a = with_jac.evaluate(*args)
+    for system in (with_vjp, plain_vjp):
+        b = system.evaluate(*args)
+        np.testing.assert_allclose(b.cost, a.cost, rtol=1e-14)
+        np.testing.assert_allclose(b.gradient, a.gradient, rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(b.hessian, a.hessian, rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(b.costate, a.costate, rtol=1e-12, atol=1e-14)
+    # order 1 first (no node Jacobians kept), then the Hessian on the kept forward pass
+    with_vjp.clear_cache()
+    with_vjp.evaluate(*args, order=1)
+    c = with_vjp.evaluate(*args, order=2)
+    assert with_vjp.nfev == 2
+    np.testing.assert_allclose(c.hessian, a.hessian, rtol=1e-12, atol=1e-14)
+
+
+def test_shared_prefix_gives_the_same_evaluation_bit_for_bit():
+    """A candidate evaluated with the single-mode "stay" pass as its prefix: identical
+    cost, derivatives and trajectory, for switching times on and between grid nodes."""
+    system = _system(5, 3, 3, analytic=True)
+    x0 = np.array([0.3, -0.2, 0.5])
+    stay = system.evaluate([1], [], x0, 0.0, 2.0, 0.01, order=0)
+    for seq, tau in (([1, 0], [0.7337]), ([1, 2, 0], [0.5, 1.2]), ([1, 0], [0.0]),
+                     ([1, 0], [2.0]), ([1, 2], [1.0])):
+        system.clear_cache()
+        a = system.evaluate(seq, tau, x0, 0.0, 2.0, 0.01)
+        system.clear_cache()
+        b = system.evaluate(seq, tau, x0, 0.0, 2.0, 0.01, prefix=stay)
+        assert a.cost == b.cost
+        for name in ("gradient", "hessian", "states", "costate", "times"):
+            assert np.array_equal(getattr(a, name), getattr(b, name)), (seq, tau, name)
+    # a prefix over a shorter horizon shares the nodes the two grids have in common
+    short = system.evaluate([1], [], x0, 0.0, 1.0, 0.01, order=0)
+    system.clear_cache()
+    b = system.evaluate([1, 0], [1.5], x0, 0.0, 2.0, 0.01, prefix=short)
+    system.clear_cache()
+    a = system.evaluate([1, 0], [1.5], x0, 0.0, 2.0, 0.01)
+    assert a.cost == b.cost and np.array_equal(a.gradient, b.gradient)
+
+
+def test_a_prefix_that_does_not_fit_is_rejected():
+    import pytest
+
+    system = _system(5, 3, 3, analytic=True)
+    x0 = np.array([0.3, -0.2, 0.5])
+    stay = system.evaluate([1], [], x0, 0.0, 2.0, 0.01, order=0)
+    two = system.evaluate([1, 0], [0.5], x0, 0.0, 2.0, 0.01, order=0)
+    bad = [
+        (([0, 2], [0.5], x0, 0.0, 2.0, 0.01), stay, "single mode 0"),
+        (([1, 0], [0.5], x0, 0.0, 2.0, 0.01), two, "single mode 1"),
+        (([1, 0], [0.5], x0 + 1e-9, 0.0, 2.0, 0.01), stay, "same x0"),
+        (([1, 0], [0.5], x0, 0.0, 2.0, 0.02), stay, "same x0"),
+        (([1, 0], [0.5], x0, 0.0, 2.0, 0.01), "stay", "Evaluation of this system"),
+        (([1, 0], [0.5], x0, 0.0, 2.0, 0.01),
+         _system(5, 3, 3, analytic=True).evaluate([1], [], x0, 0.0, 2.0, 0.01, order=0),
+         "Evaluation of this system"),
+    ]
+    for args, prefix, match in bad:
+        with pytest.raises(ValueError, match=match):
+            system.evaluate(*args, prefix=prefix)
+    system.data[-1] += 0.5  # model data changed since the prefix was evaluated
+    with pytest.raises(ValueError, match="other model data"):
+        system.evaluate([1, 0], [0.5], x0, 0.0, 2.0, 0.01, prefix=stay)

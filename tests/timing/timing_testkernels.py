@@ -36,6 +36,17 @@ def jac(mode, x, t, data, out):
 
 
 @njit(cache=True, nogil=True)
+def vjp(mode, x, t, data, v, out):
+    n = x.shape[0]
+    o = _mode_offset(data, mode)
+    for k in range(n):
+        s = 0.0
+        for i in range(n):
+            s += v[i] * (data[o + i * n + k] + data[o + n * n + i * n + k] * np.cos(x[k]))
+        out[k] = s
+
+
+@njit(cache=True, nogil=True)
 def fxx(mode, x, t, data, lam, u, v):
     n = x.shape[0]
     o = _mode_offset(data, mode)
