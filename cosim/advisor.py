@@ -378,8 +378,12 @@ class Advisor:
         taken = 0
         for s in self._seqs:
             # a switching time pinned at the window end ("not within the window") slides with it
-            s.tau = np.where(s.tau >= self._hi - 1e-9, hi, s.tau)
-            s.tau = np.clip(np.sort(s.tau), lo, hi)
+            if s.tau.size == 1:  # the usual case, on floats (the same values as below)
+                v = float(s.tau[0])
+                s.tau = np.array([min(max(hi if v >= self._hi - 1e-9 else v, lo), hi)])
+            else:
+                s.tau = np.where(s.tau >= self._hi - 1e-9, hi, s.tau)
+                s.tau = np.clip(np.sort(s.tau), lo, hi)
             if phase == 2 and len(s.modes) == 2 and s.tau[0] >= hi - 1e-9:
                 # dJ/dtau = lam(tf) D = 0 there: a Newton step would not move it, and its
                 # trajectory is the stay prediction, shared by all such candidates (below)

@@ -292,11 +292,12 @@ def _jac_impl(mode, x, t, data, out, sat):
             if sat:
                 wx += w * dx
                 wy += w * dy
-            # M = d/dr [(|r| - k) r] = w I + r r^T / |r|
+            # M = d/dr [(|r| - k) r] = w I + r r^T / |r| (one division per pair, not three)
             if d > 1e-12:
-                m00 = w + dx * dx / d
-                m01 = dx * dy / d
-                m11 = w + dy * dy / d
+                inv = 1.0 / d
+                m00 = w + dx * dx * inv
+                m01 = dx * dy * inv
+                m11 = w + dy * dy * inv
             else:
                 m00 = w
                 m01 = 0.0
@@ -435,28 +436,28 @@ def _vjp_impl(mode, x, t, data, v, out, sat):
     for i in range(n):
         xi = x[2 * i]
         yi = x[2 * i + 1]
+        uie = 0.0 if i == leader else u[2 * i]
+        uin = 0.0 if i == leader else u[2 * i + 1]
         for j in range(i + 1, n):
             dx = x[2 * j] - xi
             dy = x[2 * j + 1] - yi
             d = math.sqrt(dx * dx + dy * dy)
             w = d - k
+            if j == leader:
+                ee = uie
+                en = uin
+            else:
+                ee = uie - u[2 * j]
+                en = uin - u[2 * j + 1]
             if d > 1e-12:
-                m00 = w + dx * dx / d
-                m01 = dx * dy / d
-                m11 = w + dy * dy / d
+                inv = 1.0 / d  # one division, not three (the vjp need not match jac bitwise)
+                m01 = dx * dy * inv
+                m00 = w + dx * dx * inv
+                m11 = w + dy * dy * inv
             else:
                 m00 = w
                 m01 = 0.0
                 m11 = w
-            if sat or (i != leader and j != leader):
-                ee = u[2 * i] - u[2 * j]
-                en = u[2 * i + 1] - u[2 * j + 1]
-            elif i == leader:
-                ee = -u[2 * j]
-                en = -u[2 * j + 1]
-            else:
-                ee = u[2 * i]
-                en = u[2 * i + 1]
             qe = kc * (m00 * ee + m01 * en)
             qn = kc * (m01 * ee + m11 * en)
             out[2 * j] += qe
@@ -597,18 +598,19 @@ def _fxx_impl(mode, x, t, data, lam, u, v, sat):
                     dvx += w * bx
                     dvy += w * by
                 continue
-            ra = (rx * ax + ry * ay) / d
-            rb = (rx * bx + ry * by) / d
+            inv = 1.0 / d  # one division per pair
+            ra = (rx * ax + ry * ay) * inv
+            rb = (rx * bx + ry * by) * inv
             if sat:
                 # M a = (|r| - k) a + (r.a / |r|) r
                 dux += w * ax + ra * rx
                 duy += w * ay + ra * ry
                 dvx += w * bx + rb * rx
                 dvy += w * by + rb * ry
-            ab = (ax * bx + ay * by) / d
             # d2/dr2 [(|r| - k) r][a, b] = (r.b/d) a + (r.a/d) b + (a.b/d) r - (r.a)(r.b)/d^3 r
-            gx += rb * ax + ra * bx + (ab - ra * rb / d) * rx
-            gy += rb * ay + ra * by + (ab - ra * rb / d) * ry
+            c = (ax * bx + ay * by - ra * rb) * inv
+            gx += rb * ax + ra * bx + c * rx
+            gy += rb * ay + ra * by + c * ry
         if sat and ff != 0.0:
             # f_i = sat(U), U = k_c w + c v_l: d2 f_i = S(U) d2U + d2 sat[dU_u, dU_v]
             ux = kc * wx + ff * vle
@@ -734,9 +736,11 @@ def formation_cost(x, t, data):
 def formation_cost_grad(x, t, data, out):
     """``out = L_x``: (2N,)."""
     ex, ey, n = _centroid_error(x, t, data)
+    ge = ex / n  # the same quotient for every vehicle: two divisions, not 2N
+    gn = ey / n
     for i in range(n):
-        out[2 * i] = ex / n
-        out[2 * i + 1] = ey / n
+        out[2 * i] = ge
+        out[2 * i + 1] = gn
 
 
 @njit(cache=True, nogil=True)

@@ -18,6 +18,7 @@ Analyses quoted in docs/advisor.md (not timings):
     python tools/bench_advisor.py --saturation     # how much the speed saturation changes things
     python tools/bench_advisor.py --survey         # behaviour 4: advice followed vs never switch
     python tools/bench_advisor.py --kernels        # formation kernels vs cosim.timing's reference
+    python tools/bench_advisor.py --python-share   # update time outside the nogil engine calls
 """
 
 from __future__ import annotations
@@ -101,6 +102,47 @@ def bench(n: int, updates: int, window: float, step: float, active: bool,
         "p99": _percentile(times, 99),
         "eval": float(np.median(base)),
     }
+
+
+def python_share(n: int, updates: int, window: float, step: float, active: bool,
+                 speed_limit: float | None = None, feed_forward: float = 0.0) -> dict:
+    """Median time per update spent outside the engine's compiled (nogil) evaluations: what
+    holds the GIL, and so what a worker-thread advisor contends for with the main thread."""
+    params = FormationParams(speed_limit=speed_limit, feed_forward=feed_forward)
+    length = 22.0 * 80.0 if active else 100000.0
+    path = MissionPath.from_waypoints([(0.0, 0.0), (length, 0.0)], speed=22.0)
+    fleet = PlanarFleet(params, path, _start_positions(n), max_step=0.005)
+    for _ in range(600):
+        fleet.step(0.1, 1)
+    adv = Advisor(params, path, AdvisorConfig(window=window, step=step, rate=10.0))
+    adv.solve(fleet.t, fleet.positions, 1)
+    eng = adv._system._engine(2 * n)
+    inner = [0.0, 0]
+    plain = eng.evaluate
+
+    def timed(*args):
+        t0 = time.perf_counter()
+        got = plain(*args)
+        inner[0] += time.perf_counter() - t0
+        inner[1] += 1
+        return got
+
+    eng.evaluate = timed
+    total, outside, calls = [], [], []
+    try:
+        for _ in range(updates):
+            fleet.step(0.1, 1)
+            inner[0] = 0.0
+            inner[1] = 0
+            t0 = time.perf_counter()
+            adv.update(fleet.t, fleet.positions, 1)
+            total.append(time.perf_counter() - t0)
+            outside.append(total[-1] - inner[0])
+            calls.append(inner[1])
+    finally:
+        eng.evaluate = plain
+    return {"n": n, "case": "active" if active else "steady", "total": float(np.median(total)),
+            "outside": float(np.median(outside)), "calls": float(np.mean(calls))}
 
 
 def gains() -> None:
@@ -212,6 +254,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--survey", action="store_true", help="print the behaviour-4 numbers")
     ap.add_argument("--kernels", action="store_true",
                     help="time engine evaluations of the formation vs the reference problem")
+    ap.add_argument("--python-share", action="store_true",
+                    help="time per update outside the compiled engine evaluations (GIL held)")
     ap.add_argument("--n", type=int, nargs="+", default=[3, 5, 10, 20])
     ap.add_argument("--updates", type=int, default=200,
                     help="timed updates for N = 3 (scaled down as 600 / N for larger N)")
@@ -227,6 +271,19 @@ def main(argv: list[str] | None = None) -> None:
                          (a.kernels, kernels)):
             if flag:
                 fn()
+        return
+    if a.python_share:
+        print(f"Advisor.update outside the nogil engine evaluations, window {a.window:g} s, "
+              f"step {a.step:g} s, saturation {a.speed_limit}, feed-forward {a.feed_forward:g}")
+        print(f"{'N':>3} {'case':>7} {'update ms':>10} {'outside ms':>11} {'share':>6} "
+              f"{'engine calls':>13}")
+        for n in a.n:
+            m = a.updates if n <= 3 else max(20, min(a.updates, round(600 / n)))
+            for active in (False, True):
+                r = python_share(n, m, a.window, a.step, active, a.speed_limit, a.feed_forward)
+                print(f"{r['n']:>3} {r['case']:>7} {r['total'] * 1e3:>10.3f} "
+                      f"{r['outside'] * 1e3:>11.3f} {r['outside'] / r['total']:>6.0%} "
+                      f"{r['calls']:>13.1f}")
         return
     rows = []
     for n in a.n:

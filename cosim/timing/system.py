@@ -585,13 +585,15 @@ class SwitchedSystem:
             # The node Jacobians are a by-product of the costate sweep without a vjp kernel;
             # with one they cost a Jacobian per step, formed only for the Hessian pass.
             stored = b["store_A"] and (order >= 2 or not self._has_vjp())
-            # Overflow is detected and reported with its time below; numpy need not warn.
-            with np.errstate(all="ignore"):
-                status, K, J, t_bad = eng.evaluate(
-                    order, seq, tau, x0, t0, tf, step, self.data, b["T"], b["modes"],
+            args = (order, seq, tau, x0, t0, tf, step, self.data, b["T"], b["modes"],
                     b["node_tau"], b["X"], b["XM"], b["LAM"], b["LAMM"], b["G"], b["H"],
-                    b["KS"], b["AN"], b["LN"], stored, b["JC"], pt, px, pj, npre,
-                )  # fmt: skip
+                    b["KS"], b["AN"], b["LN"], stored, b["JC"], pt, px, pj, npre)
+            if self._compiled:  # numba code does not consult numpy's error state
+                status, K, J, t_bad = eng.evaluate(*args)
+            else:
+                # Overflow is detected and reported with its time below; numpy need not warn.
+                with np.errstate(all="ignore"):
+                    status, K, J, t_bad = eng.evaluate(*args)
             self.nfev += 1
             for level in range(1, order + 1):
                 self._count(level)
@@ -610,7 +612,7 @@ class SwitchedSystem:
             states=b["X"][: K + 1].copy(),
             _costate=b["LAM"][: K + 1].copy() if order >= 1 else None,
             modes=b["modes"][:K].copy(),
-            sequence=tuple(int(s) for s in seq),
+            sequence=tuple(seq.tolist()),
             tau=tau,
             x0=x0,
             t0=t0,

@@ -1,6 +1,7 @@
 """Gradient and Hessian of the switching-time cost against finite differences."""
 
 import numpy as np
+import pytest
 import timing_testkernels as tk
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -232,29 +233,30 @@ def test_costate_before_the_first_switch_is_the_full_discrete_adjoint():
         np.testing.assert_allclose((jp - jm) / (2 * h), lam[0, i], rtol=1e-6)
 
 
-def test_vector_jacobian_product_path_agrees_with_the_jacobian_path():
-    """With a vjp kernel the costate sweep forms no Jacobians: the same derivatives to
-    rounding, compiled and plain."""
+@pytest.mark.parametrize("n", [4, 10])
+def test_vector_jacobian_product_path_agrees_with_the_jacobian_path(n):
+    """With a vjp kernel the costate sweep forms no Jacobians (order 1; order 2 too for
+    n >= 10): the same derivatives to rounding, compiled and plain."""
     rng = np.random.default_rng(11)
-    data = tk.random_data(11, 4, 3)
+    data = tk.random_data(11, n, 3)
     k = dict(tk.KERNELS, fxx=tk.fxx, ft=tk.ft)
-    with_jac = SwitchedSystem.from_kernels(4, 3, data=data, **k)
-    with_vjp = SwitchedSystem.from_kernels(4, 3, data=data, vjp=tk.vjp, **k)
-    plain_vjp = P._python_twin(dict(k, vjp=tk.vjp), 4, 3, data)
-    args = ([0, 2, 1], [0.613, 1.337], rng.uniform(-1, 1, 4), 0.0, 2.0, 0.01)
+    with_jac = SwitchedSystem.from_kernels(n, 3, data=data, **k)
+    with_vjp = SwitchedSystem.from_kernels(n, 3, data=data, vjp=tk.vjp, **k)
+    plain_vjp = P._python_twin(dict(k, vjp=tk.vjp), n, 3, data)
+    args = ([0, 2, 1], [0.613, 1.337], rng.uniform(-1, 1, n), 0.0, 2.0, 0.01)
     a = with_jac.evaluate(*args)
     for system in (with_vjp, plain_vjp):
-        b = system.evaluate(*args)
-        np.testing.assert_allclose(b.cost, a.cost, rtol=1e-14)
-        np.testing.assert_allclose(b.gradient, a.gradient, rtol=1e-12, atol=1e-14)
+        for order in (1, 2):  # order 1 then the Hessian on the kept forward pass, then afresh
+            b = system.evaluate(*args, order=order)
+            np.testing.assert_allclose(b.cost, a.cost, rtol=1e-14)
+            np.testing.assert_allclose(b.gradient, a.gradient, rtol=1e-12, atol=1e-14)
+            np.testing.assert_allclose(b.costate, a.costate, rtol=1e-12, atol=1e-14)
         np.testing.assert_allclose(b.hessian, a.hessian, rtol=1e-12, atol=1e-14)
-        np.testing.assert_allclose(b.costate, a.costate, rtol=1e-12, atol=1e-14)
-    # order 1 first (no node Jacobians kept), then the Hessian on the kept forward pass
-    with_vjp.clear_cache()
-    with_vjp.evaluate(*args, order=1)
-    c = with_vjp.evaluate(*args, order=2)
-    assert with_vjp.nfev == 2
-    np.testing.assert_allclose(c.hessian, a.hessian, rtol=1e-12, atol=1e-14)
+        system.clear_cache()
+        b = system.evaluate(*args)
+        np.testing.assert_allclose(b.hessian, a.hessian, rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(b.gradient, a.gradient, rtol=1e-12, atol=1e-14)
+    assert (with_vjp.nfev, with_vjp.njev, with_vjp.nhev) == (2, 2, 2)
 
 
 def test_shared_prefix_gives_the_same_evaluation_bit_for_bit():
@@ -282,8 +284,6 @@ def test_shared_prefix_gives_the_same_evaluation_bit_for_bit():
 
 
 def test_a_prefix_that_does_not_fit_is_rejected():
-    import pytest
-
     system = _system(5, 3, 3, analytic=True)
     x0 = np.array([0.3, -0.2, 0.5])
     stay = system.evaluate([1], [], x0, 0.0, 2.0, 0.01, order=0)
