@@ -280,6 +280,7 @@ class Advisor:
         self._now: tuple[int, bool] | None = None  # (best, switch_now) of the last tick
         self._ins: tuple[Any, np.ndarray] | None = None  # (evaluation, insertion gradients)
         self._end: tuple[Any, np.ndarray] | None = None  # (ev, curvature at tf per mode)
+        self._picks: dict[tuple[int, int], np.ndarray] = {}  # prediction node indices
 
     # -- public ----------------------------------------------------------------------------
 
@@ -351,8 +352,7 @@ class Advisor:
         h |lambda| < 2.78 on the real axis, so the step is split until h r <= 2.5.
         """
         assert self.model is not None
-        jac = self.model.dfdx(self._current_mode(leader, pilot), x, t)
-        r = float(np.max(np.sum(np.abs(jac), axis=1)))
+        r = self.model.stiffness(self._current_mode(leader, pilot), x, t)
         split = max(1, math.ceil(r * self.config.step / 2.5))
         self._h = self.config.step / max(split, self._h_div)
 
@@ -597,9 +597,13 @@ class Advisor:
         n = self.model.n_vehicles if self.model else 0
 
         def pick(ev: Any) -> Prediction:
-            k = np.arange(0, ev.times.size, stride)
-            if k[-1] != ev.times.size - 1:
-                k = np.append(k, ev.times.size - 1)
+            size = ev.times.size
+            k = self._picks.get((size, stride))
+            if k is None:
+                k = np.arange(0, size, stride)
+                if k[-1] != size - 1:
+                    k = np.append(k, size - 1)
+                self._picks[(size, stride)] = k
             return Prediction(ev.times[k], ev.states[k].reshape(-1, n, 2))
 
         out = {j: pick(s.evaluation) for j, s in best_by_target.items()

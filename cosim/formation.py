@@ -449,17 +449,11 @@ def _vjp_impl(mode, x, t, data, v, out, sat):
             else:
                 ee = uie - u[2 * j]
                 en = uin - u[2 * j + 1]
-            if d > 1e-12:
-                inv = 1.0 / d  # one division, not three (the vjp need not match jac bitwise)
-                m01 = dx * dy * inv
-                m00 = w + dx * dx * inv
-                m11 = w + dy * dy * inv
-            else:
-                m00 = w
-                m01 = 0.0
-                m11 = w
-            qe = kc * (m00 * ee + m01 * en)
-            qn = kc * (m01 * ee + m11 * en)
+            # M e = w e + r (r . e) / |r| (w e where the two vehicles coincide)
+            inv = 1.0 / d if d > 1e-12 else 0.0
+            re = (dx * ee + dy * en) * inv
+            qe = kc * (w * ee + dx * re)
+            qn = kc * (w * en + dy * re)
             out[2 * j] += qe
             out[2 * j + 1] += qn
             out[2 * i] -= qe
@@ -919,6 +913,18 @@ def _rk4_fleet_sat(mode, x, t, h, nsteps, data, k1, k2, k3, k4, tmp):
     _rk4_impl(mode, x, t, h, nsteps, data, k1, k2, k3, k4, tmp, True)
 
 
+@njit(cache=True, nogil=True)
+def _jac_row_sum(jac, mode, x, t, data, A):
+    jac(mode, x, t, data, A)
+    r = 0.0
+    for i in range(A.shape[0]):
+        s = 0.0
+        for k in range(A.shape[1]):
+            s += abs(A[i, k])
+        r = max(r, s)
+    return r
+
+
 # ---------------------------------------------------------------------------------------------
 # Python side
 
@@ -989,6 +995,7 @@ class FormationModel:
         head = np.array([self.n_vehicles, params.k, params.k_p, params.k_c,
                          params.speed_limit or 0.0, 0.0, 0.0, float(params.feed_forward)])
         self.data = np.concatenate([head, path.data])
+        self._jac_buf = np.empty((self.n_states, self.n_states))
 
     def mode(self, leader: int, pilot: bool = False) -> int:
         """Mode index of "vehicle ``leader`` (id 1..N) leads", or of it being pilot-flown."""
@@ -1040,6 +1047,13 @@ class FormationModel:
         fn(mode, np.asarray(x, dtype=np.float64), float(t), self.data,
            np.asarray(v, dtype=np.float64), out)
         return out
+
+    def stiffness(self, mode: int, x: np.ndarray, t: float) -> float:
+        """Gershgorin's bound max_i sum_k |df_mode/dx|_ik >= |lambda| (1/s), in one compiled
+        call (the advisor sizes its RK4 step with it on every tick)."""
+        jac = formation_jac if self.params.speed_limit is None else formation_jac_sat
+        return float(_jac_row_sum(jac, mode, np.asarray(x, dtype=np.float64), float(t),
+                                  self.data, self._jac_buf))
 
     def cost(self, x: np.ndarray, t: float) -> float:
         """L(x, t), m^2."""

@@ -9,8 +9,11 @@ Plain callables::
     system = SwitchedSystem(modes=[Mode(f, dfdx), Mode(g, dgdx)],
                             cost=L, cost_grad=Lx, cost_hess=Lxx,   # cost_hess optional
                             n_states=None)                         # optional size check
-    # Mode(f, dfdx, fxx=None, ft=None): fxx(x, t, lam, u, v) -> lam . f_xx[u, v]; ft(x, t) -> (n,)
+    # Mode(f, dfdx, fxx=None, ft=None, vjp=None): fxx(x, t, lam, u, v) -> lam . f_xx[u, v];
+    #   ft(x, t) -> (n,); vjp(x, t, v) -> (n,) = v . dfdx(x, t)
     ev = system.evaluate(sequence, tau, x0, t0, tf, step=1e-3)      # order=2 by default
+    ev = system.evaluate(sequence, tau, x0, t0, tf, step, prefix=stay)  # stay: the single mode
+    #   sequence[0] from the same x0, t0, step: its forward pass up to tau_1 is shared
     ev.cost, ev.gradient, ev.hessian          # float, (M,), (M, M)
     ev.times, ev.states, ev.costate, ev.modes # (K+1,), (K+1, n), (K+1, n), (K,): the trajectory
     ev.insertion_gradient(j)                  # (K+1,) d(s) = lam(s) (f_j - f_c)(x(s), s)
@@ -24,7 +27,7 @@ the caller owns and may change in place between evaluations)::
 
     system = SwitchedSystem.from_kernels(n_states, n_modes, rhs=rhs, jac=jac, cost=cost,
                                          cost_grad=cost_grad, cost_hess=cost_hess,
-                                         fxx=None, ft=None, data=data)
+                                         fxx=None, ft=None, vjp=None, data=data)
     rhs(mode: int64, x: f8[:], t: f8, data: f8[:], out: f8[:]) -> None       # out[:] = f_mode(x, t)
     jac(mode: int64, x: f8[:], t: f8, data: f8[:], out: f8[:, :]) -> None    # out = df_mode/dx
     cost(x: f8[:], t: f8, data: f8[:]) -> f8                                 # L(x, t)
@@ -32,6 +35,7 @@ the caller owns and may change in place between evaluations)::
     cost_hess(x: f8[:], t: f8, data: f8[:], out: f8[:, :]) -> None           # L_xx
     fxx(mode, x, t, data, lam: f8[:], u: f8[:], v: f8[:]) -> f8  # lam . f_xx[u, v] (optional)
     ft(mode, x, t, data, out: f8[:]) -> None                     # partial f / partial t (optional)
+    vjp(mode, x, t, data, v: f8[:], out: f8[:]) -> None          # out[:] = v . df/dx (optional)
 
 Both paths run the same algorithm source (cosim/timing/_engine.py): jitted for kernels, plain
 Python for callables. ``system.nfev/njev/nhev`` count passes; ``system.clear_cache()`` forgets the
@@ -39,7 +43,7 @@ kept forward pass. One SwitchedSystem per thread (it owns its work buffers).
 
 On-line use (Algorithms 1 and 2)::
 
-    st = newton_step(system, sequence, tau, x0, t0, tf, step)   # one projected Newton step
+    st = newton_step(system, sequence, tau, x0, t0, tf, step, prefix=None)  # one Newton step
     st.tau, st.direction, st.gamma, st.step_norm, st.evaluation
     d, gamma, regularized, active = newton_direction(g, H, tau, lo, hi)
     trk = RecedingHorizonTracker(system, sequence, horizon=T, step=0.05, tol=1e-6)

@@ -300,3 +300,13 @@ def test_feed_forward_shrinks_the_followers_lag():
         err[c] = max(abs(np.linalg.norm(pos[i] - pos[j]) - params.k)
                      for i, j in itertools.combinations(range(3), 2))
     assert err[0.6] < 0.6 * err[0.0], err
+
+
+@pytest.mark.parametrize("speed_limit", [None, 25.0])
+def test_stiffness_is_the_jacobians_largest_absolute_row_sum(speed_limit):
+    rng = np.random.default_rng(3)
+    model = FormationModel(FormationParams(speed_limit=speed_limit), PATH, 4)
+    for mode in range(model.n_modes):
+        x = _random_state(rng, 4)
+        ref = np.max(np.sum(np.abs(model.dfdx(mode, x, 12.0)), axis=1))
+        np.testing.assert_allclose(model.stiffness(mode, x, 12.0), ref, rtol=1e-13)
