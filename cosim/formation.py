@@ -169,24 +169,31 @@ def _rhs_impl(mode, x, t, data, out, sat):
     kc = data[_KC]
     vmax = data[_VMAX]
     ff = data[_FF]
-    # the follower sums sum_j (|r_ij| - k) r_ij, accumulated in out: one square root per pair
-    # of vehicles (r_ji = -r_ij). Each vehicle receives its terms in ascending j, as
-    # _follower_sum adds them, and -(w r) is exact: the same sums bit for bit.
-    for q in range(2 * n):
-        out[q] = 0.0
-    for i in range(n):
-        xi = x[2 * i]
-        yi = x[2 * i + 1]
-        for j in range(i + 1, n):
-            dx = x[2 * j] - xi
-            dy = x[2 * j + 1] - yi
-            w = math.sqrt(dx * dx + dy * dy) - k
+    # the follower sums sum_j (|r_ij| - k) r_ij into out. From 8 vehicles on, one square root
+    # per pair (r_ji = -r_ij), accumulated in memory: each vehicle receives its terms in
+    # ascending j, as _follower_sum adds them, and -(w r) is exact, so both branches give the
+    # same sums bit for bit. Below, the per-follower sums in registers are faster (measured:
+    # the in-memory accumulation doubled the saturated forward pass at N = 3).
+    if n >= 8:
+        for q in range(2 * n):
+            out[q] = 0.0
+        for i in range(n):
+            xi = x[2 * i]
+            yi = x[2 * i + 1]
+            for j in range(i + 1, n):
+                dx = x[2 * j] - xi
+                dy = x[2 * j + 1] - yi
+                w = math.sqrt(dx * dx + dy * dy) - k
+                if i != leader:
+                    out[2 * i] += w * dx
+                    out[2 * i + 1] += w * dy
+                if j != leader:
+                    out[2 * j] -= w * dx
+                    out[2 * j + 1] -= w * dy
+    else:
+        for i in range(n):
             if i != leader:
-                out[2 * i] += w * dx
-                out[2 * i + 1] += w * dy
-            if j != leader:
-                out[2 * j] -= w * dx
-                out[2 * j + 1] -= w * dy
+                out[2 * i], out[2 * i + 1] = _follower_sum(x, i, n, k)
     a = 2 * leader
     if mode < n:
         px, py, _, _ = path_state(data, _OFF, t)
