@@ -275,13 +275,14 @@ def _adj_step(m, x, t, h, k1, k2, k3, data, mu, A1, A2, A3, A4, L1, L2, L3, L4, 
 
     With the model's vector-Jacobian product (HAS_VJP) the stages are swept by it and no
     Jacobian is formed, but A1 = f_x at the step's start when ``need_A1`` (the Hessian pass
-    reuses it); without, the stage Jacobians A1..A4 are formed and multiplied. When A1 is
-    needed and n < 10 the Jacobian path is taken all the same: measured on the formation
-    (n = 6), four small Jacobians and products cost less than four vjps plus one Jacobian.
+    reuses it); without, the stage Jacobians A1..A4 are formed and multiplied. Below n = 10
+    the Jacobian path is taken all the same: measured on the formation at n = 6, four small
+    Jacobians and products cost the same as four vjps (order 1) or 4-7 % less than four vjps
+    plus one Jacobian (order 2); at n = 10 the vjp sweep is 0.8-0.9x (order 1).
     """
     n = x.shape[0]
     th = t + 0.5 * h
-    if HAS_VJP and (not need_A1 or n >= 10):
+    if HAS_VJP and n >= 10:
         for i in range(n):
             Y2[i] = x[i] + 0.5 * h * k1[i]
             Y3[i] = x[i] + 0.5 * h * k2[i]

@@ -235,8 +235,8 @@ def test_costate_before_the_first_switch_is_the_full_discrete_adjoint():
 
 @pytest.mark.parametrize("n", [4, 10])
 def test_vector_jacobian_product_path_agrees_with_the_jacobian_path(n):
-    """With a vjp kernel the costate sweep forms no Jacobians (order 1; order 2 too for
-    n >= 10): the same derivatives to rounding, compiled and plain."""
+    """With a vjp kernel the costate sweep forms no Jacobians (from n = 10 on; below, the
+    Jacobian sweep is the faster one): the same derivatives to rounding, compiled and plain."""
     rng = np.random.default_rng(11)
     data = tk.random_data(11, n, 3)
     k = dict(tk.KERNELS, fxx=tk.fxx, ft=tk.ft)
