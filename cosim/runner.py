@@ -36,6 +36,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numba import njit
 
 from cosim.pilot import (
     AdviceFollowingPilot,
@@ -224,6 +225,240 @@ def _ratio(base_hz: float, rate: float, what: str, base: str = "the FDM rate") -
     return n
 
 
+
+# ------------------------------------------------------------------------------------------
+# Compiled per-tick work. At every guidance tick the runner's own Python used to cost about
+# half of the aircraft's JSBSim time (docs/runner.md, "Performance"), mostly in many small
+# calls whose code and data the 18 JSBSim steps between two ticks evict from the caches. These
+# kernels do the same arithmetic in the same order as the Python they replace, so runs are
+# bit-identical (tests/aircraft/test_guidance_unit.py compares them with cosim.guidance).
+
+#: wait_for_followers' defaults (cosim.guidance): speed given up per metre of lag, 1/s, and
+#: the lag that counts, in units of k.
+_GOVERNOR_GAIN = 0.1
+_GOVERNOR_SLACK = 1.5
+_TWO_PI = 2.0 * math.pi
+_HUGE = 134217729.0   # 2**27 + 1, Veltkamp's splitter
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _dl_mul(x, y):
+    # x * y = hi + lo exactly (Dekker's product, no fma needed)
+    hi = x * y
+    c = _HUGE * x
+    xh = c - (c - x)
+    xl = x - xh
+    c = _HUGE * y
+    yh = c - (c - y)
+    yl = y - yh
+    return hi, ((xh * yh - hi) + xh * yl + xl * yh) + xl * yl
+
+
+@njit(cache=True, nogil=True)
+def _hypot(a, b):
+    """CPython 3.11's math.hypot(a, b) bit for bit (its vector_norm: lossless scaling and
+    squaring, one correction step); numba's hypot (the C library's) differs in the last bit
+    for about 1 in 500 arguments, and guidance feeds back into the flight."""
+    x = abs(a)
+    y = abs(b)
+    mx = max(x, y)
+    if mx == math.inf:
+        return mx
+    if x != x or y != y:
+        return math.nan
+    if mx == 0.0:
+        return mx
+    e = math.frexp(mx)[1]
+    if e < -1021:
+        return math.hypot(a, b)   # subnormal arguments: never a velocity or a distance
+    scale = math.ldexp(1.0, -e)
+    csum = 1.0
+    frac1 = 0.0
+    frac2 = 0.0
+    for v in (x * scale, y * scale):
+        phi, plo = _dl_mul(v, v)
+        s = csum + phi
+        frac2 += phi - (s - csum)
+        csum = s
+        frac1 += plo
+    h = math.sqrt(csum - 1.0 + (frac1 + frac2))
+    phi, plo = _dl_mul(-h, h)
+    s = csum + phi
+    frac2 += phi - (s - csum)
+    csum = s
+    frac1 += plo
+    h += (csum - 1.0 + (frac1 + frac2)) / (2.0 * h)
+    return h / scale
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _wrap_pi(a):
+    # math.remainder(a, 2 pi) (exact), as cosim.guidance._wrap_pi
+    ax = abs(a)
+    m = np.fmod(ax, _TWO_PI)
+    c = _TWO_PI - m
+    if m < c:
+        r = m
+    elif m > c:
+        r = -c
+    else:
+        r = m - 2.0 * np.fmod(0.5 * (ax - m), _TWO_PI)
+    return math.copysign(1.0, a) * r
+
+
+@njit(cache=True, nogil=True)
+def _cost_and_spacing(pos, pe, pn, k):
+    """L = 1/2 ||centroid - p||^2 (m^2), and the mean and max over vehicles of
+    |distance to the nearest neighbour - k| (m); ``pos`` (N, 2) m."""
+    n = pos.shape[0]
+    ce = 0.0
+    cn = 0.0
+    for i in range(n):
+        ce += pos[i, 0]
+        cn += pos[i, 1]
+    ce /= n
+    cn /= n
+    # x * x is the correctly rounded square; Python's x ** 2 (the C library's pow) is one
+    # bit off for about 1 in 1300 arguments, so cost_m2 differs from the Python version there
+    cost = 0.5 * ((ce - pe) * (ce - pe) + (cn - pn) * (cn - pn))
+    dmin = np.full(n, np.inf)
+    for i in range(n):   # each pair once
+        for j in range(i + 1, n):
+            d = _hypot(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1])
+            if d < dmin[i]:
+                dmin[i] = d
+            if d < dmin[j]:
+                dmin[j] = d
+    total = 0.0
+    worst = abs(dmin[0] - k)
+    for i in range(n):
+        err = abs(dmin[i] - k)
+        total += err
+        if err > worst:
+            worst = err
+    return cost, total / n, worst
+
+
+#: Columns of _guide_fleet's ``cfg`` (one row per vehicle, from its GuidanceConfig).
+_CFG_FIELDS = ("v_min", "v_max", "v_small", "behind_rad", "latch_rad", "max_lead_rad",
+               "slow_down_speed", "wind_compensation")
+#: Columns of the state array ``st`` of _JsbsimTruth (from AircraftState).
+_ST_FIELDS = ("east_m", "north_m", "ve_mps", "vn_mps", "heading_rad", "airspeed_mps")
+
+
+@njit(cache=True, nogil=True)
+def _guide_fleet(st, vel, leader0, governor, v_min_l, v_max_l, k, ff, cfg, layers, has_hint,
+                 hint, held, turn, out):
+    """One guidance tick for all N vehicles, in place: the leader's speed governor
+    (cosim.guidance.wait_for_followers, when ``governor``), the followers' feed-forward
+    ``ff`` times the leader's ground velocity (_JsbsimTruth.feed_forward), then
+    cosim.guidance.Guidance.command for every vehicle, with ``hint`` as the heading hint
+    when ``has_hint``.
+
+    st (N, 6) per _ST_FIELDS; vel (N, 2) m/s, the law's commands (modified); cfg (N, 8) per
+    _CFG_FIELDS; layers (N,) m; held (N,) held headings (NaN: none) and turn (N,) latched
+    turn signs, the guidance state (updated); out (N, 3) heading, airspeed, altitude
+    setpoints. Returns False, with nothing changed, when a command or altitude is not a
+    finite number (or the altitude not positive, or the hint not finite): Guidance.command
+    raises then.
+    """
+    n = st.shape[0]
+    if governor:
+        ve = vel[leader0, 0]
+        vn = vel[leader0, 1]
+        speed = _hypot(ve, vn)
+        if speed > v_min_l:
+            ue = ve / speed
+            un = vn / speed
+            el = st[leader0, 0]
+            nl = st[leader0, 1]
+            behind = -math.inf
+            for i in range(n):
+                if i != leader0:
+                    b = -((st[i, 0] - el) * ue + (st[i, 1] - nl) * un)
+                    if b > behind:
+                        behind = b
+            cap = max(v_min_l, v_max_l - _GOVERNOR_GAIN * max(0.0, behind - _GOVERNOR_SLACK * k))
+            if speed > cap:
+                vel[leader0, 0] = ve * cap / speed
+                vel[leader0, 1] = vn * cap / speed
+    if ff != 0.0:
+        fe = ff * st[leader0, 2]
+        fn = ff * st[leader0, 3]
+        for i in range(n):
+            if i != leader0:
+                vel[i, 0] += fe
+                vel[i, 1] += fn
+    if has_hint and hint - hint != 0.0:
+        return False
+    for i in range(n):
+        alt = layers[i]
+        if not (vel[i, 0] - vel[i, 0] == 0.0 and vel[i, 1] - vel[i, 1] == 0.0 and alt > 0.0
+                and alt - alt == 0.0):
+            return False
+    for i in range(n):
+        c_vmin = cfg[i, 0]
+        c_vmax = cfg[i, 1]
+        c_small = cfg[i, 2]
+        c_behind = cfg[i, 3]
+        c_latch = cfg[i, 4]
+        c_lead = cfg[i, 5]
+        c_slow = cfg[i, 6]
+        ve = vel[i, 0]
+        vn = vel[i, 1]
+        psi = st[i, 4]
+        if cfg[i, 7] != 0.0:
+            we = st[i, 2] - st[i, 5] * math.sin(psi)
+            wn = st[i, 3] - st[i, 5] * math.cos(psi)
+            ae = ve - we
+            an = vn - wn
+        else:
+            ae = ve
+            an = vn
+        speed = _hypot(ae, an)
+        if has_hint:
+            hold = hint
+        elif held[i] == held[i]:
+            hold = held[i]
+        else:
+            hold = psi
+        small = c_small
+        if speed >= small and c_slow > small:
+            direction = math.atan2(ae, an)
+            if abs(_wrap_pi(direction - psi)) > c_behind:
+                small = c_slow
+        if speed < small:
+            target = hold
+            heading_held = True
+        else:
+            direction = math.atan2(ae, an)
+            w = min(1.0, speed / small - 1.0)
+            target = hold + w * _wrap_pi(direction - hold)
+            heading_held = False
+            if w >= 1.0:
+                held[i] = direction % _TWO_PI
+        err = _wrap_pi(target - psi)
+        if abs(err) > c_latch and turn[i] != 0.0:
+            if math.copysign(1.0, err) != turn[i]:
+                err += turn[i] * _TWO_PI
+        elif abs(err) > c_behind:
+            turn[i] = math.copysign(1.0, err)
+        else:
+            turn[i] = 0.0
+        turning_back = abs(err) > c_behind
+        lead = max(-c_lead, min(c_lead, err))
+        heading_sp = (psi + lead) if turning_back else target
+        if turning_back or heading_held or speed <= c_vmin:
+            airspeed = c_vmin
+        elif speed > c_vmax:
+            airspeed = c_vmax
+        else:
+            airspeed = speed
+        out[i, 0] = heading_sp % _TWO_PI
+        out[i, 1] = airspeed
+        out[i, 2] = layers[i]
+    return True
+
 # ------------------------------------------------------------------------------------------
 # Truth backends: both give planar positions and full vehicle samples on the runner's clock
 
@@ -326,23 +561,32 @@ class _JsbsimTruth:
                 model=a.model, slow_down_speed=self.slow_down_speed)))
             self._layers.append(a.altitude_m)
             self._cmd.append((math.radians(a.heading_deg), a.airspeed_mps, a.altitude_m))
-        self._states = [u.state() for u in self._uavs]
         #: The slowest aircraft's top airspeed, m/s (its guidance's v_max).
         self.v_max = min(g.config.v_max for g in self._guidance)
         self._wait = wait_for_followers
         #: Lag compensation: the law sees the team this far ahead, s (cosim.guidance).
         self.lead_s = DEFAULT_LEAD_S
+        self._k = float(sc.formation.k)
+        # The compiled guidance tick (_guide_fleet) works on arrays: the guidance
+        # parameters, the layers, and the guidance state of every vehicle (held heading,
+        # NaN while none, and latched turn sign), as cosim.guidance.Guidance keeps them.
+        self._cfg = np.array([[float(getattr(g.config, f)) for f in _CFG_FIELDS]
+                              for g in self._guidance])
+        self._layers_a = np.array(self._layers, dtype=np.float64)
+        self._held = np.full(len(self._uavs), np.nan)
+        self._turn = np.zeros(len(self._uavs))
+        self._sp = np.empty((len(self._uavs), 3))
+        self.refresh()
 
     def positions(self) -> np.ndarray:
-        return np.array([[s.east_m, s.north_m] for s in self._states], dtype=np.float64)
+        return self._st[:, :2].copy()
 
     def law_positions(self) -> np.ndarray:
         """Where the formation law is evaluated, (2N,) m: positions ``lead_s`` ahead (see
         cosim.guidance.lead_positions), at time ``t + lead_s``."""
         # guidance.lead_positions, flattened to (2N,) without its checks (guidance rate)
-        h = self.lead_s
-        return np.array([c for s in self._states
-                         for c in (s.east_m + h * s.ve_mps, s.north_m + h * s.vn_mps)])
+        st = self._st
+        return (st[:, :2] + self.lead_s * st[:, 2:4]).ravel()
 
     def wait_for_followers(self, velocity_en, positions, leader: int, k: float):
         """The leader's command slowed while followers lag (cosim.guidance)."""
@@ -363,14 +607,26 @@ class _JsbsimTruth:
                 velocities[i, 1] += vn
 
     def guide(self, t: float, leader: int, pilot_velocity, velocities) -> None:
+        """Fly the law's commands ``velocities`` (N, 2) m/s (modified): an autonomous
+        leader's speed governor (:meth:`wait_for_followers`), the followers' feed-forward
+        (:meth:`feed_forward`), then each vehicle's guidance (cosim.guidance.Guidance) and
+        its autopilot setpoints; in one compiled call, _guide_fleet."""
         # A follower near its equilibrium gets a tiny, directionless command: it then holds
         # the leader's heading rather than its own last one.
-        hint = self._states[leader - 1].heading_rad
-        for i, (uav, g) in enumerate(zip(self._uavs, self._guidance)):
-            sp = g.command(velocities[i], self._states[i], self._layers[i],
-                           heading_hint_rad=hint)
-            uav.set_setpoints(sp.heading_rad, sp.altitude_m, sp.airspeed_mps)
-            self._cmd[i] = (sp.heading_rad, sp.airspeed_mps, sp.altitude_m)
+        lead = leader - 1
+        cfg = self._guidance[lead].config
+        hint = float(self._st[lead, 4])
+        ok = _guide_fleet(self._st, velocities, lead, pilot_velocity is None, cfg.v_min,
+                          cfg.v_max, self._k, self.feed_forward_gain, self._cfg,
+                          self._layers_a, True, hint, self._held, self._turn, self._sp)
+        if not ok:  # a non-finite command: the Python guidance says which, and raises
+            for i, g in enumerate(self._guidance):
+                g.command(velocities[i], self._states[i], self._layers[i],
+                          heading_hint_rad=hint)
+            raise RuntimeError("compiled guidance refused a command that Guidance accepts")
+        for uav, sp, i in zip(self._uavs, self._sp.tolist(), range(len(self._cmd))):
+            uav.set_setpoints(sp[0], sp[2], sp[1])
+            self._cmd[i] = (sp[0], sp[1], sp[2])
 
     def step_fdm(self, n: int) -> None:
         uavs = self._uavs
@@ -379,7 +635,9 @@ class _JsbsimTruth:
                 u.step()
 
     def refresh(self) -> None:
-        self._states = [u.state() for u in self._uavs]
+        self._states = states = [u.state() for u in self._uavs]
+        self._st = np.array([(s.east_m, s.north_m, s.ve_mps, s.vn_mps, s.heading_rad,
+                              s.airspeed_mps) for s in states])
 
     def terminated(self) -> bool:
         return any(u.terminated is not None for u in self._uavs)
@@ -457,32 +715,6 @@ class _Stats:
     behind_s: float = 0.0
     failures: list[dict] = field(default_factory=list)
     advisor_errors: list[str] = field(default_factory=list)
-
-
-def _cost_and_spacing(pos: list[list[float]], pe: float, pn: float,
-                      k: float) -> tuple[float, float, float]:
-    """L = 1/2 ||centroid - p||^2 (m^2), and the mean and max over vehicles of
-    |distance to the nearest neighbour - k| (m). Plain Python: N is small and this runs
-    every guidance tick, where NumPy's per-call overhead would dominate."""
-    n = len(pos)
-    ce = cn = 0.0
-    for e, nn in pos:
-        ce += e
-        cn += nn
-    ce /= n
-    cn /= n
-    cost = 0.5 * ((ce - pe) ** 2 + (cn - pn) ** 2)
-    dmin = [math.inf] * n
-    for i in range(n):   # each pair once
-        ei, ni = pos[i]
-        for j in range(i + 1, n):
-            d = math.hypot(ei - pos[j][0], ni - pos[j][1])
-            if d < dmin[i]:
-                dmin[i] = d
-            if d < dmin[j]:
-                dmin[j] = d
-    errs = [abs(d - k) for d in dmin]
-    return cost, sum(errs) / n, max(errs)
 
 
 def _num(x: Any) -> float:
@@ -767,7 +999,7 @@ class CoSimulation:
                 pos = self.truth.positions()
                 p = self.path.position(t)
                 self._p_now = (t, float(p[0]), float(p[1]))
-                cost, nn_mean, nn_max = _cost_and_spacing(pos.tolist(), self._p_now[1],
+                cost, nn_mean, nn_max = _cost_and_spacing(pos, self._p_now[1],
                                                           self._p_now[2], k)
                 if prev_cost is not None:
                     stats.cost_integral += 0.5 * (prev_cost + cost) * dt_g
@@ -778,13 +1010,9 @@ class CoSimulation:
                 stats.spacing_n += 1
                 if tick < self.n_ticks:
                     pv = self.pilot_velocity.copy() if self.pilot_flown else None
-                    if jsbsim:
+                    if jsbsim:   # guide() adds the speed governor and the feed-forward
                         velocities = self._law(self.truth.law_positions(),
                                                t + self.truth.lead_s, self.leader, pv)
-                        if pv is None:
-                            velocities[self.leader - 1] = self.truth.wait_for_followers(
-                                velocities[self.leader - 1], pos, self.leader, k)
-                        self.truth.feed_forward(velocities, self.leader)
                     self.truth.guide(t, self.leader, pv, velocities)
                 fails = self.truth.failures()
                 stats.timing["guidance_s"] += time.perf_counter() - g0

@@ -184,3 +184,103 @@ def test_slow_backward_command_slows_down_instead_of_turning_back():
     assert sp.turning_back
     with pytest.raises(ValueError, match="slow_down_speed"):
         GuidanceConfig(slow_down_speed=-1.0)
+
+
+def _python_tick(guid, states, vel, pos, leader, governor, k, ff, layers, hint):
+    """The guidance tick as cosim.guidance's Python does it (the reference)."""
+    from cosim.guidance import wait_for_followers
+
+    vel = vel.copy()
+    if governor:
+        cfg = guid[leader - 1].config
+        vel[leader - 1] = wait_for_followers(vel[leader - 1], pos, leader, k, cfg.v_min,
+                                             cfg.v_max)
+    if ff != 0.0:
+        s = states[leader - 1]
+        for i in range(len(states)):
+            if i != leader - 1:
+                vel[i, 0] += ff * s.ve_mps
+                vel[i, 1] += ff * s.vn_mps
+    out = [g.command(vel[i], states[i], layers[i], heading_hint_rad=hint)
+           for i, g in enumerate(guid)]
+    return vel, out
+
+
+@pytest.mark.parametrize("slow_down, wind_comp, with_hint",
+                         [(0.0, True, True), (10.0, True, True), (10.0, False, False),
+                          (0.0, True, False)])
+def test_compiled_fleet_guidance_is_the_python_guidance_bit_for_bit(slow_down, wind_comp,
+                                                                    with_hint):
+    """cosim.runner._guide_fleet (one compiled call per tick for all vehicles, with the
+    speed governor and the feed-forward) gives exactly Guidance.command's setpoints and
+    carries the same held heading and latched turn, over a long random sequence that visits
+    small, slow, behind and latched commands."""
+    from cosim.runner import _CFG_FIELDS, _guide_fleet
+
+    rng = np.random.default_rng(7)
+    n = 3
+    guid = [Guidance(GuidanceConfig(slow_down_speed=slow_down, wind_compensation=wind_comp))
+            for _ in range(n)]
+    cfg = np.array([[float(getattr(g.config, f)) for f in _CFG_FIELDS] for g in guid])
+    held, turn = np.full(n, np.nan), np.zeros(n)
+    layers = np.array([100.0, 115.0, 130.0])
+    out = np.empty((n, 3))
+    seen = set()
+    for _ in range(3000):
+        states = [state(rng.uniform(0, 360), rng.uniform(16, 28),
+                        tuple(rng.normal(scale=4.0, size=2))) for _ in range(n)]
+        pos = rng.normal(scale=150.0, size=(n, 2))
+        states = [s._replace(east_m=float(p[0]), north_m=float(p[1]))
+                  for s, p in zip(states, pos)]
+        scale = rng.choice([0.3, 3.0, 12.0, 30.0])
+        vel = rng.normal(scale=scale, size=(n, 2))
+        leader = int(rng.integers(1, n + 1))
+        governor = bool(rng.random() < 0.8)
+        ff = float(rng.choice([0.0, 0.6]))
+        hint = states[leader - 1].heading_rad if with_hint else None
+        ref_vel, ref = _python_tick(guid, states, vel, pos, leader, governor, 60.0, ff,
+                                    layers, hint)
+        st = np.array([(s.east_m, s.north_m, s.ve_mps, s.vn_mps, s.heading_rad,
+                        s.airspeed_mps) for s in states])
+        lcfg = guid[leader - 1].config
+        assert _guide_fleet(st, vel, leader - 1, governor, lcfg.v_min, lcfg.v_max, 60.0, ff,
+                            cfg, layers, with_hint, 0.0 if hint is None else hint, held,
+                            turn, out)
+        np.testing.assert_array_equal(vel, ref_vel)
+        np.testing.assert_array_equal(out, [(sp.heading_rad, sp.airspeed_mps, sp.altitude_m)
+                                            for sp in ref])
+        for i, g in enumerate(guid):
+            assert g._turn_sign == turn[i]
+            assert (g._held_heading is None and np.isnan(held[i])) or g._held_heading == held[i]
+        seen.update((sp.limited, sp.heading_held, sp.turning_back) for sp in ref)
+    # the sequence exercised every branch: in band, clamped, held, turning back
+    assert {("", False, False), ("v_max", False, False), ("v_min", True, False),
+            ("v_min", False, True)} <= seen
+
+
+def test_compiled_guidance_refuses_what_the_python_guidance_refuses():
+    from cosim.runner import _CFG_FIELDS, _guide_fleet
+
+    g = Guidance()
+    cfg = np.array([[float(getattr(g.config, f)) for f in _CFG_FIELDS]] * 2)
+    st = np.array([(0.0, 0.0, 0.0, 22.0, 0.0, 22.0), (50.0, 0.0, 0.0, 22.0, 0.0, 22.0)])
+    args = (np.full(2, np.nan), np.zeros(2), np.empty((2, 3)))
+    vel = np.array([[0.0, 22.0], [np.nan, 1.0]])
+    assert not _guide_fleet(st, vel, 0, False, 19.0, 25.5, 60.0, 0.0, cfg,
+                            np.array([100.0, 100.0]), True, 0.0, *args)
+    with pytest.raises(ValueError, match="velocity_en"):
+        g.command(vel[1], state(), 100.0)
+    assert not _guide_fleet(st, np.ones((2, 2)), 0, False, 19.0, 25.5, 60.0, 0.0, cfg,
+                            np.array([100.0, -5.0]), True, 0.0, *args)
+
+
+def test_compiled_hypot_is_pythons():
+    from cosim.runner import _hypot
+
+    rng = np.random.default_rng(11)
+    a = np.concatenate([rng.normal(scale=30.0, size=20000), rng.normal(scale=1e-3, size=20000),
+                        [0.0, -0.0, 3.0, np.inf, 1e300, 5e-310]])
+    b = np.concatenate([rng.normal(scale=30.0, size=20000), rng.normal(scale=5.0, size=20000),
+                        [0.0, 4.0, -4.0, 1.0, 1e300, 1e-309]])
+    assert [_hypot(x, y) for x, y in zip(a, b)] == [math.hypot(x, y) for x, y in zip(a, b)]
+    assert math.isnan(_hypot(np.nan, 1.0))

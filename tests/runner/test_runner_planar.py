@@ -270,7 +270,7 @@ def test_cost_and_spacing_against_numpy():
     for n in (2, 3, 5, 8):
         pos = rng.normal(scale=80.0, size=(n, 2))
         p = rng.normal(scale=50.0, size=2)
-        cost, mean, mx = _cost_and_spacing(pos.tolist(), p[0], p[1], 60.0)
+        cost, mean, mx = _cost_and_spacing(pos, p[0], p[1], 60.0)
         ref_cost = 0.5 * np.sum((pos.mean(axis=0) - p) ** 2)
         d = np.linalg.norm(pos[:, None] - pos[None], axis=-1)
         np.fill_diagonal(d, np.inf)
