@@ -44,6 +44,7 @@ __all__ = [
     "GeoOrigin",
     "ModelEnvelope",
     "TrimResult",
+    "UAVFleet",
     "available_models",
     "model_envelope",
 ]
@@ -782,6 +783,19 @@ class UAV:
             True airspeed, m/s (> 0). Not clamped here: guidance keeps it in the envelope.
         """
         hdg, alt, spd = old = self._setpoints
+        if (type(heading_rad) is float and type(altitude_m) is float
+                and type(airspeed_mps) is float and heading_rad - heading_rad == 0.0
+                and 0.0 < altitude_m < math.inf and 0.0 < airspeed_mps < math.inf):
+            # the guidance-rate path: three finite floats, the checks below in one test
+            hdg = heading_rad % _TWO_PI
+            if hdg != old[0]:
+                self._n_hdg_sp.set_double_value(hdg / _DEG)
+            if altitude_m != old[1]:
+                self._n_alt_sp.set_double_value(self._origin_alt + altitude_m)
+            if airspeed_mps != old[2]:
+                self._n_spd_sp.set_double_value(airspeed_mps)
+            self._setpoints = (hdg, altitude_m, airspeed_mps)
+            return
         if heading_rad is not None:
             hdg = _finite_value(self, "heading_rad", heading_rad) % _TWO_PI
             if hdg != old[0]:
@@ -895,3 +909,118 @@ class UAV:
     def __repr__(self) -> str:
         return (f"UAV(vehicle_id={self.vehicle_id}, model={self.model!r}, t={self.t:.3f}, "
                 f"terminated={self._terminated is not None})")
+
+
+# --- several UAVs read at once -----------------------------------------------------------------
+
+#: Columns of :meth:`UAVFleet.read`'s array: the AircraftState fields without ``vehicle`` and
+#: ``groundspeed_mps`` (the row index is the vehicle, and :meth:`UAVFleet.state` computes the
+#: ground speed as :meth:`UAV.state` does).
+FLEET_FIELDS = tuple(f for f in AircraftState._fields if f not in ("vehicle", "groundspeed_mps"))
+_GS_AT = AircraftState._fields.index("groundspeed_mps")
+
+
+@cache
+def _fleet_kernel():
+    """The compiled JSBSim -> SI conversion of UAVFleet.read (numba is imported here, not
+    when this module is: importing cosim.aircraft stays cheap)."""
+    import numpy as np
+    from numba import njit
+
+    @njit(cache=True, nogil=True)
+    def convert(raw, basis, origin_alt, out):
+        # UAV._read_state and _geodetic_to_enu_fast for every row, the same operations in
+        # the same order (bit-identical results); raw (N, 20) in _state_nodes order.
+        for i in range(raw.shape[0]):
+            lat_deg = raw[i, 1]
+            lon_deg = raw[i, 2]
+            h = raw[i, 3] * _FT
+            lat = lat_deg * _DEG
+            lon = lon_deg * _DEG
+            sl = math.sin(lat)
+            cl = math.cos(lat)
+            nn = _WGS84_A / math.sqrt(1.0 - _WGS84_E2 * sl * sl)
+            r = (nn + h) * cl
+            dx = r * math.cos(lon) - basis[i, 0]
+            dy = r * math.sin(lon) - basis[i, 1]
+            dz = (nn * (1.0 - _WGS84_E2) + h) * sl - basis[i, 2]
+            out[i, 0] = raw[i, 0]
+            out[i, 1] = basis[i, 3] * dx + basis[i, 4] * dy
+            out[i, 2] = basis[i, 6] * dx + basis[i, 7] * dy + basis[i, 8] * dz
+            out[i, 3] = basis[i, 9] * dx + basis[i, 10] * dy + basis[i, 11] * dz
+            out[i, 4] = lat_deg
+            out[i, 5] = lon_deg
+            out[i, 6] = h
+            out[i, 7] = h - origin_alt[i]
+            out[i, 8] = raw[i, 4] * _FT
+            out[i, 9] = raw[i, 5] * _FT
+            out[i, 10] = -raw[i, 6] * _FT
+            out[i, 11] = raw[i, 7]
+            out[i, 12] = raw[i, 8]
+            out[i, 13] = raw[i, 9] % _TWO_PI
+            out[i, 14] = raw[i, 10] * _FT
+            for j in range(11, 20):
+                out[i, j + 4] = raw[i, j]
+
+    return convert, np
+
+
+class UAVFleet:
+    """Several UAVs whose states are read in one call: the guidance-rate path of a runner.
+
+    :meth:`read` gives every vehicle's state as one array row (columns ``FLEET_FIELDS``,
+    the same numbers as :meth:`UAV.state`, bit for bit), :meth:`state` the AircraftState of
+    one of them from the last read. A terminated UAV keeps its last valid row, as
+    :meth:`UAV.state` keeps its last valid state.
+
+    Parameters
+    ----------
+    uavs : sequence of UAV
+    """
+
+    def __init__(self, uavs):
+        self.uavs = tuple(uavs)
+        if not self.uavs or not all(isinstance(u, UAV) for u in self.uavs):
+            raise ValueError("UAVFleet: uavs must be a non-empty sequence of UAV")
+        self._convert, np = _fleet_kernel()
+        n = len(self.uavs)
+        basis = []
+        for u in self.uavs:
+            (x0, y0, z0), e, nv, up = u._enu
+            basis.append((x0, y0, z0, *e, *nv, *up))
+        self._basis = np.array(basis, dtype=np.float64)
+        self._origin_alt = np.array([u._origin_alt for u in self.uavs], dtype=np.float64)
+        self._getters = [g for u in self.uavs for g in u._state_getters]
+        self._n_raw = len(self.uavs[0]._state_getters)
+        self._np = np
+        self._raw = np.empty((n, self._n_raw))
+        self._out = np.empty((n, len(FLEET_FIELDS)))
+        self._rows = None
+        self.read()
+
+    def read(self):
+        """Read every UAV; returns the (N, len(FLEET_FIELDS)) state array (SI, ENU).
+
+        The array is the fleet's own buffer, overwritten by the next read.
+        """
+        raw = self._np.array([g() for g in self._getters]).reshape(self._raw.shape)
+        for i, u in enumerate(self.uavs):
+            if u._terminated is not None:   # keep the last valid state
+                raw[i] = self._raw[i]
+        self._raw = raw
+        self._convert(raw, self._basis, self._origin_alt, self._out)
+        self._rows = None
+        return self._out
+
+    def state(self, i: int) -> AircraftState:
+        """AircraftState of ``uavs[i]`` at the last :meth:`read`."""
+        if self._rows is None:
+            self._rows = self._out.tolist()
+        row = self._rows[i]
+        vals = [row[0], self.uavs[i].vehicle_id, *row[1:]]
+        vals.insert(_GS_AT, math.hypot(vals[_VE_AT], vals[_VN_AT]))
+        return _new_tuple(AircraftState, vals)
+
+
+_VE_AT = AircraftState._fields.index("ve_mps")
+_VN_AT = AircraftState._fields.index("vn_mps")

@@ -233,6 +233,9 @@ def _ratio(base_hz: float, rate: float, what: str, base: str = "the FDM rate") -
 # kernels do the same arithmetic in the same order as the Python they replace, so runs are
 # bit-identical (tests/aircraft/test_guidance_unit.py compares them with cosim.guidance).
 
+#: Guidance ticks whose path point p(t) the loop evaluates in one call.
+_PATH_BLOCK = 256
+
 #: wait_for_followers' defaults (cosim.guidance): speed given up per metre of lag, 1/s, and
 #: the lag that counts, in units of k.
 _GOVERNOR_GAIN = 0.1
@@ -344,6 +347,22 @@ _CFG_FIELDS = ("v_min", "v_max", "v_small", "behind_rad", "latch_rad", "max_lead
                "slow_down_speed", "wind_compensation")
 #: Columns of the state array ``st`` of _JsbsimTruth (from AircraftState).
 _ST_FIELDS = ("east_m", "north_m", "ve_mps", "vn_mps", "heading_rad", "airspeed_mps")
+
+
+@njit(cache=True, nogil=True)
+def _planar_columns(full, lead_s, st, lp):
+    """st (N, 6) per _ST_FIELDS from cosim.aircraft.UAVFleet.read's ``full`` (columns
+    FLEET_FIELDS: t, east, north, up, lat, lon, alt_msl, alt, ve, vn, ...), and the law's
+    positions ``lead_s`` ahead, lp (2N,) = (east + lead_s ve, north + lead_s vn) per vehicle."""
+    for i in range(full.shape[0]):
+        st[i, 0] = full[i, 1]
+        st[i, 1] = full[i, 2]
+        st[i, 2] = full[i, 8]
+        st[i, 3] = full[i, 9]
+        st[i, 4] = full[i, 13]
+        st[i, 5] = full[i, 14]
+        lp[2 * i] = full[i, 1] + lead_s * full[i, 8]
+        lp[2 * i + 1] = full[i, 2] + lead_s * full[i, 9]
 
 
 @njit(cache=True, nogil=True)
@@ -524,7 +543,7 @@ class _JsbsimTruth:
     name = "jsbsim"
 
     def __init__(self, sc: Scenario, fdm_hz: float, feed_forward: float):
-        from cosim.aircraft import UAV, AirStart, Atmosphere, GeoOrigin
+        from cosim.aircraft import UAV, AirStart, Atmosphere, GeoOrigin, UAVFleet
         from cosim.guidance import (
             DEFAULT_LEAD_S,
             Guidance,
@@ -576,6 +595,9 @@ class _JsbsimTruth:
         self._held = np.full(len(self._uavs), np.nan)
         self._turn = np.zeros(len(self._uavs))
         self._sp = np.empty((len(self._uavs), 3))
+        self._fleet = UAVFleet(self._uavs)
+        self._st = np.empty((len(self._uavs), len(_ST_FIELDS)))
+        self._lp = np.empty(2 * len(self._uavs))
         self.refresh()
 
     def positions(self) -> np.ndarray:
@@ -584,9 +606,9 @@ class _JsbsimTruth:
     def law_positions(self) -> np.ndarray:
         """Where the formation law is evaluated, (2N,) m: positions ``lead_s`` ahead (see
         cosim.guidance.lead_positions), at time ``t + lead_s``."""
-        # guidance.lead_positions, flattened to (2N,) without its checks (guidance rate)
-        st = self._st
-        return (st[:, :2] + self.lead_s * st[:, 2:4]).ravel()
+        # guidance.lead_positions, flattened to (2N,) without its checks (guidance rate),
+        # computed by refresh()
+        return self._lp.copy()
 
     def wait_for_followers(self, velocity_en, positions, leader: int, k: float):
         """The leader's command slowed while followers lag (cosim.guidance)."""
@@ -635,9 +657,16 @@ class _JsbsimTruth:
                 u.step()
 
     def refresh(self) -> None:
-        self._states = states = [u.state() for u in self._uavs]
-        self._st = np.array([(s.east_m, s.north_m, s.ve_mps, s.vn_mps, s.heading_rad,
-                              s.airspeed_mps) for s in states])
+        """Read every aircraft (cosim.aircraft.UAVFleet: one compiled conversion); the
+        AircraftState records are built only when asked for (:attr:`_states`)."""
+        _planar_columns(self._fleet.read(), self.lead_s, self._st, self._lp)
+        self._states_cache = None
+
+    @property
+    def _states(self) -> list:
+        if self._states_cache is None:
+            self._states_cache = [self._fleet.state(i) for i in range(len(self._uavs))]
+        return self._states_cache
 
     def terminated(self) -> bool:
         return any(u.terminated is not None for u in self._uavs)
@@ -942,6 +971,8 @@ class CoSimulation:
             dt_g = self.n_guid * self.dt
             velocities = np.zeros((self.n_vehicles, 2))
             jsbsim = isinstance(self.truth, _JsbsimTruth)
+            path_j0, path_block = 0, np.empty((0, 2))
+            out_periods = self._out_periods
             while True:
                 t = tick / self.fdm_hz  # exact multiples of the rate print as such
                 # 1. publish the advisor result started one advisor period ago
@@ -997,8 +1028,13 @@ class CoSimulation:
                 if (self.leader, self.pilot_flown) != (leader_before, manual_before):
                     last_best, last_now = ("init",), False
                 pos = self.truth.positions()
-                p = self.path.position(t)
-                self._p_now = (t, float(p[0]), float(p[1]))
+                j = tick // self.n_guid - path_j0
+                if j >= path_block.shape[0]:   # p(t) for the next guidance ticks, in one call
+                    path_j0 += j
+                    j = 0
+                    path_block = self.path.position(
+                        (path_j0 + np.arange(_PATH_BLOCK)) * self.n_guid / self.fdm_hz)
+                self._p_now = (t, float(path_block[j, 0]), float(path_block[j, 1]))
                 cost, nn_mean, nn_max = _cost_and_spacing(pos, self._p_now[1],
                                                           self._p_now[2], k)
                 if prev_cost is not None:
@@ -1072,7 +1108,7 @@ class CoSimulation:
                     pending = (fut, t)
                     stats.timing["advisor_main_thread_s"] += time.perf_counter() - w0
                 # 4. outputs
-                if any(tick % n == 0 for n in self._out_periods):
+                if any(tick % n == 0 for n in out_periods):
                     self._output(t, prev_cost if prev_cost is not None else math.nan, stats)
                 if tick >= self.n_ticks:
                     break

@@ -23,6 +23,7 @@ from __future__ import annotations
 import json
 import math
 import os
+from operator import attrgetter
 from pathlib import Path
 from typing import Any
 
@@ -33,6 +34,10 @@ _TELEMETRY_FIELDS = (
     "groundspeed_mps", "airspeed_mps", "heading_rad", "roll_rad", "pitch_rad",
     "cmd_heading_rad", "cmd_airspeed_mps", "cmd_altitude_m",
 )
+
+_TELEMETRY_COLUMNS = ("t_s", "id", "role", "leader", "pilot_flown", *_TELEMETRY_FIELDS,
+                      "cost_m2", "path_east_m", "path_north_m")
+_vehicle_fields = attrgetter("id", "role", *_TELEMETRY_FIELDS)
 
 
 def _json_default(o: Any) -> Any:
@@ -93,7 +98,8 @@ class TablesSink:
         self.out_dir = Path(out_dir)
         self.rate_hz = float(rate_hz)
         self.plot = bool(plot)
-        self._tel: dict[str, list] = {}
+        self._snaps: list[tuple] = []   # (t, leader, pilot_flown, cost, path e, n, count)
+        self._rows: list[tuple] = []    # per vehicle sample: id, role, *_TELEMETRY_FIELDS
         self._adv: list[dict[str, Any]] = []
         self._ids: tuple[int, ...] = ()
         self._events = None
@@ -115,23 +121,37 @@ class TablesSink:
         self._events = open(self.out_dir / "events.jsonl", "w", encoding="utf-8")
         self._commands = open(self.out_dir / "pilot_commands.jsonl", "w",
                               encoding="utf-8")
-        cols = ["t_s", "id", "role", "leader", "pilot_flown", *_TELEMETRY_FIELDS,
-                "cost_m2", "path_east_m", "path_north_m"]
-        self._tel = {c: [] for c in cols}
+        self._snaps = []
+        self._rows = []
 
     def on_tick(self, snapshot: Any) -> None:
-        tel = self._tel
-        for v in snapshot.vehicles:
-            tel["t_s"].append(snapshot.t)
-            tel["id"].append(v.id)
-            tel["role"].append(v.role)
-            tel["leader"].append(snapshot.leader)
-            tel["pilot_flown"].append(snapshot.pilot_flown)
-            for f in _TELEMETRY_FIELDS:
-                tel[f].append(float(getattr(v, f)))
-            tel["cost_m2"].append(snapshot.cost)
-            tel["path_east_m"].append(snapshot.path_east_m)
-            tel["path_north_m"].append(snapshot.path_north_m)
+        # One tuple per vehicle and one per snapshot; the columns are built at close (this
+        # runs at the output rate inside the simulation loop, close after it).
+        vehicles = snapshot.vehicles
+        self._snaps.append((snapshot.t, snapshot.leader, snapshot.pilot_flown, snapshot.cost,
+                            snapshot.path_east_m, snapshot.path_north_m, len(vehicles)))
+        self._rows.extend(map(_vehicle_fields, vehicles))
+
+    def _telemetry_columns(self) -> dict[str, list]:
+        cols: dict[str, list] = {c: [] for c in _TELEMETRY_COLUMNS}
+        t_s, ids, roles, leader, flown = (cols[c] for c in _TELEMETRY_COLUMNS[:5])
+        cost, pe, pn = (cols[c] for c in _TELEMETRY_COLUMNS[-3:])
+        fields = [cols[f] for f in _TELEMETRY_FIELDS]
+        rows = iter(self._rows)
+        for t, lead, pf, c, e, n, count in self._snaps:
+            for _ in range(count):
+                r = next(rows)
+                t_s.append(t)
+                ids.append(r[0])
+                roles.append(r[1])
+                leader.append(lead)
+                flown.append(pf)
+                for col, x in zip(fields, r[2:]):
+                    col.append(float(x))
+                cost.append(c)
+                pe.append(e)
+                pn.append(n)
+        return cols
 
     def on_advice(self, t: float, suggestion: Any) -> None:
         s = suggestion
@@ -175,7 +195,7 @@ class TablesSink:
                 fh.close()
         self._events = self._commands = None
         try:
-            self._write_parquet("telemetry.parquet", self._tel)
+            self._write_parquet("telemetry.parquet", self._telemetry_columns())
             cols: dict[str, list] = {}
             keys = list(self._adv[0]) if self._adv else [
                 "t_s", "t_snapshot_s", "leader", "pilot_flown", "phase", "best", "switch_in_s",

@@ -305,3 +305,34 @@ def test_bad_records_refused():
         uav.set_setpoints(heading_rad=float("nan"))
     with pytest.raises(RuntimeError, match="lacks JSBSim property"):
         uav.set_property("ap/altitude-setpoint-ft", 100.0)   # a typo is not created
+
+
+def test_fleet_reads_every_uav_as_uav_state_does_bit_for_bit():
+    """UAVFleet.read (one compiled JSBSim -> SI conversion for all UAVs) gives exactly the
+    numbers of UAV.state, at every step and over a turn, and a terminated UAV keeps its
+    last valid row."""
+    from cosim.aircraft import FLEET_FIELDS, UAVFleet
+
+    origin = GeoOrigin(47.4, 8.5, 400.0)
+    uavs = [UAV(i + 1, origin=origin, start=AirStart(60.0 * i, -30.0 * i, 100.0 + 15 * i,
+                                                      math.radians(40.0 * i), 22.0))
+            for i in range(3)]
+    fleet = UAVFleet(uavs)
+    uavs[1].set_setpoints(heading_rad=math.radians(200.0), airspeed_mps=25.0)
+    for _ in range(40):
+        for u in uavs:
+            u.run(0.05)
+        full = fleet.read()
+        for i, u in enumerate(uavs):
+            s = u.state()
+            assert fleet.state(i) == s
+            assert full[i].tolist() == [getattr(s, f) for f in FLEET_FIELDS]
+    before = fleet.read().copy()
+    uavs[2]._terminated = "crashed"   # as UAV._fail(terminate=True) leaves it
+    uavs[0].run(0.5)
+    uavs[2]._fdm.run()
+    after = fleet.read()
+    np.testing.assert_array_equal(after[2], before[2])
+    assert after[0, 0] > before[0, 0]
+    with pytest.raises(ValueError, match="UAVFleet"):
+        UAVFleet([])
