@@ -1,7 +1,8 @@
 """Benchmark of the co-simulation runner against stepping the same JSBSim models alone.
 
-Everything is measured in one process, one after the other, so the ratios compare like with
-like on the same (possibly loaded) machine:
+Everything is measured in one process, in rounds (``--repeat``, default 3): each round
+measures the baseline and then every case, and the table gives the medians, so the ratios
+compare like with like on the same (possibly loaded) machine:
 
 * ``fdm alone``: the scenario's UAVs (same models, air starts, FDM rate), constructed as the
   runner does and stepped for the same simulated duration with fixed setpoints; no guidance,
@@ -9,7 +10,13 @@ like on the same (possibly loaded) machine:
 * ``runner``: the full co-simulation (guidance, advisor at its rate, tables sink on; the PNG
   is drawn after the loop and not counted) with the advisor in a worker thread, then without
   the thread, then without the advisor, then the planar backend.
+* ``stub``: the runner with :class:`FixedCostAdvisor` in place of the advisor (a fixed
+  compiled part that releases the GIL and a fixed Python part per update), threaded with the
+  runner's switch interval, threaded with CPython's default 5 ms, and unthreaded: how much
+  of an advisor's time the worker thread hides, whatever the advisor's own speed.
 
+Thread overlap needs a second free core: the table's header says how two compiled loops in
+two threads fared against one (1.0 = two free cores, 2.0 = other jobs leave one).
 A short warm-up run first loads the compiled kernels (numba cache), so numbers are steady
 state. Usage::
 
@@ -56,14 +63,106 @@ def fdm_alone(sc, duration: float) -> float:
     return time.perf_counter() - t0
 
 
-def runner(sc, out: Path | None, sinks=()) -> dict:
+def _free_cores_probe() -> float:
+    """Wall time of two compiled (nogil) loops in two threads over one alone: 1.0 when two
+    cores are free, 2.0 when other jobs leave one; no thread overlap beats this."""
+    import threading
+
+    from numba import njit
+
+    @njit(nogil=True)
+    def spin(n):
+        x = 0.0
+        for i in range(n):
+            x = x * 0.999999 + i
+        return x
+
+    n = 20_000_000
+    spin(10)
+    t0 = time.perf_counter()
+    spin(n)
+    one = time.perf_counter() - t0
+    threads = [threading.Thread(target=spin, args=(n,)) for _ in range(2)]
+    t0 = time.perf_counter()
+    for th in threads:
+        th.start()
+    for th in threads:
+        th.join()
+    return (time.perf_counter() - t0) / one
+
+
+def runner(sc, out: Path | None, sinks=(), advisor=None) -> dict:
     from cosim.runner import build
 
     sim = build(sc, out_dir=out, plot=False, sinks=list(sinks))
+    if advisor is not None:
+        sim.advisor = advisor
     res = sim.run()
     if not res.success:
         raise SystemExit(f"benchmark run failed: {res.message}")
     return res.summary
+
+
+class FixedCostAdvisor:
+    """An advisor stand-in of fixed cost: ``segments`` times a pure-Python part (holds the
+    GIL) and a compiled part (numba, nogil) per update, calibrated once to ``python_ms`` and
+    ``compiled_ms`` in all. It shows how much of an advisor's time the runner's worker
+    thread overlaps with the FDMs, independently of the advisor's own speed; its answer is
+    always "stay".
+
+    Parameters
+    ----------
+    compiled_ms, python_ms : float
+        Wall time of the two parts of one update on an idle core, ms.
+    segments : int
+        GIL hand-overs per update: the parts alternate this many times.
+    """
+
+    def __init__(self, compiled_ms: float, python_ms: float, segments: int = 4):
+        from numba import njit
+
+        @njit(nogil=True)
+        def spin(n):   # n multiply-adds that the optimiser cannot drop
+            x = 0.0
+            for i in range(n):
+                x = x * 0.999999 + i
+            return x
+
+        self._spin = spin
+        self.compiled_ms, self.python_ms, self.segments = compiled_ms, python_ms, segments
+        spin(10)
+        self._n_c = self._calibrate(lambda n: spin(n), compiled_ms / segments)
+        self._n_py = self._calibrate(self._py, python_ms / segments)
+
+    @staticmethod
+    def _py(n):
+        x = 0.0
+        for i in range(n):
+            x = x * 0.999999 + i
+        return x
+
+    @staticmethod
+    def _calibrate(work, ms: float) -> int:
+        if ms <= 0.0:
+            return 0
+        n = 1000
+        while True:
+            t0 = time.perf_counter()
+            work(n)
+            dt = time.perf_counter() - t0
+            if dt > 0.02:
+                return max(1, round(n * ms * 1e-3 / dt))
+            n *= 4
+
+    def update(self, t, positions, leader, pilot_velocity=None):
+        from types import SimpleNamespace
+
+        t0 = time.perf_counter()
+        for _ in range(self.segments):
+            self._py(self._n_py)
+            self._spin(self._n_c)
+        return SimpleNamespace(t=t, leader=leader, best=None, switch_now=False, merits={},
+                               switch_in=None, compute_time=time.perf_counter() - t0)
 
 
 class _Positions:
@@ -123,6 +222,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--duration", type=float, default=120.0, help="simulated seconds")
     ap.add_argument("--rrd", action="store_true", help="also measure with the Rerun recording")
     ap.add_argument("--json", type=Path, help="write the numbers here")
+    ap.add_argument("--repeat", type=int, default=3, help="rounds; the table gives medians")
+    ap.add_argument("--stub-compiled-ms", type=float, default=0.5,
+                    help="the stub advisor's compiled (nogil) part per update, ms")
+    ap.add_argument("--stub-python-ms", type=float, default=0.05,
+                    help="the stub advisor's Python part per update, ms")
+    ap.add_argument("--stub-segments", type=int, default=4,
+                    help="GIL hand-overs per stub update")
     ap.add_argument("--formation", action="store_true",
                     help="measure formation quality (spacing) instead of speed")
     args = ap.parse_args(argv)
@@ -140,36 +246,71 @@ def main(argv: list[str] | None = None) -> int:
     runner(load_scenario(args.scenario, ["duration=3"]), None)
     runner(load_scenario(args.scenario, ["duration=3", "fdm=planar"]), None)
 
-    rows = {}
-    # the baseline is cheap: take the best of three, so load spikes do not flatter the ratios
-    base = min(fdm_alone(sc, args.duration) for _ in range(3))
-    rows["fdm alone (best of 3)"] = {"wall_s": base}
+    import statistics
+
+    import cosim.runner
+
+    stub = FixedCostAdvisor(args.stub_compiled_ms, args.stub_python_ms, args.stub_segments)
+    stub_label = f"stub {args.stub_compiled_ms:g}+{args.stub_python_ms:g} ms"
+
+    def with_switch(interval_s):
+        def run_case(sc_, out):
+            saved = cosim.runner._ADVISOR_SWITCH_INTERVAL_S
+            cosim.runner._ADVISOR_SWITCH_INTERVAL_S = interval_s
+            try:
+                return runner(sc_, out, advisor=stub)
+            finally:
+                cosim.runner._ADVISOR_SWITCH_INTERVAL_S = saved
+        return run_case
+
+    cases = [("runner, advisor threaded", (), runner),
+             ("runner, advisor unthreaded", ("advisor.threaded=false",), runner),
+             ("runner, no advisor", ("advisor.enabled=false",), runner),
+             (f"{stub_label}, threaded", (), with_switch(cosim.runner._ADVISOR_SWITCH_INTERVAL_S)),
+             (f"{stub_label}, threaded, 5 ms switch", (), with_switch(5e-3)),
+             (f"{stub_label}, unthreaded", ("advisor.threaded=false",), with_switch(5e-3)),
+             ("planar backend", ("fdm=planar",), runner),
+             ("planar backend, no advisor", ("fdm=planar", "advisor.enabled=false"), runner)]
+    if args.rrd:
+        from cosim.sinks.rerun import RerunSink
+
+        def with_rrd(sc_, out):
+            return runner(sc_, out, sinks=[RerunSink(out.with_suffix(".rrd"))])
+        cases.append(("runner + Rerun recording", (), with_rrd))
+    samples: dict[str, list] = {"fdm alone": []}
+    cores0 = _free_cores_probe()
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        cases = [("runner, advisor threaded", (), tmp / "a"),
-                 ("runner, advisor unthreaded", ("advisor.threaded=false",), tmp / "b"),
-                 ("runner, no advisor", ("advisor.enabled=false",), tmp / "c"),
-                 ("planar backend", ("fdm=planar",), tmp / "d"),
-                 ("planar backend, no advisor", ("fdm=planar", "advisor.enabled=false"),
-                  tmp / "e")]
-        for label, extra, out in cases:
-            s = runner(scen(*extra), out)
-            rows[label] = {"wall_s": s["wall_time_s"], "breakdown_s": s["wall_breakdown_s"],
-                           "realtime_factor": s["realtime_factor"],
-                           "advisor_compute_s": s["advisor_compute_s"]}
-        if args.rrd:
-            from cosim.sinks.rerun import RerunSink
-
-            s = runner(sc, tmp / "f", sinks=[RerunSink(tmp / "f.rrd")])
-            rows["runner + Rerun recording"] = {
-                "wall_s": s["wall_time_s"], "breakdown_s": s["wall_breakdown_s"],
-                "realtime_factor": s["realtime_factor"],
-                "advisor_compute_s": s["advisor_compute_s"]}
-
+        for rep in range(args.repeat):
+            # one baseline per round, then every case: each ratio compares like with like
+            samples["fdm alone"].append({"wall_s": fdm_alone(sc, args.duration)})
+            for i, (label, extra, run_case) in enumerate(cases):
+                s = run_case(scen(*extra), tmp / f"{rep}-{i}")
+                samples.setdefault(label, []).append({
+                    "wall_s": s["wall_time_s"], "breakdown_s": s["wall_breakdown_s"],
+                    "realtime_factor": s["realtime_factor"],
+                    "advisor_compute_s": s["advisor_compute_s"]})
+    # medians over the rounds, field by field
+    rows = {}
+    for label, runs in samples.items():
+        r = {"wall_s": statistics.median(x["wall_s"] for x in runs), "rounds": runs}
+        if "breakdown_s" in runs[0]:
+            r["breakdown_s"] = {k: statistics.median(x["breakdown_s"][k] for x in runs)
+                                for k in runs[0]["breakdown_s"]}
+            r["realtime_factor"] = statistics.median(x["realtime_factor"] for x in runs)
+            ac = [x["advisor_compute_s"] for x in runs if x["advisor_compute_s"]["median"]]
+            r["advisor_compute_s"] = ({k: statistics.median(a[k] for a in ac)
+                                       for k in ("median", "p99")} if ac else {})
+        rows[label] = r
+    base = rows["fdm alone"]["wall_s"]
+    cores = (cores0, _free_cores_probe())
     print(f"\n{args.scenario}: {sc.n_vehicles} UAVs, {args.duration:g} s simulated, FDM "
           f"{sc.rates.fdm_hz:g} Hz, guidance {sc.rates.guidance_hz:g} Hz, advisor "
           f"{sc.rates.advisor_hz:g} Hz, outputs {sc.rates.output_hz:g} Hz")
-    print(f"{'case':30s} {'wall s':>8s} {'x fdm':>7s} {'RTF':>7s}  fdm / guidance / advisor"
+    print(f"median of {args.repeat} rounds (each: the baseline, then every case); two compiled "
+          f"loops in two threads took {cores[0]:.2f}x / {cores[1]:.2f}x one, before / after (1.0: "
+          f"two free cores)")
+    print(f"{'case':38s} {'wall s':>8s} {'x fdm':>7s} {'RTF':>7s}  fdm / guidance / advisor"
           f"(main thread) / outputs s   advisor update median / p99 ms")
     for label, r in rows.items():
         b = r.get("breakdown_s")
@@ -179,11 +320,11 @@ def main(argv: list[str] | None = None) -> int:
         adv = (f"{1e3 * ac['median']:.2f} / {1e3 * ac['p99']:.2f}"
                if ac.get("median") is not None else "")
         rtf = r.get("realtime_factor")
-        print(f"{label:30s} {r['wall_s']:8.2f} {r['wall_s'] / base:7.2f} "
+        print(f"{label:38s} {r['wall_s']:8.2f} {r['wall_s'] / base:7.2f} "
               f"{(rtf if rtf else args.duration / r['wall_s']):7.1f}  {br:38s} {adv}")
     if args.json:
         args.json.write_text(json.dumps({"scenario": args.scenario, "duration_s": args.duration,
-                                         "rows": rows}, indent=2))
+                                         "free_cores_probe": cores, "rows": rows}, indent=2))
     return 0
 
 
