@@ -29,6 +29,7 @@ written so far are complete, and the summary says how the run ended.
 from __future__ import annotations
 
 import math
+import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
@@ -224,6 +225,27 @@ def _ratio(base_hz: float, rate: float, what: str, base: str = "the FDM rate") -
         raise ValueError(f"{what} = {rate:g} Hz must divide {base} {base_hz:g} Hz")
     return n
 
+
+
+#: Wait, after handing an update to the advisor thread, until that thread has started it.
+#: The simulation thread holds the GIL nearly all the time (JSBSim's run() does not release
+#: it), and a thread that wants the GIL gets it only after CPython's switch interval (5 ms)
+#: or when the holder blocks: without this wait the worker began an update only when the
+#: simulation blocked on its result, a whole advisor period later, and nothing overlapped.
+#: Waiting hands the GIL over at once; the worker keeps it until its first compiled
+#: (nogil) part, which then runs beside the FDMs. A shorter switch interval instead makes
+#: every run slower here (docs/runner.md, "Performance"). bench_runner switches it off to
+#: compare.
+_START_HANDSHAKE = True
+
+#: Longest wait for the worker to start an update, s (it starts within microseconds unless
+#: the machine is overloaded; the wait only moves the hand-over, never the result).
+_START_TIMEOUT_S = 0.05
+
+
+def _started_update(started, update, t, positions, leader, pilot_velocity):
+    started.set()
+    return update(t, positions, leader, pilot_velocity=pilot_velocity)
 
 
 # ------------------------------------------------------------------------------------------
@@ -1096,7 +1118,12 @@ class CoSimulation:
                     w0 = time.perf_counter()
                     snap = self.truth.positions().copy()
                     pv = self.pilot_velocity.copy() if self.pilot_flown else None
-                    if executor is not None:
+                    if executor is not None and _START_HANDSHAKE:
+                        started = threading.Event()
+                        fut = executor.submit(_started_update, started, self.advisor.update,
+                                              t, snap, self.leader, pv)
+                        started.wait(_START_TIMEOUT_S)
+                    elif executor is not None:
                         fut = executor.submit(self.advisor.update, t, snap, self.leader,
                                               pilot_velocity=pv)
                     else:

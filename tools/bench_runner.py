@@ -11,9 +11,9 @@ compare like with like on the same (possibly loaded) machine:
   is drawn after the loop and not counted) with the advisor in a worker thread, then without
   the thread, then without the advisor, then the planar backend.
 * ``stub``: the runner with :class:`FixedCostAdvisor` in place of the advisor (a fixed
-  compiled part that releases the GIL and a fixed Python part per update), threaded with the
-  runner's switch interval, threaded with CPython's default 5 ms, and unthreaded: how much
-  of an advisor's time the worker thread hides, whatever the advisor's own speed.
+  compiled part that releases the GIL and a fixed Python part per update), threaded, threaded
+  without the runner's start hand-shake (cosim.runner._START_HANDSHAKE), and unthreaded: how
+  much of an advisor's time the worker thread hides, whatever the advisor's own speed.
 
 Thread overlap needs a second free core: the table's header says how two compiled loops in
 two threads fared against one (1.0 = two free cores, 2.0 = other jobs leave one).
@@ -118,7 +118,7 @@ class FixedCostAdvisor:
         GIL hand-overs per update: the parts alternate this many times.
     """
 
-    def __init__(self, compiled_ms: float, python_ms: float, segments: int = 4):
+    def __init__(self, compiled_ms: float, python_ms: float, segments: int = 1):
         from numba import njit
 
         @njit(nogil=True)
@@ -227,7 +227,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="the stub advisor's compiled (nogil) part per update, ms")
     ap.add_argument("--stub-python-ms", type=float, default=0.05,
                     help="the stub advisor's Python part per update, ms")
-    ap.add_argument("--stub-segments", type=int, default=4,
+    ap.add_argument("--stub-segments", type=int, default=1,
                     help="GIL hand-overs per stub update")
     ap.add_argument("--formation", action="store_true",
                     help="measure formation quality (spacing) instead of speed")
@@ -253,22 +253,22 @@ def main(argv: list[str] | None = None) -> int:
     stub = FixedCostAdvisor(args.stub_compiled_ms, args.stub_python_ms, args.stub_segments)
     stub_label = f"stub {args.stub_compiled_ms:g}+{args.stub_python_ms:g} ms"
 
-    def with_switch(interval_s):
+    def with_stub(handshake: bool):
         def run_case(sc_, out):
-            saved = cosim.runner._ADVISOR_SWITCH_INTERVAL_S
-            cosim.runner._ADVISOR_SWITCH_INTERVAL_S = interval_s
+            saved = cosim.runner._START_HANDSHAKE
+            cosim.runner._START_HANDSHAKE = handshake
             try:
                 return runner(sc_, out, advisor=stub)
             finally:
-                cosim.runner._ADVISOR_SWITCH_INTERVAL_S = saved
+                cosim.runner._START_HANDSHAKE = saved
         return run_case
 
     cases = [("runner, advisor threaded", (), runner),
              ("runner, advisor unthreaded", ("advisor.threaded=false",), runner),
              ("runner, no advisor", ("advisor.enabled=false",), runner),
-             (f"{stub_label}, threaded", (), with_switch(cosim.runner._ADVISOR_SWITCH_INTERVAL_S)),
-             (f"{stub_label}, threaded, 5 ms switch", (), with_switch(5e-3)),
-             (f"{stub_label}, unthreaded", ("advisor.threaded=false",), with_switch(5e-3)),
+             (f"{stub_label}, threaded", (), with_stub(True)),
+             (f"{stub_label}, threaded, no hand-shake", (), with_stub(False)),
+             (f"{stub_label}, unthreaded", ("advisor.threaded=false",), with_stub(True)),
              ("planar backend", ("fdm=planar",), runner),
              ("planar backend, no advisor", ("fdm=planar", "advisor.enabled=false"), runner)]
     if args.rrd:
