@@ -691,7 +691,10 @@ class _JsbsimTruth:
         return self._states_cache
 
     def terminated(self) -> bool:
-        return any(u.terminated is not None for u in self._uavs)
+        for u in self._uavs:
+            if u.terminated is not None:
+                return True
+        return False
 
     def failures(self) -> list:
         # UAV.failures() returns only the failures since its previous call
@@ -993,7 +996,7 @@ class CoSimulation:
             dt_g = self.n_guid * self.dt
             velocities = np.zeros((self.n_vehicles, 2))
             jsbsim = isinstance(self.truth, _JsbsimTruth)
-            path_j0, path_block = 0, np.empty((0, 2))
+            path_j0, path_block = 0, []
             out_periods = self._out_periods
             while True:
                 t = tick / self.fdm_hz  # exact multiples of the rate print as such
@@ -1051,14 +1054,14 @@ class CoSimulation:
                     last_best, last_now = ("init",), False
                 pos = self.truth.positions()
                 j = tick // self.n_guid - path_j0
-                if j >= path_block.shape[0]:   # p(t) for the next guidance ticks, in one call
+                if j >= len(path_block):   # p(t) for the next guidance ticks, in one call
                     path_j0 += j
                     j = 0
                     path_block = self.path.position(
-                        (path_j0 + np.arange(_PATH_BLOCK)) * self.n_guid / self.fdm_hz)
-                self._p_now = (t, float(path_block[j, 0]), float(path_block[j, 1]))
-                cost, nn_mean, nn_max = _cost_and_spacing(pos, self._p_now[1],
-                                                          self._p_now[2], k)
+                        (path_j0 + np.arange(_PATH_BLOCK)) * self.n_guid / self.fdm_hz).tolist()
+                pe, pn = path_block[j]
+                self._p_now = (t, pe, pn)
+                cost, nn_mean, nn_max = _cost_and_spacing(pos, pe, pn, k)
                 if prev_cost is not None:
                     stats.cost_integral += 0.5 * (prev_cost + cost) * dt_g
                 prev_cost = cost

@@ -267,7 +267,7 @@ def main(argv: list[str] | None = None) -> int:
              ("runner, advisor unthreaded", ("advisor.threaded=false",), runner),
              ("runner, no advisor", ("advisor.enabled=false",), runner),
              (f"{stub_label}, threaded", (), with_stub(True)),
-             (f"{stub_label}, threaded, no hand-shake", (), with_stub(False)),
+             (f"{stub_label}, thread, no start wait", (), with_stub(False)),
              (f"{stub_label}, unthreaded", ("advisor.threaded=false",), with_stub(True)),
              ("planar backend", ("fdm=planar",), runner),
              ("planar backend, no advisor", ("fdm=planar", "advisor.enabled=false"), runner)]
@@ -310,7 +310,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"median of {args.repeat} rounds (each: the baseline, then every case); two compiled "
           f"loops in two threads took {cores[0]:.2f}x / {cores[1]:.2f}x one, before / after (1.0: "
           f"two free cores)")
-    print(f"{'case':38s} {'wall s':>8s} {'x fdm':>7s} {'RTF':>7s}  fdm / guidance / advisor"
+    print(f"{'case':40s} {'wall s':>8s} {'x fdm':>7s} {'RTF':>7s}  fdm / guidance / advisor"
           f"(main thread) / outputs s   advisor update median / p99 ms")
     for label, r in rows.items():
         b = r.get("breakdown_s")
@@ -320,7 +320,7 @@ def main(argv: list[str] | None = None) -> int:
         adv = (f"{1e3 * ac['median']:.2f} / {1e3 * ac['p99']:.2f}"
                if ac.get("median") is not None else "")
         rtf = r.get("realtime_factor")
-        print(f"{label:38s} {r['wall_s']:8.2f} {r['wall_s'] / base:7.2f} "
+        print(f"{label:40s} {r['wall_s']:8.2f} {r['wall_s'] / base:7.2f} "
               f"{(rtf if rtf else args.duration / r['wall_s']):7.1f}  {br:38s} {adv}")
     if args.json:
         args.json.write_text(json.dumps({"scenario": args.scenario, "duration_s": args.duration,
