@@ -18,7 +18,7 @@ Analyses quoted in docs/advisor.md (not timings):
     python tools/bench_advisor.py --saturation     # how much the speed saturation changes things
     python tools/bench_advisor.py --survey         # behaviour 4: advice followed vs never switch
     python tools/bench_advisor.py --kernels        # formation kernels vs cosim.timing's reference
-    python tools/bench_advisor.py --python-share   # update time outside the nogil engine calls
+    python tools/bench_advisor.py --python-share   # update time outside the nogil calls
 """
 
 from __future__ import annotations
@@ -106,8 +106,10 @@ def bench(n: int, updates: int, window: float, step: float, active: bool,
 
 def python_share(n: int, updates: int, window: float, step: float, active: bool,
                  speed_limit: float | None = None, feed_forward: float = 0.0) -> dict:
-    """Median time per update spent outside the engine's compiled (nogil) evaluations: what
-    holds the GIL, and so what a worker-thread advisor contends for with the main thread."""
+    """Median time per update spent outside the compiled (nogil) calls: the engine's
+    evaluations, the fused insertion gradients and the stiffness bound (timed with their thin
+    Python wrappers). What remains holds the GIL: what a worker-thread advisor contends for
+    with the main thread."""
     params = FormationParams(speed_limit=speed_limit, feed_forward=feed_forward)
     length = 22.0 * 80.0 if active else 100000.0
     path = MissionPath.from_waypoints([(0.0, 0.0), (length, 0.0)], speed=22.0)
@@ -128,6 +130,20 @@ def python_share(n: int, updates: int, window: float, step: float, active: bool,
         return got
 
     eng.evaluate = timed
+    model = adv.model
+    wrapped = {name: getattr(model, name) for name in ("insertion_gradients", "stiffness")}
+
+    def timing(fn):
+        def call(*args):
+            t0 = time.perf_counter()
+            got = fn(*args)
+            inner[0] += time.perf_counter() - t0
+            inner[1] += 1
+            return got
+        return call
+
+    for name, fn in wrapped.items():
+        setattr(model, name, timing(fn))
     total, outside, calls = [], [], []
     try:
         for _ in range(updates):
@@ -141,6 +157,8 @@ def python_share(n: int, updates: int, window: float, step: float, active: bool,
             calls.append(inner[1])
     finally:
         eng.evaluate = plain
+        for name in wrapped:
+            delattr(model, name)
     return {"n": n, "case": "active" if active else "steady", "total": float(np.median(total)),
             "outside": float(np.median(outside)), "calls": float(np.mean(calls))}
 
@@ -255,7 +273,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--kernels", action="store_true",
                     help="time engine evaluations of the formation vs the reference problem")
     ap.add_argument("--python-share", action="store_true",
-                    help="time per update outside the compiled engine evaluations (GIL held)")
+                    help="time per update outside the compiled nogil calls (GIL held)")
     ap.add_argument("--n", type=int, nargs="+", default=[3, 5, 10, 20])
     ap.add_argument("--updates", type=int, default=200,
                     help="timed updates for N = 3 (scaled down as 600 / N for larger N)")
@@ -273,17 +291,17 @@ def main(argv: list[str] | None = None) -> None:
                 fn()
         return
     if a.python_share:
-        print(f"Advisor.update outside the nogil engine evaluations, window {a.window:g} s, "
+        print(f"Advisor.update outside its compiled nogil calls, window {a.window:g} s, "
               f"step {a.step:g} s, saturation {a.speed_limit}, feed-forward {a.feed_forward:g}")
         print(f"{'N':>3} {'case':>7} {'update ms':>10} {'outside ms':>11} {'share':>6} "
-              f"{'engine calls':>13}")
+              f"{'nogil calls':>12}")
         for n in a.n:
             m = a.updates if n <= 3 else max(20, min(a.updates, round(600 / n)))
             for active in (False, True):
                 r = python_share(n, m, a.window, a.step, active, a.speed_limit, a.feed_forward)
                 print(f"{r['n']:>3} {r['case']:>7} {r['total'] * 1e3:>10.3f} "
                       f"{r['outside'] * 1e3:>11.3f} {r['outside'] / r['total']:>6.0%} "
-                      f"{r['calls']:>13.1f}")
+                      f"{r['calls']:>12.1f}")
         return
     rows = []
     for n in a.n:
