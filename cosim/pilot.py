@@ -11,8 +11,8 @@ Commands are frozen dataclasses; vehicle ids are 1..N as users see them.
 from __future__ import annotations
 
 import math
-import queue
 import threading
+from collections import deque
 from dataclasses import dataclass
 
 
@@ -70,28 +70,28 @@ class PilotQueue:
     """
 
     def __init__(self, maxsize: int = 1024):
-        self._q: queue.Queue[PilotCommand] = queue.Queue(maxsize=maxsize)
-        self._lock = threading.Lock()   # `dropped += 1` is not atomic across producers
+        self._items: deque[PilotCommand] = deque()
+        self._lock = threading.Lock()   # one lock for the bound check, the append, the count
+        self._maxsize = maxsize
         self.dropped = 0
 
     def put(self, command: PilotCommand) -> bool:
         """Queue ``command``; returns False (and counts it) when the queue is full."""
-        try:
-            self._q.put_nowait(command)
-        except queue.Full:
-            with self._lock:
+        with self._lock:
+            if len(self._items) >= self._maxsize:
                 self.dropped += 1
-            return False
+                return False
+            self._items.append(command)
         return True
 
     def drain(self) -> list[PilotCommand]:
         """Remove and return every waiting command, oldest first."""
-        out: list[PilotCommand] = []
-        while True:
-            try:
-                out.append(self._q.get_nowait())
-            except queue.Empty:
-                return out
+        if not self._items:  # the usual tick: nothing waiting, no lock taken
+            return []
+        with self._lock:
+            out = list(self._items)
+            self._items.clear()
+        return out
 
 
 # ------------------------------------------------------------------------------------------

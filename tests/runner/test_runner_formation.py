@@ -165,18 +165,20 @@ def test_law_sees_the_team_lead_s_ahead():
 
 
 def test_one_feed_forward_drives_the_aircraft_and_the_advisor():
-    """formation.feed_forward: unset = 0.6 for the JSBSim followers, the paper's model (0)
-    for the advisor and the planar backend; a value given is used by the truth and the
-    advisor alike (on JSBSim the advisor then saturated at the aircraft's top airspeed)."""
+    """formation.feed_forward: one c for the truth and the advisor; unset = 0.6 on JSBSim
+    (the advisor's model then saturated at the aircraft's top airspeed), 0 (the paper's
+    model) on the planar backend."""
     from cosim.scenario import ScenarioError
 
     sim = build(load_scenario("survey", ["duration=1"]))
     assert sim.params.feed_forward == _LEADER_FEED_FORWARD == sim.truth.feed_forward_gain
     assert sim.advisor.params == sim.advisor_params
-    assert sim.advisor_params == FormationParams()  # the paper's law (k, k_p, k_c defaults)
-    sim = build(load_scenario("survey", ["duration=1", "formation.feed_forward=0.6"]))
-    assert sim.truth.feed_forward_gain == sim.advisor_params.feed_forward == 0.6
-    assert sim.advisor_params.speed_limit == sim.truth.v_max == 25.5  # aerosonde V_max
+    assert sim.advisor_params == FormationParams(feed_forward=_LEADER_FEED_FORWARD,
+                                                 speed_limit=25.5)  # aerosonde V_max
+    assert sim.truth.v_max == 25.5
+    sim = build(load_scenario("survey", ["duration=1", "formation.feed_forward=0.2"]))
+    assert sim.truth.feed_forward_gain == sim.advisor_params.feed_forward == 0.2
+    assert sim.advisor_params.speed_limit == sim.truth.v_max
     # the followers' command gets c times the leader's measured ground velocity
     sim = build(load_scenario("survey", ["duration=1", "formation.feed_forward=0.3",
                                          "formation.speed_limit_mps=28"]))
