@@ -920,9 +920,8 @@ def _rk4_fleet_sat(mode, x, t, h, nsteps, data, k1, k2, k3, k4, tmp):
     _rk4_impl(mode, x, t, h, nsteps, data, k1, k2, k3, k4, tmp, True)
 
 
-@njit(cache=True, nogil=True)
-def _jac_row_sum(jac, mode, x, t, data, A):
-    jac(mode, x, t, data, A)
+@njit(cache=True, nogil=True, inline="always")
+def _max_abs_row_sum(A):
     r = 0.0
     for i in range(A.shape[0]):
         s = 0.0
@@ -930,6 +929,20 @@ def _jac_row_sum(jac, mode, x, t, data, A):
             s += abs(A[i, k])
         r = max(r, s)
     return r
+
+
+# (the Jacobian kernel is a global here, not an argument: a dispatcher passed as an argument
+# costs tens of microseconds per call to type)
+@njit(cache=True, nogil=True)
+def _stiffness(mode, x, t, data, A):
+    formation_jac(mode, x, t, data, A)
+    return _max_abs_row_sum(A)
+
+
+@njit(cache=True, nogil=True)
+def _stiffness_sat(mode, x, t, data, A):
+    formation_jac_sat(mode, x, t, data, A)
+    return _max_abs_row_sum(A)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -1058,9 +1071,9 @@ class FormationModel:
     def stiffness(self, mode: int, x: np.ndarray, t: float) -> float:
         """Gershgorin's bound max_i sum_k |df_mode/dx|_ik >= |lambda| (1/s), in one compiled
         call (the advisor sizes its RK4 step with it on every tick)."""
-        jac = formation_jac if self.params.speed_limit is None else formation_jac_sat
-        return float(_jac_row_sum(jac, mode, np.asarray(x, dtype=np.float64), float(t),
-                                  self.data, self._jac_buf))
+        fn = _stiffness if self.params.speed_limit is None else _stiffness_sat
+        return float(fn(int(mode), np.asarray(x, dtype=np.float64), float(t), self.data,
+                        self._jac_buf))
 
     def cost(self, x: np.ndarray, t: float) -> float:
         """L(x, t), m^2."""

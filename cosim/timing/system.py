@@ -636,7 +636,7 @@ class SwitchedSystem:
         if ev._running is None or len(ev.sequence) != 1 or ev.sequence[0] != int(seq[0]):
             raise ValueError(f"prefix must evaluate the single mode {int(seq[0])} (the "
                              f"sequence's first), got the sequence {ev.sequence}")
-        if ev.t0 != t0 or ev.step != step or not np.array_equal(ev.x0, x0):
+        if ev.t0 != t0 or ev.step != step or ev.x0.tobytes() != x0.tobytes():
             raise ValueError("prefix must start from the same x0 and t0 with the same step")
         if ev._data != data_bytes:
             raise ValueError("prefix was evaluated with other model data")
