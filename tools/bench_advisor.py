@@ -19,6 +19,7 @@ Analyses quoted in docs/advisor.md (not timings):
     python tools/bench_advisor.py --survey         # behaviour 4: advice followed vs never switch
     python tools/bench_advisor.py --kernels        # formation kernels vs cosim.timing's reference
     python tools/bench_advisor.py --python-share   # update time outside the nogil calls
+    python tools/bench_advisor.py --kernel-calls --n 3   # ns per formation kernel call
 """
 
 from __future__ import annotations
@@ -265,6 +266,70 @@ def kernels(repeats: int = 30) -> None:
             print(f"{n:>3} {name:>24} " + " ".join(f"{b * 1e3:>8.3f}" for b in best))
 
 
+def kernel_calls(n: int = 3, repeats: int = 200_000) -> None:
+    """Each formation kernel called in a compiled loop (best of 5, ns per call), paper model and
+    saturated with feed-forward: the per-step floor of the engine's passes."""
+    from numba import njit
+
+    def looped(kernel, kind):
+        # one loop per argument pattern; t moves so that nothing is hoisted out
+        if kind == "out":
+            @njit
+            def run(mode, x, data, a, b, reps):
+                for r in range(reps):
+                    kernel(mode, x, 100.0 + r * 1e-6, data, a)
+        elif kind == "vjp":
+            @njit
+            def run(mode, x, data, a, b, reps):
+                for r in range(reps):
+                    kernel(mode, x, 100.0 + r * 1e-6, data, b, a)
+        elif kind == "fxx":
+            @njit
+            def run(mode, x, data, a, b, reps):
+                s = 0.0
+                for r in range(reps):
+                    s += kernel(mode, x, 100.0 + r * 1e-6, data, b, b, b)
+                return s
+        elif kind == "cost":
+            @njit
+            def run(mode, x, data, a, b, reps):
+                s = 0.0
+                for r in range(reps):
+                    s += kernel(x, 100.0 + r * 1e-6, data)
+                return s
+        else:  # cost_grad / cost_hess: no mode
+            @njit
+            def run(mode, x, data, a, b, reps):
+                for r in range(reps):
+                    kernel(x, 100.0 + r * 1e-6, data, a)
+        return run
+
+    path = MissionPath.from_waypoints([(0.0, 0.0), (100000.0, 0.0)], speed=22.0)
+    x = _start_positions(n).ravel().copy()
+    v = np.ones(2 * n)
+    vec = np.empty(2 * n)
+    mat = np.empty((2 * n, 2 * n))
+    print(f"formation kernels, N = {n}, ns per call (compiled loop, best of 5)")
+    for label, params in (("paper", FormationParams()),
+                          ("sat 25.5 + ff 0.6", FormationParams(speed_limit=25.5,
+                                                                 feed_forward=0.6))):
+        model = FormationModel(params, path, n)
+        k = model.kernels()
+        cells = []
+        for name, kind, out in (("rhs", "out", vec), ("jac", "out", mat), ("vjp", "vjp", vec),
+                                ("fxx", "fxx", vec), ("cost", "cost", vec),
+                                ("cost_grad", "grad", vec), ("cost_hess", "grad", mat)):
+            run = looped(k[name], kind)
+            run(0, x, model.data, out, v, 10)
+            best = math.inf
+            for _ in range(5):
+                t0 = time.perf_counter()
+                run(0, x, model.data, out, v, repeats)
+                best = min(best, (time.perf_counter() - t0) / repeats)
+            cells.append(f"{name} {best * 1e9:.0f}")
+        print(f"  {label:>18}: " + ", ".join(cells))
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--gains", action="store_true", help="print the default-gain analysis")
@@ -272,6 +337,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--survey", action="store_true", help="print the behaviour-4 numbers")
     ap.add_argument("--kernels", action="store_true",
                     help="time engine evaluations of the formation vs the reference problem")
+    ap.add_argument("--kernel-calls", action="store_true",
+                    help="time each formation kernel in a compiled loop (N = first --n)")
     ap.add_argument("--python-share", action="store_true",
                     help="time per update outside the compiled nogil calls (GIL held)")
     ap.add_argument("--n", type=int, nargs="+", default=[3, 5, 10, 20])
@@ -289,6 +356,9 @@ def main(argv: list[str] | None = None) -> None:
                          (a.kernels, kernels)):
             if flag:
                 fn()
+        return
+    if a.kernel_calls:
+        kernel_calls(a.n[0])
         return
     if a.python_share:
         print(f"Advisor.update outside its compiled nogil calls, window {a.window:g} s, "
