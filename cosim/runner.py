@@ -961,8 +961,7 @@ class CoSimulation:
         published = None
         last_best: Any = ("init",)
         last_now = False
-        if self.realtime:
-            self._warm_up()
+        self._warm_up()
         wall0 = time.perf_counter()
         last_progress = -1.0
         last_behind_warn = -math.inf
@@ -1177,8 +1176,9 @@ class CoSimulation:
 
     def _warm_up(self) -> None:
         # Load the compiled kernels before the wall clock starts, so a real-time run does not
-        # begin a second behind. A throwaway advisor: the real one's state is untouched, so
-        # the run is the same as in fast time.
+        # begin a second behind and the advisor's compute-time statistics and the real-time
+        # factor do not count the loading. A throwaway advisor: the real one's state is
+        # untouched, so the run is the same as without the warm-up.
         pos = self.truth.positions()
         t0 = 0.0
         self._law(pos, t0, self.leader)

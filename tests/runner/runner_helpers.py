@@ -58,19 +58,22 @@ class FakeAdvisor:
     """Stands in for cosim.advisor.Advisor in plumbing tests: a fixed, known policy.
 
     From ``t_on`` on it says "switch now" to ``target`` (unless ``target`` leads); before,
-    it names ``target`` with switch_in = t_on - t. It records every call.
+    it names ``target`` with switch_in = t_on - t. Each instance records its calls; the class
+    keeps its instances in creation order (the run's advisor first; the runner's warm-up
+    makes a throwaway one).
     """
 
-    calls: ClassVar[list] = []
+    instances: ClassVar[list] = []
     target = 2
     t_on = 10.0
 
     def __init__(self, params, path, config):
         self.config = config
-        FakeAdvisor.calls = []
+        self.calls = []
+        FakeAdvisor.instances.append(self)
 
     def update(self, t, positions, leader, pilot_velocity=None):
-        FakeAdvisor.calls.append((t, positions.copy(), leader, pilot_velocity))
+        self.calls.append((t, positions.copy(), leader, pilot_velocity))
         n = positions.shape[0]
         tgt = FakeAdvisor.target
         if leader == tgt:

@@ -175,6 +175,7 @@ def test_pilot_inputs_without_manual_control_are_logged_and_ignored(tmp_path):
 def _fake(monkeypatch, target=2, t_on=10.0):
     monkeypatch.setattr(cosim.advisor, "Advisor", FakeAdvisor)
     FakeAdvisor.target, FakeAdvisor.t_on = target, t_on
+    FakeAdvisor.instances = []
 
 
 def test_advisor_result_takes_effect_one_period_later(tmp_path, monkeypatch):
@@ -187,7 +188,7 @@ def test_advisor_result_takes_effect_one_period_later(tmp_path, monkeypatch):
     snap = np.array(adv["t_snapshot_s"])
     np.testing.assert_allclose(pub - snap, 0.1, atol=1e-9)
     assert snap[0] == 0.0 and len(pub) == 200
-    calls = FakeAdvisor.calls
+    calls = FakeAdvisor.instances[0].calls  # the run's advisor (not the warm-up's)
     assert [round(c[0], 9) for c in calls[:3]] == [0.0, 0.1, 0.2]
     tel = telemetry(tmp_path)
     _, e1, n1 = track(tel, 1)
