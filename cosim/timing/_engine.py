@@ -845,6 +845,132 @@ def _derivs(level, seq, data, T, modes, K, X, XM, LAM, LAMM, node_tau, G, H, KS,
     return _hessian(seq, data, T, modes, K, X, XM, LAM, LAMM, node_tau, H, AN, LN, store_A)
 
 
+def _lam_slope(m, x, t, data, lam, A, Lx, have, out):
+    """out = L_x(x, t) + lam f_x(x, t): minus the costate's time derivative (paper eq. 5).
+
+    Below n = 10 through the Jacobian A (formed here unless ``have``: A and Lx already hold
+    this point's), from n = 10 on through the model's vjp when it has one (as _adj_step).
+    """
+    n = x.shape[0]
+    if HAS_VJP and n >= 10:
+        cost_grad(x, t, data, Lx)
+        vjp(m, x, t, data, lam, out)
+    else:
+        if not have:
+            cost_grad(x, t, data, Lx)
+            jac(m, x, t, data, A)
+        _vecmat(lam, A, out)
+    for k in range(n):
+        out[k] += Lx[k]
+
+
+def _costate_coarse(data, T, modes, K, X, stride, IDX, LAM):
+    """The costate of a computed trajectory at every ``stride``-th node, cheaply.
+
+    RK4 of the continuous costate equation (paper eq. 5), d lam / dt = -(L_x + lam f_x),
+    backwards from lam(tf) = 0 over ``stride`` grid steps at a time; the stage points are grid
+    nodes (the step's ends and its middle node), so nothing is interpolated, and the Jacobian
+    at a step's start serves the next step's end: two Jacobians per ``stride`` steps. Where
+    the ``stride`` steps are not of equal length (the grid's last step, a switching time) or
+    the mode changes inside, it takes single steps (the RK4 midpoint from the cubic Hermite
+    interpolant of the step's ends). Error O(H^4), H = stride x step, against the discrete
+    costate of :func:`_backward` (the exact derivative of the computed cost, four Jacobians
+    per step). IDX receives the node indices reached, LAM the costate there, from the last
+    node backwards (at most K + 1 rows); returns (count, status, t_bad).
+    """
+    n = X.shape[1]
+    Ab = np.empty((n, n))  # f_x and L_x at the step's end node (carried from the last step)
+    Lb = np.empty(n)
+    Am = np.empty((n, n))
+    Lm = np.empty(n)
+    Aa = np.empty((n, n))
+    La = np.empty(n)
+    lam = np.zeros(n)
+    y = np.empty(n)
+    xm = np.empty(n)
+    f0 = np.empty(n)
+    f1 = np.empty(n)
+    g1 = np.empty(n)
+    g2 = np.empty(n)
+    g3 = np.empty(n)
+    g4 = np.empty(n)
+    IDX[0] = K
+    for i in range(n):
+        LAM[0, i] = 0.0
+    cnt = 1
+    j = K
+    carried = False  # Ab, Lb hold node j's values in mode modes[j - 1]
+    last_mode = -1
+    while j > 0:
+        s = stride
+        if s > j:
+            s = j
+        if s % 2 == 1:
+            s -= 1
+        ok = s >= 2
+        if ok:
+            h2 = T[j] - T[j - s // 2]
+            h1 = T[j - s // 2] - T[j - s]
+            ok = abs(h2 - h1) <= 1e-9 * (abs(h1) + abs(h2)) and h1 > 0.0
+            for q in range(j - s, j):
+                if modes[q] != modes[j - 1]:
+                    ok = False
+        m = modes[j - 1]
+        if m != last_mode:
+            carried = False
+        last_mode = m
+        if ok:
+            H = T[j] - T[j - s]
+            tm = T[j - s // 2]
+            for i in range(n):
+                xm[i] = X[j - s // 2, i]
+            jb = j - s
+        else:
+            H = T[j] - T[j - 1]
+            jb = j - 1
+            if H == 0.0:
+                j = jb
+                continue
+            tm = T[jb] + 0.5 * H
+            for i in range(n):
+                y[i] = X[jb, i]
+            rhs(m, y, T[jb], data, f0)
+            for i in range(n):
+                y[i] = X[j, i]
+            rhs(m, y, T[j], data, f1)
+            for i in range(n):
+                xm[i] = 0.5 * (X[jb, i] + X[j, i]) + 0.125 * H * (f0[i] - f1[i])
+        for i in range(n):
+            y[i] = X[j, i]
+        _lam_slope(m, y, T[j], data, lam, Ab, Lb, carried, g1)
+        for i in range(n):
+            f0[i] = lam[i] + 0.5 * H * g1[i]
+        _lam_slope(m, xm, tm, data, f0, Am, Lm, False, g2)
+        for i in range(n):
+            f0[i] = lam[i] + 0.5 * H * g2[i]
+        _lam_slope(m, xm, tm, data, f0, Am, Lm, True, g3)
+        for i in range(n):
+            f0[i] = lam[i] + H * g3[i]
+            y[i] = X[jb, i]
+        _lam_slope(m, y, T[jb], data, f0, Aa, La, False, g4)
+        check = 0.0
+        for i in range(n):
+            lam[i] = lam[i] + H / 6.0 * (g1[i] + 2.0 * g2[i] + 2.0 * g3[i] + g4[i])
+            check += lam[i]
+            Lb[i] = La[i]
+            for k in range(n):
+                Ab[i, k] = Aa[i, k]
+        carried = True
+        if not math.isfinite(check):
+            return cnt, 2, T[jb]
+        j = jb
+        IDX[cnt] = j
+        for i in range(n):
+            LAM[cnt, i] = lam[i]
+        cnt += 1
+    return cnt, 0, 0.0
+
+
 def _insertion(mode, data, T, modes, K, X, LAM, out):
     """out[k] = lam(t_k) (f_mode - f_c)(x(t_k), t_k), c the mode running after node k."""
     n = X.shape[1]
@@ -880,12 +1006,14 @@ _TEMPLATES = (
     "_evaluate",
     "_derivs",
     "_insertion",
+    "_lam_slope",
+    "_costate_coarse",
 )
 
 
 _INLINE = frozenset(
     {"_vecmat", "_vecmat_acc", "_adj_stage", "_adj_vjp", "_adj_step", "_phi", "_matvec",
-     "_matvec_rows", "_ft"}
+     "_matvec_rows", "_ft", "_lam_slope"}
 )
 
 
@@ -897,6 +1025,7 @@ class Bound:
         self.derivs = funcs["_derivs"]
         self.insertion = funcs["_insertion"]
         self.costate_head = funcs["_costate_head"]
+        self.costate_coarse = funcs["_costate_coarse"]
 
 
 def _copy(fn, g, qualname):

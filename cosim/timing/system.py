@@ -110,6 +110,37 @@ class Evaluation:
             object.__setattr__(self, "_head", None)
         return self._costate
 
+    def coarse_costate(self, stride: int = 4) -> tuple[np.ndarray, np.ndarray]:
+        """The costate at about every ``stride``-th node, without the exact sweep.
+
+        RK4 of the costate equation (paper eq. 5) backwards over ``stride`` grid steps at a
+        time, on this trajectory's nodes: about half a Jacobian per grid step instead of the
+        four of ``order >= 1``, error O((stride * step)^4) against :attr:`costate` (which is
+        the exact derivative of the computed cost). For first-order tests such as where an
+        insertion gradient is negative, not for Newton steps. A single-mode evaluation, any
+        order.
+
+        Returns
+        -------
+        (idx, lam) : (k,) int node indices, ascending from 0 to K; (k, n) lam there.
+        """
+        if self._data is None:
+            raise ValueError("coarse_costate needs a single-mode evaluation")
+        if isinstance(stride, bool) or not isinstance(stride, int) or stride < 2:
+            raise ValueError(f"coarse_costate: stride must be an integer >= 2, got {stride!r}")
+        K = self.times.shape[0] - 1
+        n = self.states.shape[1]
+        idx = np.empty(K + 1, dtype=np.int64)
+        lam = np.empty((K + 1, n))
+        data = np.frombuffer(self._data, dtype=np.float64).copy()
+        eng = self._system._engine(n)
+        with np.errstate(all="ignore"):
+            cnt, status, t_bad = eng.costate_coarse(data, self.times, self.modes, K,
+                                                    self.states, stride, idx, lam)
+        if status:
+            raise ValueError(f"non-finite costate during integration at t = {t_bad:.9g} s")
+        return idx[:cnt][::-1].copy(), lam[:cnt][::-1].copy()
+
     def insertion_gradient(self, mode: int) -> np.ndarray:
         """Mode-insertion gradient d(s) = lam(s) (f_mode - f_c)(x(s), s) at the grid nodes.
 
