@@ -485,10 +485,9 @@ class Advisor:
         candidates of the tick).
 
         The costate is ``ev.coarse_costate(_COARSE_STRIDE)``: RK4 of the costate equation over
-        4 grid steps (0.2 s at the default step), within about 1e-5 (relative) of the exact discrete
-        sweep's values
-        and a fifth of its cost. It only places seeds and decides re-seeding; the Newton
-        steps use the exact derivatives.
+        4 grid steps (0.2 s at the default step), within about 1e-5 (relative) of the exact
+        discrete sweep's values at a fifth of its cost. It only places seeds and decides
+        re-seeding; the Newton steps use the exact derivatives.
         """
         assert self.model is not None
         if self._ins is None or self._ins[0] is not ev:

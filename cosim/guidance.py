@@ -58,6 +58,11 @@ __all__ = ["DEFAULT_LEAD_S", "Guidance", "GuidanceConfig", "Setpoints", "lead_po
 #: Default prediction horizon of :func:`lead_positions`, s (see there).
 DEFAULT_LEAD_S = 0.8
 
+#: Defaults of :func:`wait_for_followers`: speed given up per metre of lag, 1/s, and the lag
+#: that counts, in units of k (the runner's compiled guidance tick uses the same).
+WAIT_GAIN = 0.1
+WAIT_SLACK = 1.5
+
 _TWO_PI = 2.0 * math.pi
 
 
@@ -86,7 +91,7 @@ def lead_positions(states, lead_s: float = DEFAULT_LEAD_S):
 
 
 def wait_for_followers(velocity_en, positions, leader: int, k: float, v_min: float,
-                       v_max: float, gain: float = 0.1, slack: float = 1.5):
+                       v_max: float, gain: float = WAIT_GAIN, slack: float = WAIT_SLACK):
     """The autonomous leader's velocity command, slowed while followers lag behind.
 
     A holonomic follower catches up with any leader; a fixed-wing follower flies at most

@@ -39,6 +39,7 @@ from typing import Any
 import numpy as np
 from numba import njit
 
+from cosim.guidance import WAIT_GAIN, WAIT_SLACK
 from cosim.pilot import (
     AdviceFollowingPilot,
     ManualHeadingSpeed,
@@ -258,10 +259,6 @@ def _started_update(started, update, t, positions, leader, pilot_velocity):
 #: Guidance ticks whose path point p(t) the loop evaluates in one call.
 _PATH_BLOCK = 256
 
-#: wait_for_followers' defaults (cosim.guidance): speed given up per metre of lag, 1/s, and
-#: the lag that counts, in units of k.
-_GOVERNOR_GAIN = 0.1
-_GOVERNOR_SLACK = 1.5
 _TWO_PI = 2.0 * math.pi
 _HUGE = 134217729.0   # 2**27 + 1, Veltkamp's splitter
 
@@ -392,7 +389,7 @@ def _guide_fleet(st, vel, leader0, governor, v_min_l, v_max_l, k, ff, cfg, layer
                  hint, held, turn, out):
     """One guidance tick for all N vehicles, in place: the leader's speed governor
     (cosim.guidance.wait_for_followers, when ``governor``), the followers' feed-forward
-    ``ff`` times the leader's ground velocity (_JsbsimTruth.feed_forward), then
+    ``ff`` times the leader's ground velocity, then
     cosim.guidance.Guidance.command for every vehicle, with ``hint`` as the heading hint
     when ``has_hint``.
 
@@ -419,7 +416,7 @@ def _guide_fleet(st, vel, leader0, governor, v_min_l, v_max_l, k, ff, cfg, layer
                     b = -((st[i, 0] - el) * ue + (st[i, 1] - nl) * un)
                     if b > behind:
                         behind = b
-            cap = max(v_min_l, v_max_l - _GOVERNOR_GAIN * max(0.0, behind - _GOVERNOR_SLACK * k))
+            cap = max(v_min_l, v_max_l - WAIT_GAIN * max(0.0, behind - WAIT_SLACK * k))
             if speed > cap:
                 vel[leader0, 0] = ve * cap / speed
                 vel[leader0, 1] = vn * cap / speed
@@ -570,7 +567,6 @@ class _JsbsimTruth:
             DEFAULT_LEAD_S,
             Guidance,
             GuidanceConfig,
-            wait_for_followers,
         )
 
         origin = GeoOrigin(sc.origin.lat_deg, sc.origin.lon_deg, sc.origin.alt_m)
@@ -604,7 +600,6 @@ class _JsbsimTruth:
             self._cmd.append((math.radians(a.heading_deg), a.airspeed_mps, a.altitude_m))
         #: The slowest aircraft's top airspeed, m/s (its guidance's v_max).
         self.v_max = min(g.config.v_max for g in self._guidance)
-        self._wait = wait_for_followers
         #: Lag compensation: the law sees the team this far ahead, s (cosim.guidance).
         self.lead_s = DEFAULT_LEAD_S
         self._k = float(sc.formation.k)
@@ -632,29 +627,12 @@ class _JsbsimTruth:
         # computed by refresh()
         return self._lp.copy()
 
-    def wait_for_followers(self, velocity_en, positions, leader: int, k: float):
-        """The leader's command slowed while followers lag (cosim.guidance)."""
-        cfg = self._guidance[leader - 1].config
-        return self._wait(velocity_en, positions, leader, k, cfg.v_min, cfg.v_max)
-
-    def feed_forward(self, velocities: np.ndarray, leader: int) -> None:
-        """Add ``feed_forward_gain`` times the leader's ground velocity to every follower's
-        command, in place (velocities (N, 2) m/s)."""
-        c = self.feed_forward_gain
-        if c == 0.0:
-            return
-        s = self._states[leader - 1]
-        ve, vn = c * s.ve_mps, c * s.vn_mps
-        for i in range(velocities.shape[0]):
-            if i != leader - 1:
-                velocities[i, 0] += ve
-                velocities[i, 1] += vn
-
     def guide(self, t: float, leader: int, pilot_velocity, velocities) -> None:
         """Fly the law's commands ``velocities`` (N, 2) m/s (modified): an autonomous
-        leader's speed governor (:meth:`wait_for_followers`), the followers' feed-forward
-        (:meth:`feed_forward`), then each vehicle's guidance (cosim.guidance.Guidance) and
-        its autopilot setpoints; in one compiled call, _guide_fleet."""
+        leader's speed governor (cosim.guidance.wait_for_followers), the followers'
+        feed-forward (``feed_forward_gain`` times the leader's ground velocity), then each
+        vehicle's guidance (cosim.guidance.Guidance) and its autopilot setpoints; in one
+        compiled call, _guide_fleet."""
         # A follower near its equilibrium gets a tiny, directionless command: it then holds
         # the leader's heading rather than its own last one.
         lead = leader - 1

@@ -957,10 +957,12 @@ def _costate_coarse(data, T, modes, K, X, stride, IDX, LAM):
         for i in range(n):
             lam[i] = lam[i] + H / 6.0 * (g1[i] + 2.0 * g2[i] + 2.0 * g3[i] + g4[i])
             check += lam[i]
-            Lb[i] = La[i]
-            for k in range(n):
-                Ab[i, k] = Aa[i, k]
-        carried = True
+        if not (HAS_VJP and n >= 10):  # the Jacobian path: this step's start is the next end
+            for i in range(n):
+                Lb[i] = La[i]
+                for k in range(n):
+                    Ab[i, k] = Aa[i, k]
+            carried = True
         if not math.isfinite(check):
             return cnt, 2, T[jb]
         j = jb

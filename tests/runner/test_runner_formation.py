@@ -185,7 +185,8 @@ def test_one_feed_forward_drives_the_aircraft_and_the_advisor():
     assert sim.advisor_params.feed_forward == 0.3 and sim.advisor_params.speed_limit == 28.0
     s = sim.truth._states[0]
     v = np.zeros((3, 2))
-    sim.truth.feed_forward(v, 1)
+    # the guidance tick adds it in place (a pilot-flown leader: no speed governor on top)
+    sim.truth.guide(0.0, 1, np.zeros(2), v)
     np.testing.assert_allclose(v, [[0.0, 0.0], [0.3 * s.ve_mps, 0.3 * s.vn_mps],
                                    [0.3 * s.ve_mps, 0.3 * s.vn_mps]], rtol=1e-15)
     assert abs(s.ve_mps) > 20.0  # flying east at the start
