@@ -799,7 +799,7 @@ class CoSimulation:
                                       speed_limit=sc.formation.speed_limit_mps,
                                       feed_forward=c_truth)
         # The JSBSim followers get c times the leader's measured ground velocity
-        # (_JsbsimTruth.feed_forward), so the law they are commanded from has none of its own.
+        # (in _JsbsimTruth.guide), so the law they are commanded from has none of its own.
         self._law = _FormationLaw(replace(self.params, feed_forward=0.0), self.path,
                                   self.n_vehicles)
         self.sinks = list(sinks)
