@@ -37,7 +37,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from llvmlite import ir
 from numba import njit
+from numba import types as nb_types
+from numba.core import cgutils
+from numba.extending import intrinsic
 
 from cosim.guidance import WAIT_GAIN, WAIT_SLACK
 from cosim.pilot import (
@@ -243,10 +247,156 @@ _START_HANDSHAKE = True
 #: the machine is overloaded; the wait only moves the hand-over, never the result).
 _START_TIMEOUT_S = 0.05
 
+#: How long each side of a hand-over polls a flag, GIL released, before it sleeps on an
+#: Event, s: the worker for its next update, the simulation for the worker to start one and
+#: for its result. Waking a sleeping thread cost 50-200 us on this machine (a futex wake
+#: and a vCPU that went idle), two or three times per advisor period and on the critical
+#: path; a poll sees the flag within nanoseconds (docs/runner.md, "Performance"). The
+#: polls are bounded so a real-time run, whose updates end long before they are due,
+#: wastes at most a millisecond of the second core per period. (0, 0, 0): sleep at once,
+#: the hand-over of a plain Event (bench_runner compares).
+_POLL_S = {"next": 1e-3, "start": 0.2e-3, "result": 1e-3}
 
-def _started_update(started, update, t, positions, leader, pilot_velocity):
-    started.set()
-    return update(t, positions, leader, pilot_velocity=pilot_velocity)
+
+@intrinsic
+def _load_acquire(typingctx, arr, idx):
+    # arr[idx] as an atomic load (acquire): LLVM may not hoist it out of a polling loop, as
+    # it could a plain load that nothing in the loop stores to
+    sig = arr.dtype(arr, nb_types.intp)
+
+    def codegen(context, builder, signature, args):
+        aryty = signature.args[0]
+        ary = context.make_array(aryty)(context, builder, args[0])
+        ptr = cgutils.get_item_pointer(context, builder, aryty, ary, [args[1]])
+        return builder.load_atomic(ptr, "acquire", 8)
+
+    return sig, codegen
+
+
+@intrinsic
+def _sched_yield(typingctx):
+    # the C library's sched_yield(): a poll gives its core away when another thread (the
+    # advisor's, on a machine with one free core) is waiting for it
+    def codegen(context, builder, signature, args):
+        fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(ir.IntType(32), []),
+                                            "sched_yield")
+        return builder.call(fn, [])
+
+    return nb_types.int32(), codegen
+
+
+@njit(cache=True, nogil=True)
+def _poll(flags, i, value, n_polls, set_i, set_value):
+    """Store ``set_value`` in ``flags[set_i]`` (when ``set_i >= 0``), then poll until
+    ``flags[i] >= value``, at most ``n_polls`` times, yielding the core between polls; True
+    when seen. The GIL is released throughout, so the other thread can take it."""
+    if set_i >= 0:
+        flags[set_i] = set_value
+    for _ in range(n_polls):
+        if _load_acquire(flags, i) >= value:
+            return True
+        _sched_yield()
+    return False
+
+
+_POLLS_PER_S = None
+
+
+def _polls_per_s() -> float:
+    """Polls of :func:`_poll` per second on this machine (measured once per process)."""
+    global _POLLS_PER_S
+    if _POLLS_PER_S is None:
+        flags = np.zeros(1, dtype=np.int64)
+        _poll(flags, 0, 1, 10, -1, 0)
+        n = 10_000
+        t0 = time.perf_counter()
+        _poll(flags, 0, 1, n, -1, 0)
+        _POLLS_PER_S = n / max(time.perf_counter() - t0, 1e-6)
+    return _POLLS_PER_S
+
+
+# flags of _AdvisorThread: the sequence number of the last update the simulation has handed
+# over, the worker has started, the worker has finished, and after which the worker has
+# released the GIL (it is back to waiting)
+_REQ, _ACK, _DONE, _IDLE = range(4)
+
+
+class _AdvisorThread:
+    """One worker thread running ``update`` calls one at a time, handed over by flags that
+    both sides poll (:data:`_POLL_S`) and, past the poll, by Events.
+
+    :meth:`submit` hands over an update and (with ``_START_HANDSHAKE``) waits until the
+    worker has started it; :meth:`result` waits for its result (an
+    :class:`_AdvisorFailure` when it raised). The simulation publishes each result before
+    it submits the next update, so there is never more than one in flight.
+    """
+
+    def __init__(self, update: Callable[..., Any]):
+        self._update = update
+        rate = _polls_per_s()
+        self._n = {k: int(v * rate) for k, v in _POLL_S.items()}
+        self._flags = np.zeros(4, dtype=np.int64)
+        self._req, self._ack, self._done = (threading.Event() for _ in range(3))
+        self._seq = 0
+        self._job: tuple = ()
+        self._result: Any = None
+        self._stop = False
+        self._thread = threading.Thread(target=self._run, name="cosim-advisor", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        flags, n_next = self._flags, self._n["next"]
+        seq = 0
+        while True:
+            seq += 1
+            # the worker is idle from here on (GIL released in _poll): the simulation's
+            # result() may return
+            if not _poll(flags, _REQ, seq, n_next, _IDLE, seq - 1):
+                while flags[_REQ] < seq:
+                    self._req.wait()
+                    self._req.clear()
+            self._req.clear()
+            if self._stop:
+                return
+            job = self._job
+            flags[_ACK] = seq
+            self._ack.set()
+            try:
+                t, positions, leader, pv = job
+                result = self._update(t, positions, leader, pilot_velocity=pv)
+            except BaseException as exc:   # reported at publication, the thread lives on
+                result = _AdvisorFailure(exc)
+            self._result = result
+            flags[_DONE] = seq
+            self._done.set()
+
+    def submit(self, t: float, positions: np.ndarray, leader: int,
+               pilot_velocity: np.ndarray | None) -> _AdvisorThread:
+        self._seq += 1
+        seq = self._seq
+        self._ack.clear()
+        self._done.clear()
+        self._job = (t, positions, leader, pilot_velocity)
+        self._flags[_REQ] = seq
+        self._req.set()
+        if _START_HANDSHAKE and not _poll(self._flags, _ACK, seq, self._n["start"], -1, 0):
+            self._ack.wait(_START_TIMEOUT_S)
+        return self
+
+    def result(self) -> Any:
+        """The result of the update in flight (blocks until it is there)."""
+        seq = self._seq
+        if not _poll(self._flags, _IDLE, seq, self._n["result"], -1, 0):
+            while self._flags[_DONE] < seq:
+                self._done.wait()
+        return self._result
+
+    def close(self) -> None:
+        """End the thread after the update it may be in."""
+        self._stop = True
+        self._flags[_REQ] = self._seq + 1
+        self._req.set()
+        self._thread.join()
 
 
 # ------------------------------------------------------------------------------------------
@@ -933,7 +1083,7 @@ class CoSimulation:
         sc = self.scenario
         stats = _Stats()
         status, message = "completed", f"flew {sc.duration:g} s"
-        executor = None
+        worker = None
         tick = 0
         pending = None          # (future or result, t of snapshot)
         published = None
@@ -959,9 +1109,7 @@ class CoSimulation:
             started.append(s)
         try:
             if self.advisor is not None and sc.advisor.threaded:
-                from concurrent.futures import ThreadPoolExecutor
-
-                executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="cosim-advisor")
+                worker = _AdvisorThread(self.advisor.update)
             self._emit(0.0, "run", f"start {sc.name}: {self.n_vehicles} UAVs, fdm {sc.fdm}, "
                                    f"{sc.duration:g} s", fdm=sc.fdm, seed=sc.seed)
             for i, act in enumerate(sc.pilot.actions):
@@ -983,7 +1131,7 @@ class CoSimulation:
                     fut, t_snap = pending
                     pending = None
                     try:
-                        sug = fut.result() if executor is not None else fut
+                        sug = fut.result() if worker is not None else fut
                         if isinstance(sug, _AdvisorFailure):
                             raise sug.error
                     except Exception as exc:
@@ -1098,14 +1246,8 @@ class CoSimulation:
                     w0 = time.perf_counter()
                     snap = self.truth.positions().copy()
                     pv = self.pilot_velocity.copy() if self.pilot_flown else None
-                    if executor is not None and _START_HANDSHAKE:
-                        started = threading.Event()
-                        fut = executor.submit(_started_update, started, self.advisor.update,
-                                              t, snap, self.leader, pv)
-                        started.wait(_START_TIMEOUT_S)
-                    elif executor is not None:
-                        fut = executor.submit(self.advisor.update, t, snap, self.leader,
-                                              pilot_velocity=pv)
+                    if worker is not None:
+                        fut = worker.submit(t, snap, self.leader, pv)
                     else:
                         try:
                             fut = self.advisor.update(t, snap, self.leader,
@@ -1132,8 +1274,8 @@ class CoSimulation:
             message = f"{type(exc).__name__}: {exc}"
             self.error = exc
         finally:
-            if executor is not None:
-                executor.shutdown(wait=True, cancel_futures=True)
+            if worker is not None:
+                worker.close()
             wall = time.perf_counter() - wall0
             t_end = tick / self.fdm_hz
             summary = self._summary(status, message, t_end, wall, stats, published)

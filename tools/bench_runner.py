@@ -12,8 +12,10 @@ compare like with like on the same (possibly loaded) machine:
   the thread, then without the advisor, then the planar backend.
 * ``stub``: the runner with :class:`FixedCostAdvisor` in place of the advisor (a fixed
   compiled part that releases the GIL and a fixed Python part per update), threaded, threaded
-  without the runner's start hand-shake (cosim.runner._START_HANDSHAKE), and unthreaded: how
-  much of an advisor's time the worker thread hides, whatever the advisor's own speed.
+  with the hand-over by Events only (no polls, cosim.runner._POLL_S), threaded without the
+  runner's start hand-shake (cosim.runner._START_HANDSHAKE), and unthreaded: how much of an
+  advisor's time the worker thread hides, whatever the advisor's own speed; then a faster
+  stub (``--fast-stub-ms``, what a fast advisor would get) threaded and unthreaded.
 
 Thread overlap needs a second free core: the table's header says how two compiled loops in
 two threads fared against one (1.0 = two free cores, 2.0 = other jobs leave one).
@@ -229,6 +231,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="the stub advisor's Python part per update, ms")
     ap.add_argument("--stub-segments", type=int, default=1,
                     help="GIL hand-overs per stub update")
+    ap.add_argument("--fast-stub-ms", type=float, default=0.3,
+                    help="compiled part of the fast stub, ms (its Python part is a tenth)")
     ap.add_argument("--formation", action="store_true",
                     help="measure formation quality (spacing) instead of speed")
     args = ap.parse_args(argv)
@@ -252,23 +256,31 @@ def main(argv: list[str] | None = None) -> int:
 
     stub = FixedCostAdvisor(args.stub_compiled_ms, args.stub_python_ms, args.stub_segments)
     stub_label = f"stub {args.stub_compiled_ms:g}+{args.stub_python_ms:g} ms"
+    fast = FixedCostAdvisor(args.fast_stub_ms, 0.1 * args.fast_stub_ms, args.stub_segments)
+    fast_label = f"stub {args.fast_stub_ms:g}+{0.1 * args.fast_stub_ms:g} ms"
 
-    def with_stub(handshake: bool):
+    def with_stub(advisor, handshake: bool = True, polls: bool = True):
         def run_case(sc_, out):
-            saved = cosim.runner._START_HANDSHAKE
+            saved = cosim.runner._START_HANDSHAKE, cosim.runner._POLL_S
             cosim.runner._START_HANDSHAKE = handshake
+            if not polls:
+                cosim.runner._POLL_S = dict.fromkeys(saved[1], 0.0)
             try:
-                return runner(sc_, out, advisor=stub)
+                return runner(sc_, out, advisor=advisor)
             finally:
-                cosim.runner._START_HANDSHAKE = saved
+                cosim.runner._START_HANDSHAKE, cosim.runner._POLL_S = saved
         return run_case
 
+    unthreaded = ("advisor.threaded=false",)
     cases = [("runner, advisor threaded", (), runner),
-             ("runner, advisor unthreaded", ("advisor.threaded=false",), runner),
+             ("runner, advisor unthreaded", unthreaded, runner),
              ("runner, no advisor", ("advisor.enabled=false",), runner),
-             (f"{stub_label}, threaded", (), with_stub(True)),
-             (f"{stub_label}, thread, no start wait", (), with_stub(False)),
-             (f"{stub_label}, unthreaded", ("advisor.threaded=false",), with_stub(True)),
+             (f"{stub_label}, threaded", (), with_stub(stub)),
+             (f"{stub_label}, thread, no polls", (), with_stub(stub, polls=False)),
+             (f"{stub_label}, thread, no start wait", (), with_stub(stub, handshake=False)),
+             (f"{stub_label}, unthreaded", unthreaded, with_stub(stub)),
+             (f"{fast_label}, threaded", (), with_stub(fast)),
+             (f"{fast_label}, unthreaded", unthreaded, with_stub(fast)),
              ("planar backend", ("fdm=planar",), runner),
              ("planar backend, no advisor", ("fdm=planar", "advisor.enabled=false"), runner)]
     if args.rrd:

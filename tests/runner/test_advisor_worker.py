@@ -1,0 +1,163 @@
+"""The advisor's worker thread (cosim.runner._AdvisorThread): hand-over, failures, endings."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+from runner_helpers import FakeAdvisor, summary
+
+import cosim.advisor
+import cosim.runner as cr
+from cosim.scenario import load_scenario
+from cosim.sinks.tables import tables_identical
+
+
+def _advisor_threads() -> list[threading.Thread]:
+    return [th for th in threading.enumerate() if th.name == "cosim-advisor"]
+
+
+def test_poll_sees_a_set_flag_and_gives_up_after_its_polls():
+    flags = np.zeros(4, dtype=np.int64)
+    assert not cr._poll(flags, 0, 1, 1000, 3, 7)
+    assert flags[3] == 7                                     # stored before polling
+    flags[0] = 2
+    assert cr._poll(flags, 0, 2, 1, -1, 0)
+    assert not cr._poll(flags, 0, 3, 1000, -1, 0)
+
+
+def test_poll_sees_a_flag_set_by_another_thread():
+    # the flag is read by an atomic load: a plain load could be hoisted out of the loop
+    flags = np.zeros(1, dtype=np.int64)
+    threading.Timer(0.01, flags.__setitem__, (0, 1)).start()
+    assert cr._poll(flags, 0, 1, int(5.0 * cr._polls_per_s()), -1, 0)
+
+
+@pytest.mark.parametrize("poll_s", [None, 0.0])
+def test_updates_run_in_order_with_polls_and_with_events_only(monkeypatch, poll_s):
+    if poll_s is not None:
+        monkeypatch.setattr(cr, "_POLL_S", {k: poll_s for k in cr._POLL_S})
+    calls = []
+
+    def update(t, positions, leader, pilot_velocity=None):
+        calls.append((t, leader, pilot_velocity))
+        if t % 3 == 0:
+            time.sleep(2e-3)   # longer than every poll: the Event hand-over
+        return (t, float(positions.sum()), threading.current_thread().name)
+
+    w = cr._AdvisorThread(update)
+    try:
+        for i in range(50):
+            pv = np.array([1.0, 2.0]) if i % 2 else None
+            h = w.submit(float(i), np.full((3, 2), float(i)), 1 + i % 3, pv)
+            if i % 5 == 0:
+                time.sleep(3e-3)   # the worker is past its poll and sleeps
+            assert h.result() == (float(i), 6.0 * i, "cosim-advisor")
+    finally:
+        w.close()
+    assert [c[0] for c in calls] == [float(i) for i in range(50)]
+    assert [c[1] for c in calls] == [1 + i % 3 for i in range(50)]
+    assert calls[1][2].tolist() == [1.0, 2.0] and calls[0][2] is None
+    assert not w._thread.is_alive()
+
+
+def test_a_failing_update_is_returned_and_the_worker_goes_on():
+    def update(t, positions, leader, pilot_velocity=None):
+        if t == 1.0:
+            raise ValueError("boom")
+        if t == 2.0:
+            raise SystemExit(3)   # not an Exception: the thread must survive it too
+        return t
+
+    w = cr._AdvisorThread(update)
+    try:
+        out = [w.submit(float(i), np.zeros((2, 2)), 1, None).result() for i in range(4)]
+    finally:
+        w.close()
+    assert out[0] == 0.0 and out[3] == 3.0
+    assert isinstance(out[1], cr._AdvisorFailure) and str(out[1].error) == "boom"
+    assert isinstance(out[2], cr._AdvisorFailure) and isinstance(out[2].error, SystemExit)
+
+
+def test_close_waits_for_the_update_in_flight():
+    done = []
+
+    def update(t, positions, leader, pilot_velocity=None):
+        time.sleep(0.05)
+        done.append(t)
+        return t
+
+    w = cr._AdvisorThread(update)
+    w.submit(0.0, np.zeros((2, 2)), 1, None)
+    w.close()
+    assert done == [0.0] and not w._thread.is_alive()
+
+
+def _fig4(*extra: str):
+    return load_scenario("fig4-leader-switch", ["fdm=planar", *extra])
+
+
+@pytest.mark.parametrize("poll_s", [None, 0.0])
+def test_threaded_runs_with_and_without_polls_equal_inline(tmp_path, monkeypatch, poll_s):
+    class Slow(FakeAdvisor):   # answers after a while, so results wait for the worker
+        def update(self, t, positions, leader, pilot_velocity=None):
+            time.sleep(1.5e-3 if round(10 * t) % 4 == 0 else 0.0)
+            return super().update(t, positions, leader, pilot_velocity)
+
+    monkeypatch.setattr(cosim.advisor, "Advisor", Slow)
+    FakeAdvisor.target, FakeAdvisor.t_on = 2, 8.0
+    if poll_s is not None:
+        monkeypatch.setattr(cr, "_POLL_S", {k: poll_s for k in cr._POLL_S})
+    base = ["duration=20", "pilot.advice.reaction_delay_s=1.5"]
+    cr.run(_fig4(*base, "advisor.threaded=true"), out_dir=tmp_path / "a", plot=False)
+    cr.run(_fig4(*base, "advisor.threaded=false"), out_dir=tmp_path / "b", plot=False)
+    for name in ("telemetry.parquet", "advisor.parquet"):
+        same, why = tables_identical(pq.read_table(tmp_path / "a" / name),
+                                     pq.read_table(tmp_path / "b" / name))
+        assert same, f"{name}: {why}"
+    assert summary(tmp_path / "a")["leader_changes"] == 1
+    assert not _advisor_threads()
+
+
+class _InterruptAt:
+    """A sink that raises KeyboardInterrupt (as Ctrl-C would) at its first tick at or after
+    ``t``."""
+
+    rate_hz = 10.0
+
+    def __init__(self, t: float):
+        self.t = t
+
+    def start(self, info, queue):
+        pass
+
+    def on_tick(self, snap):
+        if snap.t >= self.t:
+            raise KeyboardInterrupt
+
+    def on_event(self, ev):
+        pass
+
+    def on_advice(self, t, sug):
+        pass
+
+    def close(self, summary):
+        pass
+
+
+def test_ctrl_c_while_an_update_is_in_flight_ends_the_worker(tmp_path, monkeypatch):
+    class Slow(FakeAdvisor):
+        def update(self, t, positions, leader, pilot_velocity=None):
+            time.sleep(0.02)
+            return super().update(t, positions, leader, pilot_velocity)
+
+    monkeypatch.setattr(cosim.advisor, "Advisor", Slow)
+    FakeAdvisor.target, FakeAdvisor.t_on = 2, 100.0
+    res = cr.run(_fig4("duration=10"), out_dir=tmp_path, sinks=[_InterruptAt(2.0)],
+                 plot=False)
+    assert res.status == "interrupted" and res.exit_code == cr.EXIT_INTERRUPTED
+    assert summary(tmp_path)["advisor_updates"] >= 15
+    assert not _advisor_threads()
