@@ -88,6 +88,15 @@ class AdvisorConfig:
     prediction_step : float or None
         Spacing of the predicted trajectories in :attr:`Suggestion.predictions`, s (rounded to
         a multiple of ``step``); None = no predictions.
+    costate_step : float or None
+        RK4 step, s, of the costate behind each :meth:`Advisor.update`'s Newton steps: the
+        gradient and Hessian come from the costate equation (paper eq. 5) integrated over the
+        largest even number of grid steps that fits in it (``SwitchedSystem.evaluate(coarse=
+        ...)``; 4 steps at the default 0.2 s and step 0.05 s, 2.3x less work than the exact
+        derivatives). Their fixed point is within a few ms of the exact optimum on the
+        formation (tests/advisor: tracking and brute force); at 0.4 s it was 0.4 s off.
+        None, or shorter than two steps: the exact derivatives of the discrete cost.
+        :meth:`Advisor.solve` always uses the exact ones.
     """
 
     window: float = 30.0
@@ -102,6 +111,7 @@ class AdvisorConfig:
     min_window: float | None = None
     scan_points: int = 8
     prediction_step: float | None = 0.5
+    costate_step: float | None = 0.2
 
     def __post_init__(self) -> None:
         def num(name: str, lo: float, hi: float = math.inf, lo_open: bool = True) -> None:
@@ -132,6 +142,8 @@ class AdvisorConfig:
             num("min_window", 0.0, self.window)
         if self.prediction_step is not None:
             num("prediction_step", 0.0)
+        if self.costate_step is not None:
+            num("costate_step", 0.0)
 
 
 @dataclass(frozen=True)
@@ -280,6 +292,7 @@ class Advisor:
         self._stay: Any = None  # stay evaluation of this tick, when one was needed anyway
         self._h = config.step  # RK4 step of this tick (split where the law is stiff)
         self._h_div = 1  # step divisor after a blown-up prediction, until the next pilot action
+        self._stride = 0  # grid steps per RK4 step of the Newton steps' costate (0: exact)
         self._now: tuple[int, bool] | None = None  # (best, switch_now) of the last tick
         # (evaluation, node times, insertion gradients there)
         self._ins: tuple[Any, np.ndarray, np.ndarray] | None = None
@@ -359,6 +372,11 @@ class Advisor:
         r = self.model.stiffness(self._current_mode(leader, pilot), x, t)
         split = max(1, math.ceil(r * self.config.step / 2.5))
         self._h = self.config.step / max(split, self._h_div)
+        # grid steps per coarse costate step (0: exact), a count fixed by the configured step:
+        # where the step is split (stiff law) the costate's step shrinks with it
+        cs = self.config.costate_step
+        k = 0 if cs is None else int(cs / self.config.step * (1 + 1e-9)) // 2 * 2
+        self._stride = k if k >= 2 else 0
 
     def _update(self, t: float, x: np.ndarray, leader: int, pilot: bool,
                 t0: float) -> Suggestion:
@@ -403,7 +421,7 @@ class Advisor:
             for q in range(nsteps):
                 taken = max(taken, q + 1)
                 st = newton_step(self._system, s.modes, s.tau, x, lo, hi, self._h,
-                                 prefix=self._stay)
+                                 prefix=self._stay, coarse=self._stride)
                 s.evaluation = st.evaluation
                 s.cost = st.evaluation.cost
                 s.tau = st.tau

@@ -58,7 +58,8 @@ def _percentile(a: list[float], q: float) -> float:
 
 
 def bench(n: int, updates: int, window: float, step: float, active: bool,
-          speed_limit: float | None = None, feed_forward: float = 0.0) -> dict:
+          speed_limit: float | None = None, feed_forward: float = 0.0,
+          costate_step: float | None = 0.2) -> dict:
     """Time ``updates`` phase-2 updates; ``active``: every candidate's optimum in the window."""
     params = FormationParams(speed_limit=speed_limit, feed_forward=feed_forward)
     # "steady": a long straight path, no switch pays off, every candidate rests at the window
@@ -69,7 +70,8 @@ def bench(n: int, updates: int, window: float, step: float, active: bool,
     fleet = PlanarFleet(params, path, _start_positions(n), max_step=0.005)
     for _ in range(600):  # 60 s to settle
         fleet.step(0.1, 1)
-    adv = Advisor(params, path, AdvisorConfig(window=window, step=step, rate=10.0))
+    adv = Advisor(params, path, AdvisorConfig(window=window, step=step, rate=10.0,
+                                              costate_step=costate_step))
     adv.solve(fleet.t, fleet.positions, 1)  # compiles / loads the kernels, enters phase 2
     for _ in range(3):  # warm-up
         fleet.step(0.1, 1)
@@ -96,6 +98,7 @@ def bench(n: int, updates: int, window: float, step: float, active: bool,
         base.append(time.perf_counter() - t0)
     return {
         "n": n,
+        "stride": "exact" if costate_step is None else f"{costate_step:g}",
         "case": "active" if active else "steady",
         "candidates": n - 1,
         "inside": float(np.mean(inside)),
@@ -350,6 +353,9 @@ def main(argv: list[str] | None = None) -> None:
                     help="smooth speed saturation V, m/s (default: off, the paper's model)")
     ap.add_argument("--feed-forward", type=float, default=0.0,
                     help="leader feed-forward c in [0, 1] (default 0, the paper's model)")
+    ap.add_argument("--costate-step", type=float, nargs="+", default=[0.2],
+                    help="AdvisorConfig.costate_step, s (0 = exact derivatives); several: "
+                         "compared in the same run, case by case")
     a = ap.parse_args(argv)
     if a.gains or a.saturation or a.survey or a.kernels:
         for flag, fn in ((a.gains, gains), (a.saturation, saturation), (a.survey, survey),
@@ -377,18 +383,22 @@ def main(argv: list[str] | None = None) -> None:
     for n in a.n:
         m = a.updates if n <= 3 else max(20, min(a.updates, round(600 / n)))
         for active in (False, True):
-            rows.append(bench(n, m, a.window, a.step, active, a.speed_limit, a.feed_forward))
+            for cs in a.costate_step:
+                rows.append(bench(n, m, a.window, a.step, active, a.speed_limit,
+                                  a.feed_forward, cs or None))
     sat = "off" if a.speed_limit is None else f"{a.speed_limit:g} m/s"
     print(f"Advisor.update, phase 2, window {a.window:g} s, step {a.step:g} s "
           f"({round(a.window / a.step)} RK4 steps), 1 switch per candidate, saturation {sat}, "
           f"feed-forward {a.feed_forward:g}")
-    print(f"{'N':>3} {'case':>7} {'cand':>4} {'inside':>6} {'median ms':>10} {'p99 ms':>8} "
-          f"{'x N=3':>6} {'eval ms':>8} {'update/eval':>11}")
-    for case in ("steady", "active"):
-        sel = [r for r in rows if r["case"] == case]
+    print(f"{'N':>3} {'lam dt':>6} {'case':>7} {'cand':>4} {'inside':>6} {'median ms':>10} "
+          f"{'p99 ms':>8} {'x N=3':>6} {'eval ms':>8} {'update/eval':>11}")
+    labels = list(dict.fromkeys(r["stride"] for r in rows))
+    for case, cs in ((c, s) for c in ("steady", "active") for s in labels):
+        sel = [r for r in rows if r["case"] == case and r["stride"] == cs]
         ref = next((r for r in sel if r["n"] == 3), sel[0])
         for r in sel:
-            print(f"{r['n']:>3} {r['case']:>7} {r['candidates']:>4} {r['inside']:>6.1f} "
+            print(f"{r['n']:>3} {r['stride']:>6} {r['case']:>7} {r['candidates']:>4} "
+                  f"{r['inside']:>6.1f} "
                   f"{r['median'] * 1e3:>10.3f} {r['p99'] * 1e3:>8.3f} "
                   f"{r['median'] / ref['median']:>6.1f} {r['eval'] * 1e3:>8.3f} "
                   f"{r['median'] / r['eval']:>11.2f}")
@@ -396,7 +406,8 @@ def main(argv: list[str] | None = None) -> None:
             ns = np.array([r["n"] for r in sel], dtype=float)
             ts = np.array([r["median"] for r in sel])
             slope = np.polyfit(np.log(ns), np.log(ts), 1)[0]
-            print(f"{case}: update time ~ N^{slope:.2f} over N = {int(ns[0])}..{int(ns[-1])}")
+            print(f"{case}, costate step {cs}: update time ~ N^{slope:.2f} over N = "
+                  f"{int(ns[0])}..{int(ns[-1])}")
     print("inside = mean number of candidates whose optimum lies inside the window")
     if not all(math.isfinite(r["median"]) for r in rows):
         raise SystemExit(1)

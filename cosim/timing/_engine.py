@@ -624,11 +624,18 @@ def _matvec_rows(A, S, s, out):
         i += 1
 
 
-def _hessian(seq, data, T, modes, K, X, XM, LAM, LAMM, node_tau, H, AN, LN, store_A):
+def _hessian(seq, data, T, modes, K, X, XM, LAM, LAMM, node_tau, H, AN, LN, store_A, NODES,
+             nn, AMODE):  # fmt: skip
     """Hessian by forward sensitivities S_i (DESIGN.md, "Hessian"), on the forward grid.
 
     S_i is integrated by RK4 with the Jacobian at the step's ends and Hermite midpoint, the
     integrals by Simpson's rule; the costate is the discrete one. Returns (status, t_bad).
+
+    nn = 0: over every grid step from the first switching time's node. nn > 0: over the
+    coarse steps between the ascending nodes NODES[:nn] (the first one that node, every
+    switching time's node among them), each step's midpoint state in XM[start node] and
+    LAM, LN given at those nodes only, and f_x in AN where AMODE gives its mode
+    (:func:`_derivs_coarse`).
     """
     n = X.shape[1]
     M = H.shape[0]
@@ -679,13 +686,17 @@ def _hessian(seq, data, T, modes, K, X, XM, LAM, LAMM, node_tau, H, AN, LN, stor
     for i in range(n):
         xn[i] = X[j0, i]
         lamn[i] = LAM[j0, i]
-    for j in range(j0, K):
+    c_lo = j0 if nn == 0 else 0
+    c_hi = K if nn == 0 else nn - 1
+    for c in range(c_lo, c_hi):
+        j = c if nn == 0 else NODES[c]
+        jn = c + 1 if nn == 0 else NODES[c + 1]
         t = T[j]
         for i in range(n):
             x[i] = xn[i]
             lam[i] = lamn[i]
-            xn[i] = X[j + 1, i]
-            lamn[i] = LAM[j + 1, i]
+            xn[i] = X[jn, i]
+            lamn[i] = LAM[jn, i]
         while na < M and node_tau[na] == j:
             # Switch na: boundary terms, then S_na(tau+) = D.
             a_ = seq[na]
@@ -722,7 +733,7 @@ def _hessian(seq, data, T, modes, K, X, XM, LAM, LAMM, node_tau, H, AN, LN, stor
                 S[na, i] = fa[i] - fb[i]
             na += 1
             have_end = False
-        h = T[j + 1] - t
+        h = T[jn] - t
         m = modes[j]
         if h == 0.0:
             have_end = False
@@ -738,7 +749,7 @@ def _hessian(seq, data, T, modes, K, X, XM, LAM, LAMM, node_tau, H, AN, LN, stor
             A0, A1 = A1, A0
             P0, P1 = P1, P0
         else:
-            if store_A:
+            if store_A or (nn > 0 and AMODE[j] == m):
                 for i in range(n):
                     for k in range(n):
                         A0[i, k] = AN[j, i, k]
@@ -747,15 +758,22 @@ def _hessian(seq, data, T, modes, K, X, XM, LAM, LAMM, node_tau, H, AN, LN, stor
             for i in range(n):
                 Lx0[i] = LN[j, i]
             _phi(m, x, t, data, lam, S, na, P0, Lxx, Jp, Jm, xp, Sa, Sb, LSb)
-        jac(m, xm, tm, data, Am)
-        if store_A and j + 1 < K and modes[j + 1] == m and T[j + 2] > T[j + 1]:
+        jm = (j + jn) // 2
+        if nn > 0 and jn - j >= 2 and AMODE[jm] == m:
             for i in range(n):
                 for k in range(n):
-                    A1[i, k] = AN[j + 1, i, k]
+                    Am[i, k] = AN[jm, i, k]
         else:
-            jac(m, xn, T[j + 1], data, A1)
+            jac(m, xm, tm, data, Am)
+        if (store_A and j + 1 < K and modes[j + 1] == m and T[j + 2] > T[j + 1]) or (
+                nn > 0 and AMODE[jn] == m):
+            for i in range(n):
+                for k in range(n):
+                    A1[i, k] = AN[jn, i, k]
+        else:
+            jac(m, xn, T[jn], data, A1)
         for i in range(n):
-            Lx1[i] = LN[j + 1, i]
+            Lx1[i] = LN[jn, i]
         for s in range(na):
             _matvec_rows(A0, S, s, k1)
             for i in range(n):
@@ -778,7 +796,7 @@ def _hessian(seq, data, T, modes, K, X, XM, LAM, LAMM, node_tau, H, AN, LN, stor
         for i in range(n):
             lamm[i] = 0.5 * (lam[i] + lamn[i]) - 0.125 * h * (k1[i] + Lx0[i] - k3[i] - Lx1[i])
         _phi(m, xm, tm, data, lamm, Smid, na, Pm, Lxx, Jp, Jm, xp, Sa, Sb, LSb)
-        _phi(m, xn, T[j + 1], data, lamn, Snew, na, P1, Lxx, Jp, Jm, xp, Sa, Sb, LSb)
+        _phi(m, xn, T[jn], data, lamn, Snew, na, P1, Lxx, Jp, Jm, xp, Sa, Sb, LSb)
         # Simpson on the step (same order as RK4).
         for a in range(na):
             for b in range(a, na):
@@ -800,7 +818,8 @@ def _hessian(seq, data, T, modes, K, X, XM, LAM, LAMM, node_tau, H, AN, LN, stor
 
 
 def _evaluate(level, seq, tau, x0, t0, tf, step, data, T, modes, node_tau, X, XM, LAM, LAMM, G,
-              H, KS, AN, LN, store_A, JC, PT, PX, PJ, npre):  # fmt: skip
+              H, KS, AN, LN, store_A, JC, PT, PX, PJ, npre, stride, IDX, LC, NODES,
+              AMODE):  # fmt: skip
     """One call: grid, forward, and (level >= 1) costate + gradient, (level >= 2) Hessian.
 
     KS (K, 3, n) keeps the forward stage derivatives, LN (K+1, n) the node cost gradients,
@@ -812,6 +831,7 @@ def _evaluate(level, seq, tau, x0, t0, tf, step, data, T, modes, node_tau, X, XM
     the first switching time are the same computation, so they are copied where their times
     agree bit for bit, and the forward pass starts from there (the results are identical to a
     full pass). npre = 0: no prefix.
+    stride >= 2: the derivatives by :func:`_derivs_coarse` (IDX, LC, NODES its work arrays).
     Returns (status, K, J, t_bad).
     """
     K = _grid(seq, tau, t0, tf, step, T, modes, node_tau)
@@ -828,21 +848,93 @@ def _evaluate(level, seq, tau, x0, t0, tf, step, data, T, modes, node_tau, X, XM
     status, J, t_bad = _forward(x0, data, T, modes, K, X, KS, JC, j0)
     if status != 0 or level < 1:
         return status, K, J, t_bad
+    if stride >= 2:
+        status, t_bad = _derivs_coarse(level, seq, data, T, modes, K, X, XM, LAM, LAMM,
+                                       node_tau, G, H, KS, AN, LN, stride, IDX, LC, NODES, AMODE)
+        return status, K, J, t_bad
     status, t_bad = _backward(seq, data, T, modes, K, X, XM, LAM, node_tau, G, KS, AN, LN,
                               store_A)  # fmt: skip
     if status != 0 or level < 2:
         return status, K, J, t_bad
     status, t_bad = _hessian(seq, data, T, modes, K, X, XM, LAM, LAMM, node_tau, H, AN, LN,
-                             store_A)  # fmt: skip
+                             store_A, NODES, 0, AMODE)  # fmt: skip
     return status, K, J, t_bad
 
 
 def _derivs(level, seq, data, T, modes, K, X, XM, LAM, LAMM, node_tau, G, H, KS, AN, LN,
-            store_A):  # fmt: skip
-    """Costate/gradient (level 1) and Hessian (level 2) on an existing forward pass."""
+            store_A, stride, IDX, LC, NODES, AMODE):  # fmt: skip
+    """Costate/gradient (level 1) and Hessian (level 2) on an existing forward pass
+    (stride >= 2: both up to ``level`` by :func:`_derivs_coarse`)."""
+    if stride >= 2:
+        return _derivs_coarse(level, seq, data, T, modes, K, X, XM, LAM, LAMM, node_tau, G, H,
+                              KS, AN, LN, stride, IDX, LC, NODES, AMODE)
     if level == 1:
         return _backward(seq, data, T, modes, K, X, XM, LAM, node_tau, G, KS, AN, LN, store_A)
-    return _hessian(seq, data, T, modes, K, X, XM, LAM, LAMM, node_tau, H, AN, LN, store_A)
+    return _hessian(seq, data, T, modes, K, X, XM, LAM, LAMM, node_tau, H, AN, LN, store_A,
+                    NODES, 0, AMODE)
+
+
+def _derivs_coarse(level, seq, data, T, modes, K, X, XM, LAM, LAMM, node_tau, G, H, KS, AN, LN,
+                   stride, IDX, LC, NODES, AMODE):  # fmt: skip
+    """Gradient (level >= 1) and Hessian (level 2) of the cost from the coarse costate.
+
+    The costate is :func:`_costate_coarse`'s (RK4 of paper eq. 5 over ``stride`` grid steps,
+    from tf down to the first switching time's node), the gradient the continuous problem's,
+    dJ/dtau_i = lam(tau_i) (f_{a_i} - f_{a_i+1})(x(tau_i)) (paper eq. 6), and the Hessian
+    :func:`_hessian`'s forward sensitivities over the same coarse steps (their midpoints are
+    grid nodes; single steps take the cubic Hermite midpoint). Both are within O(H^4),
+    H = stride x step, of the exact derivatives of the computed cost, at about a fifth of the
+    work. LAM and LN are filled at the coarse nodes only. Returns (status, t_bad).
+    """
+    n = X.shape[1]
+    M = G.shape[0]
+    if M == 0:
+        return 0, 0.0
+    j_lo = node_tau[0]
+    cnt, status, t_bad = _costate_coarse(data, T, modes, K, X, stride, IDX, LC, j_lo, AN, LN,
+                                         AMODE, True)
+    if status != 0:
+        return status, t_bad
+    x = np.empty(n)
+    y = np.empty(n)
+    fa = np.empty(n)
+    fb = np.empty(n)
+    nn = 0
+    for c in range(cnt - 1, -1, -1):
+        j = IDX[c]
+        NODES[nn] = j
+        nn += 1
+        for i in range(n):
+            LAM[j, i] = LC[c, i]
+    for s in range(M):
+        k = node_tau[s]
+        for i in range(n):
+            x[i] = X[k, i]
+        rhs(seq[s], x, T[k], data, fa)
+        rhs(seq[s + 1], x, T[k], data, fb)
+        g = 0.0
+        for i in range(n):
+            g += LAM[k, i] * (fa[i] - fb[i])
+        G[s] = g
+    if level < 2:
+        return 0, 0.0
+    for c in range(nn - 1):
+        ja = NODES[c]
+        jb = NODES[c + 1]
+        if jb - ja >= 2:
+            jm = (ja + jb) // 2
+            for i in range(n):
+                XM[ja, i] = X[jm, i]
+        elif T[jb] > T[ja]:
+            m = modes[ja]
+            h = T[jb] - T[ja]
+            for i in range(n):
+                y[i] = X[jb, i]
+            rhs(m, y, T[jb], data, fb)
+            for i in range(n):
+                XM[ja, i] = 0.5 * (X[ja, i] + X[jb, i]) + 0.125 * h * (KS[ja, 0, i] - fb[i])
+    return _hessian(seq, data, T, modes, K, X, XM, LAM, LAMM, node_tau, H, AN, LN, False,
+                    NODES, nn, AMODE)
 
 
 def _lam_slope(m, x, t, data, lam, A, Lx, have, out):
@@ -864,7 +956,7 @@ def _lam_slope(m, x, t, data, lam, A, Lx, have, out):
         out[k] += Lx[k]
 
 
-def _costate_coarse(data, T, modes, K, X, stride, IDX, LAM):
+def _costate_coarse(data, T, modes, K, X, stride, IDX, LAM, j_stop, AN, LN, AMODE, store):
     """The costate of a computed trajectory at every ``stride``-th node, cheaply.
 
     RK4 of the continuous costate equation (paper eq. 5), d lam / dt = -(L_x + lam f_x),
@@ -876,7 +968,12 @@ def _costate_coarse(data, T, modes, K, X, stride, IDX, LAM):
     interpolant of the step's ends). Error O(H^4), H = stride x step, against the discrete
     costate of :func:`_backward` (the exact derivative of the computed cost, four Jacobians
     per step). IDX receives the node indices reached, LAM the costate there, from the last
-    node backwards (at most K + 1 rows); returns (count, status, t_bad).
+    node backwards down to node ``j_stop`` (at most K + 1 rows; a zero-length step's lower node
+    is recorded too, with the same costate); returns (count, status, t_bad).
+
+    ``store``: also keep, for :func:`_hessian`'s coarse steps, L_x in LN at every node
+    reached and at the block midpoints, and on the Jacobian path f_x in AN there with its mode
+    in AMODE (-1: none kept; a switching node keeps the Jacobian of the mode starting there).
     """
     n = X.shape[1]
     Ab = np.empty((n, n))  # f_x and L_x at the step's end node (carried from the last step)
@@ -901,10 +998,19 @@ def _costate_coarse(data, T, modes, K, X, stride, IDX, LAM):
     j = K
     carried = False  # Ab, Lb hold node j's values in mode modes[j - 1]
     last_mode = -1
-    while j > 0:
+    jac_path = not (HAS_VJP and n >= 10)
+    keep_A = store and jac_path and AN.shape[0] > K  # (AN is a stand-in when too big to keep)
+    if store:
+        for i in range(n):
+            y[i] = X[K, i]
+        cost_grad(y, T[K], data, Lb)
+        for i in range(n):
+            LN[K, i] = Lb[i]
+        AMODE[K] = -1
+    while j > j_stop:
         s = stride
-        if s > j:
-            s = j
+        if s > j - j_stop:
+            s = j - j_stop
         if s % 2 == 1:
             s -= 1
         ok = s >= 2
@@ -929,7 +1035,15 @@ def _costate_coarse(data, T, modes, K, X, stride, IDX, LAM):
             H = T[j] - T[j - 1]
             jb = j - 1
             if H == 0.0:
+                if store:
+                    for i in range(n):
+                        LN[jb, i] = LN[j, i]
+                    AMODE[jb] = -1
                 j = jb
+                IDX[cnt] = j
+                for i in range(n):
+                    LAM[cnt, i] = lam[i]
+                cnt += 1
                 continue
             tm = T[jb] + 0.5 * H
             for i in range(n):
@@ -943,9 +1057,24 @@ def _costate_coarse(data, T, modes, K, X, stride, IDX, LAM):
         for i in range(n):
             y[i] = X[j, i]
         _lam_slope(m, y, T[j], data, lam, Ab, Lb, carried, g1)
+        if keep_A and j == K:
+            for i in range(n):
+                for k in range(n):
+                    AN[K, i, k] = Ab[i, k]
+            AMODE[K] = m
         for i in range(n):
             f0[i] = lam[i] + 0.5 * H * g1[i]
         _lam_slope(m, xm, tm, data, f0, Am, Lm, False, g2)
+        if store and ok:
+            jm = j - s // 2
+            for i in range(n):
+                LN[jm, i] = Lm[i]
+            AMODE[jm] = -1
+            if keep_A:
+                for i in range(n):
+                    for k in range(n):
+                        AN[jm, i, k] = Am[i, k]
+                AMODE[jm] = m
         for i in range(n):
             f0[i] = lam[i] + 0.5 * H * g2[i]
         _lam_slope(m, xm, tm, data, f0, Am, Lm, True, g3)
@@ -953,11 +1082,20 @@ def _costate_coarse(data, T, modes, K, X, stride, IDX, LAM):
             f0[i] = lam[i] + H * g3[i]
             y[i] = X[jb, i]
         _lam_slope(m, y, T[jb], data, f0, Aa, La, False, g4)
+        if store:
+            for i in range(n):
+                LN[jb, i] = La[i]
+            AMODE[jb] = -1
+            if keep_A:
+                for i in range(n):
+                    for k in range(n):
+                        AN[jb, i, k] = Aa[i, k]
+                AMODE[jb] = m
         check = 0.0
         for i in range(n):
             lam[i] = lam[i] + H / 6.0 * (g1[i] + 2.0 * g2[i] + 2.0 * g3[i] + g4[i])
             check += lam[i]
-        if not (HAS_VJP and n >= 10):  # the Jacobian path: this step's start is the next end
+        if jac_path:  # this step's start is the next step's end
             for i in range(n):
                 Lb[i] = La[i]
                 for k in range(n):
@@ -1007,6 +1145,7 @@ _TEMPLATES = (
     "_hessian",
     "_evaluate",
     "_derivs",
+    "_derivs_coarse",
     "_insertion",
     "_lam_slope",
     "_costate_coarse",

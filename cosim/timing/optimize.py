@@ -217,15 +217,18 @@ def newton_step(
     step: float = 1e-3,
     *,
     prefix: Evaluation | None = None,
+    coarse: int = 0,
 ) -> NewtonStep:
     """One on-line step of Algorithm 1 on the horizon [t0, tf] (no line search).
 
     ``tau`` must be feasible (sorted, inside [t0, tf]); an on-line caller whose window moved
     past a switching time clips it first (``RecedingHorizonTracker`` does). The evaluation at
     the old tau is returned with the step, so cost and trajectory come for free. ``prefix``:
-    a single-mode evaluation sharing the forward pass up to tau_1 (``SwitchedSystem.evaluate``).
+    a single-mode evaluation sharing the forward pass up to tau_1; ``coarse``: derivatives from
+    the coarse costate (both as in ``SwitchedSystem.evaluate``).
     """
-    ev = system.evaluate(sequence, tau, x0, t0, tf, step, order=2, prefix=prefix)
+    ev = system.evaluate(sequence, tau, x0, t0, tf, step, order=2, prefix=prefix,
+                         coarse=coarse)
     d, gamma, reg, active = newton_direction(ev.gradient, ev.hessian, ev.tau, ev.t0, ev.tf)
     new = ev.tau + gamma * d
     new = _project(new, ev.t0, ev.tf)  # removes rounding outside the set

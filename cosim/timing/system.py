@@ -136,7 +136,8 @@ class Evaluation:
         eng = self._system._engine(n)
         with np.errstate(all="ignore"):
             cnt, status, t_bad = eng.costate_coarse(data, self.times, self.modes, K,
-                                                    self.states, stride, idx, lam)
+                                                    self.states, stride, idx, lam, 0,
+                                                    _NO_AN, _NO_AN[0], _NO_AMODE, False)
         if status:
             raise ValueError(f"non-finite costate during integration at t = {t_bad:.9g} s")
         return idx[:cnt][::-1].copy(), lam[:cnt][::-1].copy()
@@ -530,11 +531,15 @@ class SwitchedSystem:
                 "KS": np.empty((max(cap - 1, 1), 3, n)),
                 "LN": np.empty((cap, n)),
                 "JC": np.empty(cap),
+                "IDX": np.empty(cap, dtype=np.int64),
+                "LC": np.empty((cap, n)),
+                "NODES": np.empty(cap, dtype=np.int64),
+                "AMODE": np.empty(cap, dtype=np.int64),
             }
             # Node Jacobians are kept for the Hessian pass unless that takes too much memory.
             store = (cap - 1) * n * n <= _MAX_STORED_JACOBIAN_ENTRIES
             b["store_A"] = store
-            b["AN"] = np.empty((max(cap - 1, 1), n, n) if store else (1, n, n))
+            b["AN"] = np.empty((cap, n, n) if store else (1, n, n))
             self._buffers[key] = b
         return b
 
@@ -549,6 +554,7 @@ class SwitchedSystem:
         *,
         order: int = 2,
         prefix: Evaluation | None = None,
+        coarse: int = 0,
     ) -> Evaluation:
         """Cost, gradient and Hessian of J(tau) for a mode sequence.
 
@@ -572,6 +578,15 @@ class SwitchedSystem:
             prediction of a receding-horizon loop): its trajectory up to the grid node before
             ``tau_1`` is this one's too, so the forward pass starts there. The results are the
             same as without (bit for bit); only the work is less.
+        coarse : int
+            0 (default): the exact derivatives of the computed (discrete) cost. An integer >= 2:
+            the continuous problem's derivatives from the costate equation (paper eq. 5)
+            integrated by RK4 over ``coarse`` grid steps at a time on this trajectory's nodes
+            (gradient lam(tau_i) (f_{a_i} - f_{a_i+1}), paper eq. 6; Hessian by the forward
+            sensitivities over the same steps): within O((coarse * step)^4) of the exact ones
+            (about 1e-5 relative at 4 x 0.05 s on the formation) at about a fifth of the
+            work. The cost and trajectory are the same either way; ``costate`` is then None
+            (it is known at the coarse nodes only).
 
         Raises
         ------
@@ -581,28 +596,33 @@ class SwitchedSystem:
         """
         if order not in (0, 1, 2):
             raise ValueError(f"order must be 0, 1 or 2, got {order!r}")
+        if isinstance(coarse, bool) or not isinstance(coarse, int) or coarse < 0 \
+                or coarse == 1:
+            raise ValueError(f"coarse must be 0 or an integer >= 2, got {coarse!r}")
         seq, tau, x0, t0, tf, step = self.check(sequence, tau, x0, t0, tf, step)
         n = x0.size
         M = tau.size
         n_base = (tf - t0) / step
         kmax = max(math.ceil(n_base - 1e-9 * n_base), 1) + M
         data_bytes = self.data.tobytes()
-        key = (seq.tobytes(), tau.tobytes(), x0.tobytes(), t0, tf, step, data_bytes)
+        key = (seq.tobytes(), tau.tobytes(), x0.tobytes(), t0, tf, step, data_bytes, coarse)
         b = self._buf(n, M, kmax)
         eng = self._engine(n)
         last = self._last
         if last is not None and last["key"] == key and last["buf"] is b:
             K, J, level = last["K"], last["J"], last["level"]
             while level < order:
-                level += 1
+                # coarse: gradient and Hessian in one pass (they share the coarse costate)
+                level = order if coarse else level + 1
                 if level == 1:
                     last["stored_A"] = b["store_A"] and (order >= 2 or not self._has_vjp())
                 status, t_bad = eng.derivs(
                     level, seq, self.data, b["T"], b["modes"], K, b["X"], b["XM"], b["LAM"],
                     b["LAMM"], b["node_tau"], b["G"], b["H"], b["KS"], b["AN"], b["LN"],
-                    last["stored_A"],
+                    last["stored_A"], coarse, b["IDX"], b["LC"], b["NODES"], b["AMODE"],
                 )  # fmt: skip
-                self._count(level)
+                for lv in range(last["level"] + 1, level + 1):
+                    self._count(lv)
                 if status:
                     self._last = None
                     self._fail(status, t_bad, b, K)
@@ -618,7 +638,8 @@ class SwitchedSystem:
             stored = b["store_A"] and (order >= 2 or not self._has_vjp())
             args = (order, seq, tau, x0, t0, tf, step, self.data, b["T"], b["modes"],
                     b["node_tau"], b["X"], b["XM"], b["LAM"], b["LAMM"], b["G"], b["H"],
-                    b["KS"], b["AN"], b["LN"], stored, b["JC"], pt, px, pj, npre)
+                    b["KS"], b["AN"], b["LN"], stored, b["JC"], pt, px, pj, npre, coarse,
+                    b["IDX"], b["LC"], b["NODES"], b["AMODE"])
             if self._compiled:  # numba code does not consult numpy's error state
                 status, K, J, t_bad = eng.evaluate(*args)
             else:
@@ -633,7 +654,7 @@ class SwitchedSystem:
             self._last = {"key": key, "buf": b, "K": K, "J": J, "level": order,
                           "stored_A": stored}
         head = None
-        if order >= 1 and M > 0 and b["node_tau"][0] > 0:
+        if order >= 1 and M > 0 and b["node_tau"][0] > 0 and not coarse:
             head = (int(b["node_tau"][0]), self.data.copy())
         return Evaluation(
             cost=float(J),
@@ -641,7 +662,7 @@ class SwitchedSystem:
             hessian=b["H"].copy() if order >= 2 else None,
             times=b["T"][: K + 1].copy(),
             states=b["X"][: K + 1].copy(),
-            _costate=b["LAM"][: K + 1].copy() if order >= 1 else None,
+            _costate=b["LAM"][: K + 1].copy() if order >= 1 and not coarse else None,
             modes=b["modes"][:K].copy(),
             sequence=tuple(seq.tolist()),
             tau=tau,
@@ -702,6 +723,8 @@ class SwitchedSystem:
 _MAX_STORED_JACOBIAN_ENTRIES = 4_000_000  # 32 MB of float64
 
 _NO_PREFIX_T = np.zeros(1)
+_NO_AMODE = np.zeros(1, dtype=np.int64)
+_NO_AN = np.zeros((1, 1, 1))  # typed stand-ins: coarse_costate keeps no Jacobians
 _NO_PREFIX_X: dict = {}
 
 

@@ -192,6 +192,8 @@ def test_predictions_for_display():
     (dict(threshold=-0.1), "threshold must be"), (dict(hysteresis=1.5), "hysteresis must be"),
     (dict(max_switches=3), "max_switches must be 1 or 2"),
     (dict(max_switches=0), "max_switches must be an integer"),
+    (dict(costate_step=0.0), "costate_step must be"),
+    (dict(costate_step=float("nan")), "costate_step must be"),
 ])
 def test_bad_config(kwargs, pattern):
     with pytest.raises(ValueError, match=pattern):
@@ -262,3 +264,27 @@ def test_stiff_spread_formation_gets_a_finer_step():
     for _ in range(300):
         fleet.step(0.1, 1)
     assert adv.update(fleet.t, fleet.positions, 1).step == cfg.step
+
+
+def test_coarse_costate_newton_steps_track_like_the_exact_ones():
+    """The on-line Newton steps on the coarse costate's derivatives (the default) and on the
+    exact ones (costate_step=None) give the same suggestions along a run: the same best
+    vehicle, tau within 0.01 s, merits within 1e-5 of the cost of staying."""
+    fleet = _fleet_at(SAT, SURVEY, 362.0)
+    runs = {}
+    for cs in (0.2, None):
+        adv = Advisor(SAT, SURVEY, AdvisorConfig(window=30.0, step=0.05, costate_step=cs))
+        f = PlanarFleet(SAT, SURVEY, fleet.positions, t0=fleet.t)
+        out = [adv.solve(f.t, f.positions, 1)]
+        for _ in range(100):  # 10 s at 10 Hz
+            f.step(0.1, 1)
+            out.append(adv.update(f.t, f.positions, 1))
+        runs[cs] = out
+    inside = 0
+    for a, b in zip(runs[0.2], runs[None], strict=True):
+        assert a.best == b.best
+        for j in (2, 3):
+            assert a.merits[j] == pytest.approx(b.merits[j], abs=1e-5 * b.stay_cost)
+            assert a.tau[j] == pytest.approx(b.tau[j], abs=0.01)
+            inside += b.tau[j] < b.window[1] - 1e-6
+    assert inside > 150  # the optima were inside the window most of the time (202 of 202)

@@ -66,3 +66,108 @@ def test_coarse_costate_needs_a_single_mode_evaluation():
     ev = system.evaluate([0], [], P.formation_x0(3), 0.0, 10.0, 0.05, order=0)
     with pytest.raises(ValueError, match="stride must be an integer >= 2"):
         ev.coarse_costate(1)
+
+
+# -- derivatives from the coarse costate (SwitchedSystem.evaluate(coarse=...)) ----------------
+
+_CASES = [
+    ([0, 1], [7.03]),          # one switch off the grid
+    ([0, 1], [8.0]),           # one switch on a grid node (a zero-length step)
+    ([0, 1, 2], [5.01, 14.2]),
+    ([0, 1, 0], [6.0, 6.0]),   # coinciding switches
+]
+
+
+@pytest.mark.parametrize("case", range(len(_CASES)))
+def test_coarse_derivatives_converge_to_the_exact_ones(case):
+    """Gradient and Hessian from the coarse costate: the same cost and trajectory, derivatives
+    close to the exact ones of the discrete cost, fourth order in H = stride x step (at
+    H = 0.1-0.2 s; at 0.4 s the single steps around the switches take over)."""
+    seq, tau = _CASES[case]
+    system = P.formation(3)
+    args = (seq, tau, P.formation_x0(3), 0.0, 20.0, 0.05)
+    ex = system.evaluate(*args, order=2)
+    scale_g = np.max(np.abs(ex.gradient))
+    scale_h = np.max(np.abs(ex.hessian))
+    err = {}
+    for stride in (2, 4, 8):
+        co = system.evaluate(*args, order=2, coarse=stride)
+        assert co.cost == ex.cost
+        np.testing.assert_array_equal(co.states, ex.states)
+        assert co.costate is None  # known at the coarse nodes only
+        err[stride] = (np.max(np.abs(co.gradient - ex.gradient)) / scale_g,
+                       np.max(np.abs(co.hessian - ex.hessian)) / scale_h)
+    assert err[2][0] < 1e-4 and err[2][1] < 1e-3, err
+    assert err[4][0] < 1e-3 and err[4][1] < 1e-2, err
+    for which in (0, 1):
+        if err[2][which] > 1e-9:  # (not where both are at rounding level)
+            assert err[4][which] / err[2][which] > 6.0, err  # ~16 for fourth order
+        assert err[8][which] > err[4][which], err
+
+
+def test_coarse_gradient_alone_and_cached_forward_pass():
+    """order=1 gives the coarse gradient (no Hessian); raising the order on the kept forward
+    pass gives the same numbers as a fresh evaluation, and the exact derivatives are never
+    served from a coarse evaluation's cache (or the other way round)."""
+    system = P.formation(3)
+    args = ([0, 1], [7.03], P.formation_x0(3), 0.0, 20.0, 0.05)
+    fresh = system.evaluate(*args, order=2, coarse=4)
+    system.clear_cache()
+    g = system.evaluate(*args, order=1, coarse=4)
+    assert g.hessian is None
+    np.testing.assert_array_equal(g.gradient, fresh.gradient)
+    h = system.evaluate(*args, order=2, coarse=4)
+    np.testing.assert_array_equal(h.hessian, fresh.hessian)
+    exact = system.evaluate(*args, order=2)
+    assert exact.costate is not None and exact.gradient[0] != fresh.gradient[0]
+    again = system.evaluate(*args, order=2, coarse=4)
+    np.testing.assert_array_equal(again.gradient, fresh.gradient)
+
+
+@pytest.mark.parametrize("n", [3, 10])
+def test_coarse_derivatives_compiled_python_and_vjp_paths_agree(n):
+    """The compiled and plain-Python templates, and the vjp path (n = 10, no Jacobians kept
+    for the Hessian pass) against the Jacobian path, give the same coarse derivatives."""
+    data = tk.random_data(7, n, 3)
+    k = dict(tk.KERNELS, fxx=tk.fxx, ft=tk.ft)
+    x0 = np.random.default_rng(7).uniform(-1, 1, n)
+    args = ([0, 2, 1], [0.52, 1.33], x0, 0.0, 2.013, 0.01)
+    ref = SwitchedSystem.from_kernels(n, 3, data=data, **k).evaluate(*args, coarse=4)
+    with_vjp = SwitchedSystem.from_kernels(n, 3, data=data, vjp=tk.vjp, **k)
+    got = with_vjp.evaluate(*args, coarse=4)
+    np.testing.assert_allclose(got.gradient, ref.gradient, rtol=1e-10)
+    np.testing.assert_allclose(got.hessian, ref.hessian, rtol=1e-9, atol=1e-9 * np.abs(
+        ref.hessian).max())
+    if n == 3:
+        py = P.formation(3, compiled=False).evaluate([0, 1, 2], [5.01, 14.2], P.formation_x0(3),
+                                                     0.0, 20.0, 0.05, coarse=4)
+        cc = P.formation(3).evaluate([0, 1, 2], [5.01, 14.2], P.formation_x0(3), 0.0, 20.0,
+                                     0.05, coarse=4)
+        np.testing.assert_allclose(py.gradient, cc.gradient, rtol=1e-11)
+        np.testing.assert_allclose(py.hessian, cc.hessian, rtol=1e-10)
+
+
+def test_newton_on_coarse_derivatives_finds_the_exact_optimum():
+    """Newton steps on the coarse derivatives converge to within milliseconds of the optimum
+    of the discrete cost (the interior switch near 13.9 s of formation_x0)."""
+    from cosim.timing import newton_step, optimize
+
+    system = P.formation(3)
+    x0 = P.formation_x0(3)
+    best = optimize(system, [0, 1], x0, 0.0, 20.0, tau0=[10.0], step=0.05, tol=1e-10)
+    assert best.converged and 12.0 < best.tau[0] < 16.0
+    tau = np.array([11.0])
+    for _ in range(30):
+        st = newton_step(system, [0, 1], tau, x0, 0.0, 20.0, 0.05, coarse=4)
+        tau = st.tau
+        if st.step_norm < 1e-9:
+            break
+    assert st.step_norm < 1e-9
+    assert abs(tau[0] - best.tau[0]) < 2e-3, (tau, best.tau)
+
+
+def test_coarse_must_be_0_or_at_least_2():
+    system = P.formation(3)
+    for bad in (1, -2, 2.0, True):
+        with pytest.raises(ValueError, match="coarse must be 0 or an integer >= 2"):
+            system.evaluate([0, 1], [3.0], P.formation_x0(3), 0.0, 10.0, 0.05, coarse=bad)
