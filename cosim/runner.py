@@ -352,10 +352,9 @@ class _AdvisorThread:
             # the worker is idle from here on (GIL released in _poll): the simulation's
             # result() may return
             if not _poll(flags, _REQ, seq, n_next, _IDLE, seq - 1):
-                while flags[_REQ] < seq:
+                while flags[_REQ] < seq:   # cleared before the check: no wake-up is lost
                     self._req.wait()
                     self._req.clear()
-            self._req.clear()
             if self._stop:
                 return
             job = self._job
@@ -377,9 +376,15 @@ class _AdvisorThread:
         self._ack.clear()
         self._done.clear()
         self._job = (t, positions, leader, pilot_velocity)
-        self._flags[_REQ] = seq
-        self._req.set()
-        if _START_HANDSHAKE and not _poll(self._flags, _ACK, seq, self._n["start"], -1, 0):
+        # The request flag is raised inside the poll, once the GIL is released: the worker,
+        # polling, then finds the GIL free (raised before, it would sleep until the release).
+        # The Event only when the worker does not answer the flag (it is asleep), and always
+        # after the flag, which the worker checks after each wake-up.
+        if not _START_HANDSHAKE:
+            self._flags[_REQ] = seq
+            self._req.set()
+        elif not _poll(self._flags, _ACK, seq, self._n["start"], _REQ, seq):
+            self._req.set()
             self._ack.wait(_START_TIMEOUT_S)
         return self
 

@@ -149,12 +149,17 @@ class FixedCostAdvisor:
             return 0
         n = 1000
         while True:
-            t0 = time.perf_counter()
-            work(n)
-            dt = time.perf_counter() - t0
+            # the fastest of five: a busy machine would otherwise make the stub short
+            dt = min(FixedCostAdvisor._time(work, n) for _ in range(5))
             if dt > 0.02:
                 return max(1, round(n * ms * 1e-3 / dt))
             n *= 4
+
+    @staticmethod
+    def _time(work, n: int) -> float:
+        t0 = time.perf_counter()
+        work(n)
+        return time.perf_counter() - t0
 
     def update(self, t, positions, leader, pilot_velocity=None):
         from types import SimpleNamespace
