@@ -82,9 +82,12 @@ def newton_direction(gradient, hessian, tau, lo, hi, *, tight_tol=None):
         # The on-line case, in plain floats (the same IEEE operations as the array code).
         t1 = float(tau[0])
         sl = [t1 - lo, hi - t1]
+        h = float(H[0, 0])
         if sl[0] > tight_tol and sl[1] > tight_tol:
-            h = float(H[0, 0])
             return _free_newton_1(float(g[0]), 0.5 * (h + h), sl)
+        if (sl[0] > tight_tol) != (sl[1] > tight_tol):
+            return _bound_newton_1(float(g[0]), 0.5 * (h + h), sl, 0 if sl[0] <= tight_tol
+                                   else 1)
     H = 0.5 * (H + H.T)
     slack = _slacks(tau, lo, hi)
     tight = [k for k, s in enumerate(slack.tolist()) if s <= tight_tol]
@@ -151,6 +154,20 @@ def _free_newton_1(g, h, slack):
         if ad < 0.0:
             gamma = min(gamma, max(float(sk), 0.0) / -ad)
     return np.array([d]), float(gamma), bool(h <= floor), ()
+
+
+def _bound_newton_1(g, h, slack, k):
+    """newton_direction for one switching time resting on bound k (0: tau = lo, 1: tau = hi),
+    on floats: the working-set iteration below reduced to its two outcomes. The bound stays
+    active (no step) unless its multiplier (g at lo, -g at hi) is negative, i.e. the cost
+    falls moving inwards; then the free Newton step, kept inside the other bound."""
+    mu = g if k == 0 else -g
+    if not mu < -1e-12 * max(1.0, abs(g)):
+        return np.zeros(1), 1.0, False, (k,)
+    d, gamma, reg, _ = _free_newton_1(g, h, slack)
+    if (d if k == 0 else -d) < -1e-14:  # a regularised step that still points outwards
+        return np.zeros(1), 1.0, False, (k,)
+    return d, gamma, reg, ()
 
 
 def _free_newton(g, H, slack, M):

@@ -235,3 +235,29 @@ def test_newton_direction_one_switch_is_the_floored_newton_step(g, h, t1):
         expected = 1.0 if d[0] == 0 else min(1.0, room / abs(float(d[0])))  # floats: no warning
         assert gamma == pytest.approx(expected, rel=1e-15)
     assert lo - 1e-9 <= t1 + gamma * d[0] <= hi + 1e-9
+
+
+@pytest.mark.parametrize(("t1", "g", "h", "d_exp", "active_exp"), [
+    (0.0, 2.0, 4.0, 0.0, (0,)),       # at lo, the cost rises inwards: stays, bound active
+    (0.0, -2.0, 4.0, 0.5, ()),        # at lo, falls inwards: the free Newton step
+    (0.0, -2.0, -4.0, 0.5, ()),       # ... with a floored (regularised) curvature
+    (10.0, -2.0, 4.0, 0.0, (1,)),     # at hi, mirrored
+    (10.0, 3.0, 2.0, -1.5, ()),
+    (0.0, -40.0, 1.0, 40.0, ()),      # a step past hi is cut to the window (gamma)
+])
+def test_newton_direction_one_switch_on_a_bound(t1, g, h, d_exp, active_exp):
+    """One switching time resting on a window bound (the "switch now" case of the advisor):
+    the bound stays active unless the cost falls moving inwards, and the step is the floored
+    Newton step then, exactly as the general working-set iteration gives for M = 1."""
+    lo, hi = 0.0, 10.0
+    d, gamma, reg, active = newton_direction(np.array([g]), np.array([[h]]), np.array([t1]), lo, hi)
+    assert d[0] == d_exp and active == active_exp
+    assert reg == (d_exp != 0.0 and h < 0.0)
+    assert gamma == (min(1.0, (hi - t1) / d_exp) if d_exp > 0 else
+                     min(1.0, (t1 - lo) / -d_exp) if d_exp < 0 else 1.0)
+    if t1 == lo:
+        # the general iteration on a two-switch problem whose second time is interior and
+        # decoupled agrees on the first one
+        d2, _, _, active2 = newton_direction(np.array([g, 0.0]), np.diag([h, 1.0]),
+                                             np.array([t1, 10.0]), lo, 20.0)
+        assert d2[0] == pytest.approx(d_exp) and (0 in active2) == (0 in active_exp)
