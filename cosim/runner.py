@@ -405,6 +405,228 @@ class _AdvisorThread:
 
 
 # ------------------------------------------------------------------------------------------
+# The advisor in a child process (advisor.threaded = "process"). In a thread, each return of
+# an update to Python waits for the GIL until the simulation blocks, so only the update's
+# compiled parts overlap the FDMs; a child has its own interpreter and runs all of it beside
+# them. The hand-over is the thread's, in shared memory: the request (t, leader, pilot
+# velocity, positions) as float64 and then its flag, the reply pickled into a shared buffer
+# and then its flag; each side polls (_POLL_S) and then sleeps on a pipe, re-checking the
+# flag every _PROCESS_NAP_S, so a wake-up byte lost to a race costs at most that.
+
+#: Longest wait for the child to start (interpreter, imports, compiled kernels), s.
+_PROCESS_START_TIMEOUT_S = 120.0
+#: A sleeping side re-checks its flag (and whether the other side is alive) this often, s.
+_PROCESS_NAP_S = 0.01
+#: Shared reply buffer, bytes (a Suggestion with its predictions pickles to about 11 kB for
+#: three vehicles); a larger reply goes through a pipe.
+_PROCESS_REPLY_BYTES = 1 << 20
+
+# flags of _AdvisorProcess: the last update handed over and finished (sequence numbers; a
+# negative request ends the child), the child / the simulation sleeps on its pipe, the reply's
+# length (-1: in the pipe), the child is ready
+_P_REQ, _P_DONE, _P_CHILD_SLEEPS, _P_MAIN_SLEEPS, _P_LEN, _P_READY = range(6)
+_P_HEAD = 5   # request: t, leader, has a pilot velocity, pilot velocity (2), positions (2N)
+
+
+def _nap(fd: int, timeout: float) -> bool:
+    """Sleep until a wake-up byte arrives on ``fd`` (and read all there are) or ``timeout``
+    s pass; False when the other end has closed."""
+    import os
+    import select
+
+    if select.select([fd], [], [], timeout)[0]:
+        return os.read(fd, 4096) != b""
+    return True
+
+
+def _advisor_process(blob, flags_raw, req_raw, reply_raw, wake_rx, wake_tx, data_tx,
+                     warm) -> None:
+    """The child: warm up on a throwaway copy of the advisor (loads the compiled kernels),
+    then run updates until the request flag goes negative or the simulation is gone."""
+    import os
+    import pickle
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)   # Ctrl-C is the simulation's to handle
+    flags = np.frombuffer(flags_raw, dtype=np.int64)
+    req = np.frombuffer(req_raw, dtype=np.float64)
+    reply = np.frombuffer(reply_raw, dtype=np.uint8)
+    try:
+        advisor = pickle.loads(blob)
+        pickle.loads(blob).update(*warm)
+    except Exception as exc:   # reported by every update
+        advisor = _AdvisorFailure(exc)
+    n_next = int(_POLL_S["next"] * _polls_per_s())
+    rx, tx = wake_rx.fileno(), wake_tx.fileno()
+    flags[_P_READY] = 1
+    seq = 0
+    try:
+        while True:
+            seq += 1
+            if not _poll(flags, _P_REQ, seq, n_next, -1, 0):
+                while 0 <= flags[_P_REQ] < seq:
+                    flags[_P_CHILD_SLEEPS] = 1
+                    if 0 <= flags[_P_REQ] < seq and not _nap(rx, _PROCESS_NAP_S):
+                        return
+                    flags[_P_CHILD_SLEEPS] = 0
+            if flags[_P_REQ] < 0:
+                return
+            pv = req[3:5].copy() if req[2] != 0.0 else None
+            try:
+                if isinstance(advisor, _AdvisorFailure):
+                    raise advisor.error
+                out = ("ok", advisor.update(float(req[0]), req[_P_HEAD:].reshape(-1, 2).copy(),
+                                            int(req[1]), pilot_velocity=pv))
+            except Exception as exc:
+                out = ("err", exc)
+            try:
+                data = pickle.dumps(out, protocol=pickle.HIGHEST_PROTOCOL)
+            except Exception as exc:   # an unpicklable suggestion or exception
+                data = pickle.dumps(("err", RuntimeError(
+                    f"advisor reply not picklable: {type(exc).__name__}: {exc}")))
+            if len(data) <= reply.size:
+                reply[:len(data)] = np.frombuffer(data, dtype=np.uint8)
+                flags[_P_LEN] = len(data)
+            else:
+                flags[_P_LEN] = -1
+                data_tx.send_bytes(data)
+            flags[_P_DONE] = seq
+            if flags[_P_MAIN_SLEEPS]:
+                os.write(tx, b"!")
+    except (OSError, EOFError):   # the simulation is gone
+        return
+
+
+class _AdvisorProcess:
+    """A child process running ``advisor``'s updates one at a time, with the interface of
+    :class:`_AdvisorThread` (the simulation publishes each result before the next update).
+
+    Parameters
+    ----------
+    advisor
+        Picklable, with ``update(t, positions, leader, pilot_velocity=None)``; the child gets
+        a copy in its current state, the original is never called.
+    n_vehicles : int
+    warm : tuple
+        (t, positions (N, 2), leader) of the child's warm-up update, on a throwaway copy.
+    """
+
+    def __init__(self, advisor: Any, n_vehicles: int, warm: tuple):
+        import multiprocessing
+        import pickle
+        import signal
+
+        try:
+            blob = pickle.dumps(advisor, protocol=pickle.HIGHEST_PROTOCOL)
+        except Exception as exc:
+            raise ValueError(f"advisor.threaded = 'process' needs a picklable advisor: "
+                             f"{type(exc).__name__}: {exc}") from None
+        # spawn, not fork: this process has JSBSim loaded and may have sink threads
+        ctx = multiprocessing.get_context("spawn")
+        flags_raw = ctx.RawArray("q", 8)
+        req_raw = ctx.RawArray("d", _P_HEAD + 2 * n_vehicles)
+        reply_raw = ctx.RawArray("B", _PROCESS_REPLY_BYTES)
+        self._flags = np.frombuffer(flags_raw, dtype=np.int64)
+        self._req = np.frombuffer(req_raw, dtype=np.float64)
+        self._reply = np.frombuffer(reply_raw, dtype=np.uint8)
+        c_rx, self._c_tx = ctx.Pipe(duplex=False)   # wakes the child
+        self._m_rx, m_tx = ctx.Pipe(duplex=False)   # wakes the simulation
+        self._d_rx, d_tx = ctx.Pipe(duplex=False)   # replies too large for the buffer
+        self._proc = ctx.Process(
+            target=_advisor_process, name="cosim-advisor", daemon=True,
+            args=(blob, flags_raw, req_raw, reply_raw, c_rx, m_tx, d_tx, warm))
+        # The child inherits an ignored SIGINT (CPython then installs no handler of its own),
+        # so a Ctrl-C during its start-up prints no traceback from it.
+        main = threading.current_thread() is threading.main_thread()
+        old = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
+        try:
+            self._proc.start()
+        finally:
+            if main:
+                signal.signal(signal.SIGINT, old)
+        for end in (c_rx, m_tx, d_tx):
+            end.close()
+        self._n_result = int(_POLL_S["result"] * _polls_per_s())
+        self._seq = 0
+        self._dead: Exception | None = None
+
+    def wait_ready(self, timeout: float = _PROCESS_START_TIMEOUT_S) -> None:
+        """Wait until the child has warmed up (or has failed to start: every update then
+        fails, and says why)."""
+        t_end = time.perf_counter() + timeout
+        while not self._flags[_P_READY]:
+            if not self._proc.is_alive() or time.perf_counter() > t_end:
+                self._gone()
+                return
+            time.sleep(1e-3)
+
+    def _gone(self) -> None:
+        if self._proc.is_alive():   # too slow to start: it would answer out of turn
+            self._proc.terminate()
+            self._proc.join(1.0)
+        self._dead = RuntimeError(f"advisor process gone (exit code {self._proc.exitcode})")
+
+    def submit(self, t: float, positions: np.ndarray, leader: int,
+               pilot_velocity: np.ndarray | None) -> _AdvisorProcess:
+        req = self._req
+        req[0] = t
+        req[1] = leader
+        req[2] = 0.0 if pilot_velocity is None else 1.0
+        if pilot_velocity is not None:
+            req[3:5] = pilot_velocity
+        req[_P_HEAD:] = positions.reshape(-1)
+        self._seq += 1
+        self._flags[_P_REQ] = self._seq
+        if self._flags[_P_CHILD_SLEEPS] and self._dead is None:
+            self._write_wake()
+        return self
+
+    def _write_wake(self) -> None:
+        import os
+
+        try:
+            os.write(self._c_tx.fileno(), b"!")
+        except OSError:
+            pass   # the child is gone; result() says so
+
+    def result(self) -> Any:
+        """The reply to the update in flight: its Suggestion, or its exception raised; a
+        RuntimeError when the child is gone."""
+        flags, seq = self._flags, self._seq
+        if self._dead is None and not _poll(flags, _P_DONE, seq, self._n_result, -1, 0):
+            while flags[_P_DONE] < seq:
+                flags[_P_MAIN_SLEEPS] = 1
+                if flags[_P_DONE] < seq and (not _nap(self._m_rx.fileno(), _PROCESS_NAP_S)
+                                             or not self._proc.is_alive()):
+                    if flags[_P_DONE] < seq:
+                        self._gone()
+                        break
+                flags[_P_MAIN_SLEEPS] = 0
+        flags[_P_MAIN_SLEEPS] = 0
+        if self._dead is not None:
+            raise self._dead
+        import pickle
+
+        n = int(flags[_P_LEN])
+        kind, value = pickle.loads(self._reply[:n].tobytes() if n >= 0
+                                   else self._d_rx.recv_bytes())
+        if kind == "err":
+            raise value
+        return value
+
+    def close(self) -> None:
+        """End the child (after the update it may be in) and reap it."""
+        self._flags[_P_REQ] = -1
+        self._write_wake()
+        self._proc.join(1.0)
+        if self._proc.is_alive():
+            self._proc.terminate()
+            self._proc.join(1.0)
+        for end in (self._c_tx, self._m_rx, self._d_rx):
+            end.close()
+
+
+# ------------------------------------------------------------------------------------------
 # Compiled per-tick work. At every guidance tick the runner's own Python used to cost about
 # half of the aircraft's JSBSim time (docs/runner.md, "Performance"), mostly in many small
 # calls whose code and data the 18 JSBSim steps between two ticks evict from the caches. These
@@ -1007,6 +1229,9 @@ class CoSimulation:
             p = self.advisor_params
             self.advisor = Advisor(p, self.path, cfg)
             self._advisor_factory = lambda: Advisor(p, self.path, cfg)
+        #: Where the advisor's updates run (advisor.threaded): "thread", "process", "inline".
+        self.worker = {True: "thread", False: "inline"}.get(sc.advisor.threaded,
+                                                             sc.advisor.threaded)
         self._ran = False
 
     # -- events ------------------------------------------------------------------------------
@@ -1094,7 +1319,22 @@ class CoSimulation:
         published = None
         last_best: Any = ("init",)
         last_now = False
-        self._warm_up()
+        proc = None
+        if self.advisor is not None and self.worker == "process":
+            # the child starts (interpreter, imports, compiled kernels) while this process
+            # warms up; the clock starts when it is ready
+            a0 = time.perf_counter()
+            proc = _AdvisorProcess(self.advisor, self.n_vehicles,
+                                   (0.0, self.truth.positions(), self.leader))
+        try:
+            self._warm_up(advisor=proc is None)
+            if proc is not None:
+                proc.wait_ready()
+                stats.timing["advisor_start_s"] = time.perf_counter() - a0
+        except BaseException:
+            if proc is not None:
+                proc.close()
+            raise
         wall0 = time.perf_counter()
         last_progress = -1.0
         last_behind_warn = -math.inf
@@ -1105,6 +1345,8 @@ class CoSimulation:
                 s.start(self.info, self.queue)
             except Exception as exc:
                 # e.g. a port in use or no viewer to spawn: nothing has flown yet
+                if proc is not None:
+                    proc.close()
                 for done in started:
                     try:
                         done.close({"status": "error", "message": f"{exc}"})
@@ -1113,8 +1355,10 @@ class CoSimulation:
                 raise ValueError(f"{type(s).__name__} could not start: {exc}") from exc
             started.append(s)
         try:
-            if self.advisor is not None and sc.advisor.threaded:
+            if self.advisor is not None and self.worker == "thread":
                 worker = _AdvisorThread(self.advisor.update)
+            elif proc is not None:
+                worker = proc
             self._emit(0.0, "run", f"start {sc.name}: {self.n_vehicles} UAVs, fdm {sc.fdm}, "
                                    f"{sc.duration:g} s", fdm=sc.fdm, seed=sc.seed)
             for i, act in enumerate(sc.pilot.actions):
@@ -1279,9 +1523,13 @@ class CoSimulation:
             message = f"{type(exc).__name__}: {exc}"
             self.error = exc
         finally:
-            if worker is not None:
-                worker.close()
             wall = time.perf_counter() - wall0
+            if worker is not None or proc is not None:
+                # after the flight, as the start is before it (a child process takes about
+                # 0.1 s to end)
+                c0 = time.perf_counter()
+                (worker or proc).close()
+                stats.timing["advisor_stop_s"] = time.perf_counter() - c0
             t_end = tick / self.fdm_hz
             summary = self._summary(status, message, t_end, wall, stats, published)
             try:
@@ -1299,7 +1547,7 @@ class CoSimulation:
         return RunResult(status=status, exit_code=code, message=message, summary=summary,
                          out_dir=self.out_dir)
 
-    def _warm_up(self) -> None:
+    def _warm_up(self, advisor: bool = True) -> None:
         # Load the compiled kernels before the wall clock starts, so a real-time run does not
         # begin a second behind and the advisor's compute-time statistics and the real-time
         # factor do not count the loading. A throwaway advisor: the real one's state is
@@ -1307,7 +1555,7 @@ class CoSimulation:
         pos = self.truth.positions()
         t0 = 0.0
         self._law(pos, t0, self.leader)
-        if self.advisor is not None:
+        if self.advisor is not None and advisor:
             try:
                 self._advisor_factory().update(t0, pos.copy(), self.leader)
             except Exception:

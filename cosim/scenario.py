@@ -156,9 +156,11 @@ class AdvisorSection(_Section):
         "'switch now' only when merit > this fraction of the cost of staying"))
     hysteresis: float = Field(0.5, ge=0.0, le=1.0, description=(
         "an active 'switch now' holds until merit < hysteresis * merit_threshold * stay cost"))
-    threaded: bool = Field(True, description=(
-        "run updates in a worker thread; results take effect one advisor period later either "
-        "way, so threaded and unthreaded runs are identical"))
+    threaded: bool | Literal["process"] = Field(True, description=(
+        "run updates in a worker thread (true), in the simulation's thread (false) or in a "
+        "child process (\"process\": the whole update beside the FDMs, not only its compiled "
+        "parts; about 0.7 s to start); results take effect one advisor period later in every "
+        "case, so all three give identical runs"))
 
 
 class WindSection(_Section):

@@ -85,3 +85,38 @@ class FakeAdvisor:
                               0.0 if now else FakeAdvisor.t_on - t, now, merits,
                               {tgt: max(t, FakeAdvisor.t_on)},
                               phase=2, compute_time=1e-4 * (1 + math.sin(t)) )
+
+
+class FlakyAdvisor(FakeAdvisor):
+    """A :class:`FakeAdvisor` whose updates on the states at 5.0, 5.1 and 5.2 s raise (a
+    module-level class: an advisor in a child process is pickled by reference)."""
+
+    def update(self, t, positions, leader, pilot_velocity=None):
+        if 5.0 <= t < 5.25:
+            raise ValueError("non-finite state during integration")
+        return super().update(t, positions, leader, pilot_velocity)
+
+
+class SlowAdvisor(FakeAdvisor):
+    """A :class:`FakeAdvisor` that takes ``delay_s`` (2 ms) per update, and 20 ms from
+    ``slow_from`` s on: its results are not there when the runner first looks."""
+
+    delay_s = 2e-3
+    slow_from = math.inf
+
+    def update(self, t, positions, leader, pilot_velocity=None):
+        import time
+
+        time.sleep(0.02 if t >= self.slow_from else self.delay_s)
+        return super().update(t, positions, leader, pilot_velocity)
+
+
+class DyingAdvisor(FakeAdvisor):
+    """A :class:`FakeAdvisor` whose process exits (as on a crash) at its update at 3 s."""
+
+    def update(self, t, positions, leader, pilot_velocity=None):
+        import os
+
+        if t >= 3.0:
+            os._exit(7)
+        return super().update(t, positions, leader, pilot_velocity)

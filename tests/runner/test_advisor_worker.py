@@ -1,4 +1,5 @@
-"""The advisor's worker thread (cosim.runner._AdvisorThread): hand-over, failures, endings."""
+"""The advisor's worker: thread (cosim.runner._AdvisorThread) and child process
+(_AdvisorProcess): hand-over, identical runs, failures, endings."""
 
 from __future__ import annotations
 
@@ -8,7 +9,14 @@ import time
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
-from runner_helpers import FakeAdvisor, summary
+from runner_helpers import (
+    DyingAdvisor,
+    FakeAdvisor,
+    FlakyAdvisor,
+    SlowAdvisor,
+    events,
+    summary,
+)
 
 import cosim.advisor
 import cosim.runner as cr
@@ -161,3 +169,85 @@ def test_ctrl_c_while_an_update_is_in_flight_ends_the_worker(tmp_path, monkeypat
     assert res.status == "interrupted" and res.exit_code == cr.EXIT_INTERRUPTED
     assert summary(tmp_path)["advisor_updates"] >= 15
     assert not _advisor_threads()
+
+
+# -- the advisor in a child process (advisor.threaded = "process") --------------------------
+
+
+def _no_children() -> bool:
+    import multiprocessing
+
+    return not multiprocessing.active_children()
+
+
+def test_process_worker_runs_equal_inline(tmp_path, monkeypatch):
+    # the child unpickles a fresh runner_helpers: its FakeAdvisor has the class defaults
+    monkeypatch.setattr(cosim.advisor, "Advisor", SlowAdvisor)
+    monkeypatch.setattr(FakeAdvisor, "target", 2)
+    monkeypatch.setattr(FakeAdvisor, "t_on", 10.0)
+    base = ["duration=20", "pilot.advice.reaction_delay_s=1.5"]
+    res = cr.run(_fig4(*base, 'advisor.threaded="process"'), out_dir=tmp_path / "a",
+                 plot=False)
+    cr.run(_fig4(*base, "advisor.threaded=false"), out_dir=tmp_path / "b", plot=False)
+    for name in ("telemetry.parquet", "advisor.parquet"):
+        same, why = tables_identical(pq.read_table(tmp_path / "a" / name),
+                                     pq.read_table(tmp_path / "b" / name))
+        assert same, f"{name}: {why}"
+    s = summary(tmp_path / "a")
+    assert res.success and s["leader_changes"] == 1 and s["advisor_updates"] == 200
+    assert s["wall_breakdown_s"]["advisor_start_s"] > 0.0
+    assert _no_children()
+
+
+@pytest.mark.slow
+def test_process_worker_with_the_real_advisor_equals_inline(tmp_path):
+    base = ["duration=45", "pilot.advice.reaction_delay_s=1.5"]
+    cr.run(_fig4(*base, "advisor.threaded=process"), out_dir=tmp_path / "a", plot=False)
+    cr.run(_fig4(*base, "advisor.threaded=false"), out_dir=tmp_path / "b", plot=False)
+    for name, drop in (("telemetry.parquet", []), ("advisor.parquet", ["compute_time_s"])):
+        a = pq.read_table(tmp_path / "a" / name).drop_columns(drop)
+        b = pq.read_table(tmp_path / "b" / name).drop_columns(drop)
+        same, why = tables_identical(a, b)
+        assert same, f"{name}: {why}"
+    assert summary(tmp_path / "a")["suggestions_accepted"] >= 1
+
+
+def test_process_worker_failing_update_is_logged_and_the_flight_goes_on(tmp_path,
+                                                                         monkeypatch):
+    monkeypatch.setattr(cosim.advisor, "Advisor", FlakyAdvisor)
+    res = cr.run(_fig4("duration=10", "advisor.threaded=process"), out_dir=tmp_path)
+    assert res.status == "completed"
+    s = summary(tmp_path)
+    assert s["advisor_errors"] == 3 and "non-finite" in s["advisor_first_error"]
+    warn = [e for e in events(tmp_path) if e["kind"] == "warning" and "advisor" in e["message"]]
+    assert [round(e["t"], 6) for e in warn] == [5.1, 5.2, 5.3]
+    assert _no_children()
+
+
+def test_process_worker_that_dies_fails_every_later_update(tmp_path, monkeypatch):
+    monkeypatch.setattr(cosim.advisor, "Advisor", DyingAdvisor)
+    res = cr.run(_fig4("duration=6", "advisor.threaded=process"), out_dir=tmp_path)
+    assert res.status == "completed"
+    s = summary(tmp_path)
+    # updates on the states at 0.0 .. 2.9 s answer, those at 3.0 .. 5.9 s fail
+    assert s["advisor_updates"] == 30 and s["advisor_errors"] == 30
+    assert "advisor process gone (exit code 7)" in s["advisor_first_error"]
+    assert _no_children()
+
+
+def test_process_worker_needs_a_picklable_advisor(monkeypatch):
+    sim = cr.build(_fig4("duration=2", "advisor.threaded=process"))
+    sim.advisor.unpicklable = lambda: None
+    with pytest.raises(ValueError, match="picklable"):
+        sim.run()
+    assert _no_children()
+
+
+def test_ctrl_c_while_a_process_update_is_in_flight(tmp_path, monkeypatch):
+    monkeypatch.setattr(cosim.advisor, "Advisor", SlowAdvisor)
+    monkeypatch.setattr(SlowAdvisor, "slow_from", 0.0)
+    res = cr.run(_fig4("duration=10", "advisor.threaded=process"), out_dir=tmp_path,
+                 sinks=[_InterruptAt(2.0)], plot=False)
+    assert res.status == "interrupted" and res.exit_code == cr.EXIT_INTERRUPTED
+    assert summary(tmp_path)["advisor_updates"] >= 15
+    assert _no_children()
