@@ -428,6 +428,18 @@ _P_REQ, _P_DONE, _P_CHILD_SLEEPS, _P_MAIN_SLEEPS, _P_LEN, _P_READY = range(6)
 _P_HEAD = 5   # request: t, leader, has a pilot velocity, pilot velocity (2), positions (2N)
 
 
+def _start_method() -> str:
+    """How the advisor's child starts: forked (a copy of this process, its compiled kernels
+    already loaded: milliseconds) while this process runs no other thread, else spawned (a
+    new interpreter that imports cosim and loads the kernels: about 0.7 s). A fork copies
+    only the forking thread, and the locks other threads hold stay locked in the child."""
+    import multiprocessing
+
+    if threading.active_count() == 1 and "fork" in multiprocessing.get_all_start_methods():
+        return "fork"
+    return "spawn"
+
+
 def _nap(fd: int, timeout: float) -> bool:
     """Sleep until a wake-up byte arrives on ``fd`` (and read all there are) or ``timeout``
     s pass; False when the other end has closed."""
@@ -521,8 +533,7 @@ class _AdvisorProcess:
         except Exception as exc:
             raise ValueError(f"advisor.threaded = 'process' needs a picklable advisor: "
                              f"{type(exc).__name__}: {exc}") from None
-        # spawn, not fork: this process has JSBSim loaded and may have sink threads
-        ctx = multiprocessing.get_context("spawn")
+        ctx = multiprocessing.get_context(_start_method())
         flags_raw = ctx.RawArray("q", 8)
         req_raw = ctx.RawArray("d", _P_HEAD + 2 * n_vehicles)
         reply_raw = ctx.RawArray("B", _PROCESS_REPLY_BYTES)
@@ -1320,14 +1331,20 @@ class CoSimulation:
         last_best: Any = ("init",)
         last_now = False
         proc = None
+        fork = False
         if self.advisor is not None and self.worker == "process":
-            # the child starts (interpreter, imports, compiled kernels) while this process
-            # warms up; the clock starts when it is ready
+            # A forked child gets this process's compiled kernels, so they are loaded first;
+            # a spawned one loads its own while this process warms up. The clock starts when
+            # the child is ready.
             a0 = time.perf_counter()
+            fork = _start_method() == "fork"
+            if fork:
+                self._warm_up()
             proc = _AdvisorProcess(self.advisor, self.n_vehicles,
                                    (0.0, self.truth.positions(), self.leader))
         try:
-            self._warm_up(advisor=proc is None)
+            if not fork:
+                self._warm_up(advisor=proc is None)
             if proc is not None:
                 proc.wait_ready()
                 stats.timing["advisor_start_s"] = time.perf_counter() - a0

@@ -8,14 +8,16 @@ compare like with like on the same (possibly loaded) machine:
   runner does and stepped for the same simulated duration with fixed setpoints; no guidance,
   no advisor, no outputs. This is the baseline.
 * ``runner``: the full co-simulation (guidance, advisor at its rate, tables sink on; the PNG
-  is drawn after the loop and not counted) with the advisor in a worker thread, then without
-  the thread, then without the advisor, then the planar backend.
+  is drawn after the loop and not counted) with the advisor in a worker thread, in a child
+  process (``advisor.threaded = "process"``; its start and stop are not in the wall time,
+  the footer gives them), without either, without the advisor, then the planar backend.
 * ``stub``: the runner with :class:`FixedCostAdvisor` in place of the advisor (a fixed
   compiled part that releases the GIL and a fixed Python part per update), threaded, threaded
   with the hand-over by Events only (no polls, cosim.runner._POLL_S), threaded without the
   runner's start hand-shake (cosim.runner._START_HANDSHAKE), and unthreaded: how much of an
-  advisor's time the worker thread hides, whatever the advisor's own speed; then a faster
-  stub (``--fast-stub-ms``, what a fast advisor would get) threaded and unthreaded.
+  advisor's time the worker thread hides, whatever the advisor's own speed; the same in a
+  process; then a faster stub (``--fast-stub-ms``, what a fast advisor would get) threaded,
+  in a process and unthreaded.
 
 Thread overlap needs a second free core: the table's header says how two compiled loops in
 two threads fared against one (1.0 = two free cores, 2.0 = other jobs leave one).
@@ -277,14 +279,18 @@ def main(argv: list[str] | None = None) -> int:
         return run_case
 
     unthreaded = ("advisor.threaded=false",)
+    process = ("advisor.threaded=process",)
     cases = [("runner, advisor threaded", (), runner),
+             ("runner, advisor in a process", process, runner),
              ("runner, advisor unthreaded", unthreaded, runner),
              ("runner, no advisor", ("advisor.enabled=false",), runner),
              (f"{stub_label}, threaded", (), with_stub(stub)),
              (f"{stub_label}, thread, no polls", (), with_stub(stub, polls=False)),
              (f"{stub_label}, thread, no start wait", (), with_stub(stub, handshake=False)),
+             (f"{stub_label}, process", process, with_stub(stub)),
              (f"{stub_label}, unthreaded", unthreaded, with_stub(stub)),
              (f"{fast_label}, threaded", (), with_stub(fast)),
+             (f"{fast_label}, process", process, with_stub(fast)),
              (f"{fast_label}, unthreaded", unthreaded, with_stub(fast)),
              ("planar backend", ("fdm=planar",), runner),
              ("planar backend, no advisor", ("fdm=planar", "advisor.enabled=false"), runner)]
@@ -309,11 +315,15 @@ def main(argv: list[str] | None = None) -> int:
                     "advisor_compute_s": s["advisor_compute_s"]})
     # medians over the rounds, field by field
     rows = {}
+    starts, stops = [], []
     for label, runs in samples.items():
         r = {"wall_s": statistics.median(x["wall_s"] for x in runs), "rounds": runs}
         if "breakdown_s" in runs[0]:
             r["breakdown_s"] = {k: statistics.median(x["breakdown_s"][k] for x in runs)
                                 for k in runs[0]["breakdown_s"]}
+            if "advisor_start_s" in runs[0]["breakdown_s"]:
+                starts.append(r["breakdown_s"]["advisor_start_s"])
+                stops.append(r["breakdown_s"]["advisor_stop_s"])
             r["realtime_factor"] = statistics.median(x["realtime_factor"] for x in runs)
             ac = [x["advisor_compute_s"] for x in runs if x["advisor_compute_s"]["median"]]
             r["advisor_compute_s"] = ({k: statistics.median(a[k] for a in ac)
@@ -339,6 +349,10 @@ def main(argv: list[str] | None = None) -> int:
         rtf = r.get("realtime_factor")
         print(f"{label:40s} {r['wall_s']:8.2f} {r['wall_s'] / base:7.2f} "
               f"{(rtf if rtf else args.duration / r['wall_s']):7.1f}  {br:38s} {adv}")
+    if starts:
+        print(f"advisor process: start {min(starts):.2f}-{max(starts):.2f} s, stop "
+              f"{min(stops):.2f}-{max(stops):.2f} s per run (medians of its rows; not in "
+              f"their wall time)")
     if args.json:
         args.json.write_text(json.dumps({"scenario": args.scenario, "duration_s": args.duration,
                                          "free_cores_probe": cores, "rows": rows}, indent=2))

@@ -180,8 +180,10 @@ def _no_children() -> bool:
     return not multiprocessing.active_children()
 
 
-def test_process_worker_runs_equal_inline(tmp_path, monkeypatch):
-    # the child unpickles a fresh runner_helpers: its FakeAdvisor has the class defaults
+@pytest.mark.parametrize("method", ["fork", "spawn"])
+def test_process_worker_runs_equal_inline(tmp_path, monkeypatch, method):
+    # a spawned child imports a fresh runner_helpers: its FakeAdvisor has the class defaults
+    monkeypatch.setattr(cr, "_start_method", lambda: method)
     monkeypatch.setattr(cosim.advisor, "Advisor", SlowAdvisor)
     monkeypatch.setattr(FakeAdvisor, "target", 2)
     monkeypatch.setattr(FakeAdvisor, "t_on", 10.0)
@@ -197,6 +199,19 @@ def test_process_worker_runs_equal_inline(tmp_path, monkeypatch):
     assert res.success and s["leader_changes"] == 1 and s["advisor_updates"] == 200
     assert s["wall_breakdown_s"]["advisor_start_s"] > 0.0
     assert _no_children()
+
+
+def test_the_child_is_forked_only_from_a_single_threaded_process():
+    assert cr._start_method() == ("fork" if threading.active_count() == 1 else "spawn")
+    ready, stop = threading.Event(), threading.Event()
+    th = threading.Thread(target=lambda: (ready.set(), stop.wait()))
+    th.start()
+    try:
+        ready.wait()
+        assert cr._start_method() == "spawn"
+    finally:
+        stop.set()
+        th.join()
 
 
 @pytest.mark.slow

@@ -51,3 +51,41 @@ def test_sigint_mid_flight(tmp_path, capsys):
     assert "interrupted at t = " in err
     r = json.loads((tmp_path / "replay" / "summary.json").read_text())
     assert r["status"] == "completed" and r["duration_flown_s"] == s["duration_flown_s"]
+
+
+def test_sigint_to_the_process_group_with_the_advisor_in_a_process(tmp_path):
+    # A terminal's Ctrl-C goes to every process of the group: the advisor's child ignores
+    # it (no traceback from it), the run ends "interrupted" and the child with it.
+    out = tmp_path / "run"
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "cosim", "run", "fig4-leader-switch", "--fdm", "planar",
+         "--realtime", "--set", "advisor.threaded=process", "--out", str(out), "--no-rrd",
+         "--no-png", "-q"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 60.0
+        while time.monotonic() < deadline:
+            ev = out / "events.jsonl"
+            if ev.is_file() and ev.read_text().count("\n") >= 1:
+                break
+            time.sleep(0.1)
+        time.sleep(1.5)
+        os.killpg(proc.pid, signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 130, err.decode()
+    assert "Traceback" not in err.decode()
+    s = json.loads((out / "summary.json").read_text())
+    assert s["status"] == "interrupted" and s["advisor_updates"] >= 5
+    assert s["advisor_errors"] == 0
+    # no process of the group is left
+    time.sleep(0.5)
+    try:
+        os.killpg(proc.pid, 0)
+        alive = True
+    except ProcessLookupError:
+        alive = False
+    assert not alive
