@@ -7,8 +7,9 @@ and sink rates divide the guidance rate (checked when the scenario is validated 
 here). The loop runs once per guidance tick, in this order:
 
 1. at advisor rate: publish the suggestion computed from the previous advisor snapshot
-   (a fixed latency of one advisor period, whether or not the update ran in a worker thread,
-   so runs are deterministic), events for it, and the advice-following pilot sees it;
+   (a fixed latency of one advisor period, whether the update ran inline, in a worker thread
+   or in a child process, so runs are deterministic), events for it, and the
+   advice-following pilot sees it;
 2. pilot sources put due commands into the one :class:`PilotQueue`; the queue is drained,
    each command applied, stamped with ``t`` and recorded; planar positions -> formation law
    (the pilot's velocity for a pilot-flown leader) -> guidance -> autopilot setpoints
@@ -432,7 +433,9 @@ def _start_method() -> str:
     """How the advisor's child starts: forked (a copy of this process, its compiled kernels
     already loaded: milliseconds) while this process runs no other thread, else spawned (a
     new interpreter that imports cosim and loads the kernels: about 0.7 s). A fork copies
-    only the forking thread, and the locks other threads hold stay locked in the child."""
+    only the forking thread, and the locks other threads hold stay locked in the child.
+    Threads started outside Python (a Rerun recording's) are not counted: the child uses
+    none of their libraries, and the C library's malloc is fork-safe."""
     import multiprocessing
 
     if threading.active_count() == 1 and "fork" in multiprocessing.get_all_start_methods():
@@ -489,7 +492,7 @@ def _advisor_process(blob, flags_raw, req_raw, reply_raw, wake_rx, wake_tx, data
                     raise advisor.error
                 out = ("ok", advisor.update(float(req[0]), req[_P_HEAD:].reshape(-1, 2).copy(),
                                             int(req[1]), pilot_velocity=pv))
-            except Exception as exc:
+            except BaseException as exc:   # reported at publication, the child lives on
                 out = ("err", exc)
             try:
                 data = pickle.dumps(out, protocol=pickle.HIGHEST_PROTOCOL)
