@@ -48,6 +48,9 @@ __all__ = ["Advisor", "AdvisorConfig", "Prediction", "Suggestion"]
 
 #: Grid steps per RK4 step of the coarse costate behind the insertion-gradient seeds.
 _COARSE_STRIDE = 4
+#: Newton steps take the coarse costate's derivatives (AdvisorConfig.costate_step) once the
+#: candidate's last step was below this, s.
+_COARSE_BELOW = 0.1
 
 
 @dataclass(frozen=True)
@@ -420,8 +423,13 @@ class Advisor:
         for s in active:
             for q in range(nsteps):
                 taken = max(taken, q + 1)
+                # the coarse costate's derivatives once the candidate is tracking (its last
+                # step short); while it is still being found, the exact ones (a coarse
+                # Hessian's error lets an undamped step overshoot where the cost is not
+                # convex, e.g. a candidate coming in from the window end)
+                coarse = self._stride if s.step_norm <= _COARSE_BELOW else 0
                 st = newton_step(self._system, s.modes, s.tau, x, lo, hi, self._h,
-                                 prefix=self._stay, coarse=self._stride)
+                                 prefix=self._stay, coarse=coarse)
                 s.evaluation = st.evaluation
                 s.cost = st.evaluation.cost
                 s.tau = st.tau

@@ -66,7 +66,7 @@ class Evaluation:
     states : ndarray (K+1, n)
         x at the nodes.
     costate : ndarray (K+1, n) or None
-        lam at the nodes (with the gradient).
+        lam at the nodes (with the exact gradient; None with ``coarse`` derivatives).
     modes : ndarray (K,) of int
         Mode active on each grid step.
     sequence, tau, x0, t0, tf, step
@@ -97,7 +97,7 @@ class Evaluation:
 
     @property
     def costate(self) -> np.ndarray | None:
-        """lam at the nodes, (K+1, n) (None without the gradient)."""
+        """lam at the nodes, (K+1, n) (None without the exact gradient)."""
         if self._head is not None:
             j_lo, data = self._head
             lam = self._costate

@@ -86,23 +86,25 @@ def test_merit_and_tau_match_dense_grid_search(case):
         assert u.candidate_costs[j] <= costs.min() + 1e-5 * u.stay_cost
 
 
-def test_phase2_tracking_agrees_with_full_resolve():
+@pytest.mark.parametrize(("step", "rate"), [(0.1, 2.0), (0.05, 10.0)])
+def test_phase2_tracking_agrees_with_full_resolve(step, rate):
     """Behaviour 5: one Newton step per tick keeps tau within 0.05 s of a full re-solve."""
     params = SAT
     # at 345 s no switch helps inside the window; from about 360 s (the path ends at 387 s)
     # switching to a follower does: mode insertion must bring the candidates in by itself
     fleet = _fleet_at(params, SURVEY, 345.0)
-    cfg = AdvisorConfig(window=30.0, step=0.1, rate=2.0)
+    cfg = AdvisorConfig(window=30.0, step=step, rate=rate)
     adv = Advisor(params, SURVEY, cfg)
     s = adv.solve(fleet.t, fleet.positions, 1)
     assert s.best is None
     worst = 0.0
     checked = 0
-    for k in range(60):  # 30 s at 2 Hz, checked against a full re-solve every other second
-        fleet.step(0.5, 1)
+    every = round(2.0 * rate)
+    for k in range(round(30 * rate)):  # 30 s, checked against a full re-solve every 2 s
+        fleet.step(1.0 / rate, 1)
         s = adv.update(fleet.t, fleet.positions, 1)
         assert s.phase == 2
-        if k % 4 != 3:
+        if k % every != every - 1:
             continue
         ref = Advisor(params, SURVEY, cfg).solve(fleet.t, fleet.positions, 1)
         for j in (2, 3):
