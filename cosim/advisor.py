@@ -51,6 +51,8 @@ _COARSE_STRIDE = 4
 #: Newton steps take the coarse costate's derivatives (AdvisorConfig.costate_step) once the
 #: candidate's last step was below this, s.
 _COARSE_BELOW = 0.1
+#: ... and the Hessian evaluated at every _HESSIAN_EVERY-th update, reused in between.
+_HESSIAN_EVERY = 4
 
 
 @dataclass(frozen=True)
@@ -248,6 +250,8 @@ class _Seq:
     step_norm: float = math.inf
     cost: float = math.nan
     evaluation: Any = None
+    hessian: Any = None  # the last evaluated Hessian, reused while tracking (chord steps)
+    hessian_age: int = 0  # updates since it was evaluated
 
 
 class Advisor:
@@ -428,8 +432,19 @@ class Advisor:
                 # Hessian's error lets an undamped step overshoot where the cost is not
                 # convex, e.g. a candidate coming in from the window end)
                 coarse = self._stride if s.step_norm <= _COARSE_BELOW else 0
+                # While it tracks, the Hessian of an earlier update serves (a chord step: the
+                # gradient sets the fixed point, the Hessian only the rate), re-evaluated every
+                # _HESSIAN_EVERY updates
+                reuse = (coarse and q == 0 and s.hessian is not None
+                         and s.hessian_age < _HESSIAN_EVERY)
                 st = newton_step(self._system, s.modes, s.tau, x, lo, hi, self._h,
-                                 prefix=self._stay, coarse=coarse)
+                                 prefix=self._stay, coarse=coarse,
+                                 hessian=s.hessian if reuse else None)
+                if reuse:
+                    s.hessian_age += 1
+                else:
+                    s.hessian = st.evaluation.hessian
+                    s.hessian_age = 1
                 s.evaluation = st.evaluation
                 s.cost = st.evaluation.cost
                 s.tau = st.tau

@@ -235,6 +235,7 @@ def newton_step(
     *,
     prefix: Evaluation | None = None,
     coarse: int = 0,
+    hessian=None,
 ) -> NewtonStep:
     """One on-line step of Algorithm 1 on the horizon [t0, tf] (no line search).
 
@@ -242,11 +243,18 @@ def newton_step(
     past a switching time clips it first (``RecedingHorizonTracker`` does). The evaluation at
     the old tau is returned with the step, so cost and trajectory come for free. ``prefix``:
     a single-mode evaluation sharing the forward pass up to tau_1; ``coarse``: derivatives from
-    the coarse costate (both as in ``SwitchedSystem.evaluate``).
+    the coarse costate (both as in ``SwitchedSystem.evaluate``). ``hessian``: an (M, M) matrix
+    to step with instead of evaluating one (a chord step: an earlier step's Hessian, which an
+    on-line tracker may reuse while the problem drifts slowly; the evaluation then has
+    ``hessian`` None).
     """
-    ev = system.evaluate(sequence, tau, x0, t0, tf, step, order=2, prefix=prefix,
+    order = 2 if hessian is None else 1
+    ev = system.evaluate(sequence, tau, x0, t0, tf, step, order=order, prefix=prefix,
                          coarse=coarse)
-    d, gamma, reg, active = newton_direction(ev.gradient, ev.hessian, ev.tau, ev.t0, ev.tf)
+    H = ev.hessian if hessian is None else np.asarray(hessian, dtype=float)
+    if H.shape != (ev.tau.size, ev.tau.size):
+        raise ValueError(f"hessian must be ({ev.tau.size}, {ev.tau.size}), got {H.shape}")
+    d, gamma, reg, active = newton_direction(ev.gradient, H, ev.tau, ev.t0, ev.tf)
     new = ev.tau + gamma * d
     new = _project(new, ev.t0, ev.tf)  # removes rounding outside the set
     steps = [abs(v) for v in (gamma * d).tolist()]

@@ -261,3 +261,20 @@ def test_newton_direction_one_switch_on_a_bound(t1, g, h, d_exp, active_exp):
         d2, _, _, active2 = newton_direction(np.array([g, 0.0]), np.diag([h, 1.0]),
                                              np.array([t1, 10.0]), lo, 20.0)
         assert d2[0] == pytest.approx(d_exp) and (0 in active2) == (0 in active_exp)
+
+
+def test_newton_step_with_a_given_hessian_is_a_chord_step():
+    """newton_step(hessian=H) steps with H (the gradient evaluated, no Hessian pass): with
+    the evaluated Hessian it is the ordinary step; a wrong shape is an error."""
+    system = P.formation(3)
+    x0 = P.formation_x0(3)
+    full = newton_step(system, [0, 1], [11.0], x0, 0.0, 20.0, 0.05)
+    same = newton_step(system, [0, 1], [11.0], x0, 0.0, 20.0, 0.05,
+                       hessian=full.evaluation.hessian)
+    assert same.evaluation.hessian is None
+    np.testing.assert_array_equal(same.tau, full.tau)
+    doubled = newton_step(system, [0, 1], [11.0], x0, 0.0, 20.0, 0.05,
+                          hessian=2.0 * full.evaluation.hessian)
+    assert doubled.direction[0] == pytest.approx(0.5 * full.direction[0], rel=1e-12)
+    with pytest.raises(ValueError, match=r"hessian must be \(1, 1\)"):
+        newton_step(system, [0, 1], [11.0], x0, 0.0, 20.0, 0.05, hessian=np.eye(2))
