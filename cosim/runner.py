@@ -555,6 +555,10 @@ class _AdvisorProcess:
         old = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
         try:
             self._proc.start()
+        except AssertionError as exc:   # "daemonic processes are not allowed to have
+            # children": this process is itself a pool's worker
+            raise ValueError(f"advisor.threaded = 'process': cannot start the advisor's "
+                             f"process from here ({exc})") from None
         finally:
             if main:
                 signal.signal(signal.SIGINT, old)

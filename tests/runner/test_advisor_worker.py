@@ -266,3 +266,13 @@ def test_ctrl_c_while_a_process_update_is_in_flight(tmp_path, monkeypatch):
     assert res.status == "interrupted" and res.exit_code == cr.EXIT_INTERRUPTED
     assert summary(tmp_path)["advisor_updates"] >= 15
     assert _no_children()
+
+
+def test_process_worker_refused_in_a_daemonic_process(monkeypatch):
+    # e.g. a pool's worker process: multiprocessing lets it start no children
+    import multiprocessing
+
+    sim = cr.build(_fig4("duration=2", "advisor.threaded=process"))
+    monkeypatch.setitem(multiprocessing.current_process()._config, "daemon", True)
+    with pytest.raises(ValueError, match="cannot start the advisor's process"):
+        sim.run()
