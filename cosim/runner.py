@@ -1323,7 +1323,9 @@ class CoSimulation:
         Raises
         ------
         ValueError
-            A sink could not start (nothing was flown; the sinks already started are closed).
+            A sink could not start (nothing was flown; the sinks already started are closed),
+            or with ``advisor.threaded = "process"`` the advisor does not pickle or its
+            process cannot be started from here (nothing was flown).
         """
         if self._ran:
             raise RuntimeError("a CoSimulation runs once; build another")
