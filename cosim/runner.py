@@ -30,6 +30,7 @@ written so far are complete, and the summary says how the run ended.
 from __future__ import annotations
 
 import math
+import os
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -427,6 +428,22 @@ _PROCESS_REPLY_BYTES = 1 << 20
 # length (-1: in the pipe), the child is ready
 _P_REQ, _P_DONE, _P_CHILD_SLEEPS, _P_MAIN_SLEEPS, _P_LEN, _P_READY = range(6)
 _P_HEAD = 5   # request: t, leader, has a pilot velocity, pilot velocity (2), positions (2N)
+
+
+def _auto_worker() -> str:
+    """advisor.threaded = "auto": a child process when this process may start one and two or
+    more cores are usable (measured, docs/runner.md: the survey at 3.3-3.4x the models alone
+    against 4.2-4.5x inline and 4.9-5.3x in a thread), else inline (one core: nothing would
+    overlap; a pool's daemonic worker may not start children)."""
+    import multiprocessing
+
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # not on every platform
+        cores = os.cpu_count() or 1
+    if cores >= 2 and not multiprocessing.current_process().daemon:
+        return "process"
+    return "inline"
 
 
 def _start_method() -> str:
@@ -1248,8 +1265,9 @@ class CoSimulation:
             self.advisor = Advisor(p, self.path, cfg)
             self._advisor_factory = lambda: Advisor(p, self.path, cfg)
         #: Where the advisor's updates run (advisor.threaded): "thread", "process", "inline".
-        self.worker = {True: "thread", False: "inline"}.get(sc.advisor.threaded,
-                                                             sc.advisor.threaded)
+        self._auto_worker = sc.advisor.threaded == "auto"
+        self.worker = {True: "thread", False: "inline", "auto": None}.get(
+            sc.advisor.threaded, sc.advisor.threaded) or _auto_worker()
         self._ran = False
 
     # -- events ------------------------------------------------------------------------------
@@ -1341,6 +1359,14 @@ class CoSimulation:
         last_now = False
         proc = None
         fork = False
+        if self.advisor is not None and self.worker == "process" and self._auto_worker:
+            import pickle
+
+            try:
+                pickle.dumps(self.advisor, protocol=pickle.HIGHEST_PROTOCOL)
+            except Exception:
+                self.worker = "inline"  # "auto" with an advisor of the caller's that does
+                # not pickle: the next best on any machine (the thread is slower for ours)
         if self.advisor is not None and self.worker == "process":
             # A forked child gets this process's compiled kernels, so they are loaded first;
             # a spawned one loads its own while this process warms up. The clock starts when
@@ -1385,8 +1411,13 @@ class CoSimulation:
                 worker = _AdvisorThread(self.advisor.update)
             elif proc is not None:
                 worker = proc
+            where = {"process": ", advisor in a child process", "thread":
+                     ", advisor in a thread", "inline": ""}[self.worker]
             self._emit(0.0, "run", f"start {sc.name}: {self.n_vehicles} UAVs, fdm {sc.fdm}, "
-                                   f"{sc.duration:g} s", fdm=sc.fdm, seed=sc.seed)
+                                   f"{sc.duration:g} s"
+                                   f"{where if self.advisor is not None else ''}",
+                       fdm=sc.fdm, seed=sc.seed,
+                       advisor_worker=self.worker if self.advisor is not None else None)
             for i, act in enumerate(sc.pilot.actions):
                 if act.t > sc.duration:
                     self._emit(0.0, "warning", f"pilot.actions.{i} ({act.action} at "

@@ -19,6 +19,8 @@ from __future__ import annotations
 import itertools
 import math
 import tomllib
+import types
+import typing
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -156,11 +158,13 @@ class AdvisorSection(_Section):
         "'switch now' only when merit > this fraction of the cost of staying"))
     hysteresis: float = Field(0.5, ge=0.0, le=1.0, description=(
         "an active 'switch now' holds until merit < hysteresis * merit_threshold * stay cost"))
-    threaded: bool | Literal["process"] = Field(True, description=(
-        "run updates in a worker thread (true), in the simulation's thread (false) or in a "
-        "child process (\"process\": the whole update beside the FDMs, not only its compiled "
-        "parts; about 0.7 s to start); results take effect one advisor period later in every "
-        "case, so all three give identical runs"))
+    threaded: bool | Literal["process", "auto"] = Field("auto", description=(
+        "run updates in a child process (\"process\": the whole update beside the FDMs; "
+        "milliseconds to start, about 0.7 s where the child must be spawned), a worker thread "
+        "(true: only the compiled parts overlap the FDMs), or the simulation's thread (false); "
+        "\"auto\": a child process with two or more usable cores, else the simulation's thread "
+        "(docs/runner.md, Performance). Results take effect one advisor period later in every "
+        "case, so all give identical runs"))
 
 
 class WindSection(_Section):
@@ -605,6 +609,10 @@ def dump_toml(sc: Scenario) -> str:
 
 
 def _type_name(ann: Any) -> str:
+    args = typing.get_args(ann)
+    if typing.get_origin(ann) in (typing.Union, types.UnionType) and any(
+            typing.get_origin(a) is Literal for a in args):
+        return " or ".join(_type_name(a) for a in args)  # e.g. bool or "process" or "auto"
     s = str(ann).replace("typing.", "").replace("cosim.scenario.", "")
     s = s.replace("<class '", "").replace("'>", "")
     if "Point" in s or "tuple[float, float]" in s:

@@ -276,3 +276,23 @@ def test_process_worker_refused_in_a_daemonic_process(monkeypatch):
     monkeypatch.setitem(multiprocessing.current_process()._config, "daemon", True)
     with pytest.raises(ValueError, match="cannot start the advisor's process"):
         sim.run()
+
+
+def test_auto_picks_a_child_process_on_two_cores_else_inline(monkeypatch):
+    """advisor.threaded = "auto" (the default): a child process with two or more usable
+    cores, inline on one core or where the process may not start children (a pool's worker)."""
+    import multiprocessing
+    import os
+
+    sc = _fig4("duration=2")
+    assert sc.advisor.threaded == "auto"
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1}, raising=False)
+    assert cr.build(sc).worker == "process"
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0}, raising=False)
+    assert cr.build(sc).worker == "inline"
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1}, raising=False)
+    monkeypatch.setattr(multiprocessing.current_process(), "daemon", True, raising=False)
+    assert cr.build(sc).worker == "inline"
+    monkeypatch.undo()
+    for value, worker in (("true", "thread"), ("false", "inline"), ("process", "process")):
+        assert cr.build(_fig4("duration=2", f"advisor.threaded={value}")).worker == worker

@@ -180,7 +180,7 @@ def _fake(monkeypatch, target=2, t_on=10.0):
 
 def test_advisor_result_takes_effect_one_period_later(tmp_path, monkeypatch):
     _fake(monkeypatch)
-    sc = _fig4("duration=20")
+    sc = _fig4("duration=20", "advisor.threaded=true")  # its calls are recorded here
     run(sc, out_dir=tmp_path)
     adv = advisor_rows(tmp_path)
     # published at t_k + 1 / advisor_hz, computed on the snapshot at t_k
