@@ -276,6 +276,34 @@ def _load_acquire(typingctx, arr, idx):
 
 
 @intrinsic
+def _store_release(typingctx, arr, idx, value):
+    # arr[idx] = value as an atomic store (release): every store before it (a request, a
+    # pickled reply) is visible to a process that sees the value with an acquire load, on
+    # weakly ordered CPUs (ARM) too
+    sig = nb_types.void(arr, nb_types.intp, arr.dtype)
+
+    def codegen(context, builder, signature, args):
+        aryty = signature.args[0]
+        ary = context.make_array(aryty)(context, builder, args[0])
+        ptr = cgutils.get_item_pointer(context, builder, aryty, ary, [args[1]])
+        builder.store_atomic(args[2], ptr, "release", 8)
+
+    return sig, codegen
+
+
+@njit(cache=True, nogil=True)
+def _flag_get(flags, i):
+    """flags[i] with acquire semantics (what was published before it is visible)."""
+    return _load_acquire(flags, i)
+
+
+@njit(cache=True, nogil=True)
+def _flag_set(flags, i, value):
+    """flags[i] = value with release semantics (publishes every earlier store)."""
+    _store_release(flags, i, value)
+
+
+@intrinsic
 def _sched_yield(typingctx):
     # the C library's sched_yield(): a poll gives its core away when another thread (the
     # advisor's, on a machine with one free core) is waiting for it
@@ -310,6 +338,7 @@ def _polls_per_s() -> float:
     if _POLLS_PER_S is None:
         flags = np.zeros(1, dtype=np.int64)
         _poll(flags, 0, 1, 10, -1, 0)
+        _flag_set(flags, 0, _flag_get(flags, 0))   # loaded (or compiled) here, not mid-run
         n = 10_000
         t0 = time.perf_counter()
         _poll(flags, 0, 1, n, -1, 0)
@@ -496,12 +525,12 @@ def _advisor_process(blob, flags_raw, req_raw, reply_raw, wake_rx, wake_tx, data
         while True:
             seq += 1
             if not _poll(flags, _P_REQ, seq, n_next, -1, 0):
-                while 0 <= flags[_P_REQ] < seq:
+                while 0 <= _flag_get(flags, _P_REQ) < seq:
                     flags[_P_CHILD_SLEEPS] = 1
-                    if 0 <= flags[_P_REQ] < seq and not _nap(rx, _PROCESS_NAP_S):
+                    if 0 <= _flag_get(flags, _P_REQ) < seq and not _nap(rx, _PROCESS_NAP_S):
                         return
                     flags[_P_CHILD_SLEEPS] = 0
-            if flags[_P_REQ] < 0:
+            if _flag_get(flags, _P_REQ) < 0:
                 return
             pv = req[3:5].copy() if req[2] != 0.0 else None
             try:
@@ -522,7 +551,7 @@ def _advisor_process(blob, flags_raw, req_raw, reply_raw, wake_rx, wake_tx, data
             else:
                 flags[_P_LEN] = -1
                 data_tx.send_bytes(data)
-            flags[_P_DONE] = seq
+            _flag_set(flags, _P_DONE, seq)   # publishes the reply and its length
             if flags[_P_MAIN_SLEEPS]:
                 os.write(tx, b"!")
     except (OSError, EOFError):   # the simulation is gone
@@ -611,7 +640,7 @@ class _AdvisorProcess:
             req[3:5] = pilot_velocity
         req[_P_HEAD:] = positions.reshape(-1)
         self._seq += 1
-        self._flags[_P_REQ] = self._seq
+        _flag_set(self._flags, _P_REQ, self._seq)   # publishes the request
         if self._flags[_P_CHILD_SLEEPS] and self._dead is None:
             self._write_wake()
         return self
@@ -629,11 +658,12 @@ class _AdvisorProcess:
         RuntimeError when the child is gone."""
         flags, seq = self._flags, self._seq
         if self._dead is None and not _poll(flags, _P_DONE, seq, self._n_result, -1, 0):
-            while flags[_P_DONE] < seq:
+            while _flag_get(flags, _P_DONE) < seq:
                 flags[_P_MAIN_SLEEPS] = 1
-                if flags[_P_DONE] < seq and (not _nap(self._m_rx.fileno(), _PROCESS_NAP_S)
-                                             or not self._proc.is_alive()):
-                    if flags[_P_DONE] < seq:
+                if _flag_get(flags, _P_DONE) < seq and (
+                        not _nap(self._m_rx.fileno(), _PROCESS_NAP_S)
+                        or not self._proc.is_alive()):
+                    if _flag_get(flags, _P_DONE) < seq:
                         self._gone()
                         break
                 flags[_P_MAIN_SLEEPS] = 0
