@@ -831,9 +831,36 @@ def _evaluate(level, seq, tau, x0, t0, tf, step, data, T, modes, node_tau, X, XM
     the first switching time are the same computation, so they are copied where their times
     agree bit for bit, and the forward pass starts from there (the results are identical to a
     full pass). npre = 0: no prefix.
-    stride >= 2: the derivatives by :func:`_derivs_coarse` (IDX, LC, NODES its work arrays).
+    The exact derivatives; :func:`_evaluate_coarse` (the same arguments) takes them from the
+    coarse costate (stride, IDX, LC, NODES, AMODE are its). Two entry points, so a kernel set
+    that never asks for coarse derivatives never compiles them.
     Returns (status, K, J, t_bad).
     """
+    status, K, J, t_bad = _grid_forward(seq, tau, x0, t0, tf, step, data, T, modes, node_tau,
+                                        X, KS, JC, PT, PX, PJ, npre)
+    if status != 0 or level < 1:
+        return status, K, J, t_bad
+    status, t_bad = _derivs(level, 1, seq, data, T, modes, K, X, XM, LAM, LAMM, node_tau, G,
+                            H, KS, AN, LN, store_A, stride, IDX, LC, NODES, AMODE)
+    return status, K, J, t_bad
+
+
+def _evaluate_coarse(level, seq, tau, x0, t0, tf, step, data, T, modes, node_tau, X, XM, LAM,
+                     LAMM, G, H, KS, AN, LN, store_A, JC, PT, PX, PJ, npre, stride, IDX, LC,
+                     NODES, AMODE):  # fmt: skip
+    """:func:`_evaluate` with the derivatives from the coarse costate (:func:`_derivs_coarse`)."""
+    status, K, J, t_bad = _grid_forward(seq, tau, x0, t0, tf, step, data, T, modes, node_tau,
+                                        X, KS, JC, PT, PX, PJ, npre)
+    if status != 0 or level < 1:
+        return status, K, J, t_bad
+    status, t_bad = _derivs_c(level, 1, seq, data, T, modes, K, X, XM, LAM, LAMM, node_tau, G,
+                              H, KS, AN, LN, store_A, stride, IDX, LC, NODES, AMODE)
+    return status, K, J, t_bad
+
+
+def _grid_forward(seq, tau, x0, t0, tf, step, data, T, modes, node_tau, X, KS, JC, PT, PX, PJ,
+                  npre):  # fmt: skip
+    """The grid and the forward pass of :func:`_evaluate` (with its shared prefix)."""
     K = _grid(seq, tau, t0, tf, step, T, modes, node_tau)
     j0 = 0
     if npre > 0:
@@ -846,36 +873,36 @@ def _evaluate(level, seq, tau, x0, t0, tf, step, data, T, modes, node_tau, X, XM
                 X[j, i] = PX[j, i]
             JC[j] = PJ[j]
     status, J, t_bad = _forward(x0, data, T, modes, K, X, KS, JC, j0)
-    if status != 0 or level < 1:
-        return status, K, J, t_bad
-    if stride >= 2:
-        status, t_bad = _derivs_coarse(level, seq, data, T, modes, K, X, XM, LAM, LAMM,
-                                       node_tau, G, H, KS, AN, LN, stride, IDX, LC, NODES, AMODE)
-        return status, K, J, t_bad
-    status, t_bad = _backward(seq, data, T, modes, K, X, XM, LAM, node_tau, G, KS, AN, LN,
-                              store_A)  # fmt: skip
-    if status != 0 or level < 2:
-        return status, K, J, t_bad
-    status, t_bad = _hessian(seq, data, T, modes, K, X, XM, LAM, LAMM, node_tau, H, AN, LN,
-                             store_A, NODES, 0, AMODE)  # fmt: skip
     return status, K, J, t_bad
 
 
-def _derivs(level, seq, data, T, modes, K, X, XM, LAM, LAMM, node_tau, G, H, KS, AN, LN,
+def _derivs(level, lo, seq, data, T, modes, K, X, XM, LAM, LAMM, node_tau, G, H, KS, AN, LN,
             store_A, stride, IDX, LC, NODES, AMODE):  # fmt: skip
-    """Costate/gradient (level 1) and Hessian (level 2) on an existing forward pass
-    (stride >= 2: both up to ``level`` by :func:`_derivs_coarse`)."""
-    if stride >= 2:
-        return _derivs_coarse(level, seq, data, T, modes, K, X, XM, LAM, LAMM, node_tau, G, H,
-                              KS, AN, LN, stride, IDX, LC, NODES, AMODE)
-    if level == 1:
-        return _backward(seq, data, T, modes, K, X, XM, LAM, node_tau, G, KS, AN, LN, store_A)
+    """The exact derivative passes of levels ``lo``..``level`` on a forward pass: costate and
+    gradient (1), Hessian (2). Returns (status, t_bad)."""
+    if lo <= 1:
+        status, t_bad = _backward(seq, data, T, modes, K, X, XM, LAM, node_tau, G, KS, AN, LN,
+                                  store_A)  # fmt: skip
+        if status != 0 or level < 2:
+            return status, t_bad
     return _hessian(seq, data, T, modes, K, X, XM, LAM, LAMM, node_tau, H, AN, LN, store_A,
                     NODES, 0, AMODE)
 
 
-def _derivs_coarse(level, seq, data, T, modes, K, X, XM, LAM, LAMM, node_tau, G, H, KS, AN, LN,
-                   stride, IDX, LC, NODES, AMODE):  # fmt: skip
+def _derivs_c(level, lo, seq, data, T, modes, K, X, XM, LAM, LAMM, node_tau, G, H, KS, AN, LN,
+              store_A, stride, IDX, LC, NODES, AMODE):  # fmt: skip
+    """Gradient and (level 2) Hessian from the coarse costate on a forward pass (whatever
+    ``lo``: the two share the coarse pass). Returns (status, t_bad)."""
+    status, t_bad, nn = _derivs_coarse(level, seq, data, T, modes, K, X, XM, LAM, node_tau, G,
+                                       KS, AN, LN, stride, IDX, LC, NODES, AMODE)
+    if status != 0 or level < 2:
+        return status, t_bad
+    return _hessian(seq, data, T, modes, K, X, XM, LAM, LAMM, node_tau, H, AN, LN, False,
+                    NODES, nn, AMODE)
+
+
+def _derivs_coarse(level, seq, data, T, modes, K, X, XM, LAM, node_tau, G, KS, AN, LN, stride,
+                   IDX, LC, NODES, AMODE):  # fmt: skip
     """Gradient (level >= 1) and Hessian (level 2) of the cost from the coarse costate.
 
     The costate is :func:`_costate_coarse`'s (RK4 of paper eq. 5 over ``stride`` grid steps,
@@ -884,17 +911,18 @@ def _derivs_coarse(level, seq, data, T, modes, K, X, XM, LAM, LAMM, node_tau, G,
     :func:`_hessian`'s forward sensitivities over the same coarse steps (their midpoints are
     grid nodes; single steps take the cubic Hermite midpoint). Both are within O(H^4),
     H = stride x step, of the exact derivatives of the computed cost, at about a fifth of the
-    work. LAM and LN are filled at the coarse nodes only. Returns (status, t_bad).
+    work. LAM and LN are filled at the coarse nodes only, and (level 2) XM with the coarse
+    steps' midpoints, for :func:`_hessian` over NODES[:nn]. Returns (status, t_bad, nn).
     """
     n = X.shape[1]
     M = G.shape[0]
     if M == 0:
-        return 0, 0.0
+        return 0, 0.0, 0
     j_lo = node_tau[0]
     cnt, status, t_bad = _costate_coarse(data, T, modes, K, X, stride, IDX, LC, j_lo, AN, LN,
                                          AMODE, True)
     if status != 0:
-        return status, t_bad
+        return status, t_bad, 0
     x = np.empty(n)
     y = np.empty(n)
     fa = np.empty(n)
@@ -917,7 +945,7 @@ def _derivs_coarse(level, seq, data, T, modes, K, X, XM, LAM, LAMM, node_tau, G,
             g += LAM[k, i] * (fa[i] - fb[i])
         G[s] = g
     if level < 2:
-        return 0, 0.0
+        return 0, 0.0, nn
     for c in range(nn - 1):
         ja = NODES[c]
         jb = NODES[c + 1]
@@ -933,8 +961,7 @@ def _derivs_coarse(level, seq, data, T, modes, K, X, XM, LAM, LAMM, node_tau, G,
             rhs(m, y, T[jb], data, fb)
             for i in range(n):
                 XM[ja, i] = 0.5 * (X[ja, i] + X[jb, i]) + 0.125 * h * (KS[ja, 0, i] - fb[i])
-    return _hessian(seq, data, T, modes, K, X, XM, LAM, LAMM, node_tau, H, AN, LN, False,
-                    NODES, nn, AMODE)
+    return 0, 0.0, nn
 
 
 def _lam_slope(m, x, t, data, lam, A, Lx, have, out):
@@ -1144,7 +1171,10 @@ _TEMPLATES = (
     "_matvec_rows",
     "_hessian",
     "_evaluate",
+    "_evaluate_coarse",
+    "_grid_forward",
     "_derivs",
+    "_derivs_c",
     "_derivs_coarse",
     "_insertion",
     "_lam_slope",
@@ -1163,7 +1193,9 @@ class Bound:
 
     def __init__(self, funcs: dict):
         self.evaluate = funcs["_evaluate"]
+        self.evaluate_coarse = funcs["_evaluate_coarse"]
         self.derivs = funcs["_derivs"]
+        self.derivs_coarse = funcs["_derivs_c"]
         self.insertion = funcs["_insertion"]
         self.costate_head = funcs["_costate_head"]
         self.costate_coarse = funcs["_costate_coarse"]

@@ -616,9 +616,9 @@ class SwitchedSystem:
                 level = order if coarse else level + 1
                 if level == 1:
                     last["stored_A"] = b["store_A"] and (order >= 2 or not self._has_vjp())
-                status, t_bad = eng.derivs(
-                    level, seq, self.data, b["T"], b["modes"], K, b["X"], b["XM"], b["LAM"],
-                    b["LAMM"], b["node_tau"], b["G"], b["H"], b["KS"], b["AN"], b["LN"],
+                status, t_bad = (eng.derivs_coarse if coarse else eng.derivs)(
+                    level, level, seq, self.data, b["T"], b["modes"], K, b["X"], b["XM"],
+                    b["LAM"], b["LAMM"], b["node_tau"], b["G"], b["H"], b["KS"], b["AN"], b["LN"],
                     last["stored_A"], coarse, b["IDX"], b["LC"], b["NODES"], b["AMODE"],
                 )  # fmt: skip
                 for lv in range(last["level"] + 1, level + 1):
@@ -640,12 +640,13 @@ class SwitchedSystem:
                     b["node_tau"], b["X"], b["XM"], b["LAM"], b["LAMM"], b["G"], b["H"],
                     b["KS"], b["AN"], b["LN"], stored, b["JC"], pt, px, pj, npre, coarse,
                     b["IDX"], b["LC"], b["NODES"], b["AMODE"])
+            run = eng.evaluate_coarse if coarse else eng.evaluate
             if self._compiled:  # numba code does not consult numpy's error state
-                status, K, J, t_bad = eng.evaluate(*args)
+                status, K, J, t_bad = run(*args)
             else:
                 # Overflow is detected and reported with its time below; numpy need not warn.
                 with np.errstate(all="ignore"):
-                    status, K, J, t_bad = eng.evaluate(*args)
+                    status, K, J, t_bad = run(*args)
             self.nfev += 1
             for level in range(1, order + 1):
                 self._count(level)
