@@ -461,9 +461,11 @@ _P_HEAD = 5   # request: t, leader, has a pilot velocity, pilot velocity (2), po
 
 def _auto_worker() -> str:
     """advisor.threaded = "auto": a child process when this process may start one and two or
-    more cores are usable (measured, docs/runner.md: the survey at 3.3-3.4x the models alone
-    against 4.2-4.5x inline and 4.9-5.3x in a thread), else inline (one core: nothing would
-    overlap; a pool's daemonic worker may not start children)."""
+    more cores are usable, else inline (one core: nothing would overlap; a pool's daemonic
+    worker may not start children). Measured on the survey (docs/runner.md, Performance):
+    process 3.4-4.1x the models alone, thread 3.5-3.8x, inline 4.6-5.3x; before the
+    advisor's Python was cut the thread was 4.9-5.3x, and the process keeps its lead where an
+    update's Python share grows."""
     import multiprocessing
 
     try:
