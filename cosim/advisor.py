@@ -299,7 +299,11 @@ class Advisor:
         self._stay: Any = None  # stay evaluation of this tick, when one was needed anyway
         self._h = config.step  # RK4 step of this tick (split where the law is stiff)
         self._h_div = 1  # step divisor after a blown-up prediction, until the next pilot action
-        self._stride = 0  # grid steps per RK4 step of the Newton steps' costate (0: exact)
+        # grid steps per RK4 step of the Newton steps' coarse costate (0: exact), a count fixed
+        # by the configured step: where the step is split (stiff law) the costate's shrinks too
+        cs = config.costate_step
+        k = 0 if cs is None else int(cs / config.step * (1 + 1e-9)) // 2 * 2
+        self._stride = k if k >= 2 else 0
         self._now: tuple[int, bool] | None = None  # (best, switch_now) of the last tick
         # (evaluation, node times, insertion gradients there)
         self._ins: tuple[Any, np.ndarray, np.ndarray] | None = None
@@ -379,11 +383,6 @@ class Advisor:
         r = self.model.stiffness(self._current_mode(leader, pilot), x, t)
         split = max(1, math.ceil(r * self.config.step / 2.5))
         self._h = self.config.step / max(split, self._h_div)
-        # grid steps per coarse costate step (0: exact), a count fixed by the configured step:
-        # where the step is split (stiff law) the costate's step shrinks with it
-        cs = self.config.costate_step
-        k = 0 if cs is None else int(cs / self.config.step * (1 + 1e-9)) // 2 * 2
-        self._stride = k if k >= 2 else 0
 
     def _update(self, t: float, x: np.ndarray, leader: int, pilot: bool,
                 t0: float) -> Suggestion:

@@ -983,6 +983,19 @@ def _lam_slope(m, x, t, data, lam, A, Lx, have, out):
         out[k] += Lx[k]
 
 
+def _keep_node(j, A, L, m, keep_A, AN, LN, AMODE):
+    """L_x (and with ``keep_A`` f_x of mode m) at node j, for the coarse Hessian pass."""
+    n = L.shape[0]
+    for i in range(n):
+        LN[j, i] = L[i]
+    AMODE[j] = -1
+    if keep_A:
+        for i in range(n):
+            for k in range(n):
+                AN[j, i, k] = A[i, k]
+        AMODE[j] = m
+
+
 def _costate_coarse(data, T, modes, K, X, stride, IDX, LAM, j_stop, AN, LN, AMODE, store):
     """The costate of a computed trajectory at every ``stride``-th node, cheaply.
 
@@ -1093,15 +1106,7 @@ def _costate_coarse(data, T, modes, K, X, stride, IDX, LAM, j_stop, AN, LN, AMOD
             f0[i] = lam[i] + 0.5 * H * g1[i]
         _lam_slope(m, xm, tm, data, f0, Am, Lm, False, g2)
         if store and ok:
-            jm = j - s // 2
-            for i in range(n):
-                LN[jm, i] = Lm[i]
-            AMODE[jm] = -1
-            if keep_A:
-                for i in range(n):
-                    for k in range(n):
-                        AN[jm, i, k] = Am[i, k]
-                AMODE[jm] = m
+            _keep_node(j - s // 2, Am, Lm, m, keep_A, AN, LN, AMODE)
         for i in range(n):
             f0[i] = lam[i] + 0.5 * H * g2[i]
         _lam_slope(m, xm, tm, data, f0, Am, Lm, True, g3)
@@ -1110,14 +1115,7 @@ def _costate_coarse(data, T, modes, K, X, stride, IDX, LAM, j_stop, AN, LN, AMOD
             y[i] = X[jb, i]
         _lam_slope(m, y, T[jb], data, f0, Aa, La, False, g4)
         if store:
-            for i in range(n):
-                LN[jb, i] = La[i]
-            AMODE[jb] = -1
-            if keep_A:
-                for i in range(n):
-                    for k in range(n):
-                        AN[jb, i, k] = Aa[i, k]
-                AMODE[jb] = m
+            _keep_node(jb, Aa, La, m, keep_A, AN, LN, AMODE)
         check = 0.0
         for i in range(n):
             lam[i] = lam[i] + H / 6.0 * (g1[i] + 2.0 * g2[i] + 2.0 * g3[i] + g4[i])
@@ -1178,13 +1176,14 @@ _TEMPLATES = (
     "_derivs_coarse",
     "_insertion",
     "_lam_slope",
+    "_keep_node",
     "_costate_coarse",
 )
 
 
 _INLINE = frozenset(
     {"_vecmat", "_vecmat_acc", "_adj_stage", "_adj_vjp", "_adj_step", "_phi", "_matvec",
-     "_matvec_rows", "_ft", "_lam_slope"}
+     "_matvec_rows", "_ft", "_lam_slope", "_keep_node"}
 )
 
 
