@@ -111,9 +111,9 @@ def bench(n: int, updates: int, window: float, step: float, active: bool,
 def python_share(n: int, updates: int, window: float, step: float, active: bool,
                  speed_limit: float | None = None, feed_forward: float = 0.0) -> dict:
     """Median time per update spent outside the compiled (nogil) calls: the engine's
-    evaluations, the fused insertion gradients and the stiffness bound (timed with their thin
-    Python wrappers). What remains holds the GIL: what a worker-thread advisor contends for
-    with the main thread."""
+    evaluations (exact and coarse) and coarse costates, the fused insertion gradients and the
+    stiffness bound (timed with their thin Python wrappers). What remains holds the GIL: what
+    a worker-thread advisor contends for with the main thread."""
     params = FormationParams(speed_limit=speed_limit, feed_forward=feed_forward)
     length = 22.0 * 80.0 if active else 100000.0
     path = MissionPath.from_waypoints([(0.0, 0.0), (length, 0.0)], speed=22.0)
@@ -124,17 +124,9 @@ def python_share(n: int, updates: int, window: float, step: float, active: bool,
     adv.solve(fleet.t, fleet.positions, 1)
     eng = adv._system._engine(2 * n)
     inner = [0.0, 0]
-    plain = eng.evaluate
-
-    def timed(*args):
-        t0 = time.perf_counter()
-        got = plain(*args)
-        inner[0] += time.perf_counter() - t0
-        inner[1] += 1
-        return got
-
-    eng.evaluate = timed
     model = adv.model
+    engine_calls = ("evaluate", "evaluate_coarse", "costate_coarse")
+    plain = {name: getattr(eng, name) for name in engine_calls}
     wrapped = {name: getattr(model, name) for name in ("insertion_gradients", "stiffness")}
 
     def timing(fn):
@@ -148,6 +140,8 @@ def python_share(n: int, updates: int, window: float, step: float, active: bool,
 
     for name, fn in wrapped.items():
         setattr(model, name, timing(fn))
+    for name, fn in plain.items():
+        setattr(eng, name, timing(fn))
     total, outside, calls = [], [], []
     try:
         for _ in range(updates):
@@ -160,7 +154,8 @@ def python_share(n: int, updates: int, window: float, step: float, active: bool,
             outside.append(total[-1] - inner[0])
             calls.append(inner[1])
     finally:
-        eng.evaluate = plain
+        for name, fn in plain.items():
+            setattr(eng, name, fn)
         for name in wrapped:
             delattr(model, name)
     return {"n": n, "case": "active" if active else "steady", "total": float(np.median(total)),
