@@ -14,6 +14,17 @@ import pyarrow.parquet as pq
 from cosim.cli import main
 
 
+def _wait_until_flying(out):
+    """Until the run's first event is written, then 1.5 s more (realtime: still flying)."""
+    deadline = time.monotonic() + 60.0
+    while time.monotonic() < deadline:
+        ev = out / "events.jsonl"
+        if ev.is_file() and ev.read_text().count("\n") >= 1:
+            break
+        time.sleep(0.1)
+    time.sleep(1.5)
+
+
 def test_sigint_mid_flight(tmp_path, capsys):
     out = tmp_path / "run"
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
@@ -23,14 +34,7 @@ def test_sigint_mid_flight(tmp_path, capsys):
          "--out", str(out), "--no-rrd", "-q"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
     try:
-        # wait until the flight is under way (realtime: it stays in the air long enough)
-        deadline = time.monotonic() + 60.0
-        while time.monotonic() < deadline:
-            ev = out / "events.jsonl"
-            if ev.is_file() and ev.read_text().count("\n") >= 1:
-                break
-            time.sleep(0.1)
-        time.sleep(1.5)
+        _wait_until_flying(out)
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=60)
     finally:
@@ -64,13 +68,7 @@ def test_sigint_to_the_process_group_with_the_advisor_in_a_process(tmp_path):
          "--no-png", "-q"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env, start_new_session=True)
     try:
-        deadline = time.monotonic() + 60.0
-        while time.monotonic() < deadline:
-            ev = out / "events.jsonl"
-            if ev.is_file() and ev.read_text().count("\n") >= 1:
-                break
-            time.sleep(0.1)
-        time.sleep(1.5)
+        _wait_until_flying(out)
         os.killpg(proc.pid, signal.SIGINT)
         _, err = proc.communicate(timeout=60)
     finally:
