@@ -1265,9 +1265,13 @@ class CoSimulation:
 
             a = sc.advisor
             try:
+                # predicted trajectories only for a sink that draws them (Rerun): they
+                # cost about 0.1 ms per update (sampling, and pickling in a child process)
+                preds = any(getattr(s, "uses_predictions", False) for s in sinks)
                 cfg = AdvisorConfig(window=a.window_s, step=a.step_s, rate=sc.rates.advisor_hz,
                                     threshold=a.merit_threshold, hysteresis=a.hysteresis,
-                                    max_switches=a.switches, min_window=a.min_window_s)
+                                    max_switches=a.switches, min_window=a.min_window_s,
+                                    prediction_step=0.5 if preds else None)
             except ValueError as exc:
                 raise ValueError(f"advisor: {exc}") from None
         self.info = RunInfo(

@@ -91,6 +91,10 @@ class Sink(Protocol):
     """What the runner calls. All methods are called from the simulation thread."""
 
     rate_hz: float
+    #: Optional (default False): the sink reads ``Suggestion.predictions`` in
+    #: :meth:`on_advice`. The advisor computes and ships the predicted trajectories only when
+    #: some sink of the run sets this; the others get suggestions with empty predictions.
+    uses_predictions: bool
 
     def start(self, run: RunInfo, pilot_queue: Any) -> None:
         """Called once before the first tick; ``pilot_queue`` is the runner's PilotQueue."""

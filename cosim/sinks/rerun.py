@@ -370,6 +370,7 @@ class RerunSink:
         self.connect_url = None if connect_url is None else _check_url(connect_url)
         self.serve = bool(serve)
         self.rate_hz = float(rate_hz)
+        self.uses_predictions = True  # the ghost trails of every candidate (on_advice)
         self.grpc_url: str | None = None     # set by start() when serving
         self.web_url: str | None = None
         self.close_error: str | None = None  # what went wrong in close(), if anything

@@ -328,3 +328,32 @@ def test_advice_nobody_follows_does_not_change_the_flight(tmp_path):
     same, why = tables_identical(pq.read_table(tmp_path / "on" / "telemetry.parquet"),
                                  pq.read_table(tmp_path / "off" / "telemetry.parquet"))
     assert same, why
+
+
+@pytest.mark.parametrize("uses", [True, False])
+def test_predictions_only_for_a_sink_that_draws_them(tmp_path, uses):
+    # The predicted trajectories cost advisor time (and pickling from the advisor's process):
+    # a run computes them only when a sink says it reads them (the Rerun sink does).
+    sc = _fig4("duration=35", "advisor.threaded=process")
+    got = []
+
+    class Reader:
+        rate_hz = 10.0
+        uses_predictions = uses
+
+        def start(self, run, q): pass
+        def on_tick(self, snap): pass
+        def on_event(self, e): pass
+        def close(self, summary): pass
+
+        def on_advice(self, t, s):
+            got.append(s.predictions)
+
+    assert build(sc, out_dir=tmp_path, sinks=[Reader()]).run().success
+    assert len(got) >= 300
+    if uses:   # every vehicle's: the leader's "stay" and each candidate's
+        assert all(set(p) == {1, 2, 3} for p in got)
+        p = got[-1][1]
+        assert p.positions.shape == (p.times.size, 3, 2) and p.times[-1] - p.times[0] > 20.0
+    else:
+        assert all(p == {} for p in got)
