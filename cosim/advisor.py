@@ -202,7 +202,8 @@ class Suggestion:
         1 or 2 (paper §III-A).
     iterations : int
         Most projected Newton steps any candidate sequence took in this call (0 when every
-        candidate rests at the window end and shares the stay evaluation).
+        candidate rests at the window end and shares the stay evaluation, or is held at "now"
+        between the checks of its gradient).
     compute_time : float
         Wall time of this call, s.
     predictions : dict[int, Prediction]
@@ -252,6 +253,9 @@ class _Seq:
     evaluation: Any = None
     hessian: Any = None  # the last evaluated Hessian, reused while tracking (chord steps)
     hessian_age: int = 0  # updates since it was evaluated
+    # held at "now" by the window start: (dJ/dtau there at the last check, its fall per
+    # update since the check before (inf: no check before), updates since); Advisor._held_now
+    now_check: tuple[float, float, int] | None = None
 
 
 class Advisor:
@@ -424,6 +428,13 @@ class Advisor:
         cur = self._current_mode(leader, pilot)
         self._stay = self._system.evaluate([cur], [], x, lo, hi, self._h, order=0)
         for s in active:
+            if phase == 2 and self._held_now(s, lo):
+                # "switch now", held by the window start: the cost only (see _held_now)
+                s.evaluation = self._system.evaluate(s.modes, s.tau, x, lo, hi, self._h,
+                                                     order=0, prefix=self._stay)
+                s.cost = s.evaluation.cost
+                s.step_norm = 0.0
+                continue
             for q in range(nsteps):
                 taken = max(taken, q + 1)
                 # the coarse costate's derivatives once the candidate is tracking (its last
@@ -446,6 +457,12 @@ class Advisor:
                     s.hessian_age = 1
                 s.evaluation = st.evaluation
                 s.cost = st.evaluation.cost
+                held = (phase == 2 and s.tau.size == 1 and s.tau[0] <= lo
+                        and st.tau[0] <= lo)
+                g = float(st.evaluation.gradient[0]) if held else 0.0
+                chk = s.now_check
+                fall = math.inf if chk is None else max(chk[0] - g, 0.0) / (chk[2] + 1)
+                s.now_check = (g, fall, 0) if held and g > 0 else None
                 s.tau = st.tau
                 s.step_norm = st.step_norm
                 if st.step_norm <= c.tol:
@@ -463,6 +480,23 @@ class Advisor:
         return self._suggest(t, x, leader, pilot, (lo, hi), phase, taken, t0)
 
     # -- internals -------------------------------------------------------------------------
+
+    def _held_now(self, s: _Seq, lo: float) -> bool:
+        """A single switch held at "now" (tau = window start) by the constraint, with
+        dJ/dtau > 0 there (switching any later costs more), needs no Newton step: the
+        constraint blocks it. Its gradient is then re-checked at every _HESSIAN_EVERY-th
+        update, and at every update while the fall between the last two checks, twice
+        over, would have brought it to zero by now; in between only its cost is evaluated
+        (a forward pass: half the work of a Newton step. On the survey a switch the pilot
+        ignores stays "now" for minutes). Counts the update when it returns True."""
+        chk = s.now_check
+        if chk is None or s.tau.size != 1 or s.tau[0] > lo:
+            return False
+        g, fall, age = chk
+        if age + 1 >= _HESSIAN_EVERY or g <= 2.0 * fall * (age + 1):
+            return False
+        s.now_check = (g, fall, age + 1)
+        return True
 
     def _inputs(self, t: Any, positions: Any, leader: Any,
                 pilot_velocity: Any) -> tuple[np.ndarray, int, bool]:

@@ -290,3 +290,41 @@ def test_coarse_costate_newton_steps_track_like_the_exact_ones():
             assert a.tau[j] == pytest.approx(b.tau[j], abs=0.01)
             inside += b.tau[j] < b.window[1] - 1e-6
     assert inside > 150  # the optima were inside the window most of the time (202 of 202)
+
+
+def test_switch_held_at_now_costs_a_forward_pass_and_stays_right():
+    """A switch held at "now" by the window start (Fig. 4: the pilot ignores "back to vehicle
+    1") has its gradient re-checked only every few updates, its cost evaluated at every one:
+    fewer derivative passes, and wherever a candidate has been held for two updates, the
+    exact gradient there says the constraint holds it (dJ/dtau > 0: later costs more)."""
+    fleet = _fleet_at(FormationParams(), STRAIGHT, 40.0)
+    adv = Advisor(FormationParams(), STRAIGHT,
+                  AdvisorConfig(window=30.0, step=0.1, prediction_step=None))
+    leader = 2
+    s = adv.update(fleet.t, fleet.positions, leader)
+    assert s.best == 1 and s.switch_now
+    system = adv._system
+    passes = {"derivatives": 0, "cost": 0}
+    evaluate = system.evaluate
+
+    def counting(*args, **kw):
+        passes["cost" if kw.get("order", 2) == 0 else "derivatives"] += 1
+        return evaluate(*args, **kw)
+
+    system.evaluate = counting
+    held_for = {1: 0, 3: 0}
+    checked = 0
+    for _ in range(30):   # 3 s; vehicle 1's merit lasts about 2 s
+        fleet.step(0.1, leader)
+        s = adv.update(fleet.t, fleet.positions, leader)
+        x = fleet.positions.ravel()
+        for j in (1, 3):
+            held_for[j] = held_for[j] + 1 if s.tau[j] == s.t else 0
+            if held_for[j] >= 2:
+                ev = evaluate([adv.model.mode(leader), adv.model.mode(j)], [s.t], x, s.t,
+                              s.window[1], s.step, order=1)
+                assert ev.gradient[0] > 0.0, (s.t, j)
+                checked += 1
+    assert checked >= 25
+    # 30 updates x (the stay + 2 candidates); without the screening 60 derivative passes
+    assert passes["derivatives"] <= 45, passes
