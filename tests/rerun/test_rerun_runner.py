@@ -80,6 +80,15 @@ def test_survey_recording_matches_tables(run_dir):
         changed += len(want) - 1
     assert changed >= 2, "the survey's first minute has a leader change"
 
+    # The advisor's predicted trajectories (drawn as ghost trails) reach the recording: the
+    # runner asks the advisor for them because this sink draws them (uses_predictions).
+    ghosts = [e for e in chunks if e.startswith("/world/advice/ghost/")]
+    assert "/world/advice/ghost/stay" in ghosts and len(ghosts) >= 3, ghosts
+    from cosim.sinks.rerun import _GHOST_HZ
+
+    n = len(_times(chunks, "/world/advice/ghost/stay", "LineStrips3D:strips"))
+    assert n >= 0.9 * _GHOST_HZ * summary["duration_flown_s"], n
+
 
 def test_ctrl_c_during_cosim_run_leaves_verifying_recording(tmp_path):
     import os
