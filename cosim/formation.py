@@ -954,7 +954,9 @@ def _check_positions(positions: Any, where: str) -> np.ndarray:
     if p.ndim != 2 or p.shape[1] != 2 or p.shape[0] < 2:
         raise ValueError(f"{where}: positions must be an (N, 2) array with N >= 2, got shape "
                          f"{p.shape}")
-    if not np.all(np.isfinite(p)):
+    # a finite sum of squares means every entry is finite (the full test only when it is
+    # not: NaN, inf, or entries beyond 1e154), at a third of the cost on the on-line path
+    if not math.isfinite(float(np.vdot(p, p))) and not np.all(np.isfinite(p)):
         raise ValueError(f"{where}: positions contain a non-finite value")
     return p
 
@@ -1042,7 +1044,11 @@ class FormationModel:
     def set_pilot_velocity(self, v: Any) -> None:
         """Set the pilot's planar velocity (2,) m/s used by the pilot-flown modes."""
         v = _check_pilot(v, "FormationModel.set_pilot_velocity")
-        self.data[_PVE:_PVN + 1] = (0.0, 0.0) if v is None else v
+        d = self.data
+        if v is None:
+            d[_PVE] = d[_PVN] = 0.0
+        else:
+            d[_PVE:_PVN + 1] = v
 
     # plain callables (tests and the generic engine path) ----------------------------------
 
