@@ -53,6 +53,11 @@ _COARSE_STRIDE = 4
 _COARSE_BELOW = 0.1
 #: ... and the Hessian evaluated at every _HESSIAN_EVERY-th update, reused in between.
 _HESSIAN_EVERY = 4
+#: An on-line Newton step longer than this, s, or on a Hessian that is not positive, is
+#: checked against the cost (Armijo backtracking, at most _TRIALS costs): where the cost is not
+#: convex, an undamped step overshoots the minimum.
+_TRUST_STEP = 0.5
+_TRIALS = 4
 
 
 @dataclass(frozen=True)
@@ -457,15 +462,18 @@ class Advisor:
                     s.hessian_age = 1
                 s.evaluation = st.evaluation
                 s.cost = st.evaluation.cost
+                new_tau, norm = st.tau, st.step_norm
+                if norm > _TRUST_STEP or st.regularized:
+                    new_tau, norm = self._backtrack(s, st, x, lo, hi)
                 held = (phase == 2 and s.tau.size == 1 and s.tau[0] <= lo
-                        and st.tau[0] <= lo)
+                        and new_tau[0] <= lo)
                 g = float(st.evaluation.gradient[0]) if held else 0.0
                 chk = s.now_check
                 fall = math.inf if chk is None else max(chk[0] - g, 0.0) / (chk[2] + 1)
                 s.now_check = (g, fall, 0) if held and g > 0 else None
-                s.tau = st.tau
-                s.step_norm = st.step_norm
-                if st.step_norm <= c.tol:
+                s.tau = new_tau
+                s.step_norm = norm
+                if norm <= c.tol:
                     break
         for s in pinned:
             s.evaluation = self._stay
@@ -480,6 +488,29 @@ class Advisor:
         return self._suggest(t, x, leader, pilot, (lo, hi), phase, taken, t0)
 
     # -- internals -------------------------------------------------------------------------
+
+    def _backtrack(self, s: _Seq, st: Any, x: np.ndarray, lo: float,
+                   hi: float) -> tuple[np.ndarray, float]:
+        """(tau, step length) of the Newton step ``st`` of ``s`` shortened until the cost
+        decreases enough (Armijo, the slope from the step's gradient), halving up to
+        _TRIALS - 1 times, else the shortest trial. Each trial is a forward pass from the stay
+        prediction's node before the earlier switch. For long steps and non-positive
+        Hessians only: there the cost is not convex along the step (a candidate leaving
+        "now" on the survey overshot from 8 s to 21 s past its minimum at 12 s and flickered
+        out of the suggestion)."""
+        old = s.tau
+        d = st.tau - old
+        slope = float(np.dot(st.evaluation.gradient, d))
+        j0 = st.evaluation.cost
+        trial = st.tau
+        for k in range(_TRIALS):
+            gamma = 0.5 ** k
+            trial = st.tau if k == 0 else np.clip(old + gamma * d, lo, hi)
+            cost = self._system.evaluate(s.modes, trial, x, lo, hi, self._h, order=0,
+                                         prefix=self._stay).cost
+            if cost <= j0 + 1e-4 * gamma * slope:
+                break
+        return trial, float(np.max(np.abs(trial - old)))
 
     def _held_now(self, s: _Seq, lo: float) -> bool:
         """A single switch held at "now" (tau = window start) by the constraint, with

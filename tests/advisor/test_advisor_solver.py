@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
 from cosim.advisor import Advisor, AdvisorConfig
 from cosim.formation import FormationModel, FormationParams, PlanarFleet
 from cosim.mission import MissionPath
+from cosim.timing import newton_step
 
 SURVEY = MissionPath.builtin("survey")
 STRAIGHT = MissionPath.from_waypoints([(0, 0), (30000, 0)], speed=22.0)
@@ -328,3 +331,27 @@ def test_switch_held_at_now_costs_a_forward_pass_and_stays_right():
     assert checked >= 25
     # 30 updates x (the stay + 2 candidates); without the screening 60 derivative passes
     assert passes["derivatives"] <= 45, passes
+
+
+def test_a_long_newton_step_is_shortened_until_the_cost_decreases():
+    """Where the cost is not convex along tau an undamped Newton step overshoots (here from
+    28 s into the window to 17 s, past the minimum at 25.6 s, raising the cost); the
+    advisor's on-line step backtracks (Armijo) and lands closer, at a lower cost."""
+    params, path, t, pos, leader = _states()[0]
+    adv = Advisor(params, path, AdvisorConfig(window=30.0, step=0.05))
+    best = adv.solve(t, pos, leader).tau[2]
+    # put candidate 2 where the raw step overshoots, as if it came in from elsewhere
+    seq = next(s for s in adv._seqs if s.target == 2)
+    start = t + 28.0
+    seq.tau = np.array([start])
+    seq.step_norm = math.inf
+    system, x, hi = adv._system, pos.ravel(), t + 30.0
+
+    def cost(tau):
+        return system.evaluate(seq.modes, [tau], x, t, hi, 0.05, order=0).cost
+
+    raw = newton_step(system, seq.modes, [start], x, t, hi, 0.05)
+    assert cost(raw.tau[0]) > cost(start) + 1e3       # the undamped step: 1.5e4 m^2 s worse
+    s = adv.update(t, pos, leader)                     # the same tick: the same window
+    assert cost(s.tau[2]) < cost(start)
+    assert abs(s.tau[2] - best) < abs(start - best)
