@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cosim.timing.system import Evaluation, SwitchedSystem
+from cosim.timing.system import Evaluation, SwitchedSystem, _new_frozen
 
 __all__ = [
     "NewtonStep",
@@ -79,15 +79,9 @@ def newton_direction(gradient, hessian, tau, lo, hi, *, tight_tol=None):
     if tight_tol is None:
         tight_tol = 1e-12 * max(1.0, abs(hi - lo), abs(hi), abs(lo))
     if M == 1 and g.shape == (1,) and H.shape == (1, 1):
-        # The on-line case, in plain floats (the same IEEE operations as the array code).
-        t1 = float(tau[0])
-        sl = [t1 - lo, hi - t1]
-        h = float(H[0, 0])
-        if sl[0] > tight_tol and sl[1] > tight_tol:
-            return _free_newton_1(float(g[0]), 0.5 * (h + h), sl)
-        if (sl[0] > tight_tol) != (sl[1] > tight_tol):
-            return _bound_newton_1(float(g[0]), 0.5 * (h + h), sl, 0 if sl[0] <= tight_tol
-                                   else 1)
+        got = _direction_1(float(g[0]), float(H[0, 0]), float(tau[0]), lo, hi, tight_tol)
+        if got is not None:
+            return np.array([got[0]]), got[1], got[2], got[3]
     H = 0.5 * (H + H.T)
     slack = _slacks(tau, lo, hi)
     tight = [k for k, s in enumerate(slack.tolist()) if s <= tight_tol]
@@ -145,35 +139,57 @@ def newton_direction(gradient, hessian, tau, lo, hi, *, tight_tol=None):
     return d, float(gamma), regularized, tuple(sorted(work))
 
 
-def _free_newton_1(g, h, slack):
-    """_free_newton for one switching time, on floats."""
+def _direction_1(g, h, t1, lo, hi, tight_tol=None):
+    """newton_direction for one switching time (the on-line case), in plain floats (the same
+    IEEE operations as the array code): (d, gamma, regularized, active) with d a float, or
+    None when both bounds are tight (the general code decides)."""
+    if tight_tol is None:
+        tight_tol = 1e-12 * max(1.0, abs(hi - lo), abs(hi), abs(lo))
+    s0 = t1 - lo
+    s1 = hi - t1
+    h = 0.5 * (h + h)
+    free0 = s0 > tight_tol
+    free1 = s1 > tight_tol
+    if free0 and free1:
+        return _free_newton_1(g, h, s0, s1)
+    if free0 != free1:
+        return _bound_newton_1(g, h, s0, s1, 1 if free0 else 0)
+    return None
+
+
+def _free_newton_1(g, h, s0, s1):
+    """_free_newton for one switching time with slacks s0 = tau - lo, s1 = hi - tau, on
+    floats (d a float)."""
     floor = 1e-8 * max(1.0, abs(h))
     d = -g / max(abs(h), floor)
     gamma = 1.0
-    for ad, sk in ((d, slack[0]), (-d, slack[1])):
-        if ad < 0.0:
-            gamma = min(gamma, max(float(sk), 0.0) / -ad)
-    return np.array([d]), float(gamma), bool(h <= floor), ()
+    # constraint rows a_0 = +1 (tau >= lo) and a_1 = -1 (tau <= hi)
+    if d < 0.0:
+        gamma = min(gamma, max(float(s0), 0.0) / -d)
+    elif -d < 0.0:
+        gamma = min(gamma, max(float(s1), 0.0) / d)
+    return d, float(gamma), bool(h <= floor), ()
 
 
-def _bound_newton_1(g, h, slack, k):
+def _bound_newton_1(g, h, s0, s1, k):
     """newton_direction for one switching time resting on bound k (0: tau = lo, 1: tau = hi),
     on floats: the working-set iteration below reduced to its two outcomes. The bound stays
     active (no step) unless its multiplier (g at lo, -g at hi) is negative, i.e. the cost
     falls moving inwards; then the free Newton step, kept inside the other bound."""
     mu = g if k == 0 else -g
     if not mu < -1e-12 * max(1.0, abs(g)):
-        return np.zeros(1), 1.0, False, (k,)
-    d, gamma, reg, _ = _free_newton_1(g, h, slack)
+        return 0.0, 1.0, False, (k,)
+    d, gamma, reg, _ = _free_newton_1(g, h, s0, s1)
     if (d if k == 0 else -d) < -1e-14:  # a regularised step that still points outwards
-        return np.zeros(1), 1.0, False, (k,)
+        return 0.0, 1.0, False, (k,)
     return d, gamma, reg, ()
 
 
 def _free_newton(g, H, slack, M):
     """newton_direction when no constraint is tight (the common on-line case): no projection."""
     if M == 1:
-        return _free_newton_1(float(g[0]), float(H[0, 0]), slack)
+        d, gamma, reg, active = _free_newton_1(float(g[0]), float(H[0, 0]), slack[0], slack[1])
+        return np.array([d]), gamma, reg, active
     else:
         w, V = np.linalg.eigh(H)
         floor = 1e-8 * max(1.0, float(np.max(np.abs(w))))
@@ -252,17 +268,30 @@ def newton_step(
     ev = system.evaluate(sequence, tau, x0, t0, tf, step, order=order, prefix=prefix,
                          coarse=coarse)
     H = ev.hessian if hessian is None else np.asarray(hessian, dtype=float)
-    if H.shape != (ev.tau.size, ev.tau.size):
-        raise ValueError(f"hessian must be ({ev.tau.size}, {ev.tau.size}), got {H.shape}")
-    d, gamma, reg, active = newton_direction(ev.gradient, H, ev.tau, ev.t0, ev.tf)
-    new = ev.tau + gamma * d
-    new = _project(new, ev.t0, ev.tf)  # removes rounding outside the set
-    steps = [abs(v) for v in (gamma * d).tolist()]
-    norm = (max(steps) if all(v == v for v in steps) else math.nan) if steps else 0.0
-    return NewtonStep(
-        tau=new, direction=d, gamma=gamma, step_norm=norm, regularized=reg, active=active,
-        evaluation=ev,
-    )  # fmt: skip
+    M = ev.tau.size
+    if H.shape != (M, M):
+        raise ValueError(f"hessian must be ({M}, {M}), got {H.shape}")
+    lo, hi = ev.t0, ev.tf
+    got = None
+    if M == 1:  # the on-line case, in floats (the same IEEE operations as the array code)
+        got = _direction_1(float(ev.gradient[0]), float(H[0, 0]), float(ev.tau[0]), lo, hi)
+    if got is not None:
+        d1, gamma, reg, active = got
+        s1 = gamma * d1
+        v = float(ev.tau[0]) + s1
+        d = np.array([d1])
+        new = np.array([min(max(v, lo), hi)]) if v == v else _project(np.array([v]), lo, hi)
+        norm = abs(s1) if s1 == s1 else math.nan
+    else:
+        d, gamma, reg, active = newton_direction(ev.gradient, H, ev.tau, lo, hi)
+        new = ev.tau + gamma * d
+        new = _project(new, lo, hi)  # removes rounding outside the set
+        steps = [abs(v) for v in (gamma * d).tolist()]
+        norm = (max(steps) if all(v == v for v in steps) else math.nan) if steps else 0.0
+    return _new_frozen(NewtonStep, {
+        "tau": new, "direction": d, "gamma": gamma, "step_norm": norm, "regularized": reg,
+        "active": active, "evaluation": ev,
+    })  # fmt: skip
 
 
 @dataclass(frozen=True)

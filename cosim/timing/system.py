@@ -163,6 +163,17 @@ class Evaluation:
         return float(self.times[k]), float(d[k])
 
 
+def _new_frozen(cls, fields: dict):
+    """``cls(**fields)`` for a frozen dataclass without ``__post_init__``, built without its
+    generated ``__init__``, which sets each field through ``object.__setattr__`` (2.6 us for
+    Evaluation's 17 fields against 0.5 us; the on-line loop builds three records per update).
+    For this package's own records, whose values are checked already: ``fields`` names every
+    field, defaults included (tests compare the result with ``cls(**fields)``)."""
+    obj = object.__new__(cls)
+    obj.__dict__.update(fields)
+    return obj
+
+
 def _as_vector_fn(fn, n, what):
     def call(x, t, *args):
         v = np.asarray(fn(x, t, *args), dtype=float)
@@ -226,6 +237,7 @@ class SwitchedSystem:
         self._bound: _engine.Bound | None = None
         self._bound_n: int | None = None
         self._compiled = False
+        self._vjp = all(m.vjp is not None for m in modes)
         self.data = np.zeros(1)
         self._init_state()
 
@@ -309,6 +321,7 @@ class SwitchedSystem:
         self._bound = None
         self._bound_n = n_states
         self._compiled = True
+        self._vjp = vjp is not None
         self.data = data
         self._init_state()
         return self
@@ -464,8 +477,8 @@ class SwitchedSystem:
 
     def _check_fast(self, sequence, tau, x0, t0, tf, step):
         """check() for the on-line loop's input types (lists/tuples of int, float64 arrays,
-        floats), in a third of the time; None when anything is unusual or invalid, and then the
-        general path validates (and words the error)."""
+        floats), in a fifth of the time; None when anything is unusual or invalid, and then
+        the general path validates (and words the error)."""
         if type(sequence) is list or type(sequence) is tuple:
             items = sequence
         elif type(sequence) is np.ndarray and sequence.ndim == 1 and sequence.dtype.kind in "iu":
@@ -478,18 +491,19 @@ class SwitchedSystem:
         for v in items:
             if type(v) is not int or not 0 <= v < nm:
                 return None
-        for v in (t0, tf, step):
-            if not (type(v) is float or type(v) is int or type(v) is np.float64):
-                return None
-        t0, tf, step = float(t0), float(tf), float(step)
-        if not (math.isfinite(t0) and math.isfinite(tf) and math.isfinite(step)):
+        if not (type(t0) in _FAST_REALS and type(tf) in _FAST_REALS
+                and type(step) in _FAST_REALS):  # fmt: skip
             return None
-        if not (step > 0 and tf > t0):
+        t0, tf, step = float(t0), float(tf), float(step)
+        # finite, step > 0, tf > t0 (comparisons with NaN are false)
+        if not (-math.inf < t0 < tf < math.inf and 0.0 < step < math.inf):
             return None
         if type(tau) is np.ndarray and tau.ndim == 1 and tau.dtype == np.float64:
             tl = tau.tolist()
+            tau = tau.copy()
         elif type(tau) is list or type(tau) is tuple:
-            tl = list(tau)
+            tl = tau
+            tau = None
         else:
             return None
         if len(tl) != len(items) - 1:
@@ -502,14 +516,16 @@ class SwitchedSystem:
             if not (prev <= v <= tf):
                 return None
             prev = v
+        if tau is None:
+            tau = np.array(tl, dtype=float)
         if not (type(x0) is np.ndarray and x0.ndim == 1 and x0.dtype == np.float64):
             return None
         if self.n_states is not None and x0.size != self.n_states:
             return None
         x0 = x0.copy()
-        if not math.isfinite(float(np.dot(x0, x0))) and not np.all(np.isfinite(x0)):
+        if not math.isfinite(x0.dot(x0)) and not np.all(np.isfinite(x0)):
             return None
-        return np.array(items, dtype=np.int64), np.array(tl, dtype=float), x0, t0, tf, step
+        return np.array(items, dtype=np.int64), tau, x0, t0, tf, step
 
     # -- evaluation ------------------------------------------------------------------------
 
@@ -540,6 +556,10 @@ class SwitchedSystem:
             store = (cap - 1) * n * n <= _MAX_STORED_JACOBIAN_ENTRIES
             b["store_A"] = store
             b["AN"] = np.empty((cap, n, n) if store else (1, n, n))
+            # evaluate's arguments in the engine's order, around (stored, JC, prefix, stride)
+            b["args"] = tuple(b[k] for k in ("T", "modes", "node_tau", "X", "XM", "LAM",
+                                             "LAMM", "G", "H", "KS", "AN", "LN"))
+            b["args_c"] = (b["IDX"], b["LC"], b["NODES"], b["AMODE"])
             self._buffers[key] = b
         return b
 
@@ -596,17 +616,21 @@ class SwitchedSystem:
         """
         if order not in (0, 1, 2):
             raise ValueError(f"order must be 0, 1 or 2, got {order!r}")
-        if isinstance(coarse, bool) or not isinstance(coarse, int) or coarse < 0 \
-                or coarse == 1:
+        if not (type(coarse) is int and (coarse == 0 or coarse >= 2)) and (
+                isinstance(coarse, bool) or not isinstance(coarse, int) or coarse < 0
+                or coarse == 1):  # fmt: skip
             raise ValueError(f"coarse must be 0 or an integer >= 2, got {coarse!r}")
         seq, tau, x0, t0, tf, step = self.check(sequence, tau, x0, t0, tf, step)
         n = x0.size
         M = tau.size
         n_base = (tf - t0) / step
         kmax = max(math.ceil(n_base - 1e-9 * n_base), 1) + M
-        data_bytes = self.data.tobytes()
+        data = self.data
+        data_bytes = data.tobytes()
         key = (seq.tobytes(), tau.tobytes(), x0.tobytes(), t0, tf, step, data_bytes, coarse)
-        b = self._buf(n, M, kmax)
+        b = self._buffers.get((n, M))
+        if b is None or b["T"].shape[0] <= kmax:
+            b = self._buf(n, M, kmax)
         eng = self._engine(n)
         last = self._last
         if last is not None and last["key"] == key and last["buf"] is b:
@@ -617,7 +641,7 @@ class SwitchedSystem:
                 if level == 1:
                     last["stored_A"] = b["store_A"] and (order >= 2 or not self._has_vjp())
                 status, t_bad = (eng.derivs_coarse if coarse else eng.derivs)(
-                    level, level, seq, self.data, b["T"], b["modes"], K, b["X"], b["XM"],
+                    level, level, seq, data, b["T"], b["modes"], K, b["X"], b["XM"],
                     b["LAM"], b["LAMM"], b["node_tau"], b["G"], b["H"], b["KS"], b["AN"], b["LN"],
                     last["stored_A"], coarse, b["IDX"], b["LC"], b["NODES"], b["AMODE"],
                 )  # fmt: skip
@@ -636,51 +660,54 @@ class SwitchedSystem:
             # The node Jacobians are a by-product of the costate sweep without a vjp kernel;
             # with one they cost a Jacobian per step, formed only for the Hessian pass.
             stored = b["store_A"] and (order >= 2 or not self._has_vjp())
-            args = (order, seq, tau, x0, t0, tf, step, self.data, b["T"], b["modes"],
-                    b["node_tau"], b["X"], b["XM"], b["LAM"], b["LAMM"], b["G"], b["H"],
-                    b["KS"], b["AN"], b["LN"], stored, b["JC"], pt, px, pj, npre, coarse,
-                    b["IDX"], b["LC"], b["NODES"], b["AMODE"])
             run = eng.evaluate_coarse if coarse else eng.evaluate
             if self._compiled:  # numba code does not consult numpy's error state
-                status, K, J, t_bad = run(*args)
+                status, K, J, t_bad = run(order, seq, tau, x0, t0, tf, step, data, *b["args"],
+                                          stored, b["JC"], pt, px, pj, npre, coarse,
+                                          *b["args_c"])  # fmt: skip
             else:
                 # Overflow is detected and reported with its time below; numpy need not warn.
                 with np.errstate(all="ignore"):
-                    status, K, J, t_bad = run(*args)
+                    status, K, J, t_bad = run(order, seq, tau, x0, t0, tf, step, data,
+                                              *b["args"], stored, b["JC"], pt, px, pj, npre,
+                                              coarse, *b["args_c"])  # fmt: skip
             self.nfev += 1
-            for level in range(1, order + 1):
-                self._count(level)
+            if order >= 1:
+                self.njev += 1
+                if order >= 2:
+                    self.nhev += 1
             if status:
                 self._fail(status, t_bad, b, K)
             self._last = {"key": key, "buf": b, "K": K, "J": J, "level": order,
                           "stored_A": stored}
         head = None
-        if order >= 1 and M > 0 and b["node_tau"][0] > 0 and not coarse:
-            head = (int(b["node_tau"][0]), self.data.copy())
-        return Evaluation(
-            cost=float(J),
-            gradient=b["G"].copy() if order >= 1 else None,
-            hessian=b["H"].copy() if order >= 2 else None,
-            times=b["T"][: K + 1].copy(),
-            states=b["X"][: K + 1].copy(),
-            _costate=b["LAM"][: K + 1].copy() if order >= 1 and not coarse else None,
-            modes=b["modes"][:K].copy(),
-            sequence=tuple(seq.tolist()),
-            tau=tau,
-            x0=x0,
-            t0=t0,
-            tf=tf,
-            step=step,
-            _system=self,
-            _head=head,
-            _running=b["JC"][: K + 1].copy() if M == 0 else None,
-            _data=data_bytes if M == 0 else None,
-        )
+        if order >= 1 and M > 0 and not coarse and b["node_tau"][0] > 0:
+            head = (int(b["node_tau"][0]), data.copy())
+        # The arrays are copies: the buffers are the next evaluation's. Built without the
+        # dataclass's __init__ (see _new_frozen); these are all of Evaluation's fields.
+        K1 = K + 1
+        return _new_frozen(Evaluation, {
+            "cost": float(J),
+            "gradient": b["G"].copy() if order >= 1 else None,
+            "hessian": b["H"].copy() if order >= 2 else None,
+            "times": b["T"][:K1].copy(),
+            "states": b["X"][:K1].copy(),
+            "_costate": b["LAM"][:K1].copy() if order >= 1 and not coarse else None,
+            "modes": b["modes"][:K].copy(),
+            "sequence": tuple(seq.tolist()),
+            "tau": tau,
+            "x0": x0,
+            "t0": t0,
+            "tf": tf,
+            "step": step,
+            "_system": self,
+            "_head": head,
+            "_running": b["JC"][:K1].copy() if M == 0 else None,
+            "_data": data_bytes if M == 0 else None,
+        })  # fmt: skip
 
     def _has_vjp(self) -> bool:
-        if self._compiled:
-            return bool(self._kernels["HAS_VJP"])
-        return all(m.vjp is not None for m in self.modes)
+        return self._vjp
 
     def _prefix(self, ev, seq, x0, t0, step, data_bytes):
         """Check that ``ev`` can be this evaluation's forward prefix; its arrays."""
@@ -722,6 +749,8 @@ class SwitchedSystem:
 
 
 _MAX_STORED_JACOBIAN_ENTRIES = 4_000_000  # 32 MB of float64
+
+_FAST_REALS = frozenset({float, int, np.float64})  # t0, tf, step types check's fast path takes
 
 _NO_PREFIX_T = np.zeros(1)
 _NO_AMODE = np.zeros(1, dtype=np.int64)

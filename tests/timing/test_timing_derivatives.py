@@ -304,3 +304,30 @@ def test_a_prefix_that_does_not_fit_is_rejected():
     system.data[-1] += 0.5  # model data changed since the prefix was evaluated
     with pytest.raises(ValueError, match="other model data"):
         system.evaluate([1, 0], [0.5], x0, 0.0, 2.0, 0.01, prefix=stay)
+
+
+def test_evaluation_records_are_complete_and_immutable():
+    """evaluate builds its records without the dataclass __init__ (a fast path): each one
+    holds every field, equals the record the constructor builds from the same values, and
+    cannot be changed; its arrays are its own (the next evaluation reuses the buffers)."""
+    import dataclasses
+
+    system = _system(5, 3, 3, analytic=True)
+    x0 = np.array([0.3, -0.2, 0.5])
+    stay = system.evaluate([1], [], x0, 0.0, 2.0, 0.01, order=0)
+    names = [f.name for f in dataclasses.fields(stay)]
+    evs = [stay] + [system.evaluate([1, 0], [0.7], x0, 0.0, 2.0, 0.01, order=o, coarse=c,
+                                    prefix=stay) for o in (0, 1, 2) for c in (0, 4)]
+    for ev in evs:
+        assert sorted(vars(ev)) == sorted(names)
+        built = type(ev)(**{k: getattr(ev, k) for k in names})
+        assert repr(built) == repr(ev)
+        with pytest.raises(dataclasses.FrozenInstanceError):
+            ev.cost = 0.0
+    kept = [(ev.states.copy(), ev.times.copy(), ev.gradient) for ev in evs]
+    system.evaluate([1, 0], [1.3], x0 + 0.1, 0.0, 2.0, 0.01, order=2)
+    for ev, (states, times, g) in zip(evs, kept, strict=True):
+        assert np.array_equal(ev.states, states) and np.array_equal(ev.times, times)
+        assert ev.gradient is g
+    x0[0] = 9.0  # the caller's x0 changed afterwards: the records keep their own
+    assert all(ev.x0[0] == 0.3 for ev in evs)

@@ -278,3 +278,31 @@ def test_newton_step_with_a_given_hessian_is_a_chord_step():
     assert doubled.direction[0] == pytest.approx(0.5 * full.direction[0], rel=1e-12)
     with pytest.raises(ValueError, match=r"hessian must be \(1, 1\)"):
         newton_step(system, [0, 1], [11.0], x0, 0.0, 20.0, 0.05, hessian=np.eye(2))
+
+
+@settings(max_examples=100, deadline=None)
+@given(h=st.floats(-1e4, 1e4), t1=st.sampled_from([0.0, 3.0, 10.0, 19.99, 20.0]))
+def test_newton_step_one_switch_equals_the_array_code(h, t1):
+    """newton_step's scalar path for one switching time (the on-line case) gives the
+    record the array code gives (newton_direction, the projection, the step norm), bit for
+    bit, at interior points, on either bound and with any curvature; the record is complete."""
+    import dataclasses
+
+    from cosim.timing.optimize import NewtonStep, _project
+
+    system = P.formation(3)
+    x0 = P.formation_x0(3)
+    H = np.array([[h]])
+    st_ = newton_step(system, [0, 1], [t1], x0, 0.0, 20.0, 0.05, hessian=H)
+    ev = st_.evaluation
+    d, gamma, reg, active = newton_direction(ev.gradient, H, ev.tau, 0.0, 20.0)
+    new = _project(ev.tau + gamma * d, 0.0, 20.0)
+    norm = float(np.max(np.abs(gamma * d)))
+    assert st_.tau.tobytes() == new.tobytes() and st_.direction.tobytes() == d.tobytes()
+    assert (st_.gamma, st_.step_norm, st_.regularized, st_.active) == (gamma, norm, reg, active)
+    assert type(st_.gamma) is float and type(st_.step_norm) is float
+    names = [f.name for f in dataclasses.fields(NewtonStep)]
+    assert sorted(vars(st_)) == sorted(names)
+    assert repr(NewtonStep(**{k: getattr(st_, k) for k in names})) == repr(st_)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        st_.gamma = 0.5
