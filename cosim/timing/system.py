@@ -102,9 +102,12 @@ class Evaluation:
             j_lo, data = self._head
             lam = self._costate
             eng = self._system._engine(self.states.shape[1])
-            with np.errstate(all="ignore"):
-                status, t_bad = eng.costate_head(data, self.times, self.modes, j_lo,
-                                                 self.states, lam)  # fmt: skip
+            args = (data, self.times, self.modes, j_lo, self.states, lam)
+            if self._system._compiled:  # numba code does not consult numpy's error state
+                status, t_bad = eng.costate_head(*args)
+            else:
+                with np.errstate(all="ignore"):
+                    status, t_bad = eng.costate_head(*args)
             if status:
                 raise ValueError(f"non-finite costate during integration at t = {t_bad:.9g} s")
             object.__setattr__(self, "_head", None)
@@ -134,10 +137,13 @@ class Evaluation:
         lam = np.empty((K + 1, n))
         data = np.frombuffer(self._data, dtype=np.float64).copy()
         eng = self._system._engine(n)
-        with np.errstate(all="ignore"):
-            cnt, status, t_bad = eng.costate_coarse(data, self.times, self.modes, K,
-                                                    self.states, stride, idx, lam, 0,
-                                                    _NO_AN, _NO_AN[0], _NO_AMODE, False)
+        args = (data, self.times, self.modes, K, self.states, stride, idx, lam, 0, _NO_AN,
+                _NO_AN[0], _NO_AMODE, False)
+        if self._system._compiled:  # numba code does not consult numpy's error state
+            cnt, status, t_bad = eng.costate_coarse(*args)
+        else:
+            with np.errstate(all="ignore"):
+                cnt, status, t_bad = eng.costate_coarse(*args)
         if status:
             raise ValueError(f"non-finite costate during integration at t = {t_bad:.9g} s")
         return idx[:cnt][::-1].copy(), lam[:cnt][::-1].copy()
@@ -627,7 +633,9 @@ class SwitchedSystem:
         kmax = max(math.ceil(n_base - 1e-9 * n_base), 1) + M
         data = self.data
         data_bytes = data.tobytes()
-        key = (seq.tobytes(), tau.tobytes(), x0.tobytes(), t0, tf, step, data_bytes, coarse)
+        x0_bytes = x0.tobytes()
+        key = (seq.tobytes(), tau.tobytes(), x0_bytes, t0, tf, step, data_bytes, coarse)
+        seq_t = tuple(seq.tolist())
         b = self._buffers.get((n, M))
         if b is None or b["T"].shape[0] <= kmax:
             b = self._buf(n, M, kmax)
@@ -654,7 +662,8 @@ class SwitchedSystem:
         else:
             self._last = None
             if prefix is not None:
-                pt, px, pj, npre = self._prefix(prefix, seq, x0, t0, step, data_bytes)
+                pt, px, pj, npre = self._prefix(prefix, seq_t[0], x0_bytes, t0, step,
+                                                data_bytes)
             else:
                 pt, px, pj, npre = _NO_PREFIX_T, _no_prefix_x(n), _NO_PREFIX_T, 0
             # The node Jacobians are a by-product of the costate sweep without a vjp kernel;
@@ -694,7 +703,7 @@ class SwitchedSystem:
             "states": b["X"][:K1].copy(),
             "_costate": b["LAM"][:K1].copy() if order >= 1 and not coarse else None,
             "modes": b["modes"][:K].copy(),
-            "sequence": tuple(seq.tolist()),
+            "sequence": seq_t,
             "tau": tau,
             "x0": x0,
             "t0": t0,
@@ -709,14 +718,15 @@ class SwitchedSystem:
     def _has_vjp(self) -> bool:
         return self._vjp
 
-    def _prefix(self, ev, seq, x0, t0, step, data_bytes):
-        """Check that ``ev`` can be this evaluation's forward prefix; its arrays."""
+    def _prefix(self, ev, first, x0_bytes, t0, step, data_bytes):
+        """Check that ``ev`` can be this evaluation's forward prefix (``first``: the sequence's
+        first mode); its arrays."""
         if not isinstance(ev, Evaluation) or ev._system is not self:
             raise ValueError("prefix must be an Evaluation of this system")
-        if ev._running is None or len(ev.sequence) != 1 or ev.sequence[0] != int(seq[0]):
-            raise ValueError(f"prefix must evaluate the single mode {int(seq[0])} (the "
+        if ev._running is None or len(ev.sequence) != 1 or ev.sequence[0] != first:
+            raise ValueError(f"prefix must evaluate the single mode {first} (the "
                              f"sequence's first), got the sequence {ev.sequence}")
-        if ev.t0 != t0 or ev.step != step or ev.x0.tobytes() != x0.tobytes():
+        if ev.t0 != t0 or ev.step != step or ev.x0.tobytes() != x0_bytes:
             raise ValueError("prefix must start from the same x0 and t0 with the same step")
         if ev._data != data_bytes:
             raise ValueError("prefix was evaluated with other model data")
