@@ -483,7 +483,7 @@ class SwitchedSystem:
 
     def _check_fast(self, sequence, tau, x0, t0, tf, step):
         """check() for the on-line loop's input types (lists/tuples of int, float64 arrays,
-        floats), in a fifth of the time; None when anything is unusual or invalid, and then
+        floats), in a third of the time; None when anything is unusual or invalid, and then
         the general path validates (and words the error)."""
         if type(sequence) is list or type(sequence) is tuple:
             items = sequence
