@@ -43,6 +43,7 @@ from cosim.formation import (
     _check_positions,
 )
 from cosim.mission import MissionPath
+from cosim.timing.system import _new_frozen
 
 __all__ = ["Advisor", "AdvisorConfig", "Prediction", "Suggestion"]
 
@@ -654,16 +655,18 @@ class Advisor:
         assert self.model is not None
         c = self.config
         lo, hi = window
-        cur = self._current_mode(leader, pilot)
         stay = self._stay
         if stay is None or stay.t0 != lo or stay.tf != hi:
+            cur = self._current_mode(leader, pilot)
             stay = self._system.evaluate([cur], [], x, lo, hi, self._h, order=0)
         stay_cost = stay.cost
         best_by_target: dict[int, _Seq] = {}
+        converged = True
         for s in self._seqs:
             b = best_by_target.get(s.target)
             if b is None or s.cost < b.cost:
                 best_by_target[s.target] = s
+            converged = converged and s.step_norm <= c.tol
         merits: dict[int, float] = {}
         taus: dict[int, float] = {}
         costs: dict[int, float] = {}
@@ -677,10 +680,12 @@ class Advisor:
             taus[j] = float(s.tau[0])
             costs[j] = float(s.cost)
             seqs[j] = s.leaders
-        # the best candidate; keep the previous one when it is within 5 % (no flicker)
+        # the best candidate (the lowest id among equal merits); keep the previous one when it
+        # is within 5 % (no flicker)
         tiny = 1e-9 * max(stay_cost, 1.0)
-        ranked = sorted(taus, key=lambda j: -merits[j])
-        best = ranked[0] if ranked and merits[ranked[0]] > tiny else None
+        best = max(taus, key=merits.__getitem__) if taus else None
+        if best is not None and merits[best] <= tiny:
+            best = None
         prev = self._now[0] if self._now else None
         if best is not None and prev in taus and prev != best and \
                 merits[prev] >= 0.95 * merits[best] and merits[prev] > tiny:
@@ -694,14 +699,16 @@ class Advisor:
             now = due and merits[best] > level
         self._now = (best, now) if best is not None else None
         preds = self._predictions(stay, best_by_target, leader)
-        return Suggestion(
-            t=float(t), leader=leader, pilot_flown=pilot, best=best, switch_in=switch_in,
-            switch_now=now, merits=merits, tau=taus, stay_cost=float(stay_cost),
-            candidate_costs=costs, phase=phase, iterations=iterations,
-            compute_time=time.perf_counter() - t_start, predictions=preds, window=(lo, hi),
-            sequences=seqs, converged=all(s.step_norm <= c.tol for s in self._seqs),
-            step=self._h,
-        )
+        # built without the frozen dataclass's __init__ (cosim.timing.system._new_frozen);
+        # every field of Suggestion
+        return _new_frozen(Suggestion, {
+            "t": float(t), "leader": leader, "pilot_flown": pilot, "best": best,
+            "switch_in": switch_in, "switch_now": now, "merits": merits, "tau": taus,
+            "stay_cost": float(stay_cost), "candidate_costs": costs, "phase": phase,
+            "iterations": iterations, "compute_time": time.perf_counter() - t_start,
+            "predictions": preds, "window": (lo, hi), "sequences": seqs,
+            "converged": converged, "step": self._h,
+        })
 
     def _predictions(self, stay: Any, best_by_target: dict[int, _Seq],
                      leader: int) -> dict[int, Prediction]:
@@ -719,7 +726,10 @@ class Advisor:
                 if k[-1] != size - 1:
                     k = np.append(k, size - 1)
                 self._picks[(size, stride)] = k
-            return Prediction(ev.times[k], ev.states[k].reshape(-1, n, 2))
+            # take(): a third of the time of fancy indexing here (measured)
+            return _new_frozen(Prediction, {"times": ev.times.take(k),
+                                            "positions": ev.states.take(k, axis=0).reshape(
+                                                -1, n, 2)})
 
         out = {j: pick(s.evaluation) for j, s in best_by_target.items()
                if s.evaluation is not None and j != leader}
