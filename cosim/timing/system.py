@@ -622,9 +622,8 @@ class SwitchedSystem:
         """
         if order not in (0, 1, 2):
             raise ValueError(f"order must be 0, 1 or 2, got {order!r}")
-        if not (type(coarse) is int and (coarse == 0 or coarse >= 2)) and (
-                isinstance(coarse, bool) or not isinstance(coarse, int) or coarse < 0
-                or coarse == 1):  # fmt: skip
+        if isinstance(coarse, bool) or not isinstance(coarse, int) or coarse < 0 \
+                or coarse == 1:
             raise ValueError(f"coarse must be 0 or an integer >= 2, got {coarse!r}")
         seq, tau, x0, t0, tf, step = self.check(sequence, tau, x0, t0, tf, step)
         n = x0.size
@@ -636,9 +635,7 @@ class SwitchedSystem:
         x0_bytes = x0.tobytes()
         key = (seq.tobytes(), tau.tobytes(), x0_bytes, t0, tf, step, data_bytes, coarse)
         seq_t = tuple(seq.tolist())
-        b = self._buffers.get((n, M))
-        if b is None or b["T"].shape[0] <= kmax:
-            b = self._buf(n, M, kmax)
+        b = self._buf(n, M, kmax)
         eng = self._engine(n)
         last = self._last
         if last is not None and last["key"] == key and last["buf"] is b:
