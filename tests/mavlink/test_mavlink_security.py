@@ -154,10 +154,20 @@ def test_flood_neither_stalls_nor_grows(run_info, pilot_queue):
         tracemalloc.start()
         base = tracemalloc.get_traced_memory()[0]
         # The attacker is another process, as it would be: no shared interpreter lock.
-        flood = subprocess.Popen([sys.executable, "-c", FLOOD, str(port), junk.hex()])
+        def start_flood():
+            return subprocess.Popen([sys.executable, "-c", FLOOD, str(port), junk.hex()])
+
+        flood, floods = start_flood(), 1
         pilot = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         t, got, ticks, qmax = 0.0, [], 0, 0
-        while flood.poll() is None or not got:
+        while True:
+            if flood.poll() is not None:
+                # on a loaded machine the kernel drops most of a flood before the bridge's
+                # thread reads it: flood again (up to 5 times) until a flood's worth arrived
+                if b.stats["rx_datagrams"] <= 300 and floods < 5:
+                    flood, floods = start_flood(), floods + 1
+                elif got:
+                    break
             qmax = max(qmax, b._rx.qsize())
             if ticks % 20 == 0 and not got:
                 pilot.sendto(Gcs().set_mode(2, MODE_AUTO), ("127.0.0.1", port))
