@@ -463,9 +463,9 @@ def _auto_worker() -> str:
     """advisor.threaded = "auto": a child process when this process may start one and two or
     more cores are usable, else inline (one core: nothing would overlap; a pool's daemonic
     worker may not start children). Measured on the survey (docs/runner.md, Performance):
-    process 3.4-4.1x the models alone, thread 3.5-3.8x, inline 4.6-5.3x; before the
-    advisor's Python was cut the thread was 4.9-5.3x, and the process keeps its lead where an
-    update's Python share grows."""
+    process 2.15-2.18x the models alone, thread 2.22-2.23x, inline 3.48-3.52x; the process
+    keeps its lead where an update's Python share grows (before the advisor's Python was cut
+    the thread was 4.9-5.3x against the process's 3.4-4.1x)."""
     import multiprocessing
 
     try:
