@@ -355,3 +355,20 @@ def test_a_long_newton_step_is_shortened_until_the_cost_decreases():
     s = adv.update(t, pos, leader)                     # the same tick: the same window
     assert cost(s.tau[2]) < cost(start)
     assert abs(s.tau[2] - best) < abs(start - best)
+
+
+def test_suggestion_and_prediction_records_are_complete_and_frozen():
+    # they are built without the dataclass __init__ (as the engine's Evaluation): every field
+    # must be there, equal to what the constructor gives, and not writable
+    import dataclasses
+
+    from cosim.advisor import Prediction, Suggestion
+
+    params, path, t, pos, leader = _states()[1]
+    s = Advisor(params, path, AdvisorConfig(window=20.0)).solve(t, pos, leader)
+    for rec, cls in [(s, Suggestion), *((p, Prediction) for p in s.predictions.values())]:
+        values = {f.name: getattr(rec, f.name) for f in dataclasses.fields(cls)}
+        assert set(vars(rec)) == set(values)
+        assert repr(cls(**values)) == repr(rec)
+        with pytest.raises(dataclasses.FrozenInstanceError):
+            rec.t = 0.0 if cls is Suggestion else rec.times
