@@ -1271,7 +1271,8 @@ class CoSimulation:
                 cfg = AdvisorConfig(window=a.window_s, step=a.step_s, rate=sc.rates.advisor_hz,
                                     threshold=a.merit_threshold, hysteresis=a.hysteresis,
                                     max_switches=a.switches, min_window=a.min_window_s,
-                                    prediction_step=0.5 if preds else None)
+                                    prediction_step=AdvisorConfig.prediction_step if preds
+                                    else None)
             except ValueError as exc:
                 raise ValueError(f"advisor: {exc}") from None
         self.info = RunInfo(

@@ -43,6 +43,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from cosim.sinks import Sink
+
 
 def fdm_alone(sc, duration: float) -> float:
     """Wall time of stepping the scenario's UAVs alone for ``duration`` s."""
@@ -174,7 +176,7 @@ class FixedCostAdvisor:
                                switch_in=None, compute_time=time.perf_counter() - t0)
 
 
-class _Positions:
+class _Positions(Sink):
     """A sink keeping the planar positions (N, 2) at 10 Hz."""
 
     rate_hz = 10.0
@@ -182,21 +184,9 @@ class _Positions:
     def __init__(self):
         self.t, self.x = [], []
 
-    def start(self, info, queue):
-        pass
-
     def on_tick(self, snap):
         self.t.append(snap.t)
         self.x.append([[v.east_m, v.north_m] for v in snap.vehicles])
-
-    def on_event(self, ev):
-        pass
-
-    def on_advice(self, t, sug):
-        pass
-
-    def close(self, summary):
-        pass
 
 
 def formation_quality(names=("survey", "fig4-leader-switch", "fig5-manual-explore"),

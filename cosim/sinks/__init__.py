@@ -88,7 +88,10 @@ class RunInfo:
 
 
 class Sink(Protocol):
-    """What the runner calls. All methods are called from the simulation thread."""
+    """What the runner calls. All methods are called from the simulation thread.
+
+    A sink may also subclass this class: the methods it does not override then do nothing.
+    """
 
     rate_hz: float
     #: Optional (default False): the sink reads ``Suggestion.predictions`` in

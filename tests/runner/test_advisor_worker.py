@@ -21,6 +21,7 @@ from runner_helpers import (
 import cosim.advisor
 import cosim.runner as cr
 from cosim.scenario import load_scenario
+from cosim.sinks import Sink
 from cosim.sinks.tables import tables_identical
 
 
@@ -130,7 +131,7 @@ def test_threaded_runs_with_and_without_polls_equal_inline(tmp_path, monkeypatch
     assert not _advisor_threads()
 
 
-class _InterruptAt:
+class _InterruptAt(Sink):
     """A sink that raises KeyboardInterrupt (as Ctrl-C would) at its first tick at or after
     ``t``."""
 
@@ -139,21 +140,9 @@ class _InterruptAt:
     def __init__(self, t: float):
         self.t = t
 
-    def start(self, info, queue):
-        pass
-
     def on_tick(self, snap):
         if snap.t >= self.t:
             raise KeyboardInterrupt
-
-    def on_event(self, ev):
-        pass
-
-    def on_advice(self, t, sug):
-        pass
-
-    def close(self, summary):
-        pass
 
 
 def test_ctrl_c_while_an_update_is_in_flight_ends_the_worker(tmp_path, monkeypatch):

@@ -19,9 +19,10 @@ from cosim.aircraft import Failure
 from cosim.formation import FormationParams, formation_velocity
 from cosim.runner import _LEADER_FEED_FORWARD, _FormationLaw, build, build_mission
 from cosim.scenario import load_scenario
+from cosim.sinks import Sink
 
 
-class _Recorder:
+class _Recorder(Sink):
     """A sink that keeps the planar positions (N, 2) at each output tick."""
 
     rate_hz = 10.0
@@ -29,21 +30,12 @@ class _Recorder:
     def __init__(self):
         self.t, self.x, self.kinds = [], [], []
 
-    def start(self, info, queue):
-        pass
-
     def on_tick(self, snap):
         self.t.append(snap.t)
         self.x.append([[v.east_m, v.north_m] for v in snap.vehicles])
 
     def on_event(self, ev):
         self.kinds.append(ev.kind)
-
-    def on_advice(self, t, sug):
-        pass
-
-    def close(self, summary):
-        pass
 
 
 def _fly(name, *overrides):

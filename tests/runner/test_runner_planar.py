@@ -20,6 +20,7 @@ from runner_helpers import (
 import cosim.advisor
 from cosim.runner import EXIT_FAILED, EXIT_INTERRUPTED, build, run
 from cosim.scenario import load_scenario
+from cosim.sinks import Sink
 from cosim.sinks.tables import tables_identical
 
 
@@ -100,13 +101,8 @@ def test_replay_reproduces_a_run(tmp_path, capsys):
 def test_ctrl_c_ends_cleanly(tmp_path):
     sc = _fig4("duration=60", "advisor.enabled=false")
 
-    class CtrlC:                      # Ctrl-C arrives while the loop runs (at t = 12 s)
+    class CtrlC(Sink):                # Ctrl-C arrives while the loop runs (at t = 12 s)
         rate_hz = 10.0
-
-        def start(self, run, q): pass
-        def on_advice(self, t, s): pass
-        def on_event(self, e): pass
-        def close(self, summary): pass
 
         def on_tick(self, snap):
             if snap.t >= 12.0:
@@ -337,14 +333,9 @@ def test_predictions_only_for_a_sink_that_draws_them(tmp_path, uses):
     sc = _fig4("duration=35", "advisor.threaded=process")
     got = []
 
-    class Reader:
+    class Reader(Sink):
         rate_hz = 10.0
         uses_predictions = uses
-
-        def start(self, run, q): pass
-        def on_tick(self, snap): pass
-        def on_event(self, e): pass
-        def close(self, summary): pass
 
         def on_advice(self, t, s):
             got.append(s.predictions)
