@@ -122,6 +122,39 @@ class FormationParams:
 # kernels (contract of cosim.timing: rhs, jac, cost, cost_grad, cost_hess, fxx, ft)
 
 
+# g(q) = (1 + q)^(-1/8) for q = (r/V)^8 in [0, 1] (|u| <= V: nearly every call), as a
+# polynomial of degree 17 in s = 2 q - 1: the Chebyshev interpolant of g on [0, 1] (400
+# nodes, numpy.polynomial.chebyshev.chebfit) written in monomials of s, within 1.2e-15 of
+# g relative (tests/formation). Evaluated by Estrin's scheme, its latency is about a third of
+# that of three square roots and a division; the saturation is on the rhs's critical path
+# twice (the leader's, then the followers' through the feed-forward).
+_GC = (0.9505798249541416, -0.03960749270642286, 0.00742640488239713,
+       -0.0017534567083258737, 0.00045662935261666314, -0.00012557307217727734,
+       3.575342910741761e-05, -1.0428082497847774e-05, 3.0959133685383984e-06,
+       -9.316428541193345e-07, 2.8315676472217914e-07, -8.687533016666159e-08,
+       2.7212440651685475e-08, -8.460699548816955e-09, 2.28646574076678e-09,
+       -7.186199601258284e-10, 4.1503367686673074e-10, -1.307361877345283e-10)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _sat_root(q):
+    """(1 + q)^(-1/8) for q >= 0: the polynomial _GC on [0, 1], else three square roots."""
+    if q > 1.0:
+        # pow() cost ~10x more here (measured)
+        return 1.0 / math.sqrt(math.sqrt(math.sqrt(1.0 + q)))
+    c = _GC
+    s = 2.0 * q - 1.0
+    s2 = s * s
+    s4 = s2 * s2
+    s8 = s4 * s4
+    a0 = (c[0] + c[1] * s) + (c[2] + c[3] * s) * s2
+    a1 = (c[4] + c[5] * s) + (c[6] + c[7] * s) * s2
+    a2 = (c[8] + c[9] * s) + (c[10] + c[11] * s) * s2
+    a3 = (c[12] + c[13] * s) + (c[14] + c[15] * s) * s2
+    a4 = c[16] + c[17] * s
+    return (a0 + a1 * s4) + ((a2 + a3 * s4) + a4 * s8) * s8
+
+
 @njit(cache=True, nogil=True, inline="always")
 def _sat_factor(ux, uy, vmax):
     """Return (g, h): sat(u) = g u and d sat/du = g I + h u u^T.
@@ -133,8 +166,7 @@ def _sat_factor(ux, uy, vmax):
     q4 = r2 * r2
     qp = q4 * q4  # (r/V)^8
     base = 1.0 + qp
-    # base^(-1/8) as three square roots: pow() cost ~10x more here (measured)
-    g = 1.0 / math.sqrt(math.sqrt(math.sqrt(base)))
+    g = _sat_root(qp)
     # h = g'(r) / r = -(r/V)^(P-2) / V^2 * base^(-1/P - 1)
     h = -(q4 * r2) / (vmax * vmax) * g / base
     return g, h

@@ -167,6 +167,19 @@ def test_speed_saturation_caps_every_command():
                                rtol=0.01)
 
 
+def test_saturation_factor_is_the_eighth_root_it_stands_for():
+    """sat(u) = g u with g = (1 + (r/V)^8)^(-1/8): up to V a polynomial, beyond it square
+    roots; both within a few ulps of the closed form, also where they meet at r = V."""
+    from cosim.formation import _sat_factor
+
+    v_lim = 25.0
+    r = np.concatenate([np.linspace(0.0, 1.6 * v_lim, 4001), v_lim * (1.0 + np.array(
+        [-1e-15, 0.0, 1e-15]))])
+    g = np.array([_sat_factor(0.6 * r_, 0.8 * r_, v_lim)[0] for r_ in r])
+    exact = (1.0 + (r / v_lim) ** 8) ** -0.125
+    np.testing.assert_allclose(g, exact, rtol=4e-15, atol=0.0)
+
+
 def test_pilot_mode_and_fleet_agree_with_velocity_function():
     pos = np.array([[100.0, 20.0], [40.0, 50.0], [40.0, -10.0]])
     v = formation_velocity(pos, 3.0, 2, FormationParams(), PATH, pilot_velocity=[-3.0, 20.0])
