@@ -352,14 +352,30 @@ def _polls_per_s() -> float:
 _REQ, _ACK, _DONE, _IDLE = range(4)
 
 
+class _Ticket:
+    """An update handed to a worker; ``result()`` waits for it (each once, in the order
+    submitted)."""
+
+    __slots__ = ("_seq", "_worker")
+
+    def __init__(self, worker: Any, seq: int):
+        self._worker, self._seq = worker, seq
+
+    def result(self) -> Any:
+        return self._worker._result(self._seq)
+
+
 class _AdvisorThread:
     """One worker thread running ``update`` calls one at a time, handed over by flags that
     both sides poll (:data:`_POLL_S`) and, past the poll, by Events.
 
     :meth:`submit` hands over an update and (with ``_START_HANDSHAKE``) waits until the
-    worker has started it; :meth:`result` waits for its result (an
-    :class:`_AdvisorFailure` when it raised). The simulation publishes each result before
-    it submits the next update, so there is never more than one in flight.
+    worker has started it; the ticket's ``result()`` waits for its result (an
+    :class:`_AdvisorFailure` when it raised). The simulation submits the next update before
+    it collects the last one's result (the order of :class:`_AdvisorProcess`, whose child
+    then goes on without waiting); here that update is handed over when the result has been
+    collected, so one is in flight, and the worker's GIL hand-overs stay those measured
+    (docs/runner.md, "Performance").
     """
 
     def __init__(self, update: Callable[..., Any]):
@@ -370,7 +386,9 @@ class _AdvisorThread:
         self._req, self._ack, self._done = (threading.Event() for _ in range(3))
         self._seq = 0
         self._job: tuple = ()
-        self._result: Any = None
+        self._value: Any = None
+        self._deferred: tuple | None = None   # submitted while the last is uncollected
+        self._collected = 0
         self._stop = False
         self._thread = threading.Thread(target=self._run, name="cosim-advisor", daemon=True)
         self._thread.start()
@@ -396,17 +414,28 @@ class _AdvisorThread:
                 result = self._update(t, positions, leader, pilot_velocity=pv)
             except BaseException as exc:   # reported at publication, the thread lives on
                 result = _AdvisorFailure(exc)
-            self._result = result
+            self._value = result
             flags[_DONE] = seq
             self._done.set()
 
     def submit(self, t: float, positions: np.ndarray, leader: int,
-               pilot_velocity: np.ndarray | None) -> _AdvisorThread:
+               pilot_velocity: np.ndarray | None) -> _Ticket:
+        """Hand over an update (at most two uncollected); returns its ticket."""
+        job = (t, positions, leader, pilot_velocity)
+        if self._collected == self._seq:
+            self._hand_over(job)
+            return _Ticket(self, self._seq)
+        if self._deferred is not None:
+            raise RuntimeError("advisor worker: more than two updates uncollected")
+        self._deferred = job   # handed over once the one in flight is collected
+        return _Ticket(self, self._seq + 1)
+
+    def _hand_over(self, job: tuple) -> None:
         self._seq += 1
         seq = self._seq
         self._ack.clear()
         self._done.clear()
-        self._job = (t, positions, leader, pilot_velocity)
+        self._job = job
         # The request flag is raised inside the poll, once the GIL is released: the worker,
         # polling, then finds the GIL free (raised before, it would sleep until the release).
         # The Event only when the worker does not answer the flag (it is asleep), and always
@@ -417,15 +446,21 @@ class _AdvisorThread:
         elif not _poll(self._flags, _ACK, seq, self._n["start"], _REQ, seq):
             self._req.set()
             self._ack.wait(_START_TIMEOUT_S)
-        return self
 
-    def result(self) -> Any:
-        """The result of the update in flight (blocks until it is there)."""
-        seq = self._seq
+    def _result(self, seq: int) -> Any:
+        """The result of update ``seq``, the oldest uncollected (blocks until it is there);
+        then hands over the update submitted meanwhile."""
+        if seq != self._collected + 1:
+            raise RuntimeError(f"advisor worker: result {seq} collected out of turn")
         if not _poll(self._flags, _IDLE, seq, self._n["result"], -1, 0):
             while self._flags[_DONE] < seq:
                 self._done.wait()
-        return self._result
+        result = self._value
+        self._collected = seq
+        if self._deferred is not None:
+            job, self._deferred = self._deferred, None
+            self._hand_over(job)
+        return result
 
     def close(self) -> None:
         """End the thread after the update it may be in."""
@@ -442,7 +477,11 @@ class _AdvisorThread:
 # them. The hand-over is the thread's, in shared memory: the request (t, leader, pilot
 # velocity, positions) as float64 and then its flag, the reply pickled into a shared buffer
 # and then its flag; each side polls (_POLL_S) and then sleeps on a pipe, re-checking the
-# flag every _PROCESS_NAP_S, so a wake-up byte lost to a race costs at most that.
+# flag every _PROCESS_NAP_S, so a wake-up byte lost to a race costs at most that. Requests
+# and replies have two slots each (update seq uses slot seq % 2): the simulation submits the
+# next update before it collects the last one's reply, so the child goes on from one update
+# to the next without waiting for the simulation's work in between (about 0.1 ms per
+# period, measured: docs/runner.md, "Performance").
 
 #: Longest wait for the child to start (interpreter, imports, compiled kernels), s.
 _PROCESS_START_TIMEOUT_S = 120.0
@@ -453,9 +492,9 @@ _PROCESS_NAP_S = 0.01
 _PROCESS_REPLY_BYTES = 1 << 20
 
 # flags of _AdvisorProcess: the last update handed over and finished (sequence numbers; a
-# negative request ends the child), the child / the simulation sleeps on its pipe, the reply's
-# length (-1: in the pipe), the child is ready
-_P_REQ, _P_DONE, _P_CHILD_SLEEPS, _P_MAIN_SLEEPS, _P_LEN, _P_READY = range(6)
+# negative request ends the child), the child / the simulation sleeps on its pipe, the child
+# is ready, the length of the reply in slot 0 and 1 (-1: in the pipe)
+_P_REQ, _P_DONE, _P_CHILD_SLEEPS, _P_MAIN_SLEEPS, _P_READY, _P_LEN = range(6)   # _P_LEN + 2
 _P_HEAD = 5   # request: t, leader, has a pilot velocity, pilot velocity (2), positions (2N)
 
 
@@ -512,8 +551,8 @@ def _advisor_process(blob, flags_raw, req_raw, reply_raw, wake_rx, wake_tx, data
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)   # Ctrl-C is the simulation's to handle
     flags = np.frombuffer(flags_raw, dtype=np.int64)
-    req = np.frombuffer(req_raw, dtype=np.float64)
-    reply = np.frombuffer(reply_raw, dtype=np.uint8)
+    reqs = np.frombuffer(req_raw, dtype=np.float64).reshape(2, -1)
+    replies = np.frombuffer(reply_raw, dtype=np.uint8).reshape(2, -1)
     try:
         advisor = pickle.loads(blob)
         pickle.loads(blob).update(*warm)
@@ -534,6 +573,7 @@ def _advisor_process(blob, flags_raw, req_raw, reply_raw, wake_rx, wake_tx, data
                     flags[_P_CHILD_SLEEPS] = 0
             if _flag_get(flags, _P_REQ) < 0:
                 return
+            req, reply = reqs[seq % 2], replies[seq % 2]
             pv = req[3:5].copy() if req[2] != 0.0 else None
             try:
                 if isinstance(advisor, _AdvisorFailure):
@@ -549,9 +589,9 @@ def _advisor_process(blob, flags_raw, req_raw, reply_raw, wake_rx, wake_tx, data
                     f"advisor reply not picklable: {type(exc).__name__}: {exc}")))
             if len(data) <= reply.size:
                 reply[:len(data)] = np.frombuffer(data, dtype=np.uint8)
-                flags[_P_LEN] = len(data)
+                flags[_P_LEN + seq % 2] = len(data)
             else:
-                flags[_P_LEN] = -1
+                flags[_P_LEN + seq % 2] = -1
                 data_tx.send_bytes(data)
             _flag_set(flags, _P_DONE, seq)   # publishes the reply and its length
             if flags[_P_MAIN_SLEEPS]:
@@ -562,7 +602,7 @@ def _advisor_process(blob, flags_raw, req_raw, reply_raw, wake_rx, wake_tx, data
 
 class _AdvisorProcess:
     """A child process running ``advisor``'s updates one at a time, with the interface of
-    :class:`_AdvisorThread` (the simulation publishes each result before the next update).
+    :class:`_AdvisorThread`; at most two are uncollected (the one running and the next).
 
     Parameters
     ----------
@@ -586,11 +626,11 @@ class _AdvisorProcess:
                              f"{type(exc).__name__}: {exc}") from None
         ctx = multiprocessing.get_context(_start_method())
         flags_raw = ctx.RawArray("q", 8)
-        req_raw = ctx.RawArray("d", _P_HEAD + 2 * n_vehicles)
-        reply_raw = ctx.RawArray("B", _PROCESS_REPLY_BYTES)
+        req_raw = ctx.RawArray("d", 2 * (_P_HEAD + 2 * n_vehicles))
+        reply_raw = ctx.RawArray("B", 2 * _PROCESS_REPLY_BYTES)
         self._flags = np.frombuffer(flags_raw, dtype=np.int64)
-        self._req = np.frombuffer(req_raw, dtype=np.float64)
-        self._reply = np.frombuffer(reply_raw, dtype=np.uint8)
+        self._reqs = np.frombuffer(req_raw, dtype=np.float64).reshape(2, -1)
+        self._replies = np.frombuffer(reply_raw, dtype=np.uint8).reshape(2, -1)
         c_rx, self._c_tx = ctx.Pipe(duplex=False)   # wakes the child
         self._m_rx, m_tx = ctx.Pipe(duplex=False)   # wakes the simulation
         self._d_rx, d_tx = ctx.Pipe(duplex=False)   # replies too large for the buffer
@@ -614,6 +654,7 @@ class _AdvisorProcess:
             end.close()
         self._n_result = int(_POLL_S["result"] * _polls_per_s())
         self._seq = 0
+        self._collected = 0
         self._dead: Exception | None = None
 
     def wait_ready(self, timeout: float = _PROCESS_START_TIMEOUT_S) -> None:
@@ -633,8 +674,12 @@ class _AdvisorProcess:
         self._dead = RuntimeError(f"advisor process gone (exit code {self._proc.exitcode})")
 
     def submit(self, t: float, positions: np.ndarray, leader: int,
-               pilot_velocity: np.ndarray | None) -> _AdvisorProcess:
-        req = self._req
+               pilot_velocity: np.ndarray | None) -> _Ticket:
+        """Hand over an update (at most two uncollected: its slot's last one has been
+        collected, so the child has read that request and the simulation that reply)."""
+        if self._seq - self._collected >= 2:
+            raise RuntimeError("advisor worker: more than two updates uncollected")
+        req = self._reqs[(self._seq + 1) % 2]
         req[0] = t
         req[1] = leader
         req[2] = 0.0 if pilot_velocity is None else 1.0
@@ -645,7 +690,7 @@ class _AdvisorProcess:
         _flag_set(self._flags, _P_REQ, self._seq)   # publishes the request
         if self._flags[_P_CHILD_SLEEPS] and self._dead is None:
             self._write_wake()
-        return self
+        return _Ticket(self, self._seq)
 
     def _write_wake(self) -> None:
         import os
@@ -655,10 +700,13 @@ class _AdvisorProcess:
         except OSError:
             pass   # the child is gone; result() says so
 
-    def result(self) -> Any:
-        """The reply to the update in flight: its Suggestion, or its exception raised; a
-        RuntimeError when the child is gone."""
-        flags, seq = self._flags, self._seq
+    def _result(self, seq: int) -> Any:
+        """The reply to update ``seq``, the oldest uncollected: its Suggestion, or its
+        exception raised; a RuntimeError when the child is gone."""
+        if seq != self._collected + 1:
+            raise RuntimeError(f"advisor worker: result {seq} collected out of turn")
+        self._collected = seq
+        flags = self._flags
         if self._dead is None and not _poll(flags, _P_DONE, seq, self._n_result, -1, 0):
             while _flag_get(flags, _P_DONE) < seq:
                 flags[_P_MAIN_SLEEPS] = 1
@@ -674,8 +722,8 @@ class _AdvisorProcess:
             raise self._dead
         import pickle
 
-        n = int(flags[_P_LEN])
-        kind, value = pickle.loads(self._reply[:n].tobytes() if n >= 0
+        n = int(flags[_P_LEN + seq % 2])
+        kind, value = pickle.loads(self._replies[seq % 2, :n].tobytes() if n >= 0
                                    else self._d_rx.recv_bytes())
         if kind == "err":
             raise value
@@ -1468,47 +1516,7 @@ class CoSimulation:
             out_periods = self._out_periods
             while True:
                 t = tick / self.fdm_hz  # exact multiples of the rate print as such
-                # 1. publish the advisor result started one advisor period ago
-                if tick % self.n_adv == 0 and pending is not None:
-                    w0 = time.perf_counter()
-                    fut, t_snap = pending
-                    pending = None
-                    try:
-                        sug = fut.result() if worker is not None else fut
-                        if isinstance(sug, _AdvisorFailure):
-                            raise sug.error
-                    except Exception as exc:
-                        # The advisor is a decision aid: its failure is logged and counted,
-                        # the flight goes on and the next update tries again.
-                        sug = None
-                        stats.advisor_errors.append(f"t = {t_snap:g} s: "
-                                                    f"{type(exc).__name__}: {exc}")
-                        self._emit(t, "warning", f"advisor update on the state at "
-                                   f"{t_snap:g} s failed: {type(exc).__name__}: {exc}",
-                                   advisor_error=type(exc).__name__)
-                    stats.timing["advisor_main_thread_s"] += time.perf_counter() - w0
-                    if sug is not None:
-                        published = sug
-                        stats.compute.append(_num(getattr(sug, "compute_time", None)))
-                        for s in self.sinks:
-                            s.on_advice(t, sug)
-                        fresh = getattr(sug, "leader", self.leader) == self.leader
-                        best = getattr(sug, "best", None)
-                        now = bool(getattr(sug, "switch_now", False)) and best is not None
-                        if fresh and best != last_best:
-                            self._emit(t, "suggestion", _suggestion_text(sug), vehicle=best,
-                                       merits={str(kk): float(v) for kk, v in
-                                               getattr(sug, "merits", {}).items()},
-                                       switch_in=_num(getattr(sug, "switch_in", None)))
-                            last_best = best
-                        if fresh and now and not last_now:
-                            stats.episodes.append({"t": t, "vehicle": best, "leader": self.leader})
-                            self._emit(t, "switch_now", f"switch to {best} now", vehicle=best,
-                                       leader=self.leader)
-                        last_now = now and fresh
-                        if self.advice_pilot is not None:
-                            self.advice_pilot.observe(t, sug, self.leader, self.pilot_flown)
-                # 2. pilot commands and guidance
+                # 1. pilot commands and guidance
                 g0 = time.perf_counter()
                 self.script.poll(t, self.queue)
                 if self.advice_pilot is not None:
@@ -1559,7 +1567,68 @@ class CoSimulation:
                     message = (f"flight failed: vehicle {first['vehicle']} "
                                f"{first['kind']} at t = {first['t']:.2f} s: "
                                f"{first['message']}")
-                if self.truth.terminated():
+                # 2. start the next advisor update on a snapshot at t
+                nxt = None   # (future or result, t of snapshot)
+                terminated = self.truth.terminated()
+                if (self.advisor is not None and tick % self.n_adv == 0
+                        and tick < self.n_ticks and not terminated):
+                    w0 = time.perf_counter()
+                    snap = self.truth.positions().copy()
+                    pv = self.pilot_velocity.copy() if self.pilot_flown else None
+                    if worker is not None:
+                        fut = worker.submit(t, snap, self.leader, pv)
+                    else:
+                        try:
+                            fut = self.advisor.update(t, snap, self.leader,
+                                                      pilot_velocity=pv)
+                        except Exception as exc:  # reported at publication, as if threaded
+                            fut = _AdvisorFailure(exc)
+                    nxt = (fut, t)
+                    stats.timing["advisor_main_thread_s"] += time.perf_counter() - w0
+                # 3. publish the advisor result started one advisor period ago, at t after the
+                # pilot's commands at t (a result for a leader replaced at t is stale) and
+                # after the next update is under way (a child process goes on with it at once)
+                if tick % self.n_adv == 0 and pending is not None:
+                    w0 = time.perf_counter()
+                    fut, t_snap = pending
+                    try:
+                        sug = fut.result() if worker is not None else fut
+                        if isinstance(sug, _AdvisorFailure):
+                            raise sug.error
+                    except Exception as exc:
+                        # The advisor is a decision aid: its failure is logged and counted,
+                        # the flight goes on and the next update tries again.
+                        sug = None
+                        stats.advisor_errors.append(f"t = {t_snap:g} s: "
+                                                    f"{type(exc).__name__}: {exc}")
+                        self._emit(t, "warning", f"advisor update on the state at "
+                                   f"{t_snap:g} s failed: {type(exc).__name__}: {exc}",
+                                   advisor_error=type(exc).__name__)
+                    stats.timing["advisor_main_thread_s"] += time.perf_counter() - w0
+                    if sug is not None:
+                        published = sug
+                        stats.compute.append(_num(getattr(sug, "compute_time", None)))
+                        for s in self.sinks:
+                            s.on_advice(t, sug)
+                        fresh = getattr(sug, "leader", self.leader) == self.leader
+                        best = getattr(sug, "best", None)
+                        now = bool(getattr(sug, "switch_now", False)) and best is not None
+                        if fresh and best != last_best:
+                            self._emit(t, "suggestion", _suggestion_text(sug), vehicle=best,
+                                       merits={str(kk): float(v) for kk, v in
+                                               getattr(sug, "merits", {}).items()},
+                                       switch_in=_num(getattr(sug, "switch_in", None)))
+                            last_best = best
+                        if fresh and now and not last_now:
+                            stats.episodes.append({"t": t, "vehicle": best, "leader": self.leader})
+                            self._emit(t, "switch_now", f"switch to {best} now", vehicle=best,
+                                       leader=self.leader)
+                        last_now = now and fresh
+                        if self.advice_pilot is not None:
+                            self.advice_pilot.observe(t, sug, self.leader, self.pilot_flown)
+                if tick % self.n_adv == 0:
+                    pending = nxt
+                if terminated:
                     # A crash or NaN state ends the flight; a stall or overspeed is
                     # logged (the run ends "failed") but the aircraft fly on.
                     self._output(t, cost, stats)
@@ -1583,22 +1652,6 @@ class CoSimulation:
                             realtime_factor=t / wall if wall > 0 else math.inf,
                             leader=self.leader, pilot_flown=self.pilot_flown,
                             suggestion=_suggestion_text(published)))
-                # 3. start the next advisor update on a snapshot at t
-                if (self.advisor is not None and tick % self.n_adv == 0
-                        and tick < self.n_ticks):
-                    w0 = time.perf_counter()
-                    snap = self.truth.positions().copy()
-                    pv = self.pilot_velocity.copy() if self.pilot_flown else None
-                    if worker is not None:
-                        fut = worker.submit(t, snap, self.leader, pv)
-                    else:
-                        try:
-                            fut = self.advisor.update(t, snap, self.leader,
-                                                      pilot_velocity=pv)
-                        except Exception as exc:  # reported at publication, as if threaded
-                            fut = _AdvisorFailure(exc)
-                    pending = (fut, t)
-                    stats.timing["advisor_main_thread_s"] += time.perf_counter() - w0
                 # 4. outputs
                 if any(tick % n == 0 for n in out_periods):
                     self._output(t, prev_cost if prev_cost is not None else math.nan, stats)

@@ -111,6 +111,21 @@ class SlowAdvisor(FakeAdvisor):
         return super().update(t, positions, leader, pilot_velocity)
 
 
+class StampAdvisor:
+    """An advisor of ``delay_s`` (20 ms) per update that answers (t, leader, pilot velocity
+    or None, sum of the positions, time.perf_counter() at its start)."""
+
+    delay_s = 0.02
+
+    def update(self, t, positions, leader, pilot_velocity=None):
+        import time
+
+        start = time.perf_counter()
+        time.sleep(self.delay_s)
+        pv = None if pilot_velocity is None else [float(v) for v in pilot_velocity]
+        return t, leader, pv, float(positions.sum()), start
+
+
 class DyingAdvisor(FakeAdvisor):
     """A :class:`FakeAdvisor` whose process exits (as on a crash) at its update at 3 s."""
 

@@ -14,6 +14,7 @@ from runner_helpers import (
     FakeAdvisor,
     FlakyAdvisor,
     SlowAdvisor,
+    StampAdvisor,
     events,
     summary,
 )
@@ -103,6 +104,42 @@ def test_close_waits_for_the_update_in_flight():
     w.submit(0.0, np.zeros((2, 2)), 1, None)
     w.close()
     assert done == [0.0] and not w._thread.is_alive()
+
+
+@pytest.mark.parametrize("kind", ["thread", "process"])
+def test_two_updates_in_flight_answer_in_order(kind):
+    """The runner submits the next update before it collects the last one's result: both
+    answer in order, each exactly once; a third, or a result out of turn, is refused. The
+    child process starts the second update at once, the thread once the first is collected
+    (its GIL hand-overs stay those of one update at a time)."""
+    if kind == "thread":
+        w = cr._AdvisorThread(StampAdvisor().update)
+    else:
+        w = cr._AdvisorProcess(StampAdvisor(), 2, (0.0, np.zeros((2, 2)), 1))
+        w.wait_ready()
+    try:
+        a = w.submit(1.0, np.zeros((2, 2)), 1, None)
+        b = w.submit(2.0, np.ones((2, 2)), 2, np.array([3.0, 4.0]))
+        with pytest.raises(RuntimeError, match="more than two"):
+            w.submit(3.0, np.zeros((2, 2)), 1, None)
+        with pytest.raises(RuntimeError, match="out of turn"):
+            b.result()
+        time.sleep(0.25)   # 20 ms per update: both would be done by now if both ran
+        t_collect = time.perf_counter()
+        ra, rb = a.result(), b.result()
+        c = w.submit(4.0, np.zeros((2, 2)), 3, None)
+        rc = c.result()
+    finally:
+        w.close()
+    assert ra[:4] == (1.0, 1, None, 0.0)
+    assert rb[:4] == (2.0, 2, [3.0, 4.0], 4.0)
+    assert rc[:2] == (4.0, 3)
+    if kind == "process":
+        assert rb[4] < t_collect          # went on without waiting for the collection
+    else:
+        assert rb[4] >= t_collect         # handed over when the first was collected
+    assert ra[4] < rb[4] < rc[4]
+    assert _no_children()
 
 
 def _fig4(*extra: str):
