@@ -393,6 +393,8 @@ class Advisor:
         r = self.model.stiffness(self._current_mode(leader, pilot), x, t)
         split = max(1, math.ceil(r * self.config.step / 2.5))
         self._h = self.config.step / max(split, self._h_div)
+        # every evaluation of this tick starts at t on this step's grid
+        self.model.tabulate_path(t, t + self.config.window, self._h)
 
     def _update(self, t: float, x: np.ndarray, leader: int, pilot: bool,
                 t0: float) -> Suggestion:
@@ -538,7 +540,11 @@ class Advisor:
         p = _check_positions(positions, "Advisor")
         n = p.shape[0]
         if self.model is None:
-            self.model = FormationModel(self.params, self.path, n)
+            # the path table holds a window's grid at the configured step (a split step's
+            # grid only in part: the rest is computed)
+            c = self.config
+            self.model = FormationModel(self.params, self.path, n,
+                                        path_table=2 * math.ceil(c.window / c.step) + 3)
             self._system = self.model.system()
         elif n != self.model.n_vehicles:
             raise ValueError(f"Advisor: positions have {n} vehicles, this advisor was started "

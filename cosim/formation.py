@@ -44,7 +44,7 @@ from typing import Any
 import numpy as np
 from numba import njit
 
-from cosim.mission import MissionPath, path_state
+from cosim.mission import _HEADER, _ROW, MissionPath, path_state
 
 __all__ = [
     "FormationModel",
@@ -71,6 +71,10 @@ __all__ = [
 _SAT_P = 8.0  # knee sharpness of the speed saturation (even, so sat is smooth at 0;
 # _sat_factor takes the 8th root as three square roots)
 _OFF = 8  # the path data starts here in the kernels' data array
+# After the path, a table of p(t) and dp/dt at the nodes and midpoints of one RK4 grid
+# (FormationModel.tabulate_path): [count, t0, 2 / step, capacity, then capacity times, then
+# capacity rows (east, north, east rate, north rate)]; count 0: no table.
+_TB_HEAD = 4
 _N, _K, _KP, _KC, _VMAX, _PVE, _PVN, _FF = range(8)
 
 
@@ -120,6 +124,63 @@ class FormationParams:
 
 # ---------------------------------------------------------------------------------------------
 # kernels (contract of cosim.timing: rhs, jac, cost, cost_grad, cost_hess, fxx, ft)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _path_at(data, t):
+    """path_state(data, _OFF, t), from the grid's table when t is one of its times exactly
+    (the same numbers: the table holds path_state's), else computed."""
+    tb = _OFF + _HEADER + _ROW * int(data[_OFF])
+    n = int(data[tb])
+    if n > 0:
+        i = int((t - data[tb + 1]) * data[tb + 2] + 0.5)
+        if 0 <= i < n:
+            cap = int(data[tb + 3])
+            if data[tb + _TB_HEAD + i] == t:
+                r = tb + _TB_HEAD + cap + 4 * i
+                return data[r], data[r + 1], data[r + 2], data[r + 3]
+    return path_state(data, _OFF, t)
+
+
+@njit(cache=True, nogil=True)
+def _tabulate(data, t0, tf, step):
+    """Fill the table with the grid's times as the engine forms them (nodes t0 + k step, the
+    last tf; midpoints t + 0.5 h), each at index round((t - t0) 2 / step); as many as fit."""
+    tb = _OFF + _HEADER + _ROW * int(data[_OFF])
+    cap = int(data[tb + 3])
+    data[tb] = 0.0
+    data[tb + 1] = t0
+    data[tb + 2] = 2.0 / step
+    for i in range(cap):
+        data[tb + _TB_HEAD + i] = math.nan   # matches no time
+    n_base = (tf - t0) / step
+    k_base = math.ceil(n_base - 1e-9 * n_base)
+    if k_base < 1:
+        k_base = 1
+    n = 0
+    a = t0
+    for k in range(k_base + 1):
+        b = t0 + k * step if k < k_base else tf
+        for q in range(2):
+            if q == 0:
+                if k == 0:
+                    continue
+                tq = a + 0.5 * (b - a)   # the midpoint of the step [a, b]
+            else:
+                tq = b
+            i = int((tq - t0) * data[tb + 2] + 0.5)
+            if 0 <= i < cap and not data[tb + _TB_HEAD + i] == data[tb + _TB_HEAD + i]:
+                data[tb + _TB_HEAD + i] = tq
+                px, py, vx, vy = path_state(data, _OFF, tq)
+                r = tb + _TB_HEAD + cap + 4 * i
+                data[r] = px
+                data[r + 1] = py
+                data[r + 2] = vx
+                data[r + 3] = vy
+                if i + 1 > n:
+                    n = i + 1
+        a = b
+    data[tb] = n
 
 
 # g(q) = (1 + q)^(-1/8) for q = (r/V)^8 in [0, 1] (|u| <= V: nearly every call), as a
@@ -228,7 +289,7 @@ def _rhs_impl(mode, x, t, data, out, sat):
                 out[2 * i], out[2 * i + 1] = _follower_sum(x, i, n, k)
     a = 2 * leader
     if mode < n:
-        px, py, _, _ = path_state(data, _OFF, t)
+        px, py, _, _ = _path_at(data, t)
         kp = data[_KP]
         ux = kp * (px - x[a])
         uy = kp * (py - x[a + 1])
@@ -290,7 +351,7 @@ def _jac_impl(mode, x, t, data, out, sat):
         s00 = 1.0
         s01 = 0.0
         s11 = 1.0
-        px, py, _, _ = path_state(data, _OFF, t)
+        px, py, _, _ = _path_at(data, t)
         ux = kp * (px - x[la])
         uy = kp * (py - x[la + 1])
         if sat:
@@ -405,7 +466,7 @@ def _vjp_impl(mode, x, t, data, v, out, sat):
     lvn = 0.0
     kp = data[_KP]
     if mode < n:
-        px, py, _, _ = path_state(data, _OFF, t)
+        px, py, _, _ = _path_at(data, t)
         ux = kp * (px - x[la])
         uy = kp * (py - x[la + 1])
         if sat:
@@ -565,7 +626,7 @@ def _fxx_impl(mode, x, t, data, lam, u, v, sat):
     d2n = 0.0
     if mode < n:
         kp = data[_KP]
-        px, py, _, _ = path_state(data, _OFF, t)
+        px, py, _, _ = _path_at(data, t)
         ux = kp * (px - x[la])
         uy = kp * (py - x[la + 1])
         pe = -kp * u[la]
@@ -694,7 +755,7 @@ def _ft_impl(mode, x, t, data, out, sat):
         return
     a = 2 * mode
     kp = data[_KP]
-    px, py, vx, vy = path_state(data, _OFF, t)
+    px, py, vx, vy = _path_at(data, t)
     dx = kp * vx
     dy = kp * vy
     ux = kp * (px - x[a])
@@ -754,7 +815,7 @@ def _centroid_error(x, t, data):
     for i in range(n):
         cx += x[2 * i]
         cy += x[2 * i + 1]
-    px, py, _, _ = path_state(data, _OFF, t)
+    px, py, _, _ = _path_at(data, t)
     return cx / n - px, cy / n - py, n
 
 
@@ -803,7 +864,7 @@ def _insertion_impl(cur, data, T, X, LAM, out, sat):
     for q in range(T.shape[0]):
         x = X[q]
         t = T[q]
-        px, py, _, _ = path_state(data, _OFF, t)
+        px, py, _, _ = _path_at(data, t)
         for i in range(n):
             ax, ay = _follower_sum(x, i, n, k)
             ux = kc * ax
@@ -1019,18 +1080,22 @@ class FormationModel:
     path : MissionPath
     n_vehicles : int
         N >= 2.
+    path_table : int
+        Room for this many grid times in the path table (:meth:`tabulate_path`); 0: none.
 
     Attributes
     ----------
-    data : (8 + len(path.data),) float64
-        The kernels' data array; :meth:`set_pilot_velocity` changes it in place.
+    data : (8 + len(path.data) + 4 + 5 path_table,) float64
+        The kernels' data array; :meth:`set_pilot_velocity` and :meth:`tabulate_path` change
+        it in place.
     n_states : int
         2N.
     n_modes : int
         2N (N autonomous-leader modes, then N pilot-flown modes).
     """
 
-    def __init__(self, params: FormationParams, path: MissionPath, n_vehicles: int):
+    def __init__(self, params: FormationParams, path: MissionPath, n_vehicles: int,
+                 path_table: int = 0):
         if not isinstance(params, FormationParams):
             raise ValueError(f"FormationModel: params must be FormationParams, got "
                              f"{type(params).__name__}")
@@ -1046,10 +1111,26 @@ class FormationModel:
         self.n_vehicles = int(n_vehicles)
         self.n_states = 2 * self.n_vehicles
         self.n_modes = 2 * self.n_vehicles
+        if isinstance(path_table, bool) or not isinstance(path_table, int) or path_table < 0:
+            raise ValueError(f"FormationModel: path_table must be an integer >= 0, got "
+                             f"{path_table!r}")
         head = np.array([self.n_vehicles, params.k, params.k_p, params.k_c,
                          params.speed_limit or 0.0, 0.0, 0.0, float(params.feed_forward)])
-        self.data = np.concatenate([head, path.data])
+        table = np.zeros(_TB_HEAD + 5 * path_table)
+        table[3] = path_table
+        self.data = np.concatenate([head, path.data, table])
         self._jac_buf = np.empty((self.n_states, self.n_states))
+
+    def tabulate_path(self, t0: float, tf: float, step: float) -> None:
+        """Tabulate p(t) and dp/dt at the nodes and midpoints of the RK4 grid of step ``step``
+        on [t0, tf], at the times exactly as cosim.timing forms them, as many as the table
+        holds: there the kernels read them instead of searching the path's segments (and
+        evaluating an arc's sine and cosine), 8 times per RK4 step; the same numbers, so the
+        results are the same bit for bit. Other times are computed as before."""
+        if not (math.isfinite(t0) and math.isfinite(tf) and tf > t0 and step > 0):
+            raise ValueError(f"FormationModel.tabulate_path: need t0 < tf finite and step > 0, "
+                             f"got {t0!r}, {tf!r}, {step!r}")
+        _tabulate(self.data, float(t0), float(tf), float(step))
 
     def mode(self, leader: int, pilot: bool = False) -> int:
         """Mode index of "vehicle ``leader`` (id 1..N) leads", or of it being pilot-flown."""

@@ -180,6 +180,41 @@ def test_saturation_factor_is_the_eighth_root_it_stands_for():
     np.testing.assert_allclose(g, exact, rtol=4e-15, atol=0.0)
 
 
+@pytest.mark.parametrize("speed_limit", [None, 25.0])
+def test_path_table_gives_the_same_results_bit_for_bit_and_is_used(speed_limit):
+    """Evaluations on a tabulated grid (PATH turns on arcs from t ~ 130 s) equal those
+    without the table bit for bit: cost, trajectory, gradient and Hessian, with a switch
+    inside (its steps are off the grid), at a later start (no time in the table) and with a
+    step the table cannot hold all of. A wrong table entry changes the result: it is read."""
+    params = FormationParams(speed_limit=speed_limit, feed_forward=0.6)
+    plain = FormationModel(params, PATH, 3).system()
+    model = FormationModel(params, PATH, 3, path_table=2 * 200 + 3)
+    table = model.system()
+    x0 = _random_state(np.random.default_rng(5), 3)
+    t0, tf = 128.0, 148.0
+    model.tabulate_path(t0, t0 + 20.0, 0.1)
+    cases = [(t0, [0], [], 0.1), (t0, [0, 2], [t0 + 7.33], 0.1), (t0 + 0.03, [1], [], 0.1),
+             (t0, [2, 1], [t0 + 3.0], 0.025)]
+    for start, seq, tau, h in cases:
+        for coarse in (0, 2):
+            a = plain.evaluate(seq, tau, x0, start, tf, h, order=2, coarse=coarse)
+            b = table.evaluate(seq, tau, x0, start, tf, h, order=2, coarse=coarse)
+            assert a.cost == b.cost
+            np.testing.assert_array_equal(a.states, b.states)
+            np.testing.assert_array_equal(a.gradient, b.gradient)
+            np.testing.assert_array_equal(a.hessian, b.hessian)
+    from cosim.formation import _OFF
+    from cosim.mission import _HEADER, _ROW
+
+    tb = _OFF + _HEADER + _ROW * int(model.data[_OFF])
+    assert model.data[tb] == 2 * 200 + 1           # every node and midpoint of the grid
+    model.data[tb + 4 + 403 + 4 * 50] += 1.0       # p(t0 + 2.5 s), east, off by 1 m
+    assert table.evaluate([0], [], x0, t0, tf, 0.1, order=0).cost != \
+        plain.evaluate([0], [], x0, t0, tf, 0.1, order=0).cost
+    with pytest.raises(ValueError, match="tabulate_path"):
+        model.tabulate_path(t0, t0, 0.1)
+
+
 def test_pilot_mode_and_fleet_agree_with_velocity_function():
     pos = np.array([[100.0, 20.0], [40.0, 50.0], [40.0, -10.0]])
     v = formation_velocity(pos, 3.0, 2, FormationParams(), PATH, pilot_velocity=[-3.0, 20.0])
