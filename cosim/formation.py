@@ -223,13 +223,17 @@ def _sat_factor(ux, uy, vmax):
     g(r) = (1 + (r/V)^P)^(-1/P) with P = _SAT_P: |sat(u)| = r g(r) rises monotonically to V;
     a polynomial in u near 0, so smooth; within 1 % of the identity up to 0.73 V.
     """
-    r2 = (ux * ux + uy * uy) / (vmax * vmax)
+    # 1/V^2 depends on the data only: inlined into a kernel it is formed once, off the
+    # critical path, which then multiplies instead of dividing (a division's latency is
+    # about four multiplications')
+    iv2 = 1.0 / (vmax * vmax)
+    r2 = (ux * ux + uy * uy) * iv2
     q4 = r2 * r2
     qp = q4 * q4  # (r/V)^8
     base = 1.0 + qp
     g = _sat_root(qp)
     # h = g'(r) / r = -(r/V)^(P-2) / V^2 * base^(-1/P - 1)
-    h = -(q4 * r2) / (vmax * vmax) * g / base
+    h = -(q4 * r2) * iv2 * g / base
     return g, h
 
 
@@ -591,11 +595,12 @@ def _sat_second(ux, uy, g, h, vmax, px, py, qx, qy):
     = h^2 / g + (h / r^2) (P - 2 - P z / (1 + z)), z = (r/V)^P; h / r^2 is formed without
     dividing by r^2 (finite at u = 0).
     """
-    r2 = (ux * ux + uy * uy) / (vmax * vmax)
+    iv2 = 1.0 / (vmax * vmax)
+    r2 = (ux * ux + uy * uy) * iv2
     q4 = r2 * r2
     z = q4 * q4
     base = 1.0 + z
-    h_r2 = -q4 / (vmax * vmax * vmax * vmax) * g / base
+    h_r2 = -q4 * (iv2 * iv2) * g / base
     h2 = h * h / g + h_r2 * (_SAT_P - 2.0 - _SAT_P * z / base)
     up = ux * px + uy * py
     uq = ux * qx + uy * qy
