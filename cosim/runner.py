@@ -1438,7 +1438,7 @@ class CoSimulation:
         status, message = "completed", f"flew {sc.duration:g} s"
         worker = None
         tick = 0
-        pending = None          # (future or result, t of snapshot)
+        pending = None          # the update started one advisor period ago (as nxt below)
         published = None
         last_best: Any = ("init",)
         last_now = False
@@ -1568,7 +1568,7 @@ class CoSimulation:
                                f"{first['kind']} at t = {first['t']:.2f} s: "
                                f"{first['message']}")
                 # 2. start the next advisor update on a snapshot at t
-                nxt = None   # (future or result, t of snapshot)
+                nxt = None   # (future or result, t, leader and pilot_flown of its snapshot)
                 terminated = self.truth.terminated()
                 if (self.advisor is not None and tick % self.n_adv == 0
                         and tick < self.n_ticks and not terminated):
@@ -1583,14 +1583,14 @@ class CoSimulation:
                                                       pilot_velocity=pv)
                         except Exception as exc:  # reported at publication, as if threaded
                             fut = _AdvisorFailure(exc)
-                    nxt = (fut, t)
+                    nxt = (fut, t, self.leader, self.pilot_flown)
                     stats.timing["advisor_main_thread_s"] += time.perf_counter() - w0
                 # 3. publish the advisor result started one advisor period ago, at t after the
                 # pilot's commands at t (a result for a leader replaced at t is stale) and
                 # after the next update is under way (a child process goes on with it at once)
                 if tick % self.n_adv == 0 and pending is not None:
                     w0 = time.perf_counter()
-                    fut, t_snap = pending
+                    fut, t_snap, snap_leader, snap_flown = pending
                     try:
                         sug = fut.result() if worker is not None else fut
                         if isinstance(sug, _AdvisorFailure):
@@ -1610,7 +1610,10 @@ class CoSimulation:
                         stats.compute.append(_num(getattr(sug, "compute_time", None)))
                         for s in self.sinks:
                             s.on_advice(t, sug)
-                        fresh = getattr(sug, "leader", self.leader) == self.leader
+                        # stale: computed for another leader or pilot state than now's (a
+                        # pilot action since its snapshot); recorded, but no events, not
+                        # followed
+                        fresh = (snap_leader, snap_flown) == (self.leader, self.pilot_flown)
                         best = getattr(sug, "best", None)
                         now = bool(getattr(sug, "switch_now", False)) and best is not None
                         if fresh and best != last_best:
@@ -1624,7 +1627,7 @@ class CoSimulation:
                             self._emit(t, "switch_now", f"switch to {best} now", vehicle=best,
                                        leader=self.leader)
                         last_now = now and fresh
-                        if self.advice_pilot is not None:
+                        if self.advice_pilot is not None and fresh:
                             self.advice_pilot.observe(t, sug, self.leader, self.pilot_flown)
                 if tick % self.n_adv == 0:
                     pending = nxt

@@ -235,6 +235,27 @@ def test_advice_following_pilot_switches_after_its_reaction_delay(tmp_path, monk
     assert math.isclose(s["acceptance_delay_s"]["mean"], 1.5, abs_tol=1e-9)
 
 
+def test_a_result_from_before_a_pilot_action_at_its_tick_is_stale(tmp_path, monkeypatch):
+    """The pilot releases the leader at 12.0 s, an advisor tick. The result published then was
+    computed while the leader was flown by hand (its snapshot at 11.9 s): stale, so no event
+    and the advice pilot ignores it (it would switch at 13.5 s); the first fresh one (snapshot
+    at 12.0 s) is published at 12.1 s and acted on 1.5 s later."""
+    _fake(monkeypatch, target=2, t_on=11.0)
+    sc = _fig4("duration=20", "pilot.advice.reaction_delay_s=1.5",
+               'pilot.actions=[{t = 5.0, action = "take_manual"}, {t = 5.0, action = '
+               '"velocity", east_mps = 20.0, north_mps = 0.0}, {t = 12.0, action = "release"}]')
+    run(sc, out_dir=tmp_path)
+    ev = events(tmp_path)
+    # 11.1: said while the leader is flown by hand (not followed); none at 12.0
+    assert [round(e["t"], 6) for e in ev if e["kind"] == "switch_now"] == [11.1, 12.1]
+    assert not [e for e in ev if e["kind"] == "suggestion" and 11.95 < e["t"] < 12.05]
+    change = [e for e in ev if e["kind"] == "leader_change"]
+    assert len(change) == 1 and math.isclose(change[0]["t"], 13.6, abs_tol=1e-9)
+    rows = advisor_rows(tmp_path)
+    i = min(range(len(rows["t_s"])), key=lambda q: abs(rows["t_s"][q] - 12.0))
+    assert rows["switch_now"][i]   # recorded all the same
+
+
 def test_ignored_advice_is_counted_but_not_accepted(tmp_path, monkeypatch):
     _fake(monkeypatch, target=2, t_on=10.0)
     sc = _fig4("duration=40")     # the pilot designates 3 at 30 s, not the suggested 2
