@@ -28,6 +28,7 @@ state. Usage::
     python tools/bench_runner.py --duration 400 --json bench.json
     python tools/bench_runner.py --rrd                # also with the Rerun recording on
     python tools/bench_runner.py --formation          # formation quality, not speed
+    python tools/bench_runner.py --only 'in a process' --repeat 5   # the default only
 
 ``--formation`` flies survey, fig4-leader-switch and fig5-manual-explore in full (advisor
 off: their pilots are scripted) and prints the spacing table of docs/runner.md.
@@ -232,6 +233,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="compiled part of the fast stub, ms (its Python part is a tenth)")
     ap.add_argument("--formation", action="store_true",
                     help="measure formation quality (spacing) instead of speed")
+    ap.add_argument("--only", action="append", metavar="TEXT",
+                    help="only the cases whose label contains TEXT (repeatable; the baseline "
+                         "always), e.g. --only 'in a process' for paired runs of two commits")
     args = ap.parse_args(argv)
     if args.formation:
         formation_quality()
@@ -284,6 +288,10 @@ def main(argv: list[str] | None = None) -> int:
              (f"{fast_label}, unthreaded", unthreaded, with_stub(fast)),
              ("planar backend", ("fdm=planar",), runner),
              ("planar backend, no advisor", ("fdm=planar", "advisor.enabled=false"), runner)]
+    if args.only:
+        cases = [c for c in cases if any(o in c[0] for o in args.only)]
+        if not cases:
+            ap.error(f"--only {args.only}: no case's label contains it")
     if args.rrd:
         from cosim.sinks.rerun import RerunSink
 
