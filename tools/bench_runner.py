@@ -247,9 +247,6 @@ def main(argv: list[str] | None = None) -> int:
         return load_scenario(args.scenario, [f"duration={args.duration}", *extra])
 
     sc = scen()
-    print("warm-up (loads compiled kernels) ...", file=sys.stderr)
-    runner(load_scenario(args.scenario, ["duration=3"]), None)
-    runner(load_scenario(args.scenario, ["duration=3", "fdm=planar"]), None)
 
     import statistics
 
@@ -298,6 +295,9 @@ def main(argv: list[str] | None = None) -> int:
         def with_rrd(sc_, out):
             return runner(sc_, out, sinks=[RerunSink(out.with_suffix(".rrd"))])
         cases.append(("runner + Rerun recording", (), with_rrd))
+    print("warm-up (loads compiled kernels) ...", file=sys.stderr)
+    runner(load_scenario(args.scenario, ["duration=3"]), None)
+    runner(load_scenario(args.scenario, ["duration=3", "fdm=planar"]), None)
     samples: dict[str, list] = {"fdm alone": []}
     cores0 = _free_cores_probe()
     with tempfile.TemporaryDirectory() as tmp:
