@@ -542,7 +542,7 @@ def _nap(fd: int, timeout: float) -> bool:
 
 
 def _advisor_process(blob, flags_raw, req_raw, reply_raw, wake_rx, wake_tx, data_tx,
-                     warm) -> None:
+                     warm, parent) -> None:
     """The child: warm up on a throwaway copy of the advisor (loads the compiled kernels),
     then run updates until the request flag goes negative or the simulation is gone."""
     import os
@@ -571,6 +571,8 @@ def _advisor_process(blob, flags_raw, req_raw, reply_raw, wake_rx, wake_tx, data
                     if 0 <= _flag_get(flags, _P_REQ) < seq and not _nap(rx, _PROCESS_NAP_S):
                         return
                     flags[_P_CHILD_SLEEPS] = 0
+                    if os.getppid() != parent:   # the simulation was killed (a forked
+                        return   # child holds its own copy of the wake pipe's other end)
             if _flag_get(flags, _P_REQ) < 0:
                 return
             req, reply = reqs[seq % 2], replies[seq % 2]
@@ -587,15 +589,18 @@ def _advisor_process(blob, flags_raw, req_raw, reply_raw, wake_rx, wake_tx, data
             except Exception as exc:   # an unpicklable suggestion or exception
                 data = pickle.dumps(("err", RuntimeError(
                     f"advisor reply not picklable: {type(exc).__name__}: {exc}")))
-            if len(data) <= reply.size:
+            big = len(data) > reply.size
+            if big:
+                flags[_P_LEN + seq % 2] = -1
+            else:
                 reply[:len(data)] = np.frombuffer(data, dtype=np.uint8)
                 flags[_P_LEN + seq % 2] = len(data)
-            else:
-                flags[_P_LEN + seq % 2] = -1
-                data_tx.send_bytes(data)
             _flag_set(flags, _P_DONE, seq)   # publishes the reply and its length
             if flags[_P_MAIN_SLEEPS]:
                 os.write(tx, b"!")
+            if big:   # after the flag: a pipe holds far less than this, and the simulation
+                # reads it only once it sees the flag (replies are read in order)
+                data_tx.send_bytes(data)
     except (OSError, EOFError):   # the simulation is gone
         return
 
@@ -636,7 +641,7 @@ class _AdvisorProcess:
         self._d_rx, d_tx = ctx.Pipe(duplex=False)   # replies too large for the buffer
         self._proc = ctx.Process(
             target=_advisor_process, name="cosim-advisor", daemon=True,
-            args=(blob, flags_raw, req_raw, reply_raw, c_rx, m_tx, d_tx, warm))
+            args=(blob, flags_raw, req_raw, reply_raw, c_rx, m_tx, d_tx, warm, os.getpid()))
         # The child inherits an ignored SIGINT (CPython then installs no handler of its own),
         # so a Ctrl-C during its start-up prints no traceback from it.
         main = threading.current_thread() is threading.main_thread()

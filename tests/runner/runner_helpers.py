@@ -126,6 +126,14 @@ class StampAdvisor:
         return t, leader, pv, float(positions.sum()), start
 
 
+class BigReplyAdvisor:
+    """An advisor whose answer pickles to more than the child's reply slot (2 MB of bytes,
+    which then go through a pipe)."""
+
+    def update(self, t, positions, leader, pilot_velocity=None):
+        return t, bytes(range(256)) * 8192
+
+
 class DyingAdvisor(FakeAdvisor):
     """A :class:`FakeAdvisor` whose process exits (as on a crash) at its update at 3 s."""
 

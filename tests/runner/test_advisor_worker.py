@@ -10,6 +10,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 from runner_helpers import (
+    BigReplyAdvisor,
     DyingAdvisor,
     FakeAdvisor,
     FlakyAdvisor,
@@ -140,6 +141,64 @@ def test_two_updates_in_flight_answer_in_order(kind):
         assert rb[4] >= t_collect         # handed over when the first was collected
     assert ra[4] < rb[4] < rc[4]
     assert _no_children()
+
+
+def test_a_reply_larger_than_its_slot_goes_through_the_pipe_without_a_hang():
+    # the child used to write it into the pipe (which holds far less) before raising the
+    # flag the simulation waits for before reading: both waited for good
+    w = cr._AdvisorProcess(BigReplyAdvisor(), 2, (0.0, np.zeros((2, 2)), 1))
+    w.wait_ready()
+    got = []
+    try:
+        tickets = [w.submit(float(i), np.zeros((2, 2)), 1, None) for i in (1, 2)]
+        th = threading.Thread(target=lambda: got.extend(t.result() for t in tickets),
+                              daemon=True)
+        th.start()
+        th.join(30.0)
+        assert not th.is_alive(), "hung"
+    finally:
+        w.close()
+    assert [g[0] for g in got] == [1.0, 2.0]
+    assert all(g[1] == bytes(range(256)) * 8192 for g in got)
+    assert _no_children()
+
+
+def test_the_child_ends_when_the_simulation_is_killed(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    script = tmp_path / "killed.py"
+    script.write_text(
+        "import os, signal, numpy as np\n"
+        "import cosim.runner as cr\n"
+        "class A:\n"
+        "    def update(self, t, positions, leader, pilot_velocity=None):\n"
+        "        return t\n"
+        "w = cr._AdvisorProcess(A(), 2, (0.0, np.zeros((2, 2)), 1))\n"
+        "w.wait_ready()\n"
+        "print(w._proc.pid, cr._start_method(), flush=True)\n"
+        "os.kill(os.getpid(), signal.SIGKILL)\n", encoding="utf-8")
+    # (not subprocess.run: a surviving child keeps the output pipe open)
+    proc = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True)
+    pid, method = proc.stdout.readline().split()
+    proc.wait(timeout=60)
+    proc.stdout.close()
+    assert method == "fork"   # the case where the child holds the wake pipe's other end
+
+    def alive() -> bool:
+        try:
+            with open(f"/proc/{pid}/stat", encoding="ascii") as f:
+                return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+        except FileNotFoundError:
+            return False
+
+    t_end = time.monotonic() + 10.0
+    while alive() and time.monotonic() < t_end:
+        time.sleep(0.05)
+    if alive():
+        os.kill(int(pid), 9)
+        pytest.fail("the advisor's child outlived the killed simulation")
 
 
 def _fig4(*extra: str):
