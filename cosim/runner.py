@@ -480,8 +480,8 @@ class _AdvisorThread:
 # flag every _PROCESS_NAP_S, so a wake-up byte lost to a race costs at most that. Requests
 # and replies have two slots each (update seq uses slot seq % 2): the simulation submits the
 # next update before it collects the last one's reply, so the child goes on from one update
-# to the next without waiting for the simulation's work in between (about 0.1 ms per
-# period, measured: docs/runner.md, "Performance").
+# to the next without waiting for the simulation's work in between (0.06-0.1 ms per period,
+# measured: docs/runner.md, "Performance").
 
 #: Longest wait for the child to start (interpreter, imports, compiled kernels), s.
 _PROCESS_START_TIMEOUT_S = 120.0
