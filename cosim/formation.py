@@ -69,12 +69,13 @@ __all__ = [
 ]
 
 _SAT_P = 8.0  # knee sharpness of the speed saturation (even, so sat is smooth at 0;
-# _sat_factor takes the 8th root as three square roots)
+# _sat_root takes the 8th root)
 _OFF = 8  # the path data starts here in the kernels' data array
 # After the path, a table of p(t) and dp/dt at the nodes and midpoints of one RK4 grid
 # (FormationModel.tabulate_path): [count, t0, 2 / step, capacity, then capacity times, then
 # capacity rows (east, north, east rate, north rate)]; count 0: no table.
 _TB_HEAD = 4
+_TB_CAP = 3  # the capacity's slot in the table's header
 _N, _K, _KP, _KC, _VMAX, _PVE, _PVN, _FF = range(8)
 
 
@@ -127,27 +128,44 @@ class FormationParams:
 
 
 @njit(cache=True, nogil=True, inline="always")
+def _table_at(data):
+    """Index of the path table in the kernels' data array (right after the path)."""
+    return _OFF + _HEADER + _ROW * int(data[_OFF])
+
+
+@njit(cache=True, nogil=True, inline="always")
 def _path_at(data, t):
     """path_state(data, _OFF, t), from the grid's table when t is one of its times exactly
     (the same numbers: the table holds path_state's), else computed."""
-    tb = _OFF + _HEADER + _ROW * int(data[_OFF])
+    tb = _table_at(data)
     n = int(data[tb])
     if n > 0:
         i = int((t - data[tb + 1]) * data[tb + 2] + 0.5)
-        if 0 <= i < n:
-            cap = int(data[tb + 3])
-            if data[tb + _TB_HEAD + i] == t:
-                r = tb + _TB_HEAD + cap + 4 * i
-                return data[r], data[r + 1], data[r + 2], data[r + 3]
+        if 0 <= i < n and data[tb + _TB_HEAD + i] == t:
+            r = tb + _TB_HEAD + int(data[tb + _TB_CAP]) + 4 * i
+            return data[r], data[r + 1], data[r + 2], data[r + 3]
     return path_state(data, _OFF, t)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _table_put(data, tb, cap, t):
+    """Enter p(t) at index round((t - t0) 2 / step) when that slot is free and in the table;
+    returns the index, or -1."""
+    i = int((t - data[tb + 1]) * data[tb + 2] + 0.5)
+    if not (0 <= i < cap and math.isnan(data[tb + _TB_HEAD + i])):
+        return -1
+    data[tb + _TB_HEAD + i] = t
+    r = tb + _TB_HEAD + cap + 4 * i
+    data[r], data[r + 1], data[r + 2], data[r + 3] = path_state(data, _OFF, t)
+    return i
 
 
 @njit(cache=True, nogil=True)
 def _tabulate(data, t0, tf, step):
     """Fill the table with the grid's times as the engine forms them (nodes t0 + k step, the
-    last tf; midpoints t + 0.5 h), each at index round((t - t0) 2 / step); as many as fit."""
-    tb = _OFF + _HEADER + _ROW * int(data[_OFF])
-    cap = int(data[tb + 3])
+    last tf; midpoints t + 0.5 h), as many as fit."""
+    tb = _table_at(data)
+    cap = int(data[tb + _TB_CAP])
     data[tb] = 0.0
     data[tb + 1] = t0
     data[tb + 2] = 2.0 / step
@@ -157,38 +175,23 @@ def _tabulate(data, t0, tf, step):
     k_base = math.ceil(n_base - 1e-9 * n_base)
     if k_base < 1:
         k_base = 1
-    n = 0
+    n = _table_put(data, tb, cap, t0) + 1
     a = t0
-    for k in range(k_base + 1):
+    for k in range(1, k_base + 1):
         b = t0 + k * step if k < k_base else tf
-        for q in range(2):
-            if q == 0:
-                if k == 0:
-                    continue
-                tq = a + 0.5 * (b - a)   # the midpoint of the step [a, b]
-            else:
-                tq = b
-            i = int((tq - t0) * data[tb + 2] + 0.5)
-            if 0 <= i < cap and not data[tb + _TB_HEAD + i] == data[tb + _TB_HEAD + i]:
-                data[tb + _TB_HEAD + i] = tq
-                px, py, vx, vy = path_state(data, _OFF, tq)
-                r = tb + _TB_HEAD + cap + 4 * i
-                data[r] = px
-                data[r + 1] = py
-                data[r + 2] = vx
-                data[r + 3] = vy
-                if i + 1 > n:
-                    n = i + 1
+        n = max(n, _table_put(data, tb, cap, a + 0.5 * (b - a)) + 1)   # the step's midpoint
+        n = max(n, _table_put(data, tb, cap, b) + 1)
         a = b
     data[tb] = n
 
 
 # g(q) = (1 + q)^(-1/8) for q = (r/V)^8 in [0, 1] (|u| <= V: nearly every call), as a
 # polynomial of degree 17 in s = 2 q - 1: the Chebyshev interpolant of g on [0, 1] (400
-# nodes, numpy.polynomial.chebyshev.chebfit) written in monomials of s, within 1.2e-15 of
-# g relative (tests/formation). Evaluated by Estrin's scheme, its latency is about a third of
-# that of three square roots and a division; the saturation is on the rhs's critical path
-# twice (the leader's, then the followers' through the feed-forward).
+# nodes, numpy.polynomial.chebyshev.chebfit) written in monomials of s, within 1.3e-15 of
+# g relative (tests/advisor/test_formation_model.py). Evaluated by Estrin's scheme, its
+# latency is about a third of that of three square roots and a division; the saturation is
+# on the rhs's critical path twice (the leader's, then the followers' through the
+# feed-forward).
 _GC = (0.9505798249541416, -0.03960749270642286, 0.00742640488239713,
        -0.0017534567083258737, 0.00045662935261666314, -0.00012557307217727734,
        3.575342910741761e-05, -1.0428082497847774e-05, 3.0959133685383984e-06,
@@ -1122,7 +1125,7 @@ class FormationModel:
         head = np.array([self.n_vehicles, params.k, params.k_p, params.k_c,
                          params.speed_limit or 0.0, 0.0, 0.0, float(params.feed_forward)])
         table = np.zeros(_TB_HEAD + 5 * path_table)
-        table[3] = path_table
+        table[_TB_CAP] = path_table
         self.data = np.concatenate([head, path.data, table])
         self._jac_buf = np.empty((self.n_states, self.n_states))
 

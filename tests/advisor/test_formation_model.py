@@ -203,12 +203,11 @@ def test_path_table_gives_the_same_results_bit_for_bit_and_is_used(speed_limit):
             np.testing.assert_array_equal(a.states, b.states)
             np.testing.assert_array_equal(a.gradient, b.gradient)
             np.testing.assert_array_equal(a.hessian, b.hessian)
-    from cosim.formation import _OFF
-    from cosim.mission import _HEADER, _ROW
+    from cosim.formation import _TB_HEAD, _table_at
 
-    tb = _OFF + _HEADER + _ROW * int(model.data[_OFF])
+    tb = _table_at(model.data)
     assert model.data[tb] == 2 * 200 + 1           # every node and midpoint of the grid
-    model.data[tb + 4 + 403 + 4 * 50] += 1.0       # p(t0 + 2.5 s), east, off by 1 m
+    model.data[tb + _TB_HEAD + 403 + 4 * 50] += 1.0   # p(t0 + 2.5 s), east, off by 1 m
     assert table.evaluate([0], [], x0, t0, tf, 0.1, order=0).cost != \
         plain.evaluate([0], [], x0, t0, tf, 0.1, order=0).cost
     with pytest.raises(ValueError, match="tabulate_path"):
