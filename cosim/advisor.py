@@ -108,6 +108,15 @@ class AdvisorConfig:
         formation (tests/advisor: tracking and brute force); at 0.4 s it was 0.4 s off.
         None, or shorter than two steps: the exact derivatives of the discrete cost.
         :meth:`Advisor.solve` always uses the exact ones.
+    far_step : float or None
+        RK4 step of the predictions beyond the first ``near`` seconds of each window, s
+        (``step <= far_step <= window / 4``): a grid that coarsens along the horizon, where
+        the predicted formation is smooth (docs/advisor.md, "A coarser step far ahead"). None:
+        ``step`` throughout. Where the law is stiff enough that RK4 would not be stable at
+        ``far_step`` (h r > 2.5, see ``step`` in :class:`Suggestion`), the far step shrinks to
+        what is.
+    near : float
+        Seconds at ``step`` from the start of each window when ``far_step`` is set (>= 0).
     """
 
     window: float = 30.0
@@ -123,6 +132,8 @@ class AdvisorConfig:
     scan_points: int = 8
     prediction_step: float | None = 0.5
     costate_step: float | None = 0.2
+    far_step: float | None = None
+    near: float = 5.0
 
     def __post_init__(self) -> None:
         def num(name: str, lo: float, hi: float = math.inf, lo_open: bool = True) -> None:
@@ -155,6 +166,12 @@ class AdvisorConfig:
             num("prediction_step", 0.0)
         if self.costate_step is not None:
             num("costate_step", 0.0)
+        if self.far_step is not None:
+            num("far_step", 0.0, self.window / 4)
+            if self.far_step < self.step:
+                raise ValueError(f"AdvisorConfig: far_step must be >= step ({self.step:g}), got "
+                                 f"{self.far_step!r}")
+        num("near", 0.0, lo_open=False)
 
 
 @dataclass(frozen=True)
@@ -223,7 +240,8 @@ class Suggestion:
         Every candidate's last step was below ``tol``.
     step : float
         RK4 step of this tick's predictions, s: ``config.step``, or a fraction of it where the
-        follower law is stiff (vehicles far apart) or a prediction blew up.
+        follower law is stiff (vehicles far apart) or a prediction blew up (with
+        ``config.far_step``: the step over the first ``config.near`` seconds).
     """
 
     t: float
@@ -308,6 +326,10 @@ class Advisor:
         self._hi = math.inf  # window end of the last tick
         self._stay: Any = None  # stay evaluation of this tick, when one was needed anyway
         self._h = config.step  # RK4 step of this tick (split where the law is stiff)
+        # this tick's grid (SwitchedSystem.evaluate's step: _h, or (_h, near, far step)) and
+        # its step at the window end
+        self._grid: Any = config.step
+        self._h_end = config.step
         self._h_div = 1  # step divisor after a blown-up prediction, until the next pilot action
         # grid steps per RK4 step of the Newton steps' coarse costate (0: exact), a count fixed
         # by the configured step: where the step is split (stiff law) the costate's shrinks too
@@ -344,7 +366,7 @@ class Advisor:
         tf = self._T_end
         iters = 0
         for s in self._seqs:
-            sol = optimize(self._system, s.modes, x, t, tf, tau0=s.tau, step=self._h,
+            sol = optimize(self._system, s.modes, x, t, tf, tau0=s.tau, step=self._grid,
                            tol=c.tol, max_iter=c.max_iterations)
             s.tau = sol.tau.copy()
             s.cost = sol.cost
@@ -390,11 +412,22 @@ class Advisor:
         h |lambda| < 2.78 on the real axis, so the step is split until h r <= 2.5.
         """
         assert self.model is not None
+        c = self.config
         r = self.model.stiffness(self._current_mode(leader, pilot), x, t)
-        split = max(1, math.ceil(r * self.config.step / 2.5))
-        self._h = self.config.step / max(split, self._h_div)
-        # every evaluation of this tick starts at t on this step's grid
-        self.model.tabulate_path(t, t + self.config.window, self._h)
+        split = max(1, math.ceil(r * c.step / 2.5))
+        div = max(split, self._h_div)
+        self._h = c.step / div
+        self._grid = self._h_end = self._h
+        if c.far_step is not None and c.far_step > c.step:
+            # beyond `near` the coarser step, as far as RK4 is stable there
+            far = c.far_step / div
+            if r * far > 2.5:
+                far = max(2.5 / r, self._h)
+            if far > self._h:
+                self._grid = (self._h, c.near, far)
+                self._h_end = far
+        # every evaluation of this tick starts at t on this grid
+        self.model.tabulate_path(t, t + c.window, self._grid)
 
     def _update(self, t: float, x: np.ndarray, leader: int, pilot: bool,
                 t0: float) -> Suggestion:
@@ -434,11 +467,11 @@ class Advisor:
         # the pinned candidates' re-seeding test, and its trajectory up to a candidate's first
         # switch is that candidate's too (the forward pass of each Newton step starts there).
         cur = self._current_mode(leader, pilot)
-        self._stay = self._system.evaluate([cur], [], x, lo, hi, self._h, order=0)
+        self._stay = self._system.evaluate([cur], [], x, lo, hi, self._grid, order=0)
         for s in active:
             if phase == 2 and self._held_now(s, lo):
                 # "switch now", held by the window start: the cost only (see _held_now)
-                s.evaluation = self._system.evaluate(s.modes, s.tau, x, lo, hi, self._h,
+                s.evaluation = self._system.evaluate(s.modes, s.tau, x, lo, hi, self._grid,
                                                      order=0, prefix=self._stay)
                 s.cost = s.evaluation.cost
                 s.step_norm = 0.0
@@ -455,7 +488,7 @@ class Advisor:
                 # _HESSIAN_EVERY updates
                 reuse = (coarse and q == 0 and s.hessian is not None
                          and s.hessian_age < _HESSIAN_EVERY)
-                st = newton_step(self._system, s.modes, s.tau, x, lo, hi, self._h,
+                st = newton_step(self._system, s.modes, s.tau, x, lo, hi, self._grid,
                                  prefix=self._stay, coarse=coarse,
                                  hessian=s.hessian if reuse else None)
                 if reuse:
@@ -509,7 +542,7 @@ class Advisor:
         for k in range(_TRIALS):
             gamma = 0.5 ** k
             trial = st.tau if k == 0 else np.clip(old + gamma * d, lo, hi)
-            cost = self._system.evaluate(s.modes, trial, x, lo, hi, self._h, order=0,
+            cost = self._system.evaluate(s.modes, trial, x, lo, hi, self._grid, order=0,
                                          prefix=self._stay).cost
             if cost <= j0 + 1e-4 * gamma * slope:
                 break
@@ -573,7 +606,7 @@ class Advisor:
         self._now = None
         cur = self._current_mode(leader, pilot)
         targets = [j for j in range(1, n + 1) if pilot or j != leader]
-        stay = self._system.evaluate([cur], [], x, t, tf, self._h, order=0)
+        stay = self._system.evaluate([cur], [], x, t, tf, self._grid, order=0)
         seqs: list[_Seq] = []
         for j in targets:
             mj = self.model.mode(j)
@@ -624,7 +657,7 @@ class Advisor:
         if ev is None:
             return
         assert self.model is not None
-        step = self._h
+        step = self._h_end if hi - lo > self.config.near else self._h
         s_ins, d = self._best_insertion(ev, s.modes[1])
         if d < 0 and -d * (hi - lo) > 1e-5 * abs(ev.cost) and s_ins < hi - 0.5 * step:
             s.tau = np.array([s_ins])
@@ -651,7 +684,7 @@ class Advisor:
         if m == 0:
             return seed
         cands = [seed, *list(t + (tf - t) * np.arange(m) / m)]
-        costs = [self._system.evaluate([cur, mj], [s], x, t, tf, self._h, order=0,
+        costs = [self._system.evaluate([cur, mj], [s], x, t, tf, self._grid, order=0,
                                        prefix=stay).cost for s in cands]
         return float(cands[int(np.argmin(costs))])
 
@@ -664,7 +697,7 @@ class Advisor:
         stay = self._stay
         if stay is None or stay.t0 != lo or stay.tf != hi:
             cur = self._current_mode(leader, pilot)
-            stay = self._system.evaluate([cur], [], x, lo, hi, self._h, order=0)
+            stay = self._system.evaluate([cur], [], x, lo, hi, self._grid, order=0)
         stay_cost = stay.cost
         best_by_target: dict[int, _Seq] = {}
         converged = True
@@ -723,15 +756,24 @@ class Advisor:
             return {}
         stride = max(1, round(ps / self._h))
         n = self.model.n_vehicles if self.model else 0
+        grid = self._grid
 
         def pick(ev: Any) -> Prediction:
             size = ev.times.size
-            k = self._picks.get((size, stride))
+            key = (size, stride) if type(grid) is not tuple else (size, grid, ps)
+            k = self._picks.get(key)
             if k is None:
-                k = np.arange(0, size, stride)
+                if type(grid) is not tuple:
+                    k = np.arange(0, size, stride)
+                else:   # the nodes nearest to t0 + i ps (the grid coarsens along the window)
+                    rel = ev.times - ev.times[0]
+                    want = ps * np.arange(math.floor(rel[-1] / ps + 1e-9) + 1)
+                    k = np.unique(np.minimum(np.searchsorted(rel, want - 1e-9 * ps), size - 1))
                 if k[-1] != size - 1:
                     k = np.append(k, size - 1)
-                self._picks[(size, stride)] = k
+                if len(self._picks) > 64:   # keys from a stiff tick's shrunk far step
+                    self._picks.clear()
+                self._picks[key] = k
             # take(): a third of the time of fancy indexing here (measured)
             return _new_frozen(Prediction, {"times": ev.times.take(k),
                                             "positions": ev.states.take(k, axis=0).reshape(

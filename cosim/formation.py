@@ -45,6 +45,7 @@ import numpy as np
 from numba import njit
 
 from cosim.mission import _HEADER, _ROW, MissionPath, path_state
+from cosim.timing.system import _check_step, grid_args
 
 __all__ = [
     "FormationModel",
@@ -72,9 +73,10 @@ _SAT_P = 8.0  # knee sharpness of the speed saturation (even, so sat is smooth a
 # _sat_root takes the 8th root)
 _OFF = 8  # the path data starts here in the kernels' data array
 # After the path, a table of p(t) and dp/dt at the nodes and midpoints of one RK4 grid
-# (FormationModel.tabulate_path): [count, t0, 2 / step, capacity, then capacity times, then
-# capacity rows (east, north, east rate, north rate)]; count 0: no table.
-_TB_HEAD = 4
+# (FormationModel.tabulate_path): [count, t0, 2 / step, capacity, t1, 2 / far, 2 k1, then
+# capacity times, then capacity rows (east, north, east rate, north rate)]; count 0: no table.
+# The grid is cosim.timing's: step up to t1 = t0 + k1 step, far beyond.
+_TB_HEAD = 7
 _TB_CAP = 3  # the capacity's slot in the table's header
 _N, _K, _KP, _KC, _VMAX, _PVE, _PVN, _FF = range(8)
 
@@ -134,13 +136,22 @@ def _table_at(data):
 
 
 @njit(cache=True, nogil=True, inline="always")
+def _table_index(data, tb, t):
+    """The table slot of time t: 2 k for the grid's node k, 2 k - 1 for the midpoint of the
+    step ending there (an index; whether the slot holds t is the caller's test)."""
+    if t <= data[tb + 4]:
+        return int((t - data[tb + 1]) * data[tb + 2] + 0.5)
+    return int(data[tb + 6]) + int((t - data[tb + 4]) * data[tb + 5] + 0.5)
+
+
+@njit(cache=True, nogil=True, inline="always")
 def _path_at(data, t):
     """path_state(data, _OFF, t), from the grid's table when t is one of its times exactly
     (the same numbers: the table holds path_state's), else computed."""
     tb = _table_at(data)
     n = int(data[tb])
     if n > 0:
-        i = int((t - data[tb + 1]) * data[tb + 2] + 0.5)
+        i = _table_index(data, tb, t)
         if 0 <= i < n and data[tb + _TB_HEAD + i] == t:
             r = tb + _TB_HEAD + int(data[tb + _TB_CAP]) + 4 * i
             return data[r], data[r + 1], data[r + 2], data[r + 3]
@@ -149,9 +160,9 @@ def _path_at(data, t):
 
 @njit(cache=True, nogil=True, inline="always")
 def _table_put(data, tb, cap, t):
-    """Enter p(t) at index round((t - t0) 2 / step) when that slot is free and in the table;
-    returns the index, or -1."""
-    i = int((t - data[tb + 1]) * data[tb + 2] + 0.5)
+    """Enter p(t) at its slot (_table_index) when that slot is free and in the table; returns
+    the index, or -1."""
+    i = _table_index(data, tb, t)
     if not (0 <= i < cap and math.isnan(data[tb + _TB_HEAD + i])):
         return -1
     data[tb + _TB_HEAD + i] = t
@@ -161,24 +172,40 @@ def _table_put(data, tb, cap, t):
 
 
 @njit(cache=True, nogil=True)
-def _tabulate(data, t0, tf, step):
-    """Fill the table with the grid's times as the engine forms them (nodes t0 + k step, the
-    last tf; midpoints t + 0.5 h), as many as fit."""
+def _tabulate(data, t0, tf, step, k1, far):
+    """Fill the table with the grid's times as the engine forms them (cosim.timing._engine
+    _grid: nodes t0 + k step up to k1, then t1 + m far, the last tf; midpoints t + 0.5 h), as
+    many as fit."""
     tb = _table_at(data)
     cap = int(data[tb + _TB_CAP])
+    t1 = t0 + k1 * step
+    n_far = (tf - t1) / far
+    tol = 1e-9 * (k1 + n_far)
+    if n_far > tol:
+        k_base = k1 + math.ceil(n_far - tol)
+    else:
+        n_base = (tf - t0) / step
+        k_base = math.ceil(n_base - 1e-9 * n_base)
+        k1 = k_base
+    if k_base < 1:
+        k_base = 1
     data[tb] = 0.0
     data[tb + 1] = t0
     data[tb + 2] = 2.0 / step
+    data[tb + 4] = t1 if k1 < k_base else math.inf
+    data[tb + 5] = 2.0 / far
+    data[tb + 6] = 2 * k1
     for i in range(cap):
         data[tb + _TB_HEAD + i] = math.nan   # matches no time
-    n_base = (tf - t0) / step
-    k_base = math.ceil(n_base - 1e-9 * n_base)
-    if k_base < 1:
-        k_base = 1
     n = _table_put(data, tb, cap, t0) + 1
     a = t0
     for k in range(1, k_base + 1):
-        b = t0 + k * step if k < k_base else tf
+        if k == k_base:
+            b = tf
+        elif k <= k1:
+            b = t0 + k * step
+        else:
+            b = t1 + (k - k1) * far
         n = max(n, _table_put(data, tb, cap, a + 0.5 * (b - a)) + 1)   # the step's midpoint
         n = max(n, _table_put(data, tb, cap, b) + 1)
         a = b
@@ -1093,7 +1120,7 @@ class FormationModel:
 
     Attributes
     ----------
-    data : (8 + len(path.data) + 4 + 5 path_table,) float64
+    data : (8 + len(path.data) + 7 + 5 path_table,) float64
         The kernels' data array; :meth:`set_pilot_velocity` and :meth:`tabulate_path` change
         it in place.
     n_states : int
@@ -1129,16 +1156,22 @@ class FormationModel:
         self.data = np.concatenate([head, path.data, table])
         self._jac_buf = np.empty((self.n_states, self.n_states))
 
-    def tabulate_path(self, t0: float, tf: float, step: float) -> None:
-        """Tabulate p(t) and dp/dt at the nodes and midpoints of the RK4 grid of step ``step``
-        on [t0, tf], at the times exactly as cosim.timing forms them, as many as the table
-        holds: there the kernels read them instead of searching the path's segments (and
-        evaluating an arc's sine and cosine), 8 times per RK4 step; the same numbers, so the
-        results are the same bit for bit. Other times are computed as before."""
-        if not (math.isfinite(t0) and math.isfinite(tf) and tf > t0 and step > 0):
-            raise ValueError(f"FormationModel.tabulate_path: need t0 < tf finite and step > 0, "
-                             f"got {t0!r}, {tf!r}, {step!r}")
-        _tabulate(self.data, float(t0), float(tf), float(step))
+    def tabulate_path(self, t0: float, tf: float, step) -> None:
+        """Tabulate p(t) and dp/dt at the nodes and midpoints of the RK4 grid of ``step`` (a
+        float, or ``(step, near, far_step)`` as in ``SwitchedSystem.evaluate``) on [t0, tf],
+        at the times exactly as cosim.timing forms them, as many as the table holds: there the
+        kernels read them instead of searching the path's segments (and evaluating an arc's
+        sine and cosine), 8 times per RK4 step; the same numbers, so the results are the same
+        bit for bit. Other times are computed as before."""
+        try:
+            step = _check_step(step)
+        except ValueError as exc:
+            raise ValueError(f"FormationModel.tabulate_path: {exc}") from None
+        if not (math.isfinite(t0) and math.isfinite(tf) and tf > t0):
+            raise ValueError(f"FormationModel.tabulate_path: need t0 < tf finite, got {t0!r}, "
+                             f"{tf!r}")
+        h, k1, far = grid_args(step)
+        _tabulate(self.data, float(t0), float(tf), h, k1, far)
 
     def mode(self, leader: int, pilot: bool = False) -> int:
         """Mode index of "vehicle ``leader`` (id 1..N) leads", or of it being pilot-flown."""

@@ -541,6 +541,15 @@ def _nap(fd: int, timeout: float) -> bool:
     return True
 
 
+def _warm_advisor(advisor: Any, t: float, positions: np.ndarray, leader: int) -> None:
+    """Three updates 0.1 s apart on a throwaway advisor: the first (phase 1) and the later
+    ones (phase 2: the coarse costate's derivatives) load different compiled kernels, some
+    tens of ms each; a single warm-up update left 50-80 ms of loading in the run's second
+    update (measured)."""
+    for k in range(3):
+        advisor.update(t + 0.1 * k, positions.copy(), leader)
+
+
 def _advisor_process(blob, flags_raw, req_raw, reply_raw, wake_rx, wake_tx, data_tx,
                      warm, parent) -> None:
     """The child: warm up on a throwaway copy of the advisor (loads the compiled kernels),
@@ -555,7 +564,7 @@ def _advisor_process(blob, flags_raw, req_raw, reply_raw, wake_rx, wake_tx, data
     replies = np.frombuffer(reply_raw, dtype=np.uint8).reshape(2, -1)
     try:
         advisor = pickle.loads(blob)
-        pickle.loads(blob).update(*warm)
+        _warm_advisor(pickle.loads(blob), *warm)
     except Exception as exc:   # reported by every update
         advisor = _AdvisorFailure(exc)
     n_next = int(_POLL_S["next"] * _polls_per_s())
@@ -616,7 +625,8 @@ class _AdvisorProcess:
         a copy in its current state, the original is never called.
     n_vehicles : int
     warm : tuple
-        (t, positions (N, 2), leader) of the child's warm-up update, on a throwaway copy.
+        (t, positions (N, 2), leader) of the child's warm-up updates (_warm_advisor), on a
+        throwaway copy.
     """
 
     def __init__(self, advisor: Any, n_vehicles: int, warm: tuple):
@@ -1324,6 +1334,7 @@ class CoSimulation:
                 cfg = AdvisorConfig(window=a.window_s, step=a.step_s, rate=sc.rates.advisor_hz,
                                     threshold=a.merit_threshold, hysteresis=a.hysteresis,
                                     max_switches=a.switches, min_window=a.min_window_s,
+                                    far_step=a.far_step_s, near=a.near_s,
                                     prediction_step=AdvisorConfig.prediction_step if preds
                                     else None)
             except ValueError as exc:
@@ -1712,7 +1723,7 @@ class CoSimulation:
         self._law(pos, t0, self.leader)
         if self.advisor is not None and advisor:
             try:
-                self._advisor_factory().update(t0, pos.copy(), self.leader)
+                _warm_advisor(self._advisor_factory(), t0, pos, self.leader)
             except Exception:
                 pass  # a failing update is reported by the run itself
 

@@ -17,8 +17,10 @@ arguments with an explicit signature cache across processes but cost 15-70 us pe
 and dispatcher-typed arguments are not found in the cache by a new process (it recompiles). Binding
 globals costs under 1 us per call and caches.
 
-Grid: the nodes ``t0 + k*step`` (the last node is ``tf``) merged with the switching times, so every
-``tau_i`` is a node (zero-length steps where switching times coincide with each other or a node).
+Grid: the nodes ``t0 + k*step`` for k <= k1, then ``t1 + m*far`` with t1 = t0 + k1*step (a
+grid that coarsens along the horizon; k1 = 0 and far = step: one step throughout), the last node
+``tf``, merged with the switching times, so every ``tau_i`` is a node (zero-length steps where
+switching times coincide with each other or a node).
 Status codes returned by the templates: 0 ok, 1 non-finite state or cost, 2 non-finite costate,
 3 non-finite Hessian; the accompanying time says where.
 """
@@ -44,11 +46,22 @@ HAS_VJP = False
 FD_REL = 6e-6
 
 
-def _grid(seq, tau, t0, tf, step, T, modes, node_tau):
-    """Fill the grid T (nodes), modes (per step) and node_tau; return the number of steps K."""
+def _grid(seq, tau, t0, tf, step, k1, far, T, modes, node_tau):
+    """Fill the grid T (nodes), modes (per step) and node_tau; return the number of steps K.
+
+    Base nodes t0 + k step up to k = k1, then t1 + m far (t1 = t0 + k1 step), the last tf
+    (where tf <= t1: t0 + k step throughout). k1 = 0 and far = step give t0 + k step exactly.
+    cosim.formation's path table forms the same times (a test checks it)."""
     M = tau.shape[0]
-    n_base = (tf - t0) / step
-    k_base = math.ceil(n_base - 1e-9 * n_base)
+    t1 = t0 + k1 * step
+    n_far = (tf - t1) / far
+    tol = 1e-9 * (k1 + n_far)   # a last step shorter than this fraction of one is dropped
+    if n_far > tol:
+        k_base = k1 + math.ceil(n_far - tol)
+    else:
+        n_base = (tf - t0) / step
+        k_base = math.ceil(n_base - 1e-9 * n_base)
+        k1 = k_base
     if k_base < 1:
         k_base = 1
     K = 0
@@ -56,7 +69,12 @@ def _grid(seq, tau, t0, tf, step, T, modes, node_tau):
     seg = 0
     T[0] = t0
     for k in range(1, k_base + 1):
-        b = t0 + k * step if k < k_base else tf
+        if k == k_base:
+            b = tf
+        elif k <= k1:
+            b = t0 + k * step
+        else:
+            b = t1 + (k - k1) * far
         while i < M and tau[i] <= b:
             K += 1
             T[K] = tau[i]
@@ -817,9 +835,9 @@ def _hessian(seq, data, T, modes, K, X, XM, LAM, LAMM, node_tau, H, AN, LN, stor
     return 0, 0.0
 
 
-def _evaluate(level, seq, tau, x0, t0, tf, step, data, T, modes, node_tau, X, XM, LAM, LAMM, G,
-              H, KS, AN, LN, store_A, JC, PT, PX, PJ, npre, stride, IDX, LC, NODES,
-              AMODE):  # fmt: skip
+def _evaluate(level, seq, tau, x0, t0, tf, step, k1, far, data, T, modes, node_tau, X, XM,
+              LAM, LAMM, G, H, KS, AN, LN, store_A, JC, PT, PX, PJ, npre, stride, IDX, LC,
+              NODES, AMODE):  # fmt: skip
     """One call: grid, forward, and (level >= 1) costate + gradient, (level >= 2) Hessian.
 
     KS (K, 3, n) keeps the forward stage derivatives, LN (K+1, n) the node cost gradients,
@@ -836,8 +854,8 @@ def _evaluate(level, seq, tau, x0, t0, tf, step, data, T, modes, node_tau, X, XM
     that never asks for coarse derivatives never compiles them.
     Returns (status, K, J, t_bad).
     """
-    status, K, J, t_bad = _grid_forward(seq, tau, x0, t0, tf, step, data, T, modes, node_tau,
-                                        X, KS, JC, PT, PX, PJ, npre)
+    status, K, J, t_bad = _grid_forward(seq, tau, x0, t0, tf, step, k1, far, data, T, modes,
+                                        node_tau, X, KS, JC, PT, PX, PJ, npre)
     if status != 0 or level < 1:
         return status, K, J, t_bad
     status, t_bad = _derivs(level, 1, seq, data, T, modes, K, X, XM, LAM, LAMM, node_tau, G,
@@ -845,12 +863,12 @@ def _evaluate(level, seq, tau, x0, t0, tf, step, data, T, modes, node_tau, X, XM
     return status, K, J, t_bad
 
 
-def _evaluate_coarse(level, seq, tau, x0, t0, tf, step, data, T, modes, node_tau, X, XM, LAM,
-                     LAMM, G, H, KS, AN, LN, store_A, JC, PT, PX, PJ, npre, stride, IDX, LC,
-                     NODES, AMODE):  # fmt: skip
+def _evaluate_coarse(level, seq, tau, x0, t0, tf, step, k1, far, data, T, modes, node_tau,
+                     X, XM, LAM, LAMM, G, H, KS, AN, LN, store_A, JC, PT, PX, PJ, npre, stride,
+                     IDX, LC, NODES, AMODE):  # fmt: skip
     """:func:`_evaluate` with the derivatives from the coarse costate (:func:`_derivs_coarse`)."""
-    status, K, J, t_bad = _grid_forward(seq, tau, x0, t0, tf, step, data, T, modes, node_tau,
-                                        X, KS, JC, PT, PX, PJ, npre)
+    status, K, J, t_bad = _grid_forward(seq, tau, x0, t0, tf, step, k1, far, data, T, modes,
+                                        node_tau, X, KS, JC, PT, PX, PJ, npre)
     if status != 0 or level < 1:
         return status, K, J, t_bad
     status, t_bad = _derivs_c(level, 1, seq, data, T, modes, K, X, XM, LAM, LAMM, node_tau, G,
@@ -858,10 +876,10 @@ def _evaluate_coarse(level, seq, tau, x0, t0, tf, step, data, T, modes, node_tau
     return status, K, J, t_bad
 
 
-def _grid_forward(seq, tau, x0, t0, tf, step, data, T, modes, node_tau, X, KS, JC, PT, PX, PJ,
-                  npre):  # fmt: skip
+def _grid_forward(seq, tau, x0, t0, tf, step, k1, far, data, T, modes, node_tau, X, KS, JC,
+                  PT, PX, PJ, npre):  # fmt: skip
     """The grid and the forward pass of :func:`_evaluate` (with its shared prefix)."""
-    K = _grid(seq, tau, t0, tf, step, T, modes, node_tau)
+    K = _grid(seq, tau, t0, tf, step, k1, far, T, modes, node_tau)
     j0 = 0
     if npre > 0:
         jmax = min(node_tau[0] - 1, npre - 1) if tau.shape[0] > 0 else min(K, npre - 1)

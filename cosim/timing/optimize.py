@@ -364,7 +364,7 @@ def optimize(
     t0, tf : float, horizon, s
     tau0 : (M,), optional
         Start; default evenly spaced in (t0, tf). Unsorted or out-of-range starts are rejected.
-    step : float, RK4 step, s
+    step : float or (step, near, far_step), RK4 step, s (SwitchedSystem.evaluate)
     tol : float
         Converged when the projected Newton step is below ``tol`` seconds (max-norm).
     max_iter : int

@@ -70,7 +70,7 @@ class Evaluation:
     modes : ndarray (K,) of int
         Mode active on each grid step.
     sequence, tau, x0, t0, tf, step
-        The inputs.
+        The inputs (``step`` a float or ``(step, near, far_step)``).
     """
 
     cost: float
@@ -85,7 +85,7 @@ class Evaluation:
     x0: np.ndarray
     t0: float
     tf: float
-    step: float
+    step: float | tuple[float, float, float]
     _system: SwitchedSystem = field(repr=False)
     # (j_lo, data): the costate sweep stopped at node j_lo (the first switching time); the rows
     # before it are computed on first access, with the model data as it was at evaluation.
@@ -448,12 +448,11 @@ class SwitchedSystem:
                     f"0..{self.n_modes - 1}"
                 )
         seq = np.array(items, dtype=np.int64)
-        for name, v in (("t0", t0), ("tf", tf), ("step", step)):
+        for name, v in (("t0", t0), ("tf", tf)):
             if not isinstance(v, (int, float, np.integer, np.floating)) or not math.isfinite(v):
                 raise ValueError(f"{name} must be a finite number, got {v!r}")
-        t0, tf, step = float(t0), float(tf), float(step)
-        if step <= 0:
-            raise ValueError(f"step must be > 0, got {step}")
+        t0, tf = float(t0), float(tf)
+        step = _check_step(step)
         if not tf > t0:
             raise ValueError(f"tf must be greater than t0, got t0={t0}, tf={tf}")
         M = seq.size - 1
@@ -497,12 +496,24 @@ class SwitchedSystem:
         for v in items:
             if type(v) is not int or not 0 <= v < nm:
                 return None
-        if not (type(t0) in _FAST_REALS and type(tf) in _FAST_REALS
-                and type(step) in _FAST_REALS):  # fmt: skip
+        if not (type(t0) in _FAST_REALS and type(tf) in _FAST_REALS):
             return None
-        t0, tf, step = float(t0), float(tf), float(step)
-        # finite, step > 0, tf > t0 (comparisons with NaN are false)
-        if not (-math.inf < t0 < tf < math.inf and 0.0 < step < math.inf):
+        t0, tf = float(t0), float(tf)
+        # finite, tf > t0 (comparisons with NaN are false)
+        if not -math.inf < t0 < tf < math.inf:
+            return None
+        if type(step) in _FAST_REALS:
+            step = float(step)
+            if not 0.0 < step < math.inf:
+                return None
+        elif type(step) is tuple and len(step) == 3:
+            h, near, far = step
+            if not (type(h) in _FAST_REALS and type(near) in _FAST_REALS
+                    and type(far) in _FAST_REALS and 0.0 < h < math.inf
+                    and 0.0 <= near < math.inf and 0.0 < far < math.inf):  # fmt: skip
+                return None
+            step = (float(h), float(near), float(far))
+        else:
             return None
         if type(tau) is np.ndarray and tau.ndim == 1 and tau.dtype == np.float64:
             tl = tau.tolist()
@@ -594,8 +605,11 @@ class SwitchedSystem:
             State at t0.
         t0, tf : float
             Horizon, s.
-        step : float
-            RK4 step, s (the step containing a switching time is split there).
+        step : float or (float, float, float)
+            RK4 step, s (the step containing a switching time is split there); or
+            ``(step, near, far_step)``: ``step`` over the first round(near / step) steps from
+            ``t0``, ``far_step`` beyond (a grid that coarsens along the horizon, where the
+            prediction is smooth). Evaluations that share a prefix need the same ``step``.
         order : {0, 1, 2}
             0: cost only; 1: + gradient and costate; 2: + Hessian.
         prefix : Evaluation, optional
@@ -626,9 +640,10 @@ class SwitchedSystem:
                 or coarse == 1:
             raise ValueError(f"coarse must be 0 or an integer >= 2, got {coarse!r}")
         seq, tau, x0, t0, tf, step = self.check(sequence, tau, x0, t0, tf, step)
+        h, k1, far = grid_args(step)
         n = x0.size
         M = tau.size
-        n_base = (tf - t0) / step
+        n_base = (tf - t0) / h   # at most this many base steps (fewer where far > h)
         kmax = max(math.ceil(n_base - 1e-9 * n_base), 1) + M
         data = self.data
         data_bytes = data.tobytes()
@@ -668,13 +683,13 @@ class SwitchedSystem:
             stored = b["store_A"] and (order >= 2 or not self._has_vjp())
             run = eng.evaluate_coarse if coarse else eng.evaluate
             if self._compiled:  # numba code does not consult numpy's error state
-                status, K, J, t_bad = run(order, seq, tau, x0, t0, tf, step, data, *b["args"],
+                status, K, J, t_bad = run(order, seq, tau, x0, t0, tf, h, k1, far, data, *b["args"],
                                           stored, b["JC"], pt, px, pj, npre, coarse,
                                           *b["args_c"])  # fmt: skip
             else:
                 # Overflow is detected and reported with its time below; numpy need not warn.
                 with np.errstate(all="ignore"):
-                    status, K, J, t_bad = run(order, seq, tau, x0, t0, tf, step, data,
+                    status, K, J, t_bad = run(order, seq, tau, x0, t0, tf, h, k1, far, data,
                                               *b["args"], stored, b["JC"], pt, px, pj, npre,
                                               coarse, *b["args_c"])  # fmt: skip
             self.nfev += 1
@@ -758,6 +773,34 @@ class SwitchedSystem:
 _MAX_STORED_JACOBIAN_ENTRIES = 4_000_000  # 32 MB of float64
 
 _FAST_REALS = frozenset({float, int, np.float64})  # t0, tf, step types check's fast path takes
+
+
+def _check_step(step) -> float | tuple[float, float, float]:
+    """A step argument, validated: a number > 0, or (step, near, far_step)."""
+    def num(v, what, zero_ok=False):
+        if not isinstance(v, (int, float, np.integer, np.floating)) or isinstance(v, bool) \
+                or not math.isfinite(v):
+            raise ValueError(f"{what} must be a finite number, got {v!r}")
+        if not (v >= 0 if zero_ok else v > 0):
+            raise ValueError(f"{what} must be {'>= 0' if zero_ok else '> 0'}, got {float(v)}")
+        return float(v)
+
+    if isinstance(step, tuple | list):
+        if len(step) != 3:
+            raise ValueError(f"step must be a number or (step, near, far_step), got {step!r}")
+        return (num(step[0], "step"), num(step[1], "step's near span", True),
+                num(step[2], "far_step"))
+    return num(step, "step")
+
+
+def grid_args(step) -> tuple[float, int, float]:
+    """(step, k1, far) of the engine's grid for a validated step argument: a number h is
+    (h, 0, h), one step throughout; (h, near, far_step) is h up to round(near / h) steps
+    from t0, far_step beyond."""
+    if type(step) is tuple:
+        h, near, far = step
+        return h, round(near / h), far
+    return step, 0, step
 
 _NO_PREFIX_T = np.zeros(1)
 _NO_AMODE = np.zeros(1, dtype=np.int64)

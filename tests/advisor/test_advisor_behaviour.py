@@ -136,3 +136,48 @@ def test_survey_advice_following_pilot_lowers_total_cost():
     assert len(log1) >= 2  # took the advice after each pilot action
     # the runs are identical up to the first accepted advice, so any difference is the advice's
     assert follow < never - 1e-3 * never, (follow, never, log1)
+
+
+def test_a_coarser_step_far_ahead_gives_the_same_advice():
+    """The built-in scenarios' grid (0.1 s over the first 5 s of the window, 0.3 s beyond)
+    against 0.1 s throughout, fed the same states of a planar survey with both paper pilot
+    actions (the designation of a follower behind, the manual excursion): the same "switch
+    now" at every tick, the same suggested vehicle wherever the choice is not a near-tie
+    (the merits within 0.1 % of the window's cost), and the cost of staying within 1e-4."""
+    params = SATURATED
+    path = MissionPath.builtin("survey")
+    fleet = PlanarFleet(params, path, [[0.0, 0.0], [-60.0, 30.0], [-60.0, -30.0]])
+    uniform = Advisor(params, path, AdvisorConfig(window=30.0, step=0.1, rate=2.0))
+    far = Advisor(params, path, AdvisorConfig(window=30.0, step=0.1, rate=2.0, far_step=0.3,
+                                              near=5.0))
+    leader, pilot = 1, None
+    nows = ticks = 0
+    for k in range(2400):   # 240 s
+        if k == 600:
+            leader = 2
+        elif k == 1500:
+            pilot = 22.0 * np.array([-0.6, 0.8])
+        elif k == 1900:
+            pilot = None
+        if k % 5 == 0:
+            a = uniform.update(fleet.t, fleet.positions, leader, pilot_velocity=pilot)
+            b = far.update(fleet.t, fleet.positions, leader, pilot_velocity=pilot)
+            ticks += 1
+            nows += a.switch_now
+            assert b.switch_now == a.switch_now, fleet.t
+            assert b.stay_cost == pytest.approx(a.stay_cost, rel=1e-4)
+            if a.best is not None and b.best != a.best:
+                assert a.merits[a.best] - a.merits.get(b.best, 0.0) <= 1e-3 * a.stay_cost, \
+                    (fleet.t, a.merits, b.merits)
+            assert a.step == b.step == 0.1
+        fleet.step(0.1, leader, pilot)
+    assert ticks == 480 and nows >= 5   # the advice has something to say (9 ticks)
+
+
+def test_far_step_must_not_be_finer_than_the_step():
+    with pytest.raises(ValueError, match="far_step must be >= step"):
+        AdvisorConfig(step=0.1, far_step=0.05)
+    with pytest.raises(ValueError, match="far_step must be a number"):
+        AdvisorConfig(window=1.0, step=0.1, far_step=0.3)   # > window / 4
+    with pytest.raises(ValueError, match="near must be a number >= 0"):
+        AdvisorConfig(near=-1.0)

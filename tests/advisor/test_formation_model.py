@@ -214,6 +214,42 @@ def test_path_table_gives_the_same_results_bit_for_bit_and_is_used(speed_limit):
         model.tabulate_path(t0, t0, 0.1)
 
 
+@pytest.mark.parametrize("speed_limit", [None, 25.5])
+def test_path_table_of_a_coarsening_grid_gives_the_same_results(speed_limit):
+    """The table of a grid that coarsens along the window ((0.1, 5, 0.3): the advisor's on the
+    built-in scenarios) holds every node and midpoint of both parts, and evaluations on that
+    grid equal those without the table bit for bit, with switches in either part; a wrong
+    entry in the coarse part changes the result."""
+    params = FormationParams(speed_limit=speed_limit, feed_forward=0.6)
+    plain = FormationModel(params, PATH, 3).system()
+    model = FormationModel(params, PATH, 3, path_table=2 * 200 + 3)
+    table = model.system()
+    x0 = _random_state(np.random.default_rng(6), 3)
+    t0, tf, grid = 128.0, 148.0, (0.1, 5.0, 0.3)
+    model.tabulate_path(t0, tf, grid)
+    from cosim.formation import _TB_CAP, _TB_HEAD, _table_at
+
+    tb = _table_at(model.data)
+    assert model.data[tb] == 2 * (50 + 50) + 1   # 50 steps of 0.1 s, 50 of 0.3 s
+    for start, seq, tau in ((t0, [0], []), (t0, [0, 2], [t0 + 3.33]), (t0, [0, 2], [t0 + 12.34]),
+                            (t0, [2, 1, 0], [t0 + 4.0, t0 + 9.1])):
+        for coarse in (0, 2):
+            a = plain.evaluate(seq, tau, x0, start, tf, grid, order=2, coarse=coarse)
+            b = table.evaluate(seq, tau, x0, start, tf, grid, order=2, coarse=coarse)
+            assert a.cost == b.cost
+            np.testing.assert_array_equal(a.states, b.states)
+            np.testing.assert_array_equal(a.gradient, b.gradient)
+            np.testing.assert_array_equal(a.hessian, b.hessian)
+    # every node of the evaluation is in the table, at its slot
+    times = table.evaluate([0], [], x0, t0, tf, grid, order=0).times
+    held = model.data[tb + _TB_HEAD:tb + _TB_HEAD + int(model.data[tb])]
+    assert set(times.tolist()) <= set(held.tolist())
+    cap = int(model.data[tb + _TB_CAP])
+    model.data[tb + _TB_HEAD + cap + 4 * 150] += 1.0   # p(t0 + 5 + 15 x 0.3 s), east, off by 1 m
+    assert table.evaluate([0], [], x0, t0, tf, grid, order=0).cost != \
+        plain.evaluate([0], [], x0, t0, tf, grid, order=0).cost
+
+
 def test_pilot_mode_and_fleet_agree_with_velocity_function():
     pos = np.array([[100.0, 20.0], [40.0, 50.0], [40.0, -10.0]])
     v = formation_velocity(pos, 3.0, 2, FormationParams(), PATH, pilot_velocity=[-3.0, 20.0])
