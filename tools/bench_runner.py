@@ -1,8 +1,9 @@
 """Benchmark of the co-simulation runner against stepping the same JSBSim models alone.
 
 Everything is measured in one process, in rounds (``--repeat``, default 3): each round
-measures the baseline and then every case, and the table gives the medians, so the ratios
-compare like with like on the same (possibly loaded) machine:
+runs every case between two runs of the baseline, a case's ratio is its wall time over the
+mean of those two, and the table gives the medians over the rounds, so the ratios compare
+like with like on the same (possibly loaded) machine:
 
 * ``fdm alone``: the scenario's UAVs (same models, air starts, FDM rate), constructed as the
   runner does and stepped for the same simulated duration with fixed setpoints; no guidance,
@@ -303,19 +304,28 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         for rep in range(args.repeat):
-            # one baseline per round, then every case: each ratio compares like with like
-            samples["fdm alone"].append({"wall_s": fdm_alone(sc, args.duration)})
+            # every case between two baseline runs: its ratio is over their mean. This host's
+            # JSBSim steps run 1.0-2.5x their quickest for seconds at a time while a compiled
+            # loop stays within 5 % (measured 2026-12-17), so one baseline per round compared
+            # cases with a baseline from another phase
+            before = fdm_alone(sc, args.duration)
+            samples["fdm alone"].append({"wall_s": before, "ratio": 1.0})
             for i, (label, extra, run_case) in enumerate(cases):
                 s = run_case(scen(*extra), tmp / f"{rep}-{i}")
+                after = fdm_alone(sc, args.duration)
+                samples["fdm alone"].append({"wall_s": after, "ratio": 1.0})
                 samples.setdefault(label, []).append({
                     "wall_s": s["wall_time_s"], "breakdown_s": s["wall_breakdown_s"],
+                    "ratio": s["wall_time_s"] / (0.5 * (before + after)),
                     "realtime_factor": s["realtime_factor"],
                     "advisor_compute_s": s["advisor_compute_s"]})
+                before = after
     # medians over the rounds, field by field
     rows = {}
     starts, stops = [], []
     for label, runs in samples.items():
-        r = {"wall_s": statistics.median(x["wall_s"] for x in runs), "rounds": runs}
+        r = {"wall_s": statistics.median(x["wall_s"] for x in runs),
+             "ratio": statistics.median(x["ratio"] for x in runs), "rounds": runs}
         if "breakdown_s" in runs[0]:
             r["breakdown_s"] = {k: statistics.median(x["breakdown_s"][k] for x in runs)
                                 for k in runs[0]["breakdown_s"]}
@@ -327,14 +337,13 @@ def main(argv: list[str] | None = None) -> int:
             r["advisor_compute_s"] = ({k: statistics.median(a[k] for a in ac)
                                        for k in ("median", "p99")} if ac else {})
         rows[label] = r
-    base = rows["fdm alone"]["wall_s"]
     cores = (cores0, _free_cores_probe())
     print(f"\n{args.scenario}: {sc.n_vehicles} UAVs, {args.duration:g} s simulated, FDM "
           f"{sc.rates.fdm_hz:g} Hz, guidance {sc.rates.guidance_hz:g} Hz, advisor "
           f"{sc.rates.advisor_hz:g} Hz, outputs {sc.rates.output_hz:g} Hz")
-    print(f"median of {args.repeat} rounds (each: the baseline, then every case); two compiled "
-          f"loops in two threads took {cores[0]:.2f}x / {cores[1]:.2f}x one, before / after (1.0: "
-          f"two free cores)")
+    print(f"median of {args.repeat} rounds (each case between two baseline runs; x fdm: its wall "
+          f"over their mean); two compiled loops in two threads took {cores[0]:.2f}x / "
+          f"{cores[1]:.2f}x one, before / after (1.0: two free cores)")
     print(f"{'case':40s} {'wall s':>8s} {'x fdm':>7s} {'RTF':>7s}  fdm / guidance / advisor"
           f"(main thread) / outputs s   advisor update median / p99 ms")
     for label, r in rows.items():
@@ -345,7 +354,7 @@ def main(argv: list[str] | None = None) -> int:
         adv = (f"{1e3 * ac['median']:.2f} / {1e3 * ac['p99']:.2f}"
                if ac.get("median") is not None else "")
         rtf = r.get("realtime_factor")
-        print(f"{label:40s} {r['wall_s']:8.2f} {r['wall_s'] / base:7.2f} "
+        print(f"{label:40s} {r['wall_s']:8.2f} {r['ratio']:7.2f} "
               f"{(rtf if rtf else args.duration / r['wall_s']):7.1f}  {br:38s} {adv}")
     if starts:
         print(f"advisor process: start {min(starts):.2f}-{max(starts):.2f} s, stop "
