@@ -43,7 +43,7 @@ from cosim.formation import (
     _check_positions,
 )
 from cosim.mission import MissionPath
-from cosim.timing.system import _new_frozen
+from cosim.timing.system import _new_frozen, grid_args
 
 __all__ = ["Advisor", "AdvisorConfig", "Prediction", "Suggestion"]
 
@@ -110,7 +110,7 @@ class AdvisorConfig:
         :meth:`Advisor.solve` always uses the exact ones.
     far_step : float or None
         RK4 step of the predictions beyond the first ``near`` seconds of each window, s
-        (``step <= far_step <= window / 4``): a grid that coarsens along the horizon, where
+        (``far_step >= step``): a grid that coarsens along the horizon, where
         the predicted formation is smooth (docs/advisor.md, "A coarser step far ahead"). None:
         ``step`` throughout. Where the law is stiff enough that RK4 would not be stable at
         ``far_step`` (h r > 2.5, see ``step`` in :class:`Suggestion`), the far step shrinks to
@@ -167,7 +167,7 @@ class AdvisorConfig:
         if self.costate_step is not None:
             num("costate_step", 0.0)
         if self.far_step is not None:
-            num("far_step", 0.0, self.window / 4)
+            num("far_step", 0.0)
             if self.far_step < self.step:
                 raise ValueError(f"AdvisorConfig: far_step must be >= step ({self.step:g}), got "
                                  f"{self.far_step!r}")
@@ -330,6 +330,7 @@ class Advisor:
         # its step at the window end
         self._grid: Any = config.step
         self._h_end = config.step
+        self._near_span = math.inf
         self._h_div = 1  # step divisor after a blown-up prediction, until the next pilot action
         # grid steps per RK4 step of the Newton steps' coarse costate (0: exact), a count fixed
         # by the configured step: where the step is split (stiff law) the costate's shrinks too
@@ -418,6 +419,7 @@ class Advisor:
         div = max(split, self._h_div)
         self._h = c.step / div
         self._grid = self._h_end = self._h
+        self._near_span = math.inf   # the fine part of this tick's grid, s
         if c.far_step is not None and c.far_step > c.step:
             # beyond `near` the coarser step, as far as RK4 is stable there
             far = c.far_step / div
@@ -426,6 +428,7 @@ class Advisor:
             if far > self._h:
                 self._grid = (self._h, c.near, far)
                 self._h_end = far
+                self._near_span = grid_args(self._grid)[1] * self._h
         # every evaluation of this tick starts at t on this grid
         self.model.tabulate_path(t, t + c.window, self._grid)
 
@@ -657,7 +660,7 @@ class Advisor:
         if ev is None:
             return
         assert self.model is not None
-        step = self._h_end if hi - lo > self.config.near else self._h
+        step = self._h_end if hi - lo > self._near_span else self._h
         s_ins, d = self._best_insertion(ev, s.modes[1])
         if d < 0 and -d * (hi - lo) > 1e-5 * abs(ev.cost) and s_ins < hi - 0.5 * step:
             s.tau = np.array([s_ins])
@@ -760,20 +763,22 @@ class Advisor:
 
         def pick(ev: Any) -> Prediction:
             size = ev.times.size
-            key = (size, stride) if type(grid) is not tuple else (size, grid, ps)
-            k = self._picks.get(key)
-            if k is None:
-                if type(grid) is not tuple:
-                    k = np.arange(0, size, stride)
-                else:   # the nodes nearest to t0 + i ps (the grid coarsens along the window)
-                    rel = ev.times - ev.times[0]
-                    want = ps * np.arange(math.floor(rel[-1] / ps + 1e-9) + 1)
-                    k = np.unique(np.minimum(np.searchsorted(rel, want - 1e-9 * ps), size - 1))
+            if type(grid) is tuple:
+                # the first node at or after each t0 + i ps, from this evaluation's own nodes
+                # (the grid coarsens along the window; where the switching times fall moves
+                # them, so the picks are not cached: they must not depend on earlier ticks)
+                rel = ev.times - ev.times[0]
+                want = ps * np.arange(math.floor(rel[-1] / ps + 1e-9) + 1)
+                k = np.unique(np.minimum(np.searchsorted(rel, want - 1e-9 * ps), size - 1))
                 if k[-1] != size - 1:
                     k = np.append(k, size - 1)
-                if len(self._picks) > 64:   # keys from a stiff tick's shrunk far step
-                    self._picks.clear()
-                self._picks[key] = k
+            else:
+                k = self._picks.get((size, stride))
+                if k is None:
+                    k = np.arange(0, size, stride)
+                    if k[-1] != size - 1:
+                        k = np.append(k, size - 1)
+                    self._picks[(size, stride)] = k
             # take(): a third of the time of fancy indexing here (measured)
             return _new_frozen(Prediction, {"times": ev.times.take(k),
                                             "positions": ev.states.take(k, axis=0).reshape(

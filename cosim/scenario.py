@@ -153,9 +153,9 @@ class AdvisorSection(_Section):
         "floor of the phase-2 sliding window, s (default: window_s / 2)"))
     step_s: float = Field(0.05, gt=0.0, le=5.0, description="integration step of predictions, s")
     far_step_s: float | None = Field(None, gt=0.0, le=5.0, description=(
-        "integration step of predictions beyond the first near_s of each window, s (>= step_s, "
-        "<= window_s / 4; default: step_s throughout): coarser where the predicted formation "
-        "is smooth (docs/advisor.md)"))
+        "integration step of predictions beyond the first near_s of each window, s (>= step_s; "
+        "default: step_s throughout): coarser where the predicted formation is smooth "
+        "(docs/advisor.md)"))
     near_s: float = Field(5.0, ge=0.0, le=600.0, description=(
         "seconds of each window at step_s when far_step_s is set"))
     switches: int = Field(1, ge=1, le=2, description=(
@@ -175,10 +175,9 @@ class AdvisorSection(_Section):
     @model_validator(mode="after")
     def _far_step(self) -> AdvisorSection:
         f = self.far_step_s
-        if f is not None and not self.step_s <= f <= self.window_s / 4:
+        if f is not None and f < self.step_s:
             raise ValueError(f"advisor.far_step_s = {f:g} must be >= advisor.step_s "
-                             f"({self.step_s:g}) and <= advisor.window_s / 4 "
-                             f"({self.window_s / 4:g})")
+                             f"({self.step_s:g}): it is the step beyond near_s")
         return self
 
 

@@ -510,7 +510,7 @@ class SwitchedSystem:
             h, near, far = step
             if not (type(h) in _FAST_REALS and type(near) in _FAST_REALS
                     and type(far) in _FAST_REALS and 0.0 < h < math.inf
-                    and 0.0 <= near < math.inf and 0.0 < far < math.inf):  # fmt: skip
+                    and 0.0 <= near < math.inf and h <= far < math.inf):  # fmt: skip
                 return None
             step = (float(h), float(near), float(far))
         else:
@@ -788,8 +788,11 @@ def _check_step(step) -> float | tuple[float, float, float]:
     if isinstance(step, tuple | list):
         if len(step) != 3:
             raise ValueError(f"step must be a number or (step, near, far_step), got {step!r}")
-        return (num(step[0], "step"), num(step[1], "step's near span", True),
-                num(step[2], "far_step"))
+        h, near, far = (num(step[0], "step"), num(step[1], "step's near span", True),
+                        num(step[2], "far_step"))
+        if far < h:   # the grid's buffers are sized for steps of at least h
+            raise ValueError(f"far_step must be >= step ({h}), got {far}")
+        return h, near, far
     return num(step, "step")
 
 
@@ -799,7 +802,8 @@ def grid_args(step) -> tuple[float, int, float]:
     from t0, far_step beyond."""
     if type(step) is tuple:
         h, near, far = step
-        return h, round(near / h), far
+        # capped: a span beyond any horizon is all fine steps (and round() stays an int64)
+        return h, min(round(near / h), 2**52), far
     return step, 0, step
 
 _NO_PREFIX_T = np.zeros(1)

@@ -178,6 +178,28 @@ def test_far_step_must_not_be_finer_than_the_step():
     with pytest.raises(ValueError, match="far_step must be >= step"):
         AdvisorConfig(step=0.1, far_step=0.05)
     with pytest.raises(ValueError, match="far_step must be a number"):
-        AdvisorConfig(window=1.0, step=0.1, far_step=0.3)   # > window / 4
+        AdvisorConfig(step=0.1, far_step=float("inf"))
     with pytest.raises(ValueError, match="near must be a number >= 0"):
         AdvisorConfig(near=-1.0)
+
+
+def test_predictions_on_the_coarsening_grid_sample_every_prediction_step():
+    """Predictions pick the first node at or after t0 + i prediction_step, from the tick's own
+    evaluation, whatever the advisor computed before (two advisors with different histories
+    give the same predictions for the same tick)."""
+    params = SATURATED
+    cfg = AdvisorConfig(window=30.0, step=0.1, rate=10.0, far_step=0.3, near=5.0,
+                        prediction_step=0.5)
+    fleet = _settled_fleet(params)
+    fresh, seasoned = Advisor(params, STRAIGHT, cfg), Advisor(params, STRAIGHT, cfg)
+    seasoned.update(fleet.t - 0.1, fleet.positions + 5.0, 1)   # another leader and state
+    a = fresh.update(fleet.t, fleet.positions, 2)
+    b = seasoned.update(fleet.t, fleet.positions, 2)
+    assert a.predictions.keys() == b.predictions.keys() == {1, 2, 3}
+    for j, p in a.predictions.items():
+        np.testing.assert_array_equal(p.times, b.predictions[j].times)
+        np.testing.assert_array_equal(p.positions, b.predictions[j].positions)
+        rel = p.times - p.times[0]
+        want = 0.5 * np.arange(rel.size - 1)
+        assert np.all(rel[:-1] >= want - 1e-9) and np.all(rel[:-1] < want + 0.3 + 1e-9), j
+        assert rel[-1] == pytest.approx(30.0)

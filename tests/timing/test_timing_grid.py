@@ -101,6 +101,7 @@ def test_prefix_and_newton_step_take_the_grid():
     ((0.01, 0.5), r"step must be a number or \(step, near, far_step\)"),
     ((0.01, -0.5, 0.03), r"near span must be >= 0"),
     ((0.01, 0.5, 0.0), r"far_step must be > 0"),
+    ((0.01, 0.5, 0.001), r"far_step must be >= step"),
     ((0.0, 0.5, 0.03), r"step must be > 0"),
     ((0.01, float("nan"), 0.03), r"near span must be a finite number"),
 ])
