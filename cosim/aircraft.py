@@ -1012,11 +1012,16 @@ class UAVFleet:
         self._rows = None
         return self._out
 
-    def state(self, i: int) -> AircraftState:
-        """AircraftState of ``uavs[i]`` at the last :meth:`read`."""
+    def rows(self) -> list[list[float]]:
+        """The last :meth:`read` as one list per vehicle (columns ``FLEET_FIELDS``); do not
+        modify."""
         if self._rows is None:
             self._rows = self._out.tolist()
-        row = self._rows[i]
+        return self._rows
+
+    def state(self, i: int) -> AircraftState:
+        """AircraftState of ``uavs[i]`` at the last :meth:`read`."""
+        row = self.rows()[i]
         vals = [row[0], self.uavs[i].vehicle_id, *row[1:]]
         vals.insert(_GS_AT, math.hypot(vals[_VE_AT], vals[_VN_AT]))
         return _new_tuple(AircraftState, vals)

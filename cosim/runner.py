@@ -35,6 +35,7 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
+from operator import itemgetter
 from pathlib import Path
 from typing import Any
 
@@ -873,6 +874,10 @@ _CFG_FIELDS = ("v_min", "v_max", "v_small", "behind_rad", "latch_rad", "max_lead
                "slow_down_speed", "wind_compensation")
 #: Columns of the state array ``st`` of _JsbsimTruth (from AircraftState).
 _ST_FIELDS = ("east_m", "north_m", "ve_mps", "vn_mps", "heading_rad", "airspeed_mps")
+#: VehicleSample's fields from east_m to airspeed_mps, as AircraftState names them.
+_SAMPLE_FIELDS = ("east_m", "north_m", "up_m", "lat_deg", "lon_deg", "alt_msl_m", "ve_mps",
+                  "vn_mps", "vu_mps", "roll_rad", "pitch_rad", "heading_rad", "airspeed_mps")
+_new_tuple = tuple.__new__
 
 
 @njit(cache=True, nogil=True)
@@ -1069,7 +1074,7 @@ class _JsbsimTruth:
     name = "jsbsim"
 
     def __init__(self, sc: Scenario, fdm_hz: float, feed_forward: float):
-        from cosim.aircraft import UAV, AirStart, Atmosphere, GeoOrigin, UAVFleet
+        from cosim.aircraft import FLEET_FIELDS, UAV, AirStart, Atmosphere, GeoOrigin, UAVFleet
         from cosim.guidance import (
             DEFAULT_LEAD_S,
             Guidance,
@@ -1120,6 +1125,7 @@ class _JsbsimTruth:
         self._turn = np.zeros(len(self._uavs))
         self._sp = np.empty((len(self._uavs), 3))
         self._fleet = UAVFleet(self._uavs)
+        self._sample_cols = itemgetter(*(FLEET_FIELDS.index(f) for f in _SAMPLE_FIELDS))
         self._st = np.empty((len(self._uavs), len(_ST_FIELDS)))
         self._lp = np.empty(2 * len(self._uavs))
         self.refresh()
@@ -1157,6 +1163,15 @@ class _JsbsimTruth:
             uav.set_setpoints(sp[0], sp[2], sp[1])
             self._cmd[i] = (sp[0], sp[1], sp[2])
 
+    def warm(self, leader: int) -> None:
+        """Load the guidance tick's compiled kernel (a call on copies of the guidance state:
+        nothing of the flight changes), so the run's first tick does not."""
+        cfg = self._guidance[leader - 1].config
+        _guide_fleet(self._st.copy(), np.zeros((len(self._uavs), 2)), leader - 1, True,
+                     cfg.v_min, cfg.v_max, self._k, self.feed_forward_gain, self._cfg,
+                     self._layers_a, True, float(self._st[leader - 1, 4]), self._held.copy(),
+                     self._turn.copy(), self._sp.copy())
+
     def step_fdm(self, n: int) -> None:
         uavs = self._uavs
         for _ in range(n):
@@ -1189,16 +1204,15 @@ class _JsbsimTruth:
         return out
 
     def samples(self, roles: Sequence[str]) -> tuple[VehicleSample, ...]:
+        # Straight from the last read's rows (no AircraftState in between): VehicleSample's
+        # fields up to airspeed are the row's _SAMPLE_FIELDS, then the ground speed as
+        # UAVFleet.state computes it, then the setpoints.
         out = []
-        for i, s in enumerate(self._states):
-            ch, ca, calt = self._cmd[i]
-            out.append(VehicleSample(
-                id=i + 1, role=roles[i], east_m=s.east_m, north_m=s.north_m, up_m=s.up_m,
-                lat_deg=s.lat_deg, lon_deg=s.lon_deg, alt_m=s.alt_msl_m, ve_mps=s.ve_mps,
-                vn_mps=s.vn_mps, vu_mps=s.vu_mps, roll_rad=s.roll_rad, pitch_rad=s.pitch_rad,
-                heading_rad=s.heading_rad, airspeed_mps=s.airspeed_mps,
-                groundspeed_mps=s.groundspeed_mps, cmd_heading_rad=ch, cmd_airspeed_mps=ca,
-                cmd_altitude_m=calt))
+        pick = self._sample_cols
+        for i, row in enumerate(self._fleet.rows()):
+            s = pick(row)
+            out.append(_new_tuple(VehicleSample, (i + 1, roles[i], *s, math.hypot(s[6], s[7]),
+                                                  *self._cmd[i])))
         return tuple(out)
 
 
@@ -1721,6 +1735,9 @@ class CoSimulation:
         pos = self.truth.positions()
         t0 = 0.0
         self._law(pos, t0, self.leader)
+        _cost_and_spacing(pos, 0.0, 0.0, self.scenario.formation.k)
+        if isinstance(self.truth, _JsbsimTruth):
+            self.truth.warm(self.leader)
         if self.advisor is not None and advisor:
             try:
                 _warm_advisor(self._advisor_factory(), t0, pos, self.leader)

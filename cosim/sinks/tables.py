@@ -23,9 +23,11 @@ from __future__ import annotations
 import json
 import math
 import os
-from operator import attrgetter
+from operator import itemgetter
 from pathlib import Path
 from typing import Any
+
+from cosim.sinks import VehicleSample
 
 __all__ = ["TablesSink", "read_pilot_commands"]
 
@@ -37,7 +39,8 @@ _TELEMETRY_FIELDS = (
 
 _TELEMETRY_COLUMNS = ("t_s", "id", "role", "leader", "pilot_flown", *_TELEMETRY_FIELDS,
                       "cost_m2", "path_east_m", "path_north_m")
-_vehicle_fields = attrgetter("id", "role", *_TELEMETRY_FIELDS)
+_vehicle_fields = itemgetter(*(VehicleSample._fields.index(f)
+                                for f in ("id", "role", *_TELEMETRY_FIELDS)))
 
 
 def _json_default(o: Any) -> Any:

@@ -73,7 +73,7 @@ def test_attitude_and_hud():
 
 def test_nan_sample_does_not_break_encoding():
     v = make_sample(1, 0.0, leader=1)
-    bad = v.__class__(**{**v.__dict__, "heading_rad": math.nan, "vn_mps": math.inf})
+    bad = v._replace(heading_rad=math.nan, vn_mps=math.inf)
     m = roundtrip(encode(M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, bad, 0.0, CTX))
     assert m.hdg == 65535 and m.vx == 0
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -82,7 +81,7 @@ def test_start_and_ticks_reject_bad_input(tmp_path):
         sink.on_tick(Snapshot(t=0.0, vehicles=(stray,), leader=1, pilot_flown=False, cost=0.0,
                               path_east_m=0.0, path_north_m=0.0))
     with pytest.raises(ValueError, match="unknown role"):
-        sink.on_tick(Snapshot(t=0.0, vehicles=(replace(stray, id=1, role="boss"),), leader=1,
+        sink.on_tick(Snapshot(t=0.0, vehicles=(stray._replace(id=1, role="boss"),), leader=1,
                               pilot_flown=False, cost=0.0, path_east_m=0.0, path_north_m=0.0))
     sink.close({})
     sink.close({})        # closing twice is harmless
