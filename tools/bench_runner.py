@@ -7,7 +7,9 @@ like with like on the same (possibly loaded) machine:
 
 * ``fdm alone``: the scenario's UAVs (same models, air starts, FDM rate), constructed as the
   runner does and stepped for the same simulated duration with fixed setpoints; no guidance,
-  no advisor, no outputs. This is the baseline.
+  no advisor, no outputs. This is the baseline. They are stepped as the runner steps them,
+  vehicle by vehicle for one guidance period's FDM steps at a time, the quickest order; the
+  row below it steps one step of each vehicle in turn instead.
 * ``runner``: the full co-simulation (guidance, advisor at its rate, tables sink on; the PNG
   is drawn after the loop and not counted) with the advisor in a worker thread, in a child
   process (``advisor.threaded = "process"``; its start and stop are not in the wall time,
@@ -48,8 +50,10 @@ from pathlib import Path
 from cosim.sinks import Sink
 
 
-def fdm_alone(sc, duration: float) -> float:
-    """Wall time of stepping the scenario's UAVs alone for ``duration`` s."""
+def fdm_alone(sc, duration: float, in_turn: bool = False) -> float:
+    """Wall time of stepping the scenario's UAVs alone for ``duration`` s: as the runner
+    steps them, vehicle by vehicle for the FDM steps of one guidance period at a time (the
+    quickest order measured), or, ``in_turn``, one step of each vehicle in turn."""
     from cosim.aircraft import UAV, AirStart, Atmosphere, GeoOrigin
 
     origin = GeoOrigin(sc.origin.lat_deg, sc.origin.lon_deg, sc.origin.alt_m)
@@ -64,11 +68,23 @@ def fdm_alone(sc, duration: float) -> float:
         uavs.append(UAV(a.id, a.model, origin=origin, start=start,
                         fdm_rate_hz=sc.rates.fdm_hz, atmosphere=atm))
     n = round(duration * sc.rates.fdm_hz)
+    chunk = 1 if in_turn else round(sc.rates.fdm_hz / sc.rates.guidance_hz)
     t0 = time.perf_counter()
-    for _ in range(n):
-        for u in uavs:
-            u.step()
+    if in_turn:
+        for _ in range(n):
+            for u in uavs:
+                u.step()
+    else:
+        for _ in range(n // chunk):
+            for u in uavs:
+                step = u.step
+                for _ in range(chunk):
+                    step()
     return time.perf_counter() - t0
+
+
+#: The baseline's row with one step of each vehicle in turn instead.
+IN_TURN = "fdm alone, one step of each in turn"
 
 
 def _free_cores_probe() -> float:
@@ -310,6 +326,12 @@ def main(argv: list[str] | None = None) -> int:
             # cases with a baseline from another phase
             before = fdm_alone(sc, args.duration)
             samples["fdm alone"].append({"wall_s": before, "ratio": 1.0})
+            in_turn = fdm_alone(sc, args.duration, in_turn=True)
+            after = fdm_alone(sc, args.duration)
+            samples["fdm alone"].append({"wall_s": after, "ratio": 1.0})
+            samples.setdefault(IN_TURN, []).append(
+                {"wall_s": in_turn, "ratio": in_turn / (0.5 * (before + after))})
+            before = after
             for i, (label, extra, run_case) in enumerate(cases):
                 s = run_case(scen(*extra), tmp / f"{rep}-{i}")
                 after = fdm_alone(sc, args.duration)

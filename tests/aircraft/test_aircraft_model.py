@@ -152,6 +152,27 @@ def test_turbulence_is_seeded_and_deterministic():
     assert np.std(a[:, 3]) > 1e-3                      # and there is turbulence
 
 
+def test_instances_are_independent_of_stepping_order():
+    # The runner steps its aircraft one after the other between two guidance ticks
+    # (cosim.runner._JsbsimTruth.step_fdm), not one step of each in turn: that is only the
+    # same flight if no JSBSim instance shares state (a random generator, say) with another.
+    def fleet():
+        return [make_uav(vehicle_id=i, heading=0.5 * i,
+                         atmosphere=Atmosphere(turbulence="moderate", seed=10 + i))
+                for i in (1, 2, 3)]
+
+    a, b = fleet(), fleet()
+    for _ in range(40):
+        for _ in range(6):
+            for u in a:
+                u.step()
+        for u in b:
+            for _ in range(6):
+                u.step()
+        assert [u.state() for u in a] == [u.state() for u in b]
+    assert np.std([u.state().roll_rad for u in a]) > 1e-3   # they fly differently
+
+
 def test_calm_runs_identical():
     h1 = [(s.east_m, s.north_m, s.up_m) for s in fly(make_uav(), 5.0)]
     h2 = [(s.east_m, s.north_m, s.up_m) for s in fly(make_uav(), 5.0)]
