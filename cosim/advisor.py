@@ -263,6 +263,21 @@ class Suggestion:
     converged: bool = False
     step: float = 0.0
 
+    def __reduce__(self):
+        # Pickled as its field values, rebuilt without the generated __init__: the runner's
+        # advisor process hands the simulation one Suggestion per update, and the default
+        # form (the class, then its __dict__ as the state to set) took 31 us to load there
+        # against 18 us (medians, each load after 18 JSBSim steps, as in the run).
+        return _suggestion_of, tuple(getattr(self, f) for f in _SUGGESTION_FIELDS)
+
+
+_SUGGESTION_FIELDS = tuple(Suggestion.__dataclass_fields__)
+
+
+def _suggestion_of(*values: Any) -> Suggestion:
+    """The Suggestion whose fields are ``values`` (in declaration order), as pickled."""
+    return _new_frozen(Suggestion, dict(zip(_SUGGESTION_FIELDS, values, strict=True)))
+
 
 @dataclass
 class _Seq:

@@ -39,6 +39,11 @@ _TELEMETRY_FIELDS = (
 
 _TELEMETRY_COLUMNS = ("t_s", "id", "role", "leader", "pilot_flown", *_TELEMETRY_FIELDS,
                       "cost_m2", "path_east_m", "path_north_m")
+#: What on_advice keeps of a suggestion: (attribute, default when it has none).
+_ADVICE_ATTRS = (("t", math.nan), ("leader", 0), ("pilot_flown", False), ("phase", 0),
+                 ("best", None), ("switch_in", None), ("switch_now", False),
+                 ("stay_cost", math.nan), ("iterations", 0), ("compute_time", math.nan),
+                 ("merits", None), ("tau", None))
 _vehicle_fields = itemgetter(*(VehicleSample._fields.index(f)
                                 for f in ("id", "role", *_TELEMETRY_FIELDS)))
 
@@ -103,7 +108,7 @@ class TablesSink:
         self.plot = bool(plot)
         self._snaps: list[tuple] = []   # (t, leader, pilot_flown, cost, path e, n, count)
         self._rows: list[tuple] = []    # per vehicle sample: id, role, *_TELEMETRY_FIELDS
-        self._adv: list[dict[str, Any]] = []
+        self._adv: list[tuple] = []
         self._ids: tuple[int, ...] = ()
         self._events = None
         self._commands = None
@@ -157,27 +162,40 @@ class TablesSink:
         return cols
 
     def on_advice(self, t: float, suggestion: Any) -> None:
-        s = suggestion
-        best = getattr(s, "best", None)
-        row: dict[str, Any] = {
-            "t_s": float(t),
-            "t_snapshot_s": float(getattr(s, "t", math.nan)),
-            "leader": int(getattr(s, "leader", 0) or 0),
-            "pilot_flown": bool(getattr(s, "pilot_flown", False)),
-            "phase": int(getattr(s, "phase", 0) or 0),
-            "best": int(best) if best is not None else 0,
-            "switch_in_s": _per_vehicle([getattr(s, "switch_in", None)], 1),
-            "switch_now": bool(getattr(s, "switch_now", False)),
-            "stay_cost": float(getattr(s, "stay_cost", math.nan)),
-            "iterations": int(getattr(s, "iterations", 0) or 0),
-            "compute_time_s": float(getattr(s, "compute_time", math.nan)),
-        }
-        merits = getattr(s, "merits", None)
-        tau = getattr(s, "tau", None)
-        for vid in self._ids:
-            row[f"merit_{vid}"] = _per_vehicle(merits, vid)
-            row[f"tau_{vid}"] = _per_vehicle(tau, vid)
-        self._adv.append(row)
+        # The suggestion's values are kept and the row is built at close, as the telemetry's
+        # columns are: this runs at every advisor update inside the simulation loop. The
+        # per-vehicle mappings are copied (an advisor may reuse its own).
+        vals = [getattr(suggestion, name, default) for name, default in _ADVICE_ATTRS]
+        for i in (-2, -1):
+            if isinstance(vals[i], dict):
+                vals[i] = dict(vals[i])
+        self._adv.append((t, *vals))
+
+    def _advisor_columns(self) -> dict[str, list]:
+        rows = []
+        for (t, t_snap, leader, pilot_flown, phase, best, switch_in, switch_now, stay_cost,
+             iterations, compute_time, merits, tau) in self._adv:
+            row: dict[str, Any] = {
+                "t_s": float(t),
+                "t_snapshot_s": float(t_snap),
+                "leader": int(leader or 0),
+                "pilot_flown": bool(pilot_flown),
+                "phase": int(phase or 0),
+                "best": int(best) if best is not None else 0,
+                "switch_in_s": _per_vehicle([switch_in], 1),
+                "switch_now": bool(switch_now),
+                "stay_cost": float(stay_cost),
+                "iterations": int(iterations or 0),
+                "compute_time_s": float(compute_time),
+            }
+            for vid in self._ids:
+                row[f"merit_{vid}"] = _per_vehicle(merits, vid)
+                row[f"tau_{vid}"] = _per_vehicle(tau, vid)
+            rows.append(row)
+        keys = list(rows[0]) if rows else [
+            "t_s", "t_snapshot_s", "leader", "pilot_flown", "phase", "best", "switch_in_s",
+            "switch_now", "stay_cost", "iterations", "compute_time_s"]
+        return {k: [r[k] for r in rows] for k in keys}
 
     def on_event(self, event: Any) -> None:
         if self._events is None:
@@ -199,13 +217,7 @@ class TablesSink:
         self._events = self._commands = None
         try:
             self._write_parquet("telemetry.parquet", self._telemetry_columns())
-            cols: dict[str, list] = {}
-            keys = list(self._adv[0]) if self._adv else [
-                "t_s", "t_snapshot_s", "leader", "pilot_flown", "phase", "best", "switch_in_s",
-                "switch_now", "stay_cost", "iterations", "compute_time_s"]
-            for k in keys:
-                cols[k] = [r[k] for r in self._adv]
-            self._write_parquet("advisor.parquet", cols)
+            self._write_parquet("advisor.parquet", self._advisor_columns())
         except Exception as exc:
             errors.append(f"tables: {type(exc).__name__}: {exc}")
         if self.plot:
