@@ -917,6 +917,11 @@ class UAV:
 #: ``groundspeed_mps`` (the row index is the vehicle, and :meth:`UAVFleet.state` computes the
 #: ground speed as :meth:`UAV.state` does).
 FLEET_FIELDS = tuple(f for f in AircraftState._fields if f not in ("vehicle", "groundspeed_mps"))
+# The properties of UAV._state_nodes behind position, velocity, attitude and airspeed (lat,
+# lon, altitude, the NED velocity, phi, theta, psi, true airspeed) and the columns of
+# FLEET_FIELDS they give (UAVFleet.read(motion_only=True)).
+_MOTION = slice(1, 11)
+MOTION_FIELDS = FLEET_FIELDS[1:15]
 _GS_AT = AircraftState._fields.index("groundspeed_mps")
 
 
@@ -991,23 +996,35 @@ class UAVFleet:
         self._basis = np.array(basis, dtype=np.float64)
         self._origin_alt = np.array([u._origin_alt for u in self.uavs], dtype=np.float64)
         self._getters = [g for u in self.uavs for g in u._state_getters]
+        self._motion_getters = [g for u in self.uavs for g in u._state_getters[_MOTION]]
         self._n_raw = len(self.uavs[0]._state_getters)
         self._np = np
         self._raw = np.empty((n, self._n_raw))
         self._out = np.empty((n, len(FLEET_FIELDS)))
         self._rows = None
+        self._full = False
         self.read()
 
-    def read(self):
+    def read(self, motion_only: bool = False):
         """Read every UAV; returns the (N, len(FLEET_FIELDS)) state array (SI, ENU).
 
-        The array is the fleet's own buffer, overwritten by the next read.
+        The array is the fleet's own buffer, overwritten by the next read. ``motion_only``
+        reads half the properties: the position, velocity, attitude and airspeed columns
+        (``MOTION_FIELDS``: what guidance and a telemetry sample need) are read, the others
+        keep the values of the last full read, and :meth:`state` refuses until the next one.
         """
-        raw = self._np.array([g() for g in self._getters]).reshape(self._raw.shape)
-        for i, u in enumerate(self.uavs):
-            if u._terminated is not None:   # keep the last valid state
-                raw[i] = self._raw[i]
-        self._raw = raw
+        np = self._np
+        raw = self._raw
+        cols = _MOTION if motion_only else slice(None)
+        new = np.array([g() for g in (self._motion_getters if motion_only else self._getters)])
+        new = new.reshape(raw.shape[0], -1)
+        if all(u._terminated is None for u in self.uavs):
+            raw[:, cols] = new
+        else:
+            for i, u in enumerate(self.uavs):
+                if u._terminated is None:   # a terminated UAV keeps its last valid state
+                    raw[i, cols] = new[i]
+        self._full = not motion_only
         self._convert(raw, self._basis, self._origin_alt, self._out)
         self._rows = None
         return self._out
@@ -1020,7 +1037,9 @@ class UAVFleet:
         return self._rows
 
     def state(self, i: int) -> AircraftState:
-        """AircraftState of ``uavs[i]`` at the last :meth:`read`."""
+        """AircraftState of ``uavs[i]`` at the last :meth:`read` (a full one)."""
+        if not self._full:
+            raise RuntimeError("UAVFleet.state: the last read was motion_only; read() first")
         row = self.rows()[i]
         vals = [row[0], self.uavs[i].vehicle_id, *row[1:]]
         vals.insert(_GS_AT, math.hypot(vals[_VE_AT], vals[_VN_AT]))

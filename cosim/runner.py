@@ -1185,14 +1185,16 @@ class _JsbsimTruth:
                 step()
 
     def refresh(self) -> None:
-        """Read every aircraft (cosim.aircraft.UAVFleet: one compiled conversion); the
-        AircraftState records are built only when asked for (:attr:`_states`)."""
-        _planar_columns(self._fleet.read(), self.lead_s, self._st, self._lp)
+        """Read every aircraft's motion (cosim.aircraft.UAVFleet: half the properties, one
+        compiled conversion): all that guidance and the telemetry samples use. The full
+        AircraftState records are read only when asked for (:attr:`_states`)."""
+        _planar_columns(self._fleet.read(motion_only=True), self.lead_s, self._st, self._lp)
         self._states_cache = None
 
     @property
     def _states(self) -> list:
         if self._states_cache is None:
+            self._fleet.read()   # the same instant: nothing has stepped since refresh()
             self._states_cache = [self._fleet.state(i) for i in range(len(self._uavs))]
         return self._states_cache
 
