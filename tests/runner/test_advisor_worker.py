@@ -31,6 +31,43 @@ def _advisor_threads() -> list[threading.Thread]:
     return [th for th in threading.enumerate() if th.name == "cosim-advisor"]
 
 
+def test_replies_travel_as_marshal_or_pickle_and_come_back_equal():
+    from cosim.advisor import Prediction, Suggestion, _suggestion_of
+
+    def reply(**kw):
+        base = dict(t=1.5, leader=2, pilot_flown=False, best=3, switch_in=0.25,
+                    switch_now=False, merits={1: 4.0, 3: 9.5}, tau={3: 1.75},
+                    stay_cost=1e5, candidate_costs={3: 9e4}, phase=2, iterations=3,
+                    compute_time=4e-4, window=(1.5, 16.5), sequences={3: (2, 3)},
+                    converged=True, step=0.1)
+        return Suggestion(**{**base, **kw})
+
+    plain = reply()
+    drawn = reply(predictions={3: Prediction(np.arange(3.0), np.ones((3, 3, 2)))})
+    # marshal would give these back as bytes and as a float
+    odd = [reply(stay_cost=np.ones(1)), reply(merits={1: np.float64(2.0)})]
+    for value, tag in ((plain, b"M"), (drawn, b"P"), (odd[0], b"P"), (odd[1], b"P")):
+        data = cr._encode_reply(("ok", value), Suggestion)
+        assert data[:1] == tag
+        buf = np.frombuffer(data, dtype=np.uint8).copy()   # as the reply buffer holds it
+        kind, back = cr._decode_reply(buf, _suggestion_of)
+        assert kind == "ok" and type(back) is Suggestion
+        for a, b in zip(back.__reduce__()[1], value.__reduce__()[1], strict=True):
+            assert type(a) is type(b)
+            if not isinstance(a, dict | np.ndarray):
+                assert a == b
+        assert type(back.merits[1]) is type(value.merits[1])
+        assert back.predictions.keys() == value.predictions.keys()
+    assert cr._decode_reply(cr._encode_reply(("ok", plain), Suggestion), _suggestion_of) == (
+        "ok", plain)
+    kind, exc = cr._decode_reply(cr._encode_reply(("err", ValueError("bad")), Suggestion),
+                                 _suggestion_of)
+    assert kind == "err" and isinstance(exc, ValueError) and str(exc) == "bad"
+    kind, exc = cr._decode_reply(cr._encode_reply(("ok", lambda: 0), Suggestion),
+                                 _suggestion_of)
+    assert kind == "err" and "not picklable" in str(exc)
+
+
 def test_poll_sees_a_set_flag_and_gives_up_after_its_polls():
     flags = np.zeros(4, dtype=np.int64)
     assert not cr._poll(flags, 0, 1, 1000, 3, 7)
