@@ -917,11 +917,16 @@ class UAV:
 #: ``groundspeed_mps`` (the row index is the vehicle, and :meth:`UAVFleet.state` computes the
 #: ground speed as :meth:`UAV.state` does).
 FLEET_FIELDS = tuple(f for f in AircraftState._fields if f not in ("vehicle", "groundspeed_mps"))
-# The properties of UAV._state_nodes behind position, velocity, attitude and airspeed (lat,
-# lon, altitude, the NED velocity, phi, theta, psi, true airspeed) and the columns of
-# FLEET_FIELDS they give (UAVFleet.read(motion_only=True)).
-_MOTION = slice(1, 11)
+#: The columns of FLEET_FIELDS that UAVFleet.read(part) reads: "motion" from the position,
+#: NED velocity, attitude and true airspeed; "track" from the position, horizontal velocity,
+#: heading and true airspeed.
 MOTION_FIELDS = FLEET_FIELDS[1:15]
+TRACK_FIELDS = tuple(f for f in MOTION_FIELDS
+                     if f not in ("vu_mps", "roll_rad", "pitch_rad"))
+# The indices of UAV._state_nodes behind each part (t, lat, lon, h, v north/east/down, phi,
+# theta, psi, vt, ...).
+_PARTS = {"all": tuple(range(20)), "motion": tuple(range(1, 11)),
+          "track": (1, 2, 3, 4, 5, 9, 10)}
 _GS_AT = AircraftState._fields.index("groundspeed_mps")
 
 
@@ -933,10 +938,16 @@ def _fleet_kernel():
     from numba import njit
 
     @njit(cache=True, nogil=True)
-    def convert(raw, basis, origin_alt, out):
-        # UAV._read_state and _geodetic_to_enu_fast for every row, the same operations in
-        # the same order (bit-identical results); raw (N, 20) in _state_nodes order.
+    def convert(vals, cols, keep, raw, basis, origin_alt, out):
+        # The values read, vals (N * len(cols),), into raw (N, 20) (in _state_nodes order) at
+        # columns cols, except in the rows where keep is 0 (they keep their last values);
+        # then UAV._read_state and _geodetic_to_enu_fast for every row, the same operations
+        # in the same order (bit-identical results).
+        m = cols.shape[0]
         for i in range(raw.shape[0]):
+            if keep[i]:
+                for j in range(m):
+                    raw[i, cols[j]] = vals[i * m + j]
             lat_deg = raw[i, 1]
             lon_deg = raw[i, 2]
             h = raw[i, 3] * _FT
@@ -995,39 +1006,43 @@ class UAVFleet:
             basis.append((x0, y0, z0, *e, *nv, *up))
         self._basis = np.array(basis, dtype=np.float64)
         self._origin_alt = np.array([u._origin_alt for u in self.uavs], dtype=np.float64)
-        self._getters = [g for u in self.uavs for g in u._state_getters]
-        self._motion_getters = [g for u in self.uavs for g in u._state_getters[_MOTION]]
-        self._n_raw = len(self.uavs[0]._state_getters)
         self._np = np
-        self._raw = np.empty((n, self._n_raw))
+        self._parts = {}
+        for part, cols in _PARTS.items():
+            self._parts[part] = ([g for u in self.uavs for i, g in enumerate(u._state_getters)
+                                  if i in cols], np.array(cols, dtype=np.int64))
+        self._raw = np.zeros((n, len(self.uavs[0]._state_getters)))
+        self._all = np.ones(n, dtype=np.int8)
         self._out = np.empty((n, len(FLEET_FIELDS)))
         self._rows = None
-        self._full = False
+        self._part = None
         self.read()
 
-    def read(self, motion_only: bool = False):
+    def read(self, part: str = "all"):
         """Read every UAV; returns the (N, len(FLEET_FIELDS)) state array (SI, ENU).
 
-        The array is the fleet's own buffer, overwritten by the next read. ``motion_only``
-        reads half the properties: the position, velocity, attitude and airspeed columns
-        (``MOTION_FIELDS``: what guidance and a telemetry sample need) are read, the others
-        keep the values of the last full read, and :meth:`state` refuses until the next one.
+        The array is the fleet's own buffer, overwritten by the next read. ``part`` reads
+        fewer properties: ``"motion"`` half of them, the position, velocity, attitude and
+        airspeed columns (``MOTION_FIELDS``: what a telemetry sample needs); ``"track"`` the
+        columns of ``TRACK_FIELDS`` (position, horizontal velocity, heading, airspeed: what
+        guidance needs). The other columns keep the values of an earlier read, and
+        :meth:`state` refuses until the next full read.
         """
-        np = self._np
-        raw = self._raw
-        cols = _MOTION if motion_only else slice(None)
-        new = np.array([g() for g in (self._motion_getters if motion_only else self._getters)])
-        new = new.reshape(raw.shape[0], -1)
-        if all(u._terminated is None for u in self.uavs):
-            raw[:, cols] = new
-        else:
-            for i, u in enumerate(self.uavs):
-                if u._terminated is None:   # a terminated UAV keeps its last valid state
-                    raw[i, cols] = new[i]
-        self._full = not motion_only
-        self._convert(raw, self._basis, self._origin_alt, self._out)
+        getters, cols = self._parts[part]
+        vals = self._np.array([g() for g in getters])
+        keep = self._all
+        if not all(u._terminated is None for u in self.uavs):
+            # a terminated UAV keeps its last valid state
+            keep = self._np.array([u._terminated is None for u in self.uavs], dtype=self._np.int8)
+        self._convert(vals, cols, keep, self._raw, self._basis, self._origin_alt, self._out)
+        self._part = part
         self._rows = None
         return self._out
+
+    @property
+    def part(self) -> str:
+        """The ``part`` of the last :meth:`read`."""
+        return self._part
 
     def rows(self) -> list[list[float]]:
         """The last :meth:`read` as one list per vehicle (columns ``FLEET_FIELDS``); do not
@@ -1038,8 +1053,9 @@ class UAVFleet:
 
     def state(self, i: int) -> AircraftState:
         """AircraftState of ``uavs[i]`` at the last :meth:`read` (a full one)."""
-        if not self._full:
-            raise RuntimeError("UAVFleet.state: the last read was motion_only; read() first")
+        if self._part != "all":
+            raise RuntimeError(f"UAVFleet.state: the last read was of part {self._part!r}; "
+                               f"read() first")
         row = self.rows()[i]
         vals = [row[0], self.uavs[i].vehicle_id, *row[1:]]
         vals.insert(_GS_AT, math.hypot(vals[_VE_AT], vals[_VN_AT]))

@@ -921,6 +921,7 @@ _ST_FIELDS = ("east_m", "north_m", "ve_mps", "vn_mps", "heading_rad", "airspeed_
 _SAMPLE_FIELDS = ("east_m", "north_m", "up_m", "lat_deg", "lon_deg", "alt_msl_m", "ve_mps",
                   "vn_mps", "vu_mps", "roll_rad", "pitch_rad", "heading_rad", "airspeed_mps")
 _new_tuple = tuple.__new__
+_F64 = np.dtype(np.float64)
 
 
 @njit(cache=True, nogil=True)
@@ -1178,10 +1179,11 @@ class _JsbsimTruth:
 
     def law_positions(self) -> np.ndarray:
         """Where the formation law is evaluated, (2N,) m: positions ``lead_s`` ahead (see
-        cosim.guidance.lead_positions), at time ``t + lead_s``."""
+        cosim.guidance.lead_positions), at time ``t + lead_s``; the truth's own buffer,
+        overwritten by the next :meth:`refresh`."""
         # guidance.lead_positions, flattened to (2N,) without its checks (guidance rate),
         # computed by refresh()
-        return self._lp.copy()
+        return self._lp
 
     def guide(self, t: float, leader: int, pilot_velocity, velocities) -> None:
         """Fly the law's commands ``velocities`` (N, 2) m/s (modified): an autonomous
@@ -1202,9 +1204,9 @@ class _JsbsimTruth:
                 g.command(velocities[i], self._states[i], self._layers[i],
                           heading_hint_rad=hint)
             raise RuntimeError("compiled guidance refused a command that Guidance accepts")
-        for uav, sp, i in zip(self._uavs, self._sp.tolist(), range(len(self._cmd))):
+        self._cmd = cmd = self._sp.tolist()   # per vehicle: heading, airspeed, altitude
+        for uav, sp in zip(self._uavs, cmd):
             uav.set_setpoints(sp[0], sp[2], sp[1])
-            self._cmd[i] = (sp[0], sp[1], sp[2])
 
     def warm(self, leader: int) -> None:
         """Load the guidance tick's compiled kernel (a call on copies of the guidance state:
@@ -1226,11 +1228,14 @@ class _JsbsimTruth:
             for _ in range(n):
                 step()
 
-    def refresh(self) -> None:
-        """Read every aircraft's motion (cosim.aircraft.UAVFleet: half the properties, one
-        compiled conversion): all that guidance and the telemetry samples use. The full
-        AircraftState records are read only when asked for (:attr:`_states`)."""
-        _planar_columns(self._fleet.read(motion_only=True), self.lead_s, self._st, self._lp)
+    def refresh(self, sample: bool = True) -> None:
+        """Read every aircraft (cosim.aircraft.UAVFleet: one compiled conversion): its
+        motion when this tick's outputs take samples (``sample``), else only its track (7
+        of the 20 properties of a full state: what guidance uses). :meth:`samples` and the
+        full AircraftState records (:attr:`_states`) read what they need on top, at the same
+        instant."""
+        _planar_columns(self._fleet.read("motion" if sample else "track"), self.lead_s,
+                        self._st, self._lp)
         self._states_cache = None
 
     @property
@@ -1257,6 +1262,8 @@ class _JsbsimTruth:
         # Straight from the last read's rows (no AircraftState in between): VehicleSample's
         # fields up to airspeed are the row's _SAMPLE_FIELDS, then the ground speed as
         # UAVFleet.state computes it, then the setpoints.
+        if self._fleet.part == "track":
+            self._fleet.read("motion")   # the same instant: nothing has stepped since
         out = []
         pick = self._sample_cols
         for i, row in enumerate(self._fleet.rows()):
@@ -1278,19 +1285,23 @@ class _FormationLaw:
         self._rhs = formation_rhs if params.speed_limit is None else formation_rhs_sat
         self._n = n
         self._out = np.empty(2 * n)
+        self._vel = self._out.reshape(n, 2)   # a view: what __call__ returns
         self._pilot = None
 
     def __call__(self, positions: np.ndarray, t: float, leader: int,
                  pilot_velocity: np.ndarray | None = None) -> np.ndarray:
-        """Commanded velocities (N, 2) m/s at ``positions`` (N, 2) m and time ``t`` s;
-        ``leader`` is 1..N, pilot-flown at ``pilot_velocity`` (2,) m/s when given."""
-        x = np.ascontiguousarray(positions, dtype=np.float64).reshape(-1)
+        """Commanded velocities (N, 2) m/s at ``positions`` (N, 2) or (2N,) m and time ``t``
+        s; ``leader`` is 1..N, pilot-flown at ``pilot_velocity`` (2,) m/s when given. The
+        result is the law's own buffer, overwritten by the next call."""
+        x = positions
+        if x.ndim != 1 or x.dtype is not _F64:
+            x = np.ascontiguousarray(positions, dtype=np.float64).reshape(-1)
         if pilot_velocity is not None or self._pilot is not None:
             self._model.set_pilot_velocity(pilot_velocity)
             self._pilot = pilot_velocity
         mode = leader - 1 + (self._n if pilot_velocity is not None else 0)
         self._rhs(mode, x, float(t), self._model.data, self._out)
-        return self._out.reshape(-1, 2).copy()
+        return self._vel
 
 
 # ------------------------------------------------------------------------------------------
@@ -1650,8 +1661,9 @@ class CoSimulation:
                 self.script.poll(t, self.queue)
                 if self.advice_pilot is not None:
                     self.advice_pilot.poll(t, self.queue, self.leader, self.pilot_flown)
+                out_now = any(tick % n == 0 for n in out_periods)
                 if jsbsim:
-                    self.truth.refresh()
+                    self.truth.refresh(sample=out_now)
                 leader_before, manual_before = self.leader, self.pilot_flown
                 for cmd in self.queue.drain():
                     self._apply(t, tick, cmd, stats)
@@ -1744,7 +1756,7 @@ class CoSimulation:
                             leader=self.leader, pilot_flown=self.pilot_flown,
                             suggestion=_suggestion_text(published)))
                 # 3. outputs
-                if any(tick % n == 0 for n in out_periods):
+                if out_now:
                     self._output(t, prev_cost if prev_cost is not None else math.nan, stats)
                 if tick >= self.n_ticks:
                     if due is not None:

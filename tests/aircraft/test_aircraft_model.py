@@ -330,9 +330,9 @@ def test_bad_records_refused():
 
 def test_fleet_reads_every_uav_as_uav_state_does_bit_for_bit():
     """UAVFleet.read (one compiled JSBSim -> SI conversion for all UAVs) gives exactly the
-    numbers of UAV.state, at every step and over a turn, its motion-only read the same
-    motion columns, and a terminated UAV keeps its last valid row."""
-    from cosim.aircraft import FLEET_FIELDS, MOTION_FIELDS, UAVFleet
+    numbers of UAV.state, at every step and over a turn, its partial reads the same
+    columns of their parts, and a terminated UAV keeps its last valid row."""
+    from cosim.aircraft import FLEET_FIELDS, MOTION_FIELDS, TRACK_FIELDS, UAVFleet
 
     origin = GeoOrigin(47.4, 8.5, 400.0)
     uavs = [UAV(i + 1, origin=origin, start=AirStart(60.0 * i, -30.0 * i, 100.0 + 15 * i,
@@ -343,22 +343,26 @@ def test_fleet_reads_every_uav_as_uav_state_does_bit_for_bit():
     for _ in range(40):
         for u in uavs:
             u.run(0.05)
-        motion = fleet.read(motion_only=True)[:, 1:1 + len(MOTION_FIELDS)].copy()
-        with pytest.raises(RuntimeError, match="motion_only"):
+        track = fleet.read("track").copy()
+        motion = fleet.read("motion").copy()
+        with pytest.raises(RuntimeError, match="'motion'"):
             fleet.state(0)
         full = fleet.read()
         for i, u in enumerate(uavs):
             s = u.state()
             assert fleet.state(i) == s
             assert full[i].tolist() == [getattr(s, f) for f in FLEET_FIELDS]
-            assert motion[i].tolist() == [getattr(s, f) for f in MOTION_FIELDS]
+            for part, fields in ((motion, MOTION_FIELDS), (track, TRACK_FIELDS)):
+                assert [part[i, FLEET_FIELDS.index(f)] for f in fields] == [
+                    getattr(s, f) for f in fields]
     before = fleet.read().copy()
     uavs[2]._terminated = "crashed"   # as UAV._fail(terminate=True) leaves it
     uavs[0].run(0.5)
     uavs[2]._fdm.run()
-    after = fleet.read(motion_only=True).copy()
-    np.testing.assert_array_equal(after[2], before[2])
-    assert after[0, 1] != before[0, 1]
+    for part in ("track", "motion"):
+        after = fleet.read(part).copy()
+        np.testing.assert_array_equal(after[2], before[2])
+        assert after[0, 1] != before[0, 1]
     after = fleet.read()
     np.testing.assert_array_equal(after[2], before[2])
     assert after[0, 0] > before[0, 0]
