@@ -1603,6 +1603,7 @@ class CoSimulation:
             jsbsim = isinstance(self.truth, _JsbsimTruth)
             path_j0, path_block = 0, []
             out_periods = self._out_periods
+            self._sink_every = [(s, round(self.fdm_hz / s.rate_hz)) for s in self.sinks]
 
             def publish(t: float, item: tuple) -> None:
                 """Publish the advisor result ``item`` (as ``nxt`` below), started one advisor
@@ -1661,7 +1662,11 @@ class CoSimulation:
                 self.script.poll(t, self.queue)
                 if self.advice_pilot is not None:
                     self.advice_pilot.poll(t, self.queue, self.leader, self.pilot_flown)
-                out_now = any(tick % n == 0 for n in out_periods)
+                out_now = False   # an output tick (of any sink)
+                for n in out_periods:
+                    if tick % n == 0:
+                        out_now = True
+                        break
                 if jsbsim:
                     self.truth.refresh(sample=out_now)
                 leader_before, manual_before = self.leader, self.pilot_flown
@@ -1824,12 +1829,12 @@ class CoSimulation:
         if pt is None or pt[0] != t:
             p = self.path.position(t)
             pt = (t, float(p[0]), float(p[1]))
-        snap = Snapshot(t=t, vehicles=self.truth.samples(self._roles()), leader=self.leader,
-                        pilot_flown=self.pilot_flown, cost=float(cost),
-                        path_east_m=pt[1], path_north_m=pt[2])
+        # Snapshot(t, vehicles, leader, pilot_flown, cost, path_east_m, path_north_m)
+        snap = _new_tuple(Snapshot, (t, self.truth.samples(self._roles()), self.leader,
+                                     self.pilot_flown, float(cost), pt[1], pt[2]))
         tick = round(t * self.fdm_hz)
-        for s in self.sinks:
-            if tick % round(self.fdm_hz / s.rate_hz) == 0:
+        for s, every in self._sink_every:
+            if tick % every == 0:
                 s.on_tick(snap)
         stats.timing["outputs_s"] += time.perf_counter() - o0
 
