@@ -279,6 +279,62 @@ def _suggestion_of(*values: Any) -> Suggestion:
     return _new_frozen(Suggestion, dict(zip(_SUGGESTION_FIELDS, values, strict=True)))
 
 
+# The wire form of a Suggestion between the runner's advisor process and the simulation
+# (cosim.runner._encode_reply): its field values, its predictions' arrays as bytes, all of
+# them values that marshal gives back exactly. The simulation loads it in about 30 % less
+# time than the Suggestion's pickle, and in 40 % of the time with the predictions of a Rerun
+# recording (3 of 61 points: 23 against 59 us, medians of loads each after 18 JSBSim steps,
+# as in the run).
+_PREDICTIONS_AT = _SUGGESTION_FIELDS.index("predictions")
+_F64 = np.dtype(np.float64)
+
+
+def _plain(v: Any) -> bool:
+    """Whether marshal gives ``v`` back as it is: None, bool, int, float, str, bytes, and
+    tuples and dicts of them, exactly (marshal writes a numpy array as bytes, a float
+    subclass as a float)."""
+    t = type(v)
+    if v is None or t is float or t is int or t is bool or t is str or t is bytes:
+        return True
+    if t is tuple:
+        return all(_plain(x) for x in v)
+    if t is dict:
+        return all(_plain(k) and _plain(x) for k, x in v.items())
+    return False
+
+
+def _to_plain(s: Any) -> tuple | None:
+    """The wire form of the Suggestion ``s``, or None when ``s`` is something else or holds
+    a value marshal would not give back as it is."""
+    if type(s) is not Suggestion:
+        return None
+    values = list(s.__reduce__()[1])
+    preds = {}
+    for key, p in s.predictions.items():
+        if type(p) is not Prediction:
+            return None
+        tm, pos = p.times, p.positions
+        for a in (tm, pos):
+            if type(a) is not np.ndarray or a.dtype is not _F64 or not a.flags.c_contiguous:
+                return None
+        if tm.ndim != 1:
+            return None
+        preds[key] = (tm.tobytes(), pos.tobytes(), pos.shape)
+    values[_PREDICTIONS_AT] = preds
+    values = tuple(values)
+    return values if _plain(values) else None
+
+
+def _from_plain(values: tuple) -> Suggestion:
+    """The Suggestion of the wire form ``values`` (its predictions' arrays are read-only)."""
+    values = list(values)
+    values[_PREDICTIONS_AT] = {
+        key: _new_frozen(Prediction, {"times": np.frombuffer(tm),
+                                      "positions": np.frombuffer(pos).reshape(shape)})
+        for key, (tm, pos, shape) in values[_PREDICTIONS_AT].items()}
+    return _suggestion_of(*values)
+
+
 @dataclass
 class _Seq:
     """One candidate leader sequence being tracked."""

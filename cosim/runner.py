@@ -491,7 +491,7 @@ class _AdvisorThread:
 _PROCESS_START_TIMEOUT_S = 120.0
 #: A sleeping side re-checks its flag (and whether the other side is alive) this often, s.
 _PROCESS_NAP_S = 0.01
-#: Shared reply buffer, bytes (a Suggestion with its predictions pickles to about 11 kB for
+#: Shared reply buffer, bytes (a Suggestion with its predictions takes about 11 kB for
 #: three vehicles); a larger reply goes through a pipe.
 _PROCESS_REPLY_BYTES = 1 << 20
 
@@ -554,18 +554,15 @@ def _warm_advisor(advisor: Any, t: float, positions: np.ndarray, leader: int) ->
         advisor.update(t + 0.1 * k, positions.copy(), leader)
 
 
-def _encode_reply(out: tuple, suggestion_type: type) -> bytes:
-    """The child's reply ``("ok", suggestion)`` or ``("err", exception)`` as bytes: a
-    ``suggestion_type`` (cosim.advisor.Suggestion) of plain values (:func:`_plain`: no
-    predictions) as b"M" and its field values in marshal's format, anything else as b"P"
-    and a pickle. The simulation loads the
-    first in about 30 % less time than the pickle of the same suggestion (9-27 us against
-    13-38 us, paired medians of loads each after 18 JSBSim steps, as in the run)."""
+def _encode_reply(out: tuple, to_plain: Callable[[Any], tuple | None]) -> bytes:
+    """The child's reply ``("ok", suggestion)`` or ``("err", exception)`` as bytes: b"M" and
+    marshal's format of the suggestion's wire form ``to_plain(suggestion)``
+    (cosim.advisor._to_plain) when it has one, else b"P" and a pickle."""
     kind, value = out
-    if kind == "ok" and type(value) is suggestion_type:
-        values = value.__reduce__()[1]
-        if _plain(values):
-            return b"M" + marshal.dumps(values)
+    if kind == "ok":
+        plain = to_plain(value)
+        if plain is not None:
+            return b"M" + marshal.dumps(plain)
     try:
         return b"P" + pickle.dumps(out, protocol=pickle.HIGHEST_PROTOCOL)
     except Exception as exc:   # an unpicklable suggestion or exception
@@ -573,26 +570,12 @@ def _encode_reply(out: tuple, suggestion_type: type) -> bytes:
             f"advisor reply not picklable: {type(exc).__name__}: {exc}")))
 
 
-def _plain(v: Any) -> bool:
-    """Whether marshal gives ``v`` back as it is: None, bool, int, float, str, and tuples
-    and dicts of them, exactly (marshal writes a numpy array as bytes, a float subclass as a
-    float)."""
-    t = type(v)
-    if v is None or t is float or t is int or t is bool or t is str:
-        return True
-    if t is tuple:
-        return all(_plain(x) for x in v)
-    if t is dict:
-        return all(_plain(k) and _plain(x) for k, x in v.items())
-    return False
-
-
-def _decode_reply(data, rebuild: Callable[..., Any]) -> tuple:
-    """``(kind, value)`` from _encode_reply's bytes (or a buffer holding them); ``rebuild``
-    is cosim.advisor._suggestion_of."""
+def _decode_reply(data, from_plain: Callable[[tuple], Any]) -> tuple:
+    """``(kind, value)`` from _encode_reply's bytes (or a buffer holding them);
+    ``from_plain`` is cosim.advisor._from_plain."""
     mv = memoryview(data)
     if mv[0] == 77:   # b"M"
-        return "ok", rebuild(*marshal.loads(mv[1:]))
+        return "ok", from_plain(marshal.loads(mv[1:]))
     return pickle.loads(mv[1:])
 
 
@@ -603,7 +586,7 @@ def _advisor_process(blob, flags_raw, req_raw, reply_raw, wake_rx, wake_tx, data
     import os
     import signal
 
-    from cosim.advisor import Suggestion
+    from cosim.advisor import _to_plain
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)   # Ctrl-C is the simulation's to handle
     flags = np.frombuffer(flags_raw, dtype=np.int64)
@@ -640,7 +623,7 @@ def _advisor_process(blob, flags_raw, req_raw, reply_raw, wake_rx, wake_tx, data
                                             int(req[1]), pilot_velocity=pv))
             except BaseException as exc:   # reported at publication, the child lives on
                 out = ("err", exc)
-            data = _encode_reply(out, Suggestion)
+            data = _encode_reply(out, _to_plain)
             big = len(data) > reply.size
             if big:
                 flags[_P_LEN + seq % 2] = -1
@@ -676,9 +659,9 @@ class _AdvisorProcess:
         import multiprocessing
         import signal
 
-        from cosim.advisor import _suggestion_of
+        from cosim.advisor import _from_plain
 
-        self._rebuild = _suggestion_of
+        self._rebuild = _from_plain
         try:
             blob = pickle.dumps(advisor, protocol=pickle.HIGHEST_PROTOCOL)
         except Exception as exc:

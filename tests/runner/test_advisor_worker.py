@@ -32,7 +32,7 @@ def _advisor_threads() -> list[threading.Thread]:
 
 
 def test_replies_travel_as_marshal_or_pickle_and_come_back_equal():
-    from cosim.advisor import Prediction, Suggestion, _suggestion_of
+    from cosim.advisor import Prediction, Suggestion, _from_plain, _to_plain
 
     def reply(**kw):
         base = dict(t=1.5, leader=2, pilot_flown=False, best=3, switch_in=0.25,
@@ -42,29 +42,40 @@ def test_replies_travel_as_marshal_or_pickle_and_come_back_equal():
                     converged=True, step=0.1)
         return Suggestion(**{**base, **kw})
 
-    plain = reply()
-    drawn = reply(predictions={3: Prediction(np.arange(3.0), np.ones((3, 3, 2)))})
-    # marshal would give these back as bytes and as a float
-    odd = [reply(stay_cost=np.ones(1)), reply(merits={1: np.float64(2.0)})]
-    for value, tag in ((plain, b"M"), (drawn, b"P"), (odd[0], b"P"), (odd[1], b"P")):
-        data = cr._encode_reply(("ok", value), Suggestion)
-        assert data[:1] == tag
+    def roundtrip(value):
+        data = cr._encode_reply(("ok", value), _to_plain)
         buf = np.frombuffer(data, dtype=np.uint8).copy()   # as the reply buffer holds it
-        kind, back = cr._decode_reply(buf, _suggestion_of)
+        kind, back = cr._decode_reply(buf, _from_plain)
+        buf[:] = 0                                         # the next reply overwrites it
         assert kind == "ok" and type(back) is Suggestion
-        for a, b in zip(back.__reduce__()[1], value.__reduce__()[1], strict=True):
+        return data[:1], back
+
+    rng = np.random.default_rng(1)
+    drawn = {k: Prediction(np.arange(61.0) * 0.25, rng.normal(size=(61, 3, 2)))
+             for k in (1, 3)}
+    cases = [(reply(), b"M"), (reply(predictions=drawn), b"M"),
+             # marshal would give these back as bytes and as a float: a pickle
+             (reply(stay_cost=np.ones(1)), b"P"), (reply(merits={1: np.float64(2.0)}), b"P"),
+             (reply(predictions={1: Prediction(np.arange(3), np.ones((3, 3, 2)))}), b"P")]
+    for value, tag in cases:
+        got, back = roundtrip(value)
+        assert got == tag
+        for f in ("t", "leader", "best", "switch_in", "merits", "tau", "stay_cost",
+                  "candidate_costs", "window", "sequences", "step"):
+            a, b = getattr(back, f), getattr(value, f)
             assert type(a) is type(b)
-            if not isinstance(a, dict | np.ndarray):
+            if not isinstance(a, np.ndarray):
                 assert a == b
         assert type(back.merits[1]) is type(value.merits[1])
         assert back.predictions.keys() == value.predictions.keys()
-    assert cr._decode_reply(cr._encode_reply(("ok", plain), Suggestion), _suggestion_of) == (
-        "ok", plain)
-    kind, exc = cr._decode_reply(cr._encode_reply(("err", ValueError("bad")), Suggestion),
-                                 _suggestion_of)
+        for k, p in value.predictions.items():
+            np.testing.assert_array_equal(back.predictions[k].times, p.times)
+            np.testing.assert_array_equal(back.predictions[k].positions, p.positions)
+            assert back.predictions[k].positions.dtype == p.positions.dtype
+    kind, exc = cr._decode_reply(cr._encode_reply(("err", ValueError("bad")), _to_plain),
+                                 _from_plain)
     assert kind == "err" and isinstance(exc, ValueError) and str(exc) == "bad"
-    kind, exc = cr._decode_reply(cr._encode_reply(("ok", lambda: 0), Suggestion),
-                                 _suggestion_of)
+    kind, exc = cr._decode_reply(cr._encode_reply(("ok", lambda: 0), _to_plain), _from_plain)
     assert kind == "err" and "not picklable" in str(exc)
 
 
