@@ -267,7 +267,8 @@ class Suggestion:
         # Pickled as its field values, rebuilt without the generated __init__: the runner's
         # advisor process hands the simulation one Suggestion per update, and the default
         # form (the class, then its __dict__ as the state to set) took 31 us to load there
-        # against 18 us (medians, each load after 18 JSBSim steps, as in the run).
+        # against 9-22 us (medians of four runs, each load after 18 JSBSim steps, as in the
+        # run).
         return _suggestion_of, tuple(getattr(self, f) for f in _SUGGESTION_FIELDS)
 
 
@@ -281,9 +282,9 @@ def _suggestion_of(*values: Any) -> Suggestion:
 
 # The wire form of a Suggestion between the runner's advisor process and the simulation
 # (cosim.runner._encode_reply): its field values, its predictions' arrays as bytes, all of
-# them values that marshal gives back exactly. The simulation loads it in about 30 % less
+# them values that marshal gives back exactly. The simulation loads it in about 20 % less
 # time than the Suggestion's pickle, and in 40 % of the time with the predictions of a Rerun
-# recording (3 of 61 points: 23 against 59 us, medians of loads each after 18 JSBSim steps,
+# recording (3 of 61 points: 23 against 59 us; medians of loads each after 18 JSBSim steps,
 # as in the run).
 _PREDICTIONS_AT = _SUGGESTION_FIELDS.index("predictions")
 _F64 = np.dtype(np.float64)
