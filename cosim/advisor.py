@@ -292,8 +292,8 @@ _F64 = np.dtype(np.float64)
 
 def _plain(v: Any) -> bool:
     """Whether marshal gives ``v`` back as it is: None, bool, int, float, str, bytes, and
-    tuples and dicts of them, exactly (marshal writes a numpy array as bytes, a float
-    subclass as a float)."""
+    tuples and dicts of them, exactly (marshal gives back a numpy array or number as bytes,
+    and refuses other float subclasses)."""
     t = type(v)
     if v is None or t is float or t is int or t is bool or t is str or t is bytes:
         return True

@@ -923,7 +923,7 @@ FLEET_FIELDS = tuple(f for f in AircraftState._fields if f not in ("vehicle", "g
 MOTION_FIELDS = FLEET_FIELDS[1:15]
 TRACK_FIELDS = tuple(f for f in MOTION_FIELDS
                      if f not in ("vu_mps", "roll_rad", "pitch_rad"))
-# The indices of UAV._state_nodes behind each part (t, lat, lon, h, v north/east/down, phi,
+# The indices of UAV._state_nodes behind each part (t, lat, lon, h, v east/north/down, phi,
 # theta, psi, vt, ...).
 _PARTS = {"all": tuple(range(20)), "motion": tuple(range(1, 11)),
           "track": (1, 2, 3, 4, 5, 9, 10)}
@@ -986,8 +986,9 @@ class UAVFleet:
 
     :meth:`read` gives every vehicle's state as one array row (columns ``FLEET_FIELDS``,
     the same numbers as :meth:`UAV.state`, bit for bit), :meth:`state` the AircraftState of
-    one of them from the last read. A terminated UAV keeps its last valid row, as
-    :meth:`UAV.state` keeps its last valid state.
+    one of them from the last read. A terminated UAV keeps its row of the last read before
+    its termination, as :meth:`UAV.state` keeps its last valid state; when that read was of
+    a part, the columns it did not cover are NaN from then on.
 
     Parameters
     ----------
@@ -1011,8 +1012,12 @@ class UAVFleet:
         for part, cols in _PARTS.items():
             self._parts[part] = ([g for u in self.uavs for i, g in enumerate(u._state_getters)
                                   if i in cols], np.array(cols, dtype=np.int64))
-        self._raw = np.zeros((n, len(self.uavs[0]._state_getters)))
+        n_raw = len(self.uavs[0]._state_getters)
+        self._uncovered = {part: [c for c in range(n_raw) if c not in cols]
+                           for part, cols in _PARTS.items()}
+        self._raw = np.zeros((n, n_raw))
         self._all = np.ones(n, dtype=np.int8)
+        self._frozen = [False] * n
         self._out = np.empty((n, len(FLEET_FIELDS)))
         self._rows = None
         self._part = None
@@ -1032,8 +1037,13 @@ class UAVFleet:
         vals = self._np.array([g() for g in getters])
         keep = self._all
         if not all(u._terminated is None for u in self.uavs):
-            # a terminated UAV keeps its last valid state
+            # A terminated UAV keeps its row of the last read before its termination; the
+            # columns that read did not cover hold older values: unknown from then on.
             keep = self._np.array([u._terminated is None for u in self.uavs], dtype=self._np.int8)
+            for i, alive in enumerate(keep):
+                if not alive and not self._frozen[i]:
+                    self._frozen[i] = True
+                    self._raw[i, self._uncovered[self._part]] = math.nan
         self._convert(vals, cols, keep, self._raw, self._basis, self._origin_alt, self._out)
         self._part = part
         self._rows = None

@@ -560,7 +560,10 @@ def _encode_reply(out: tuple, to_plain: Callable[[Any], tuple | None]) -> bytes:
     (cosim.advisor._to_plain) when it has one, else b"P" and a pickle."""
     kind, value = out
     if kind == "ok":
-        plain = to_plain(value)
+        try:
+            plain = to_plain(value)
+        except Exception:   # a malformed suggestion of the caller's: the pickle says it all
+            plain = None
         if plain is not None:
             return b"M" + marshal.dumps(plain)
     try:
@@ -1512,7 +1515,9 @@ class CoSimulation:
         status, message = "completed", f"flew {sc.duration:g} s"
         worker = None
         tick = 0
+        t = 0.0
         pending = None          # the update started one advisor period ago (as nxt below)
+        due = None              # the update whose result is published at t (publish())
         published = None
         last_best: Any = ("init",)
         last_now = False
@@ -1588,17 +1593,20 @@ class CoSimulation:
             out_periods = self._out_periods
             self._sink_every = [(s, round(self.fdm_hz / s.rate_hz)) for s in self.sinks]
 
-            def publish(t: float, item: tuple) -> None:
-                """Publish the advisor result ``item`` (as ``nxt`` below), started one advisor
-                period before ``t``, at ``t``: after the pilot's commands at ``t`` (a result for a
-                leader replaced at ``t`` is stale), after the next update is under way (a child
-                process goes on with it at once) and after the physics up to the next guidance
-                tick, which nothing of it can change: its earliest effect, an advice-following
-                pilot's command, is applied at that tick. So the simulation has the outputs and
-                one guidance period of physics to do before it needs the result."""
-                nonlocal published, last_best, last_now
+            def publish(t: float) -> None:
+                """Publish the advisor result ``due`` (as ``nxt`` below; None: nothing to
+                publish), started one advisor period before ``t``, at ``t``: after the pilot's
+                commands at ``t`` (a result for a leader replaced at ``t`` is stale), after
+                the next update is under way (a child process goes on with it at once) and
+                after the physics up to the next guidance tick, which nothing of it can
+                change: its earliest effect, an advice-following pilot's command, is applied
+                at that tick. So the simulation has the outputs and one guidance period of
+                physics to do before it needs the result."""
+                nonlocal published, last_best, last_now, due
+                if due is None:
+                    return
                 w0 = time.perf_counter()
-                fut, t_snap, snap_leader, snap_flown = item
+                (fut, t_snap, snap_leader, snap_flown), due = due, None
                 try:
                     sug = fut.result() if worker is not None else fut
                     if isinstance(sug, _AdvisorFailure):
@@ -1714,14 +1722,13 @@ class CoSimulation:
                             fut = _AdvisorFailure(exc)
                     nxt = (fut, t, self.leader, self.pilot_flown)
                     stats.timing["advisor_main_thread_s"] += time.perf_counter() - w0
-                due = None   # the result to publish at t, after the physics (publish())
+                due = None
                 if tick % self.n_adv == 0:
                     due, pending = pending, nxt
                 if terminated:
                     # A crash or NaN state ends the flight; a stall or overspeed is
                     # logged (the run ends "failed") but the aircraft fly on.
-                    if due is not None:
-                        publish(t, due)
+                    publish(t)
                     self._output(t, cost, stats)
                     break
                 if self.realtime:
@@ -1747,15 +1754,13 @@ class CoSimulation:
                 if out_now:
                     self._output(t, prev_cost if prev_cost is not None else math.nan, stats)
                 if tick >= self.n_ticks:
-                    if due is not None:
-                        publish(t, due)
+                    publish(t)
                     break
                 # 4. physics, up to the next guidance tick; 5. publish (at advisor rate)
                 f0 = time.perf_counter()
                 self.truth.step_fdm(self.n_guid)
                 stats.timing["fdm_s"] += time.perf_counter() - f0
-                if due is not None:
-                    publish(t, due)
+                publish(t)
                 tick += self.n_guid
         except KeyboardInterrupt:
             status = "interrupted"
@@ -1765,6 +1770,13 @@ class CoSimulation:
             message = f"{type(exc).__name__}: {exc}"
             self.error = exc
         finally:
+            if due is not None and status != "error":
+                # ended between taking the result due at t and publishing it after the
+                # physics: it was due before the ending, as in a run that goes on
+                try:
+                    publish(t)
+                except BaseException:
+                    pass
             wall = time.perf_counter() - wall0
             if worker is not None or proc is not None:
                 # after the flight, as the start is before it (a child process takes about

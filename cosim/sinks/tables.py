@@ -164,11 +164,17 @@ class TablesSink:
     def on_advice(self, t: float, suggestion: Any) -> None:
         # The suggestion's values are kept and the row is built at close, as the telemetry's
         # columns are: this runs at every advisor update inside the simulation loop. The
-        # per-vehicle mappings are copied (an advisor may reuse its own).
+        # per-vehicle mappings or sequences are copied (an advisor may reuse its own).
         vals = [getattr(suggestion, name, default) for name, default in _ADVICE_ATTRS]
         for i in (-2, -1):
-            if isinstance(vals[i], dict):
-                vals[i] = dict(vals[i])
+            v = vals[i]
+            if isinstance(v, dict):
+                vals[i] = dict(v)
+            elif v is not None and not isinstance(v, str | tuple):
+                try:
+                    vals[i] = tuple(v)
+                except TypeError:
+                    pass   # not a sequence: NaN at close (_per_vehicle)
         self._adv.append((t, *vals))
 
     def _advisor_columns(self) -> dict[str, list]:

@@ -363,8 +363,18 @@ def test_fleet_reads_every_uav_as_uav_state_does_bit_for_bit():
         after = fleet.read(part).copy()
         np.testing.assert_array_equal(after[2], before[2])
         assert after[0, 1] != before[0, 1]
+    track = fleet.read("track").copy()
+    uavs[1]._terminated = "crashed"   # after a read of the track only
+    uavs[1]._fdm.run()
+    for part in ("motion", "all"):
+        after = fleet.read(part)
+        np.testing.assert_array_equal(after[2], before[2])   # still its full last read
+        for f in TRACK_FIELDS:   # one instant: the last read's columns, the rest unknown
+            j = FLEET_FIELDS.index(f)
+            assert after[1, j] == track[1, j]
+        assert np.isnan(after[1, FLEET_FIELDS.index("roll_rad")])
+        assert np.isnan(after[1, FLEET_FIELDS.index("t")])
     after = fleet.read()
-    np.testing.assert_array_equal(after[2], before[2])
     assert after[0, 0] > before[0, 0]
     with pytest.raises(ValueError, match="UAVFleet"):
         UAVFleet([])

@@ -54,7 +54,7 @@ def test_replies_travel_as_marshal_or_pickle_and_come_back_equal():
     drawn = {k: Prediction(np.arange(61.0) * 0.25, rng.normal(size=(61, 3, 2)))
              for k in (1, 3)}
     cases = [(reply(), b"M"), (reply(predictions=drawn), b"M"),
-             # marshal would give these back as bytes and as a float: a pickle
+             # marshal would give these back as bytes: a pickle
              (reply(stay_cost=np.ones(1)), b"P"), (reply(merits={1: np.float64(2.0)}), b"P"),
              (reply(predictions={1: Prediction(np.arange(3), np.ones((3, 3, 2)))}), b"P")]
     for value, tag in cases:
@@ -77,6 +77,36 @@ def test_replies_travel_as_marshal_or_pickle_and_come_back_equal():
     assert kind == "err" and isinstance(exc, ValueError) and str(exc) == "bad"
     kind, exc = cr._decode_reply(cr._encode_reply(("ok", lambda: 0), _to_plain), _from_plain)
     assert kind == "err" and "not picklable" in str(exc)
+
+
+def test_a_result_due_before_an_interruption_is_published(monkeypatch):
+    # The result due at an advisor tick is published after that tick's physics: a Ctrl-C in
+    # the physics must not lose it (the run had reached its time).
+    calls = [0]
+    step_fdm = cr._JsbsimTruth.step_fdm
+
+    def interrupted(self, n):
+        calls[0] += 1
+        if calls[0] == 101:   # the physics after the guidance tick at t = 5.0 s
+            raise KeyboardInterrupt
+        step_fdm(self, n)
+
+    monkeypatch.setattr(cr._JsbsimTruth, "step_fdm", interrupted)
+
+    class Advice(Sink):
+        rate_hz = 10.0
+
+        def __init__(self):
+            self.t = []
+
+        def on_advice(self, t, suggestion):
+            self.t.append(t)
+
+    rec = Advice()
+    res = cr.build(load_scenario("survey", ["duration=8", "advisor.threaded=false"]),
+                   sinks=[rec]).run()
+    assert res.status == "interrupted" and "t = 5.00 s" in res.message
+    assert rec.t[-1] == 5.0 and len(rec.t) == 50   # 0.1 .. 5.0 s
 
 
 def test_poll_sees_a_set_flag_and_gives_up_after_its_polls():
