@@ -45,6 +45,7 @@ import numpy as np
 from numba import njit
 
 from cosim.mission import _HEADER, _ROW, MissionPath, path_state
+from cosim.timing._engine import _base_steps as _base_steps_py
 from cosim.timing.system import _check_step, grid_args
 
 __all__ = [
@@ -171,6 +172,11 @@ def _table_put(data, tb, cap, t):
     return i
 
 
+# The engine's count of its grid's base nodes (cosim.timing._engine._base_steps, a template
+# the engine compiles into its own kernels), compiled for the table's fill.
+_base_steps = njit(cache=True, nogil=True, inline="always")(_base_steps_py)
+
+
 @njit(cache=True, nogil=True)
 def _tabulate(data, t0, tf, step, k1, far):
     """Fill the table with the grid's times as the engine forms them (cosim.timing._engine
@@ -179,16 +185,7 @@ def _tabulate(data, t0, tf, step, k1, far):
     tb = _table_at(data)
     cap = int(data[tb + _TB_CAP])
     t1 = t0 + k1 * step
-    n_far = (tf - t1) / far
-    tol = 1e-9 * (k1 + n_far)
-    if n_far > tol:
-        k_base = k1 + math.ceil(n_far - tol)
-    else:
-        n_base = (tf - t0) / step
-        k_base = math.ceil(n_base - 1e-9 * n_base)
-        k1 = k_base
-    if k_base < 1:
-        k_base = 1
+    k_base, k1 = _base_steps(t0, tf, step, k1, far)
     data[tb] = 0.0
     data[tb + 1] = t0
     data[tb + 2] = 2.0 / step

@@ -46,13 +46,10 @@ HAS_VJP = False
 FD_REL = 6e-6
 
 
-def _grid(seq, tau, t0, tf, step, k1, far, T, modes, node_tau):
-    """Fill the grid T (nodes), modes (per step) and node_tau; return the number of steps K.
-
-    Base nodes t0 + k step up to k = k1, then t1 + m far (t1 = t0 + k1 step), the last tf
-    (where tf <= t1: t0 + k step throughout). k1 = 0 and far = step give t0 + k step exactly.
-    cosim.formation's path table forms the same times (a test checks it)."""
-    M = tau.shape[0]
+def _base_steps(t0, tf, step, k1, far):
+    """(k_base, k1) of _grid's base nodes on [t0, tf]: their number of steps, and how many of
+    them are fine steps (all of them where tf <= t0 + k1 step). cosim.formation's path table
+    counts the grid's nodes with it too."""
     t1 = t0 + k1 * step
     n_far = (tf - t1) / far
     tol = 1e-9 * (k1 + n_far)   # a last step shorter than this fraction of one is dropped
@@ -64,6 +61,18 @@ def _grid(seq, tau, t0, tf, step, k1, far, T, modes, node_tau):
         k1 = k_base
     if k_base < 1:
         k_base = 1
+    return k_base, k1
+
+
+def _grid(seq, tau, t0, tf, step, k1, far, T, modes, node_tau):
+    """Fill the grid T (nodes), modes (per step) and node_tau; return the number of steps K.
+
+    Base nodes t0 + k step up to k = k1, then t1 + m far (t1 = t0 + k1 step), the last tf
+    (where tf <= t1: t0 + k step throughout). k1 = 0 and far = step give t0 + k step exactly.
+    cosim.formation's path table forms the same times (a test checks it)."""
+    M = tau.shape[0]
+    t1 = t0 + k1 * step
+    k_base, k1 = _base_steps(t0, tf, step, k1, far)
     K = 0
     i = 0
     seg = 0
@@ -1170,6 +1179,7 @@ def _insertion(mode, data, T, modes, K, X, LAM, out):
 
 
 _TEMPLATES = (
+    "_base_steps",
     "_grid",
     "_forward",
     "_vecmat",
@@ -1201,7 +1211,7 @@ _TEMPLATES = (
 
 _INLINE = frozenset(
     {"_vecmat", "_vecmat_acc", "_adj_stage", "_adj_vjp", "_adj_step", "_phi", "_matvec",
-     "_matvec_rows", "_ft", "_lam_slope", "_keep_node"}
+     "_matvec_rows", "_ft", "_lam_slope", "_keep_node", "_base_steps"}
 )
 
 

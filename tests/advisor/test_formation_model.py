@@ -180,6 +180,17 @@ def test_saturation_factor_is_the_eighth_root_it_stands_for():
     np.testing.assert_allclose(g, exact, rtol=4e-15, atol=0.0)
 
 
+def _assert_same_evaluations(plain, table, seq, tau, x0, start, tf, step):
+    """Both systems' evaluations (with the exact and the coarse costate) equal bit for bit."""
+    for coarse in (0, 2):
+        a = plain.evaluate(seq, tau, x0, start, tf, step, order=2, coarse=coarse)
+        b = table.evaluate(seq, tau, x0, start, tf, step, order=2, coarse=coarse)
+        assert a.cost == b.cost
+        np.testing.assert_array_equal(a.states, b.states)
+        np.testing.assert_array_equal(a.gradient, b.gradient)
+        np.testing.assert_array_equal(a.hessian, b.hessian)
+
+
 @pytest.mark.parametrize("speed_limit", [None, 25.0])
 def test_path_table_gives_the_same_results_bit_for_bit_and_is_used(speed_limit):
     """Evaluations on a tabulated grid (PATH turns on arcs from t ~ 130 s) equal those
@@ -196,13 +207,7 @@ def test_path_table_gives_the_same_results_bit_for_bit_and_is_used(speed_limit):
     cases = [(t0, [0], [], 0.1), (t0, [0, 2], [t0 + 7.33], 0.1), (t0 + 0.03, [1], [], 0.1),
              (t0, [2, 1], [t0 + 3.0], 0.025)]
     for start, seq, tau, h in cases:
-        for coarse in (0, 2):
-            a = plain.evaluate(seq, tau, x0, start, tf, h, order=2, coarse=coarse)
-            b = table.evaluate(seq, tau, x0, start, tf, h, order=2, coarse=coarse)
-            assert a.cost == b.cost
-            np.testing.assert_array_equal(a.states, b.states)
-            np.testing.assert_array_equal(a.gradient, b.gradient)
-            np.testing.assert_array_equal(a.hessian, b.hessian)
+        _assert_same_evaluations(plain, table, seq, tau, x0, start, tf, h)
     from cosim.formation import _TB_HEAD, _table_at
 
     tb = _table_at(model.data)
@@ -233,13 +238,7 @@ def test_path_table_of_a_coarsening_grid_gives_the_same_results(speed_limit):
     assert model.data[tb] == 2 * (50 + 50) + 1   # 50 steps of 0.1 s, 50 of 0.3 s
     for start, seq, tau in ((t0, [0], []), (t0, [0, 2], [t0 + 3.33]), (t0, [0, 2], [t0 + 12.34]),
                             (t0, [2, 1, 0], [t0 + 4.0, t0 + 9.1])):
-        for coarse in (0, 2):
-            a = plain.evaluate(seq, tau, x0, start, tf, grid, order=2, coarse=coarse)
-            b = table.evaluate(seq, tau, x0, start, tf, grid, order=2, coarse=coarse)
-            assert a.cost == b.cost
-            np.testing.assert_array_equal(a.states, b.states)
-            np.testing.assert_array_equal(a.gradient, b.gradient)
-            np.testing.assert_array_equal(a.hessian, b.hessian)
+        _assert_same_evaluations(plain, table, seq, tau, x0, start, tf, grid)
     # every node of the evaluation is in the table, at its slot
     times = table.evaluate([0], [], x0, t0, tf, grid, order=0).times
     held = model.data[tb + _TB_HEAD:tb + _TB_HEAD + int(model.data[tb])]
