@@ -30,6 +30,7 @@ written so far are complete, and the summary says how the run ended.
 
 from __future__ import annotations
 
+import hashlib
 import marshal
 import math
 import os
@@ -38,6 +39,7 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
+from functools import cache
 from operator import itemgetter
 from pathlib import Path
 from typing import Any
@@ -1039,6 +1041,47 @@ def _guide_fleet(st, vel, leader0, governor, v_min_l, v_max_l, k, ff, cfg, layer
         out[i, 2] = layers[i]
     return True
 
+
+#: The formation law's right-hand side in _guidance_tick: a placeholder that _tick_kernel
+#: binds to cosim.formation.formation_rhs or formation_rhs_sat.
+_RHS = None
+
+
+def _guidance_tick(full, lead_s, st, lp, pe, pn, k, guiding, mode, t_law, data, law_out,
+                   leader0, governor, ff, cfg, layers, held, turn, out):
+    """A JSBSim run's guidance tick in one compiled call (a template: _tick_kernel compiles
+    it with _RHS bound): the planar columns of the fleet's read ``full`` (_planar_columns),
+    the cost and spacing of the positions against the path point (pe, pn) and spacing ``k``
+    (_cost_and_spacing), then, when ``guiding``, the formation law in mode ``mode`` at the
+    positions ``lead_s`` ahead and time ``t_law`` (data: the law's FormationModel.data;
+    law_out (2N,): its commands, modified by the guidance) and _guide_fleet, the leader's
+    heading as the hint. Returns (ok, cost, spacing mean, spacing max); ok False as
+    _guide_fleet's."""
+    _planar_columns(full, lead_s, st, lp)
+    cost, nn_mean, nn_max = _cost_and_spacing(st[:, :2], pe, pn, k)
+    ok = True
+    if guiding:
+        _RHS(mode, lp, t_law, data, law_out)
+        ok = _guide_fleet(st, law_out.reshape(st.shape[0], 2), leader0, governor,
+                          cfg[leader0, 0], cfg[leader0, 1], k, ff, cfg, layers, True,
+                          st[leader0, 4], held, turn, out)
+    return ok, cost, nn_mean, nn_max
+
+
+@cache
+def _tick_kernel(rhs):
+    """_guidance_tick compiled with ``rhs`` as _RHS (cache=True). Numba's cache follows only
+    the file of the function it compiles, so the copy's name carries a digest of the source
+    stamps of everything it calls in other files (cosim.timing._engine's way): an edit of
+    the law recompiles it."""
+    from cosim.timing._engine import _copy, _stamp, _stamp_deep
+
+    tag = hashlib.sha256(repr((_stamp_deep(rhs), _stamp(_guidance_tick))).encode())
+    g = dict(globals())
+    g["_RHS"] = rhs
+    return njit(cache=True, nogil=True)(
+        _copy(_guidance_tick, g, f"_guidance_tick_{tag.hexdigest()[:16]}"))
+
 # ------------------------------------------------------------------------------------------
 # Truth backends: both give planar positions and full vehicle samples on the runner's clock
 
@@ -1061,16 +1104,24 @@ class _PlanarTruth:
             self._vel[i] = (a.airspeed_mps * math.sin(h), a.airspeed_mps * math.cos(h))
         self._layers = [a.altitude_m for a in sorted(sc.aircraft, key=lambda a: a.id)]
         self._origin = (sc.origin.lat_deg, sc.origin.lon_deg, sc.origin.alt_m)
+        self._k = float(sc.formation.k)
 
     lead_s = 0.0   # the planar model has no lag to compensate
 
     def positions(self) -> np.ndarray:
         return np.array(self._fleet.positions, dtype=np.float64).reshape(-1, 2)
 
-    def guide(self, t: float, leader: int, pilot_velocity, velocities) -> None:
+    def tick(self, t: float, law: _FormationLaw, leader: int, pilot_velocity,
+             pe: float, pn: float, guiding: bool = True) -> tuple[float, float, float]:
+        """As _JsbsimTruth.tick: the cost and spacing error at ``t``, then, when ``guiding``,
+        one guidance period of the planar model under its own formation law (``law`` is
+        not used)."""
         before = self.positions()
-        self._fleet.step(self._dt, leader, pilot_velocity=pilot_velocity)
-        self._vel = (self.positions() - before) / self._dt
+        out = _cost_and_spacing(before, pe, pn, self._k)
+        if guiding:
+            self._fleet.step(self._dt, leader, pilot_velocity=pilot_velocity)
+            self._vel = (self.positions() - before) / self._dt
+        return out
 
     def step_fdm(self, n: int) -> None:
         pass  # the planar model advances in guide()
@@ -1159,49 +1210,58 @@ class _JsbsimTruth:
         self._st = np.empty((len(self._uavs), len(_ST_FIELDS)))
         self._lp = np.empty(2 * len(self._uavs))
         self.refresh()
+        _planar_columns(self._full, self.lead_s, self._st, self._lp)   # positions() at 0
 
     def positions(self) -> np.ndarray:
+        """Planar positions (N, 2) m as of the last :meth:`tick` (a copy)."""
         return self._st[:, :2].copy()
 
     def law_positions(self) -> np.ndarray:
-        """Where the formation law is evaluated, (2N,) m: positions ``lead_s`` ahead (see
-        cosim.guidance.lead_positions), at time ``t + lead_s``; the truth's own buffer,
-        overwritten by the next :meth:`refresh`."""
-        # guidance.lead_positions, flattened to (2N,) without its checks (guidance rate),
-        # computed by refresh()
+        """Where the last :meth:`tick` evaluated the formation law, (2N,) m: the positions
+        ``lead_s`` ahead (cosim.guidance.lead_positions, flattened); the truth's own buffer,
+        overwritten by the next tick."""
         return self._lp
 
-    def guide(self, t: float, leader: int, pilot_velocity, velocities) -> None:
-        """Fly the law's commands ``velocities`` (N, 2) m/s (modified): an autonomous
-        leader's speed governor (cosim.guidance.wait_for_followers), the followers'
-        feed-forward (``feed_forward_gain`` times the leader's ground velocity), then each
-        vehicle's guidance (cosim.guidance.Guidance) and its autopilot setpoints; in one
-        compiled call, _guide_fleet."""
-        # A follower near its equilibrium gets a tiny, directionless command: it then holds
-        # the leader's heading rather than its own last one.
+    def tick(self, t: float, law: _FormationLaw, leader: int, pilot_velocity,
+             pe: float, pn: float, guiding: bool = True) -> tuple[float, float, float]:
+        """The guidance tick at ``t`` on the last :meth:`refresh`, in one compiled call
+        (_guidance_tick): the planar positions; the cost L against the path point (pe, pn)
+        and the spacing error against k; when ``guiding``, the formation ``law`` at the
+        positions ``lead_s`` ahead (time ``t + lead_s``, ``leader`` 1..N, pilot-flown at
+        ``pilot_velocity`` when given), an autonomous leader's speed governor
+        (cosim.guidance.wait_for_followers), the followers' feed-forward
+        (``feed_forward_gain`` times the leader's ground velocity), each vehicle's guidance
+        (cosim.guidance.Guidance, the leader's heading as the hint: a follower near its
+        equilibrium gets a tiny, directionless command and then holds it rather than its
+        own last heading) and its autopilot setpoints. Returns (cost m^2, mean and max
+        spacing error m), as _cost_and_spacing."""
         lead = leader - 1
-        cfg = self._guidance[lead].config
-        hint = float(self._st[lead, 4])
-        ok = _guide_fleet(self._st, velocities, lead, pilot_velocity is None, cfg.v_min,
-                          cfg.v_max, self._k, self.feed_forward_gain, self._cfg,
-                          self._layers_a, True, hint, self._held, self._turn, self._sp)
+        mode = law.mode(leader, pilot_velocity) if guiding else 0
+        ok, cost, nn_mean, nn_max = _tick_kernel(law.rhs)(
+            self._full, self.lead_s, self._st, self._lp, pe, pn, self._k, guiding, mode,
+            t + self.lead_s, law.data, law.out, lead, pilot_velocity is None,
+            self.feed_forward_gain, self._cfg, self._layers_a, self._held, self._turn,
+            self._sp)
         if not ok:  # a non-finite command: the Python guidance says which, and raises
+            vel = law.out.reshape(-1, 2)
+            hint = float(self._st[lead, 4])
             for i, g in enumerate(self._guidance):
-                g.command(velocities[i], self._states[i], self._layers[i],
-                          heading_hint_rad=hint)
+                g.command(vel[i], self._states[i], self._layers[i], heading_hint_rad=hint)
             raise RuntimeError("compiled guidance refused a command that Guidance accepts")
-        self._cmd = cmd = self._sp.tolist()   # per vehicle: heading, airspeed, altitude
-        for uav, sp in zip(self._uavs, cmd):
-            uav.set_setpoints(sp[0], sp[2], sp[1])
+        if guiding:
+            self._cmd = cmd = self._sp.tolist()   # per vehicle: heading, airspeed, altitude
+            for uav, sp in zip(self._uavs, cmd):
+                uav.set_setpoints(sp[0], sp[2], sp[1])
+        return cost, nn_mean, nn_max
 
-    def warm(self, leader: int) -> None:
-        """Load the guidance tick's compiled kernel (a call on copies of the guidance state:
-        nothing of the flight changes), so the run's first tick does not."""
-        cfg = self._guidance[leader - 1].config
-        _guide_fleet(self._st.copy(), np.zeros((len(self._uavs), 2)), leader - 1, True,
-                     cfg.v_min, cfg.v_max, self._k, self.feed_forward_gain, self._cfg,
-                     self._layers_a, True, float(self._st[leader - 1, 4]), self._held.copy(),
-                     self._turn.copy(), self._sp.copy())
+    def warm(self, law: _FormationLaw, leader: int) -> None:
+        """Load the guidance tick's compiled kernel (a call on copies of the truth's and the
+        law's state: nothing of the flight changes), so the run's first tick does not."""
+        _tick_kernel(law.rhs)(
+            self._full.copy(), self.lead_s, self._st.copy(), self._lp.copy(), 0.0, 0.0,
+            self._k, True, leader - 1, 0.0, law.data.copy(), law.out.copy(), leader - 1, True,
+            self.feed_forward_gain, self._cfg, self._layers_a, self._held.copy(),
+            self._turn.copy(), self._sp.copy())
 
     def step_fdm(self, n: int) -> None:
         # Vehicle by vehicle, n steps each: between two guidance ticks the aircraft do not
@@ -1215,13 +1275,12 @@ class _JsbsimTruth:
                 step()
 
     def refresh(self, sample: bool = True) -> None:
-        """Read every aircraft (cosim.aircraft.UAVFleet: one compiled conversion): its
-        motion when this tick's outputs take samples (``sample``), else only its track (7
-        of the 20 properties of a full state: what guidance uses). :meth:`samples` and the
-        full AircraftState records (:attr:`_states`) read what they need on top, at the same
-        instant."""
-        _planar_columns(self._fleet.read("motion" if sample else "track"), self.lead_s,
-                        self._st, self._lp)
+        """Read every aircraft (cosim.aircraft.UAVFleet: one compiled conversion) for the
+        next :meth:`tick`: its motion when this tick's outputs take samples (``sample``),
+        else only its track (7 of the 20 properties of a full state: what guidance uses).
+        :meth:`samples` and the full AircraftState records (:attr:`_states`) read what they
+        need on top, at the same instant."""
+        self._full = self._fleet.read("motion" if sample else "track")
         self._states_cache = None
 
     @property
@@ -1268,11 +1327,22 @@ class _FormationLaw:
         from cosim.formation import FormationModel, formation_rhs, formation_rhs_sat
 
         self._model = FormationModel(params, path, n)
-        self._rhs = formation_rhs if params.speed_limit is None else formation_rhs_sat
+        #: The compiled law (formation_rhs, or formation_rhs_sat with a speed limit), its
+        #: model's data, and its output buffer (2N,): what a compiled caller passes it.
+        self.rhs = formation_rhs if params.speed_limit is None else formation_rhs_sat
+        self.data = self._model.data
+        self.out = np.empty(2 * n)
         self._n = n
-        self._out = np.empty(2 * n)
-        self._vel = self._out.reshape(n, 2)   # a view: what __call__ returns
+        self._vel = self.out.reshape(n, 2)   # a view: what __call__ returns
         self._pilot = None
+
+    def mode(self, leader: int, pilot_velocity: np.ndarray | None = None) -> int:
+        """The law's mode for ``leader`` 1..N, pilot-flown at ``pilot_velocity`` (2,) m/s when
+        given; sets that velocity in :attr:`data`."""
+        if pilot_velocity is not None or self._pilot is not None:
+            self._model.set_pilot_velocity(pilot_velocity)
+            self._pilot = pilot_velocity
+        return leader - 1 + (self._n if pilot_velocity is not None else 0)
 
     def __call__(self, positions: np.ndarray, t: float, leader: int,
                  pilot_velocity: np.ndarray | None = None) -> np.ndarray:
@@ -1282,11 +1352,7 @@ class _FormationLaw:
         x = positions
         if x.ndim != 1 or x.dtype is not _F64:
             x = np.ascontiguousarray(positions, dtype=np.float64).reshape(-1)
-        if pilot_velocity is not None or self._pilot is not None:
-            self._model.set_pilot_velocity(pilot_velocity)
-            self._pilot = pilot_velocity
-        mode = leader - 1 + (self._n if pilot_velocity is not None else 0)
-        self._rhs(mode, x, float(t), self._model.data, self._out)
+        self.rhs(self.mode(leader, pilot_velocity), x, float(t), self.data, self.out)
         return self._vel
 
 
@@ -1552,7 +1618,6 @@ class CoSimulation:
         wall0 = time.perf_counter()
         last_progress = -1.0
         last_behind_warn = -math.inf
-        k = sc.formation.k
         started = []
         for s in self.sinks:
             try:
@@ -1587,7 +1652,6 @@ class CoSimulation:
                                f"happens")
             prev_cost = None
             dt_g = self.n_guid * self.dt
-            velocities = np.zeros((self.n_vehicles, 2))
             jsbsim = isinstance(self.truth, _JsbsimTruth)
             path_j0, path_block = 0, []
             out_periods = self._out_periods
@@ -1665,7 +1729,6 @@ class CoSimulation:
                     self._apply(t, tick, cmd, stats)
                 if (self.leader, self.pilot_flown) != (leader_before, manual_before):
                     last_best, last_now = ("init",), False
-                pos = self.truth.positions()
                 j = tick // self.n_guid - path_j0
                 if j >= len(path_block):   # p(t) for the next guidance ticks, in one call
                     path_j0 += j
@@ -1674,7 +1737,10 @@ class CoSimulation:
                         (path_j0 + np.arange(_PATH_BLOCK)) * self.n_guid / self.fdm_hz).tolist()
                 pe, pn = path_block[j]
                 self._p_now = (t, pe, pn)
-                cost, nn_mean, nn_max = _cost_and_spacing(pos, pe, pn, k)
+                guiding = tick < self.n_ticks
+                pv = self.pilot_velocity.copy() if guiding and self.pilot_flown else None
+                cost, nn_mean, nn_max = self.truth.tick(t, self._law, self.leader, pv, pe, pn,
+                                                        guiding)
                 if prev_cost is not None:
                     stats.cost_integral += 0.5 * (prev_cost + cost) * dt_g
                 prev_cost = cost
@@ -1682,12 +1748,6 @@ class CoSimulation:
                 stats.spacing_sum += nn_mean
                 stats.spacing_max = max(stats.spacing_max, nn_max)
                 stats.spacing_n += 1
-                if tick < self.n_ticks:
-                    pv = self.pilot_velocity.copy() if self.pilot_flown else None
-                    if jsbsim:   # guide() adds the speed governor and the feed-forward
-                        velocities = self._law(self.truth.law_positions(),
-                                               t + self.truth.lead_s, self.leader, pv)
-                    self.truth.guide(t, self.leader, pv, velocities)
                 fails = self.truth.failures()
                 stats.timing["guidance_s"] += time.perf_counter() - g0
                 if fails:
@@ -1808,10 +1868,10 @@ class CoSimulation:
         # untouched, so the run is the same as without the warm-up.
         pos = self.truth.positions()
         t0 = 0.0
-        self._law(pos, t0, self.leader)
-        _cost_and_spacing(pos, 0.0, 0.0, self.scenario.formation.k)
         if isinstance(self.truth, _JsbsimTruth):
-            self.truth.warm(self.leader)
+            self.truth.warm(self._law, self.leader)
+        else:
+            _cost_and_spacing(pos, 0.0, 0.0, self.scenario.formation.k)
         if self.advisor is not None and advisor:
             try:
                 _warm_advisor(self._advisor_factory(), t0, pos, self.leader)

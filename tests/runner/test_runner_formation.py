@@ -73,6 +73,49 @@ def test_formation_law_built_once_matches_formation_velocity():
                                    rtol=1e-12, atol=1e-12)
 
 
+def test_the_compiled_guidance_tick_is_its_parts_in_order():
+    """_JsbsimTruth.tick (one compiled call) gives what its parts give, called one by one
+    as the runner did before: planar columns, cost and spacing, the law at the positions
+    lead_s ahead, then _guide_fleet; bit for bit, with the leader autonomous (speed governor)
+    or pilot-flown, for every leader, and the guidance state carried over."""
+    from cosim.runner import _cost_and_spacing, _guide_fleet, _planar_columns
+
+    sim = build(load_scenario("survey", ["duration=1", "advisor.enabled=false"]))
+    truth, law = sim.truth, sim._law
+    held, turn = truth._held.copy(), truth._turn.copy()
+    rng = np.random.default_rng(7)
+    governed = 0
+    for j in range(24):
+        truth.step_fdm(6)
+        truth.refresh(sample=bool(j % 2))
+        t = (j + 1) * 0.05
+        leader = 1 + j % 3
+        pv = None if j % 4 else rng.normal(0.0, 15.0, 2)
+        pe, pn = rng.uniform(-500.0, 500.0, 2)
+        full = truth._fleet.read("track").copy()
+        st, lp = np.empty_like(truth._st), np.empty_like(truth._lp)
+        _planar_columns(full, truth.lead_s, st, lp)
+        want = _cost_and_spacing(st[:, :2].copy(), pe, pn, sim.scenario.formation.k)
+        vel = law(lp, t + truth.lead_s, leader, pv).copy()
+        law_vel = vel.copy()
+        sp = np.empty((3, 3))
+        cfg = truth._guidance[leader - 1].config
+        assert _guide_fleet(st, vel, leader - 1, pv is None, cfg.v_min, cfg.v_max, truth._k,
+                            truth.feed_forward_gain, truth._cfg, truth._layers_a, True,
+                            st[leader - 1, 4], held, turn, sp)
+        governed += pv is None and not np.array_equal(vel[leader - 1], law_vel[leader - 1])
+        assert truth.tick(t, law, leader, pv, pe, pn) == want
+        np.testing.assert_array_equal(truth._st, st)
+        np.testing.assert_array_equal(truth.law_positions(), lp)
+        np.testing.assert_array_equal(law.out.reshape(3, 2), vel)
+        np.testing.assert_array_equal(truth._sp, sp)
+        np.testing.assert_array_equal(truth._held, held)
+        np.testing.assert_array_equal(truth._turn, turn)
+        assert [u.setpoints for u in truth._uavs] == [
+            (h, alt, spd) for h, spd, alt in sp.tolist()]
+    assert governed  # the speed governor acted in some of the ticks
+
+
 def test_every_failure_of_every_vehicle_is_reported_once():
     sim = build(load_scenario("survey", ["duration=1", "advisor.enabled=false"]))
     truth = sim.truth
@@ -150,6 +193,7 @@ def test_law_sees_the_team_lead_s_ahead():
     truth = sim.truth
     truth.step_fdm(30)
     truth.refresh()
+    truth.tick(0.25, sim._law, 1, None, 0.0, 0.0, guiding=False)
     assert truth.lead_s == DEFAULT_LEAD_S
     np.testing.assert_allclose(truth.law_positions(),
                                lead_positions(truth._states, DEFAULT_LEAD_S).ravel(),
@@ -176,11 +220,15 @@ def test_one_feed_forward_drives_the_aircraft_and_the_advisor():
                                          "formation.speed_limit_mps=28"]))
     assert sim.advisor_params.feed_forward == 0.3 and sim.advisor_params.speed_limit == 28.0
     s = sim.truth._states[0]
-    v = np.zeros((3, 2))
-    # the guidance tick adds it in place (a pilot-flown leader: no speed governor on top)
-    sim.truth.guide(0.0, 1, np.zeros(2), v)
-    np.testing.assert_allclose(v, [[0.0, 0.0], [0.3 * s.ve_mps, 0.3 * s.vn_mps],
-                                   [0.3 * s.ve_mps, 0.3 * s.vn_mps]], rtol=1e-15)
+    # the guidance tick adds it to the law's commands in place (a pilot-flown leader: no
+    # speed governor on top)
+    law, pv = sim._law, np.zeros(2)
+    sim.truth.tick(0.0, law, 1, pv, 0.0, 0.0, guiding=False)
+    v = law(sim.truth.law_positions(), sim.truth.lead_s, 1, pv).copy()
+    sim.truth.tick(0.0, law, 1, pv, 0.0, 0.0)
+    np.testing.assert_allclose(law.out.reshape(3, 2) - v,
+                               [[0.0, 0.0], [0.3 * s.ve_mps, 0.3 * s.vn_mps],
+                                [0.3 * s.ve_mps, 0.3 * s.vn_mps]], rtol=0, atol=1e-12)
     assert abs(s.ve_mps) > 20.0  # flying east at the start
     planar = build(load_scenario("survey", ["duration=1", "fdm=planar"]))
     assert planar.params.feed_forward == 0.0 and planar.advisor_params.speed_limit is None
