@@ -328,12 +328,17 @@ def _to_plain(s: Any) -> tuple | None:
 
 def _from_plain(values: tuple) -> Suggestion:
     """The Suggestion of the wire form ``values`` (its predictions' arrays are read-only)."""
-    values = list(values)
-    values[_PREDICTIONS_AT] = {
-        key: _new_frozen(Prediction, {"times": np.frombuffer(tm),
-                                      "positions": np.frombuffer(pos).reshape(shape)})
-        for key, (tm, pos, shape) in values[_PREDICTIONS_AT].items()}
-    return _suggestion_of(*values)
+    if values[_PREDICTIONS_AT]:   # none unless a sink draws them (the Rerun recording)
+        values = list(values)
+        values[_PREDICTIONS_AT] = {
+            key: _new_frozen(Prediction, {"times": np.frombuffer(tm),
+                                          "positions": np.frombuffer(pos).reshape(shape)})
+            for key, (tm, pos, shape) in values[_PREDICTIONS_AT].items()}
+    # _new_frozen's construction, without its intermediate dict (the wire form has every
+    # field, in declaration order: _to_plain)
+    obj = object.__new__(Suggestion)
+    obj.__dict__.update(zip(_SUGGESTION_FIELDS, values))
+    return obj
 
 
 @dataclass

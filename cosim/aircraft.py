@@ -1036,18 +1036,24 @@ class UAVFleet:
         getters, cols = self._parts[part]
         vals = self._np.array([g() for g in getters])
         keep = self._all
-        if not all(u._terminated is None for u in self.uavs):
-            # A terminated UAV keeps its row of the last read before its termination; the
-            # columns that read did not cover hold older values: unknown from then on.
-            keep = self._np.array([u._terminated is None for u in self.uavs], dtype=self._np.int8)
-            for i, alive in enumerate(keep):
-                if not alive and not self._frozen[i]:
-                    self._frozen[i] = True
-                    self._raw[i, self._uncovered[self._part]] = math.nan
+        for u in self.uavs:
+            if u._terminated is not None:
+                keep = self._keep()
+                break
         self._convert(vals, cols, keep, self._raw, self._basis, self._origin_alt, self._out)
         self._part = part
         self._rows = None
         return self._out
+
+    def _keep(self):
+        # A terminated UAV keeps its row of the last read before its termination; the
+        # columns that read did not cover hold older values: unknown from then on.
+        keep = self._np.array([u._terminated is None for u in self.uavs], dtype=self._np.int8)
+        for i, alive in enumerate(keep):
+            if not alive and not self._frozen[i]:
+                self._frozen[i] = True
+                self._raw[i, self._uncovered[self._part]] = math.nan
+        return keep
 
     @property
     def part(self) -> str:

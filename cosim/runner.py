@@ -1155,7 +1155,15 @@ class _JsbsimTruth:
     name = "jsbsim"
 
     def __init__(self, sc: Scenario, fdm_hz: float, feed_forward: float):
-        from cosim.aircraft import FLEET_FIELDS, UAV, AirStart, Atmosphere, GeoOrigin, UAVFleet
+        from cosim.aircraft import (
+            FLEET_FIELDS,
+            MOTION_FIELDS,
+            UAV,
+            AirStart,
+            Atmosphere,
+            GeoOrigin,
+            UAVFleet,
+        )
         from cosim.guidance import (
             DEFAULT_LEAD_S,
             Guidance,
@@ -1206,7 +1214,10 @@ class _JsbsimTruth:
         self._turn = np.zeros(len(self._uavs))
         self._sp = np.empty((len(self._uavs), 3))
         self._fleet = UAVFleet(self._uavs)
-        self._sample_cols = itemgetter(*(FLEET_FIELDS.index(f) for f in _SAMPLE_FIELDS))
+        # samples() converts only the motion columns of the fleet's rows to Python floats
+        m0 = FLEET_FIELDS.index(MOTION_FIELDS[0])
+        self._motion = slice(m0, m0 + len(MOTION_FIELDS))
+        self._sample_cols = itemgetter(*(MOTION_FIELDS.index(f) for f in _SAMPLE_FIELDS))
         self._st = np.empty((len(self._uavs), len(_ST_FIELDS)))
         self._lp = np.empty(2 * len(self._uavs))
         self.refresh()
@@ -1311,7 +1322,7 @@ class _JsbsimTruth:
             self._fleet.read("motion")   # the same instant: nothing has stepped since
         out = []
         pick = self._sample_cols
-        for i, row in enumerate(self._fleet.rows()):
+        for i, row in enumerate(self._full[:, self._motion].tolist()):
             s = pick(row)
             out.append(_new_tuple(VehicleSample, (i + 1, roles[i], *s, math.hypot(s[6], s[7]),
                                                   *self._cmd[i])))

@@ -107,7 +107,7 @@ class TablesSink:
         self.rate_hz = float(rate_hz)
         self.plot = bool(plot)
         self._snaps: list[tuple] = []   # (t, leader, pilot_flown, cost, path e, n, count)
-        self._rows: list[tuple] = []    # per vehicle sample: id, role, *_TELEMETRY_FIELDS
+        self._rows: list[tuple] = []    # the snapshots' VehicleSamples, in order
         self._adv: list[tuple] = []
         self._ids: tuple[int, ...] = ()
         self._events = None
@@ -133,12 +133,13 @@ class TablesSink:
         self._rows = []
 
     def on_tick(self, snapshot: Any) -> None:
-        # One tuple per vehicle and one per snapshot; the columns are built at close (this
-        # runs at the output rate inside the simulation loop, close after it).
+        # The snapshot's VehicleSamples (immutable) and one tuple for the rest; the columns
+        # are built at close (this runs at the output rate inside the simulation loop,
+        # close after it).
         vehicles = snapshot.vehicles
         self._snaps.append((snapshot.t, snapshot.leader, snapshot.pilot_flown, snapshot.cost,
                             snapshot.path_east_m, snapshot.path_north_m, len(vehicles)))
-        self._rows.extend(map(_vehicle_fields, vehicles))
+        self._rows.extend(vehicles)
 
     def _telemetry_columns(self) -> dict[str, list]:
         cols: dict[str, list] = {c: [] for c in _TELEMETRY_COLUMNS}
@@ -148,7 +149,7 @@ class TablesSink:
         rows = iter(self._rows)
         for t, lead, pf, c, e, n, count in self._snaps:
             for _ in range(count):
-                r = next(rows)
+                r = _vehicle_fields(next(rows))
                 t_s.append(t)
                 ids.append(r[0])
                 roles.append(r[1])
