@@ -79,6 +79,7 @@ from cosim.sinks import (
     Event,
     RunInfo,
     Snapshot,
+    TelemetryLog,
     VehicleSample,
 )
 
@@ -929,6 +930,32 @@ def _planar_columns(full, lead_s, st, lp):
 
 
 @njit(cache=True, nogil=True)
+def _log_row(full, cols, ve_at, vn_at, sp, ticks, vehicles, row, t, leader, flown, cost, pe,
+             pn):
+    """Row ``row`` of a cosim.sinks.TelemetryLog (its arrays ``ticks``, ``vehicles``) from
+    the fleet's read ``full``: per vehicle the columns ``cols`` of it (VehicleSample's fields
+    up to airspeed), the ground speed math.hypot(ve, vn) of its columns ``ve_at``, ``vn_at``
+    (as UAVFleet.state computes it), then the setpoints ``sp`` (N, 3) heading, airspeed,
+    altitude: the numbers of _JsbsimTruth.samples."""
+    tk = ticks[row]
+    tk[0] = t
+    tk[1] = leader
+    tk[2] = flown
+    tk[3] = cost
+    tk[4] = pe
+    tk[5] = pn
+    m = cols.shape[0]
+    for i in range(full.shape[0]):
+        v = vehicles[row, i]
+        for j in range(m):
+            v[j] = full[i, cols[j]]
+        v[m] = _hypot(full[i, ve_at], full[i, vn_at])
+        v[m + 1] = sp[i, 0]
+        v[m + 2] = sp[i, 1]
+        v[m + 3] = sp[i, 2]
+
+
+@njit(cache=True, nogil=True)
 def _guide_fleet(st, vel, leader0, governor, v_min_l, v_max_l, k, ff, cfg, layers, has_hint,
                  hint, held, turn, out):
     """One guidance tick for all N vehicles, in place: the leader's speed governor
@@ -1132,6 +1159,13 @@ class _PlanarTruth:
     def terminated(self) -> bool:
         return False
 
+    def log(self, log, t: float, roles: Callable[[], list], leader: int, pilot_flown: bool,
+            cost: float, pe: float, pn: float) -> None:
+        """Append the tick's Snapshot to ``log`` (cosim.sinks.TelemetryLog); ``roles()``
+        gives the vehicles' roles."""
+        log.append(_new_tuple(Snapshot, (t, self.samples(roles()), leader, pilot_flown, cost,
+                                         pe, pn)))
+
     def samples(self, roles: Sequence[str]) -> tuple[VehicleSample, ...]:
         pos = self.positions()
         out = []
@@ -1218,6 +1252,8 @@ class _JsbsimTruth:
         m0 = FLEET_FIELDS.index(MOTION_FIELDS[0])
         self._motion = slice(m0, m0 + len(MOTION_FIELDS))
         self._sample_cols = itemgetter(*(MOTION_FIELDS.index(f) for f in _SAMPLE_FIELDS))
+        self._log_cols = np.array([FLEET_FIELDS.index(f) for f in _SAMPLE_FIELDS])
+        self._ve_at, self._vn_at = FLEET_FIELDS.index("ve_mps"), FLEET_FIELDS.index("vn_mps")
         self._st = np.empty((len(self._uavs), len(_ST_FIELDS)))
         self._lp = np.empty(2 * len(self._uavs))
         self.refresh()
@@ -1313,6 +1349,17 @@ class _JsbsimTruth:
         for u in self._uavs:
             out.extend(u.failures())
         return out
+
+    def log(self, log, t: float, roles: Callable[[], list], leader: int, pilot_flown: bool,
+            cost: float, pe: float, pn: float) -> None:
+        """Append the tick's Snapshot to ``log`` (cosim.sinks.TelemetryLog) without building
+        it: one compiled call, _log_row (``roles`` is not needed)."""
+        if self._fleet.part == "track":
+            self._fleet.read("motion")   # the same instant: nothing has stepped since
+        row = log._free_row()
+        _log_row(self._full, self._log_cols, self._ve_at, self._vn_at, self._sp, log._ticks,
+                 log._vehicles, row, t, leader, pilot_flown, cost, pe, pn)
+        log._n = row + 1
 
     def samples(self, roles: Sequence[str]) -> tuple[VehicleSample, ...]:
         # Straight from the last read's rows (no AircraftState in between): VehicleSample's
@@ -1666,7 +1713,7 @@ class CoSimulation:
             jsbsim = isinstance(self.truth, _JsbsimTruth)
             path_j0, path_block = 0, []
             out_periods = self._out_periods
-            self._sink_every = [(s, round(self.fdm_hz / s.rate_hz)) for s in self.sinks]
+            self._sink_every, self._logs = self._sink_outputs()
 
             def publish(t: float) -> None:
                 """Publish the advisor result ``due`` (as ``nxt`` below; None: nothing to
@@ -1889,18 +1936,43 @@ class CoSimulation:
             except Exception:
                 pass  # a failing update is reported by the run itself
 
+    def _sink_outputs(self) -> tuple[list, list]:
+        """(sink, FDM steps between its ticks) of the sinks taking Snapshots, and (log, FDM
+        steps between its rows) of the TelemetryLogs, one per rate, handed to the sinks
+        that read one (``telemetry_log``, cosim.sinks.Sink)."""
+        ticks, logs = [], {}
+        for s in self.sinks:
+            every = round(self.fdm_hz / s.rate_hz)
+            if getattr(s, "telemetry_log", False):
+                log = logs.get(every)
+                if log is None:
+                    log = logs[every] = TelemetryLog(s.rate_hz, range(1, self.n_vehicles + 1),
+                                                     capacity=self.n_ticks // every + 1)
+                s.on_log(log)
+            else:
+                ticks.append((s, every))
+        return ticks, [(log, every) for every, log in logs.items()]
+
     def _output(self, t: float, cost: float, stats: _Stats) -> None:
         o0 = time.perf_counter()
         pt = getattr(self, "_p_now", None)
         if pt is None or pt[0] != t:
             p = self.path.position(t)
             pt = (t, float(p[0]), float(p[1]))
-        # Snapshot(t, vehicles, leader, pilot_flown, cost, path_east_m, path_north_m)
-        snap = _new_tuple(Snapshot, (t, self.truth.samples(self._roles()), self.leader,
-                                     self.pilot_flown, float(cost), pt[1], pt[2]))
         tick = round(t * self.fdm_hz)
+        for log, every in self._logs:
+            if tick % every == 0:
+                self.truth.log(log, t, self._roles, self.leader, self.pilot_flown, float(cost),
+                               pt[1], pt[2])
+        snap = None
         for s, every in self._sink_every:
             if tick % every == 0:
+                if snap is None:
+                    # Snapshot(t, vehicles, leader, pilot_flown, cost, path_east_m,
+                    # path_north_m)
+                    snap = _new_tuple(Snapshot, (t, self.truth.samples(self._roles()),
+                                                 self.leader, self.pilot_flown, float(cost),
+                                                 pt[1], pt[2]))
                 s.on_tick(snap)
         stats.timing["outputs_s"] += time.perf_counter() - o0
 

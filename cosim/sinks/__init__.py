@@ -59,6 +59,99 @@ class Snapshot(NamedTuple):
     path_north_m: float
 
 
+#: The per-vehicle columns of a TelemetryLog: VehicleSample's numeric fields, in order.
+SAMPLE_FIELDS = VehicleSample._fields[2:]
+#: The per-tick columns of a TelemetryLog (pilot_flown and leader stored as numbers).
+TICK_FIELDS = ("t", "leader", "pilot_flown", "cost", "path_east_m", "path_north_m")
+
+
+class TelemetryLog:
+    """A run's output ticks at one rate, as arrays: what a sink that sets ``telemetry_log``
+    reads instead of taking a Snapshot at every tick (:meth:`Sink.on_log`).
+
+    The runner appends one row per output tick, in one compiled call for JSBSim aircraft:
+    no Python objects per vehicle and tick, which cost the simulation more than their own
+    time (the aircraft then step slower: docs/runner.md, "Performance"). A row holds what
+    the tick's Snapshot holds, the same numbers.
+
+    Parameters
+    ----------
+    rate_hz : float
+    vehicle_ids : sequence of int
+        The run's vehicles, 1..N, in the order of the rows.
+    capacity : int
+        Rows to allocate at first (the log grows as needed).
+    """
+
+    def __init__(self, rate_hz: float, vehicle_ids, capacity: int = 1024):
+        import numpy as np
+
+        self.rate_hz = float(rate_hz)
+        self.vehicle_ids = tuple(int(v) for v in vehicle_ids)
+        cap = max(1, int(capacity))
+        self._ticks = np.empty((cap, len(TICK_FIELDS)))
+        self._vehicles = np.empty((cap, len(self.vehicle_ids), len(SAMPLE_FIELDS)))
+        self._n = 0
+
+    def __len__(self) -> int:
+        return self._n
+
+    def _free_row(self) -> int:
+        """The next row's index, with room for it (for the runner's compiled append, which
+        then sets ``_n``)."""
+        import numpy as np
+
+        if self._n == self._ticks.shape[0]:
+            grow = self._ticks.shape[0]
+            self._ticks = np.concatenate([self._ticks, np.empty_like(self._ticks[:grow])])
+            self._vehicles = np.concatenate(
+                [self._vehicles, np.empty_like(self._vehicles[:grow])])
+        return self._n
+
+    def append(self, snapshot: Snapshot) -> None:
+        """Append ``snapshot`` (its vehicles those of :attr:`vehicle_ids`, in that order)."""
+        ids = tuple(v.id for v in snapshot.vehicles)
+        if ids != self.vehicle_ids:
+            raise ValueError(f"TelemetryLog.append: vehicles {ids}, expected "
+                             f"{self.vehicle_ids}")
+        i = self._free_row()
+        self._ticks[i] = (snapshot.t, snapshot.leader, snapshot.pilot_flown, snapshot.cost,
+                          snapshot.path_east_m, snapshot.path_north_m)
+        self._vehicles[i] = [v[2:] for v in snapshot.vehicles]
+        self._n = i + 1
+
+    def ticks(self, name: str):
+        """The per-tick column ``name`` of TICK_FIELDS, (len,) (a view)."""
+        return self._ticks[:self._n, TICK_FIELDS.index(name)]
+
+    def vehicles(self, name: str):
+        """The per-vehicle column ``name`` of SAMPLE_FIELDS, (len, N) (a view)."""
+        return self._vehicles[:self._n, :, SAMPLE_FIELDS.index(name)]
+
+    def roles(self):
+        """Every vehicle's role at every tick, (len, N) array of str."""
+        import numpy as np
+
+        leader = self.ticks("leader")[:, None]
+        lead_role = np.where(self.ticks("pilot_flown")[:, None] != 0.0, ROLE_PILOT,
+                             ROLE_LEADER)
+        return np.where(np.array(self.vehicle_ids)[None, :] == leader, lead_role,
+                        ROLE_FOLLOWER)
+
+    def snapshot(self, i: int) -> Snapshot:
+        """Row ``i`` as the Snapshot it was appended from."""
+        if not -self._n <= i < self._n:
+            raise IndexError(f"TelemetryLog.snapshot: row {i} of {self._n}")
+        i %= self._n   # the arrays hold more rows than the log
+        t, leader, flown, cost, pe, pn = self._ticks[i].tolist()
+        leader = int(leader)
+        lead_role = ROLE_PILOT if flown else ROLE_LEADER
+        vehicles = tuple(
+            VehicleSample(vid, lead_role if vid == leader else ROLE_FOLLOWER, *vals)
+            for vid, vals in zip(self.vehicle_ids, self._vehicles[i].tolist()))
+        return Snapshot(t, vehicles, leader, bool(flown), cost, pe, pn)
+
+
 @dataclass(frozen=True)
 class Event:
     """Something that happened, for logs: pilot actions, suggestions, leader changes, failures."""
@@ -106,8 +199,18 @@ class Sink(Protocol):
     def start(self, run: RunInfo, pilot_queue: Any) -> None:
         """Called once before the first tick; ``pilot_queue`` is the runner's PilotQueue."""
 
+    #: Optional (default False): the sink reads the run's output ticks from a
+    #: :class:`TelemetryLog` at ``rate_hz``, handed over once by :meth:`on_log` before the
+    #: first tick and filled by the runner as the run goes, instead of taking a Snapshot in
+    #: :meth:`on_tick`, which it is then not given. For sinks that use the ticks only at
+    #: the end (the run's tables).
+    telemetry_log: bool
+
     def on_tick(self, snapshot: Snapshot) -> None:
         """Called at ``rate_hz`` of simulation time."""
+
+    def on_log(self, log: TelemetryLog) -> None:
+        """Called once after :meth:`start` when the sink sets ``telemetry_log``."""
 
     def on_advice(self, t: float, suggestion: Any) -> None:
         """Called after every advisor update with the advisor's ``Suggestion``."""

@@ -23,11 +23,8 @@ from __future__ import annotations
 import json
 import math
 import os
-from operator import itemgetter
 from pathlib import Path
 from typing import Any
-
-from cosim.sinks import VehicleSample
 
 __all__ = ["TablesSink", "read_pilot_commands"]
 
@@ -44,8 +41,6 @@ _ADVICE_ATTRS = (("t", math.nan), ("leader", 0), ("pilot_flown", False), ("phase
                  ("best", None), ("switch_in", None), ("switch_now", False),
                  ("stay_cost", math.nan), ("iterations", 0), ("compute_time", math.nan),
                  ("merits", None), ("tau", None))
-_vehicle_fields = itemgetter(*(VehicleSample._fields.index(f)
-                                for f in ("id", "role", *_TELEMETRY_FIELDS)))
 
 
 def _json_default(o: Any) -> Any:
@@ -106,8 +101,7 @@ class TablesSink:
         self.out_dir = Path(out_dir)
         self.rate_hz = float(rate_hz)
         self.plot = bool(plot)
-        self._snaps: list[tuple] = []   # (t, leader, pilot_flown, cost, path e, n, count)
-        self._rows: list[tuple] = []    # the snapshots' VehicleSamples, in order
+        self._log = None   # the runner's TelemetryLog at rate_hz (on_log)
         self._adv: list[tuple] = []
         self._ids: tuple[int, ...] = ()
         self._events = None
@@ -129,37 +123,38 @@ class TablesSink:
         self._events = open(self.out_dir / "events.jsonl", "w", encoding="utf-8")
         self._commands = open(self.out_dir / "pilot_commands.jsonl", "w",
                               encoding="utf-8")
-        self._snaps = []
-        self._rows = []
+        self._log = None
 
-    def on_tick(self, snapshot: Any) -> None:
-        # The snapshot's VehicleSamples (immutable) and one tuple for the rest; the columns
-        # are built at close (this runs at the output rate inside the simulation loop,
-        # close after it).
-        vehicles = snapshot.vehicles
-        self._snaps.append((snapshot.t, snapshot.leader, snapshot.pilot_flown, snapshot.cost,
-                            snapshot.path_east_m, snapshot.path_north_m, len(vehicles)))
-        self._rows.extend(vehicles)
+    #: The telemetry comes from the runner's TelemetryLog (cosim.sinks.Sink.telemetry_log):
+    #: the table is built at close, and no Snapshot is built for it at every output tick.
+    telemetry_log = True
 
-    def _telemetry_columns(self) -> dict[str, list]:
-        cols: dict[str, list] = {c: [] for c in _TELEMETRY_COLUMNS}
-        t_s, ids, roles, leader, flown = (cols[c] for c in _TELEMETRY_COLUMNS[:5])
-        cost, pe, pn = (cols[c] for c in _TELEMETRY_COLUMNS[-3:])
-        fields = [cols[f] for f in _TELEMETRY_FIELDS]
-        rows = iter(self._rows)
-        for t, lead, pf, c, e, n, count in self._snaps:
-            for _ in range(count):
-                r = _vehicle_fields(next(rows))
-                t_s.append(t)
-                ids.append(r[0])
-                roles.append(r[1])
-                leader.append(lead)
-                flown.append(pf)
-                for col, x in zip(fields, r[2:]):
-                    col.append(float(x))
-                cost.append(c)
-                pe.append(e)
-                pn.append(n)
+    def on_log(self, log: Any) -> None:
+        self._log = log
+
+    def _telemetry_columns(self) -> dict[str, Any]:
+        import numpy as np
+
+        log = self._log
+        if log is None:   # not run by the runner: no ticks
+            return {c: [] for c in _TELEMETRY_COLUMNS}
+        n_veh = len(log.vehicle_ids)
+
+        def per_tick(name):
+            return np.repeat(log.ticks(name), n_veh)
+
+        cols: dict[str, Any] = {
+            "t_s": per_tick("t"),
+            "id": np.tile(np.array(log.vehicle_ids, dtype=np.int32), len(log)),
+            "role": log.roles().ravel().tolist(),
+            "leader": per_tick("leader").astype(np.int32),
+            "pilot_flown": per_tick("pilot_flown") != 0.0,
+        }
+        for f in _TELEMETRY_FIELDS:
+            cols[f] = log.vehicles(f).ravel()
+        cols["cost_m2"] = per_tick("cost")
+        cols["path_east_m"] = per_tick("path_east_m")
+        cols["path_north_m"] = per_tick("path_north_m")
         return cols
 
     def on_advice(self, t: float, suggestion: Any) -> None:
