@@ -1302,13 +1302,17 @@ class _JsbsimTruth:
         return cost, nn_mean, nn_max
 
     def warm(self, law: _FormationLaw, leader: int) -> None:
-        """Load the guidance tick's compiled kernel (a call on copies of the truth's and the
-        law's state: nothing of the flight changes), so the run's first tick does not."""
+        """Load the guidance tick's and the telemetry log's compiled kernels (calls on copies
+        of the truth's and the law's state: nothing of the flight changes), so the run's
+        first tick does not."""
         _tick_kernel(law.rhs)(
             self._full.copy(), self.lead_s, self._st.copy(), self._lp.copy(), 0.0, 0.0,
             self._k, True, leader - 1, 0.0, law.data.copy(), law.out.copy(), leader - 1, True,
             self.feed_forward_gain, self._cfg, self._layers_a, self._held.copy(),
             self._turn.copy(), self._sp.copy())
+        scratch = TelemetryLog(1.0, range(1, len(self._uavs) + 1), capacity=1)
+        _log_row(self._full, self._log_cols, self._ve_at, self._vn_at, self._sp,
+                 scratch._ticks, scratch._vehicles, 0, 0.0, leader, False, 0.0, 0.0, 0.0)
 
     def step_fdm(self, n: int) -> None:
         # Vehicle by vehicle, n steps each: between two guidance ticks the aircraft do not
