@@ -505,6 +505,25 @@ _P_REQ, _P_DONE, _P_CHILD_SLEEPS, _P_MAIN_SLEEPS, _P_READY, _P_LEN = range(6)   
 _P_HEAD = 5   # request: t, leader, has a pilot velocity, pilot velocity (2), positions (2N)
 
 
+@njit(cache=True, nogil=True)
+def _put_request(reqs, slot, t, leader, has_pv, pve, pvn, positions, flags, seq):
+    """Write a request into ``reqs[slot]`` (t, leader, whether a pilot velocity (pve, pvn)
+    follows, the positions (N, 2)), publish it (flags[_P_REQ] = seq, release) and return
+    whether the child sleeps: _AdvisorProcess.submit's stores in one call."""
+    req = reqs[slot]
+    req[0] = t
+    req[1] = leader
+    req[2] = 1.0 if has_pv else 0.0
+    if has_pv:
+        req[3] = pve
+        req[4] = pvn
+    for i in range(positions.shape[0]):
+        req[_P_HEAD + 2 * i] = positions[i, 0]
+        req[_P_HEAD + 2 * i + 1] = positions[i, 1]
+    _flag_set(flags, _P_REQ, seq)
+    return _flag_get(flags, _P_CHILD_SLEEPS) != 0
+
+
 def _auto_worker() -> str:
     """advisor.threaded = "auto": a child process when this process may start one and two or
     more cores are usable, else inline (one core: nothing would overlap; a pool's daemonic
@@ -702,6 +721,9 @@ class _AdvisorProcess:
         for end in (c_rx, m_tx, d_tx):
             end.close()
         self._n_result = int(_POLL_S["result"] * _polls_per_s())
+        # loaded here, not at the run's first update (on scratch arrays)
+        _put_request(np.zeros((1, _P_HEAD + 2 * n_vehicles)), 0, 0.0, 1, True, 0.0, 0.0,
+                     np.zeros((n_vehicles, 2)), np.zeros(8, dtype=np.int64), 0)
         self._seq = 0
         self._collected = 0
         self._dead: Exception | None = None
@@ -728,18 +750,13 @@ class _AdvisorProcess:
         collected, so the child has read that request and the simulation that reply)."""
         if self._seq - self._collected >= 2:
             raise RuntimeError("advisor worker: more than two updates uncollected")
-        req = self._reqs[(self._seq + 1) % 2]
-        req[0] = t
-        req[1] = leader
-        req[2] = 0.0 if pilot_velocity is None else 1.0
-        if pilot_velocity is not None:
-            req[3:5] = pilot_velocity
-        req[_P_HEAD:] = positions.reshape(-1)
-        self._seq += 1
-        _flag_set(self._flags, _P_REQ, self._seq)   # publishes the request
-        if self._flags[_P_CHILD_SLEEPS] and self._dead is None:
+        seq = self._seq = self._seq + 1
+        pv = pilot_velocity
+        if _put_request(self._reqs, seq % 2, t, leader, pv is not None,
+                        0.0 if pv is None else pv[0], 0.0 if pv is None else pv[1],
+                        positions, self._flags, seq) and self._dead is None:
             self._write_wake()
-        return _Ticket(self, self._seq)
+        return _Ticket(self, seq)
 
     def _write_wake(self) -> None:
         import os
