@@ -337,7 +337,7 @@ def _from_plain(values: tuple) -> Suggestion:
     # _new_frozen's construction, without its intermediate dict (the wire form has every
     # field, in declaration order: _to_plain)
     obj = object.__new__(Suggestion)
-    obj.__dict__.update(zip(_SUGGESTION_FIELDS, values))
+    obj.__dict__.update(zip(_SUGGESTION_FIELDS, values, strict=True))
     return obj
 
 

@@ -16,7 +16,8 @@ here). The loop runs once per guidance tick, in this order:
    backwards (cosim.guidance; docs/runner.md, "Formation flight");
 2. at advisor rate: a new advisor update starts on a snapshot (positions, leader, pilot
    velocity) at ``t``;
-3. at each sink's rate: sinks get a :class:`~cosim.sinks.Snapshot`;
+3. at each sink's rate: sinks get a :class:`~cosim.sinks.Snapshot`, or a row of their
+   :class:`~cosim.sinks.TelemetryLog` (``telemetry_log``);
 4. the FDMs step ``fdm_hz / guidance_hz`` times, to the next guidance tick (jsbsim), vehicle
    by vehicle;
 5. at advisor rate: the suggestion computed from the previous advisor snapshot is published
@@ -311,6 +312,28 @@ def _flag_set(flags, i, value):
 
 
 @intrinsic
+def _full_fence(typingctx):
+    # a sequentially consistent fence: no load after it is performed before a store before it
+    def codegen(context, builder, signature, args):
+        builder.fence("seq_cst")
+        return context.get_dummy_value()
+
+    return nb_types.void(), codegen
+
+
+@njit(cache=True, nogil=True)
+def _set_then_get(flags, set_i, value, get_i):
+    """flags[set_i] = value (release), a full fence, then flags[get_i] (acquire): one side of a
+    sleep/wake hand-over, where each side stores its own flag and then reads the other's.
+    Without the fence a load may be performed before an earlier store to another location
+    (on x86 too), both sides can miss each other's store, and the sleeper naps until its
+    timeout instead of being woken: a lost wake-up."""
+    _store_release(flags, set_i, value)
+    _full_fence()
+    return _load_acquire(flags, get_i)
+
+
+@intrinsic
 def _sched_yield(typingctx):
     # the C library's sched_yield(): a poll gives its core away when another thread (the
     # advisor's, on a machine with one free core) is waiting for it
@@ -520,8 +543,7 @@ def _put_request(reqs, slot, t, leader, has_pv, pve, pvn, positions, flags, seq)
     for i in range(positions.shape[0]):
         req[_P_HEAD + 2 * i] = positions[i, 0]
         req[_P_HEAD + 2 * i + 1] = positions[i, 1]
-    _flag_set(flags, _P_REQ, seq)
-    return _flag_get(flags, _P_CHILD_SLEEPS) != 0
+    return _set_then_get(flags, _P_REQ, seq, _P_CHILD_SLEEPS) != 0
 
 
 def _auto_worker() -> str:
@@ -631,8 +653,8 @@ def _advisor_process(blob, flags_raw, req_raw, reply_raw, wake_rx, wake_tx, data
             seq += 1
             if not _poll(flags, _P_REQ, seq, n_next, -1, 0):
                 while 0 <= _flag_get(flags, _P_REQ) < seq:
-                    flags[_P_CHILD_SLEEPS] = 1
-                    if 0 <= _flag_get(flags, _P_REQ) < seq and not _nap(rx, _PROCESS_NAP_S):
+                    if (0 <= _set_then_get(flags, _P_CHILD_SLEEPS, 1, _P_REQ) < seq
+                            and not _nap(rx, _PROCESS_NAP_S)):
                         return
                     flags[_P_CHILD_SLEEPS] = 0
                     if os.getppid() != parent:   # the simulation was killed (a forked
@@ -655,8 +677,8 @@ def _advisor_process(blob, flags_raw, req_raw, reply_raw, wake_rx, wake_tx, data
             else:
                 reply[:len(data)] = np.frombuffer(data, dtype=np.uint8)
                 flags[_P_LEN + seq % 2] = len(data)
-            _flag_set(flags, _P_DONE, seq)   # publishes the reply and its length
-            if flags[_P_MAIN_SLEEPS]:
+            # publishes the reply and its length; wakes a sleeping simulation
+            if _set_then_get(flags, _P_DONE, seq, _P_MAIN_SLEEPS):
                 os.write(tx, b"!")
             if big:   # after the flag: a pipe holds far less than this, and the simulation
                 # reads it only once it sees the flag (replies are read in order)
@@ -705,6 +727,12 @@ class _AdvisorProcess:
         self._proc = ctx.Process(
             target=_advisor_process, name="cosim-advisor", daemon=True,
             args=(blob, flags_raw, req_raw, reply_raw, c_rx, m_tx, d_tx, warm, os.getpid()))
+        # The hand-over's kernels load here (on scratch arrays), not in the run; a forked
+        # child inherits them loaded.
+        _put_request(np.zeros((1, _P_HEAD + 2 * n_vehicles)), 0, 0.0, 1, True, 0.0, 0.0,
+                     np.zeros((n_vehicles, 2)), np.zeros(8, dtype=np.int64), 0)
+        _set_then_get(np.zeros(8, dtype=np.int64), 0, 1, 1)
+        self._n = n_vehicles
         # The child inherits an ignored SIGINT (CPython then installs no handler of its own),
         # so a Ctrl-C during its start-up prints no traceback from it.
         main = threading.current_thread() is threading.main_thread()
@@ -721,9 +749,6 @@ class _AdvisorProcess:
         for end in (c_rx, m_tx, d_tx):
             end.close()
         self._n_result = int(_POLL_S["result"] * _polls_per_s())
-        # loaded here, not at the run's first update (on scratch arrays)
-        _put_request(np.zeros((1, _P_HEAD + 2 * n_vehicles)), 0, 0.0, 1, True, 0.0, 0.0,
-                     np.zeros((n_vehicles, 2)), np.zeros(8, dtype=np.int64), 0)
         self._seq = 0
         self._collected = 0
         self._dead: Exception | None = None
@@ -750,6 +775,9 @@ class _AdvisorProcess:
         collected, so the child has read that request and the simulation that reply)."""
         if self._seq - self._collected >= 2:
             raise RuntimeError("advisor worker: more than two updates uncollected")
+        if positions.shape != (self._n, 2):   # the compiled copy does not check
+            raise ValueError(f"advisor worker: positions of shape {positions.shape}, "
+                             f"expected ({self._n}, 2)")
         seq = self._seq = self._seq + 1
         pv = pilot_velocity
         if _put_request(self._reqs, seq % 2, t, leader, pv is not None,
@@ -775,8 +803,7 @@ class _AdvisorProcess:
         flags = self._flags
         if self._dead is None and not _poll(flags, _P_DONE, seq, self._n_result, -1, 0):
             while _flag_get(flags, _P_DONE) < seq:
-                flags[_P_MAIN_SLEEPS] = 1
-                if _flag_get(flags, _P_DONE) < seq and (
+                if _set_then_get(flags, _P_MAIN_SLEEPS, 1, _P_DONE) < seq and (
                         not _nap(self._m_rx.fileno(), _PROCESS_NAP_S)
                         or not self._proc.is_alive()):
                     if _flag_get(flags, _P_DONE) < seq:
@@ -1116,11 +1143,14 @@ def _guidance_tick(full, lead_s, st, lp, pe, pn, k, guiding, mode, t_law, data, 
 def _tick_kernel(rhs):
     """_guidance_tick compiled with ``rhs`` as _RHS (cache=True). Numba's cache follows only
     the file of the function it compiles, so the copy's name carries a digest of the source
-    stamps of everything it calls in other files (cosim.timing._engine's way): an edit of
-    the law recompiles it."""
+    stamps of the other files it takes code or constants from (cosim.timing._engine's way):
+    an edit of the law or of cosim.guidance recompiles it."""
+    from cosim.guidance import wait_for_followers
     from cosim.timing._engine import _copy, _stamp, _stamp_deep
 
-    tag = hashlib.sha256(repr((_stamp_deep(rhs), _stamp(_guidance_tick))).encode())
+    # _guide_fleet compiles cosim.guidance's WAIT_GAIN and WAIT_SLACK in: that file's stamp
+    tag = hashlib.sha256(repr((_stamp_deep(rhs), _stamp(_guidance_tick),
+                               _stamp(wait_for_followers))).encode())
     g = dict(globals())
     g["_RHS"] = rhs
     return njit(cache=True, nogil=True)(
@@ -1168,7 +1198,7 @@ class _PlanarTruth:
         return out
 
     def step_fdm(self, n: int) -> None:
-        pass  # the planar model advances in guide()
+        pass  # the planar model advances in tick()
 
     def failures(self) -> list:
         return []
@@ -1263,7 +1293,7 @@ class _JsbsimTruth:
         self._layers_a = np.array(self._layers, dtype=np.float64)
         self._held = np.full(len(self._uavs), np.nan)
         self._turn = np.zeros(len(self._uavs))
-        self._sp = np.empty((len(self._uavs), 3))
+        self._sp = np.array(self._cmd, dtype=np.float64)   # setpoints before the first tick
         self._fleet = UAVFleet(self._uavs)
         # samples() converts only the motion columns of the fleet's rows to Python floats
         m0 = FLEET_FIELDS.index(MOTION_FIELDS[0])
@@ -1427,7 +1457,9 @@ class _FormationLaw:
                  pilot_velocity: np.ndarray | None = None) -> np.ndarray:
         """Commanded velocities (N, 2) m/s at ``positions`` (N, 2) or (2N,) m and time ``t``
         s; ``leader`` is 1..N, pilot-flown at ``pilot_velocity`` (2,) m/s when given. The
-        result is the law's own buffer, overwritten by the next call."""
+        result is the law's own buffer, overwritten by the next call. (A run's guidance tick
+        calls the compiled law itself, :attr:`rhs` in :meth:`mode`; this is its callable
+        form, which the tests check the tick against.)"""
         x = positions
         if x.ndim != 1 or x.dtype is not _F64:
             x = np.ascontiguousarray(positions, dtype=np.float64).reshape(-1)
@@ -1512,7 +1544,7 @@ class CoSimulation:
                                       speed_limit=sc.formation.speed_limit_mps,
                                       feed_forward=c_truth)
         # The JSBSim followers get c times the leader's measured ground velocity
-        # (in _JsbsimTruth.guide), so the law they are commanded from has none of its own.
+        # (in _JsbsimTruth.tick), so the law they are commanded from has none of its own.
         self._law = _FormationLaw(replace(self.params, feed_forward=0.0), self.path,
                                   self.n_vehicles)
         self.sinks = list(sinks)
@@ -1964,7 +1996,7 @@ class CoSimulation:
         ticks, logs = [], {}
         for s in self.sinks:
             every = round(self.fdm_hz / s.rate_hz)
-            if getattr(s, "telemetry_log", False):
+            if getattr(s, "telemetry_log", False) is True:
                 log = logs.get(every)
                 if log is None:
                     log = logs[every] = TelemetryLog(s.rate_hz, range(1, self.n_vehicles + 1),

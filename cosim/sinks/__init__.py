@@ -121,12 +121,18 @@ class TelemetryLog:
         self._n = i + 1
 
     def ticks(self, name: str):
-        """The per-tick column ``name`` of TICK_FIELDS, (len,) (a view)."""
-        return self._ticks[:self._n, TICK_FIELDS.index(name)]
+        """The per-tick column ``name`` of TICK_FIELDS, (len,): a read-only view (the run's
+        sinks share the log), of the rows so far."""
+        v = self._ticks[:self._n, TICK_FIELDS.index(name)]
+        v.flags.writeable = False
+        return v
 
     def vehicles(self, name: str):
-        """The per-vehicle column ``name`` of SAMPLE_FIELDS, (len, N) (a view)."""
-        return self._vehicles[:self._n, :, SAMPLE_FIELDS.index(name)]
+        """The per-vehicle column ``name`` of SAMPLE_FIELDS, (len, N): a read-only view, as
+        :meth:`ticks`."""
+        v = self._vehicles[:self._n, :, SAMPLE_FIELDS.index(name)]
+        v.flags.writeable = False
+        return v
 
     def roles(self):
         """Every vehicle's role at every tick, (len, N) array of str."""

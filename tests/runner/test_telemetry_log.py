@@ -121,3 +121,16 @@ def test_an_interrupted_run_keeps_its_ticks_up_to_the_interruption(tmp_path):
     tel = pq.read_table(tmp_path / "telemetry.parquet").to_pydict()
     assert tel["t_s"][-1] == 3.0 and len(tel["t_s"]) == 3 * 31
     assert tel["id"][:3] == [1, 2, 3] and tel["role"][:3] == ["leader", "follower", "follower"]
+
+
+def test_a_run_without_a_guided_tick_logs_the_first_setpoints():
+    # shorter than half a guidance period: the tick at 0 is the last, nothing is guided, and
+    # the output then carries the scenario's setpoints (as its Snapshot does)
+    snaps, log = _Snapshots(10.0), _Log(10.0)
+    res = build(load_scenario("survey", ["duration=0.01", "advisor.enabled=false"]),
+                sinks=[snaps, log]).run()
+    assert res.success and len(log.log) == len(snaps.snaps) == 1
+    assert _same(log.log.snapshot(0), snaps.snaps[0])
+    assert log.log.vehicles("cmd_heading_rad").tolist() == [[math.pi / 2] * 3]   # east
+    with pytest.raises(ValueError, match="read-only"):
+        log.log.ticks("t")[0] = 1.0
