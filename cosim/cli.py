@@ -470,12 +470,28 @@ def main(argv: list[str] | None = None) -> int:
         if func is None:
             parser.print_help(sys.stderr)
             return 2
-        return int(func(args) or 0)
+        return _quiet_on_broken_pipe(lambda: int(func(args) or 0))
     try:
-        return handler(args)
+        return _quiet_on_broken_pipe(lambda: handler(args))
     except _BadInput as exc:
         _err(str(exc))
         return 2
     except KeyboardInterrupt:
         _err("interrupted")
         return 130
+
+
+def _quiet_on_broken_pipe(call) -> int:
+    """``call()``; when the reader of stdout has gone (``cosim list | head``), exit quietly
+    with 141, the status of a process ended by SIGPIPE, as the shell's own tools do: no
+    traceback, and nothing more is written to the closed pipe (Python would try again when
+    it flushes stdout at exit)."""
+    try:
+        return call()
+    except BrokenPipeError:
+        import os
+
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+        return 141

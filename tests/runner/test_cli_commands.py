@@ -19,6 +19,22 @@ def test_no_command_prints_help_and_exits_2(capsys):
     assert code == 2 and "usage: cosim" in err
 
 
+def test_output_to_a_closed_pipe_ends_quietly():
+    """`cosim list | head -1`: the reader goes away; no traceback, SIGPIPE's exit status."""
+    import os
+    import subprocess
+
+    r, w = os.pipe()
+    os.close(r)   # every write to w now fails (EPIPE)
+    try:
+        proc = subprocess.run([sys.executable, "-c",
+                               "import sys; from cosim.cli import main; sys.exit(main(['list']))"],
+                              stdout=w, stderr=subprocess.PIPE, text=True, timeout=120)
+    finally:
+        os.close(w)
+    assert proc.returncode == 141 and proc.stderr == ""
+
+
 @pytest.mark.parametrize("cmd", ["run", "list", "show", "validate", "replay", "view", "report",
                                  "sweep"])
 def test_help_everywhere(cmd, capsys):
