@@ -276,8 +276,11 @@ _SUGGESTION_FIELDS = tuple(Suggestion.__dataclass_fields__)
 
 
 def _suggestion_of(*values: Any) -> Suggestion:
-    """The Suggestion whose fields are ``values`` (in declaration order), as pickled."""
-    return _new_frozen(Suggestion, dict(zip(_SUGGESTION_FIELDS, values, strict=True)))
+    """The Suggestion whose fields are ``values`` (in declaration order), as pickled and as
+    the wire form holds them: _new_frozen's construction, without its intermediate dict."""
+    obj = object.__new__(Suggestion)
+    obj.__dict__.update(zip(_SUGGESTION_FIELDS, values, strict=True))
+    return obj
 
 
 # The wire form of a Suggestion between the runner's advisor process and the simulation
@@ -334,11 +337,7 @@ def _from_plain(values: tuple) -> Suggestion:
             key: _new_frozen(Prediction, {"times": np.frombuffer(tm),
                                           "positions": np.frombuffer(pos).reshape(shape)})
             for key, (tm, pos, shape) in values[_PREDICTIONS_AT].items()}
-    # _new_frozen's construction, without its intermediate dict (the wire form has every
-    # field, in declaration order: _to_plain)
-    obj = object.__new__(Suggestion)
-    obj.__dict__.update(zip(_SUGGESTION_FIELDS, values, strict=True))
-    return obj
+    return _suggestion_of(*values)
 
 
 @dataclass

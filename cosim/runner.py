@@ -1206,12 +1206,10 @@ class _PlanarTruth:
     def terminated(self) -> bool:
         return False
 
-    def log(self, log, t: float, roles: Callable[[], list], leader: int, pilot_flown: bool,
-            cost: float, pe: float, pn: float) -> None:
-        """Append the tick's Snapshot to ``log`` (cosim.sinks.TelemetryLog); ``roles()``
-        gives the vehicles' roles."""
-        log.append(_new_tuple(Snapshot, (t, self.samples(roles()), leader, pilot_flown, cost,
-                                         pe, pn)))
+    def log(self, log, snapshot: Callable[[], Snapshot], t: float, leader: int,
+            pilot_flown: bool, cost: float, pe: float, pn: float) -> None:
+        """Append the tick's Snapshot, ``snapshot()``, to ``log`` (cosim.sinks.TelemetryLog)."""
+        log.append(snapshot())
 
     def samples(self, roles: Sequence[str]) -> tuple[VehicleSample, ...]:
         pos = self.positions()
@@ -1381,6 +1379,12 @@ class _JsbsimTruth:
         self._full = self._fleet.read("motion" if sample else "track")
         self._states_cache = None
 
+    def _read_motion(self) -> None:
+        # the motion columns too when refresh() read only the track: the same instant,
+        # nothing has stepped since
+        if self._fleet.part == "track":
+            self._fleet.read("motion")
+
     @property
     def _states(self) -> list:
         if self._states_cache is None:
@@ -1401,12 +1405,11 @@ class _JsbsimTruth:
             out.extend(u.failures())
         return out
 
-    def log(self, log, t: float, roles: Callable[[], list], leader: int, pilot_flown: bool,
-            cost: float, pe: float, pn: float) -> None:
+    def log(self, log, snapshot: Callable[[], Snapshot], t: float, leader: int,
+            pilot_flown: bool, cost: float, pe: float, pn: float) -> None:
         """Append the tick's Snapshot to ``log`` (cosim.sinks.TelemetryLog) without building
-        it: one compiled call, _log_row (``roles`` is not needed)."""
-        if self._fleet.part == "track":
-            self._fleet.read("motion")   # the same instant: nothing has stepped since
+        it (``snapshot`` is not called): one compiled call, _log_row."""
+        self._read_motion()
         row = log._free_row()
         _log_row(self._full, self._log_cols, self._ve_at, self._vn_at, self._sp, log._ticks,
                  log._vehicles, row, t, leader, pilot_flown, cost, pe, pn)
@@ -1416,8 +1419,7 @@ class _JsbsimTruth:
         # Straight from the last read's rows (no AircraftState in between): VehicleSample's
         # fields up to airspeed are the row's _SAMPLE_FIELDS, then the ground speed as
         # UAVFleet.state computes it, then the setpoints.
-        if self._fleet.part == "track":
-            self._fleet.read("motion")   # the same instant: nothing has stepped since
+        self._read_motion()
         out = []
         pick = self._sample_cols
         for i, row in enumerate(self._full[:, self._motion].tolist()):
@@ -1882,7 +1884,7 @@ class CoSimulation:
                         and tick < self.n_ticks and not terminated):
                     w0 = time.perf_counter()
                     snap = self.truth.positions()   # a copy
-                    pv = self.pilot_velocity.copy() if self.pilot_flown else None
+                    # pv: the pilot's velocity at t, as the guidance tick took it (a copy)
                     if worker is not None:
                         fut = worker.submit(t, snap, self.leader, pv)
                     else:
@@ -2013,20 +2015,24 @@ class CoSimulation:
             p = self.path.position(t)
             pt = (t, float(p[0]), float(p[1]))
         tick = round(t * self.fdm_hz)
+        snap = None
+
+        def snapshot() -> Snapshot:   # built once, when a sink or a log needs it
+            nonlocal snap
+            if snap is None:
+                # Snapshot(t, vehicles, leader, pilot_flown, cost, path_east_m, path_north_m)
+                snap = _new_tuple(Snapshot, (t, self.truth.samples(self._roles()),
+                                             self.leader, self.pilot_flown, float(cost),
+                                             pt[1], pt[2]))
+            return snap
+
         for log, every in self._logs:
             if tick % every == 0:
-                self.truth.log(log, t, self._roles, self.leader, self.pilot_flown, float(cost),
+                self.truth.log(log, snapshot, t, self.leader, self.pilot_flown, float(cost),
                                pt[1], pt[2])
-        snap = None
         for s, every in self._sink_every:
             if tick % every == 0:
-                if snap is None:
-                    # Snapshot(t, vehicles, leader, pilot_flown, cost, path_east_m,
-                    # path_north_m)
-                    snap = _new_tuple(Snapshot, (t, self.truth.samples(self._roles()),
-                                                 self.leader, self.pilot_flown, float(cost),
-                                                 pt[1], pt[2]))
-                s.on_tick(snap)
+                s.on_tick(snapshot())
         stats.timing["outputs_s"] += time.perf_counter() - o0
 
     def _summary(self, status: str, message: str, t_end: float, wall: float, stats: _Stats,
