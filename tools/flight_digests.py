@@ -70,12 +70,16 @@ def cases() -> list[tuple[str, str]]:
     return [(name, fdm) for name in sorted(builtin_scenarios()) for fdm in ("jsbsim", "planar")]
 
 
-def fly(name: str, fdm: str, duration: float | None) -> dict[str, str]:
+def fly(name: str, fdm: str, duration: float | None) -> dict[str, str] | None:
+    """The digests of one flight; None when the scenario does not fly on ``fdm``."""
     from cosim.runner import build
-    from cosim.scenario import load_scenario
+    from cosim.scenario import ScenarioError, load_scenario
 
     overrides = [f"fdm={fdm}"] + ([f"duration={duration}"] if duration else [])
-    sc = load_scenario(name, overrides)
+    try:
+        sc = load_scenario(name, overrides)
+    except ScenarioError:   # e.g. wind on the planar backend
+        return None
     with tempfile.TemporaryDirectory(prefix="cosim-digest-") as tmp:
         out = Path(tmp)
         result = build(sc, out_dir=out, plot=False).run()
@@ -108,7 +112,11 @@ def main(argv: list[str] | None = None) -> int:
         key = f"{name}/{fdm}"
         if args.only and not any(s in key for s in args.only):
             continue
-        d = out[key] = fly(name, fdm, args.duration)
+        d = fly(name, fdm, args.duration)
+        if d is None:
+            print(f"{key:32s} not a valid scenario: skipped", flush=True)
+            continue
+        out[key] = d
         if ref is None:
             print(f"{key:32s} {d['status']:10s} " + " ".join(
                 f"{k}={v}" for k, v in d.items() if k != "status"), flush=True)
