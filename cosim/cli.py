@@ -420,10 +420,11 @@ def _cmd_validate(args: argparse.Namespace) -> int:
         sc = load_scenario(args.file, list(args.overrides))
     except ScenarioError as exc:
         raise _BadInput(str(exc)) from None
-    from cosim.runner import build_mission
+    from cosim.assemble import assemble
 
-    try:  # the path's geometry (fillets that fit, no reversals) is checked when it is built
-        build_mission(sc)
+    try:  # what a run builds before it flies: the path's geometry (fillets that fit, no
+        # reversals), the rates, the advisor's settings, the aircraft models' envelopes
+        assemble(sc)
     except ValueError as exc:
         raise _BadInput(f"{args.file}: {exc}") from None
     print(f"OK: {sc.name}: {sc.n_vehicles} UAVs, {sc.duration:g} s, fdm {sc.fdm}, "

@@ -16,8 +16,8 @@ like with like on the same (possibly loaded) machine:
   the footer gives them), without either, without the advisor, then the planar backend.
 * ``stub``: the runner with :class:`FixedCostAdvisor` in place of the advisor (a fixed
   compiled part that releases the GIL and a fixed Python part per update), threaded, threaded
-  with the hand-over by Events only (no polls, cosim.runner._POLL_S), threaded without the
-  runner's start hand-shake (cosim.runner._START_HANDSHAKE), and unthreaded: how much of an
+  with the hand-over by Events only (no polls, cosim.workers._POLL_S), threaded without the
+  runner's start hand-shake (cosim.workers._START_HANDSHAKE), and unthreaded: how much of an
   advisor's time the worker thread hides, whatever the advisor's own speed; the same in a
   process; then a faster stub (``--fast-stub-ms``, what a fast advisor would get) threaded,
   in a process and unthreaded.
@@ -267,7 +267,7 @@ def main(argv: list[str] | None = None) -> int:
 
     import statistics
 
-    import cosim.runner
+    import cosim.workers
 
     stub = FixedCostAdvisor(args.stub_compiled_ms, args.stub_python_ms, args.stub_segments)
     stub_label = f"stub {args.stub_compiled_ms:g}+{args.stub_python_ms:g} ms"
@@ -276,14 +276,14 @@ def main(argv: list[str] | None = None) -> int:
 
     def with_stub(advisor, handshake: bool = True, polls: bool = True):
         def run_case(sc_, out):
-            saved = cosim.runner._START_HANDSHAKE, cosim.runner._POLL_S
-            cosim.runner._START_HANDSHAKE = handshake
+            saved = cosim.workers._START_HANDSHAKE, cosim.workers._POLL_S
+            cosim.workers._START_HANDSHAKE = handshake
             if not polls:
-                cosim.runner._POLL_S = dict.fromkeys(saved[1], 0.0)
+                cosim.workers._POLL_S = dict.fromkeys(saved[1], 0.0)
             try:
                 return runner(sc_, out, advisor=advisor)
             finally:
-                cosim.runner._START_HANDSHAKE, cosim.runner._POLL_S = saved
+                cosim.workers._START_HANDSHAKE, cosim.workers._POLL_S = saved
         return run_case
 
     unthreaded = ("advisor.threaded=false",)

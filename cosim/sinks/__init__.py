@@ -69,10 +69,10 @@ class TelemetryLog:
     """A run's output ticks at one rate, as arrays: what a sink that sets ``telemetry_log``
     reads instead of taking a Snapshot at every tick (:meth:`Sink.on_log`).
 
-    The runner appends one row per output tick, in one compiled call for JSBSim aircraft:
-    no Python objects per vehicle and tick, which cost the simulation more than their own
-    time (the aircraft then step slower: docs/runner.md, "Performance"). A row holds what
-    the tick's Snapshot holds, the same numbers.
+    The runner appends one row per output tick, in one compiled call for JSBSim aircraft
+    (:meth:`next_row`, :meth:`commit`): no Python objects per vehicle and tick, which would
+    cost the simulation more than their own time (the aircraft then step slower). A row
+    holds what the tick's Snapshot holds, the same numbers.
 
     Parameters
     ----------
@@ -96,9 +96,11 @@ class TelemetryLog:
     def __len__(self) -> int:
         return self._n
 
-    def _free_row(self) -> int:
-        """The next row's index, with room for it (for the runner's compiled append, which
-        then sets ``_n``)."""
+    def next_row(self):
+        """Room for the next row: ``(i, ticks, vehicles)``, its index and the arrays to write
+        it into, (capacity, len(TICK_FIELDS)) and (capacity, N, len(SAMPLE_FIELDS)); a
+        writer (the runner's compiled append) fills row ``i`` of both, then calls
+        :meth:`commit`. The arrays are valid until the next call."""
         import numpy as np
 
         if self._n == self._ticks.shape[0]:
@@ -106,7 +108,13 @@ class TelemetryLog:
             self._ticks = np.concatenate([self._ticks, np.empty_like(self._ticks[:grow])])
             self._vehicles = np.concatenate(
                 [self._vehicles, np.empty_like(self._vehicles[:grow])])
-        return self._n
+        return self._n, self._ticks, self._vehicles
+
+    def commit(self) -> None:
+        """The row of the last :meth:`next_row` is written: it joins the log."""
+        if self._n == self._ticks.shape[0]:
+            raise RuntimeError("TelemetryLog.commit: no row reserved (next_row first)")
+        self._n += 1
 
     def append(self, snapshot: Snapshot) -> None:
         """Append ``snapshot`` (its vehicles those of :attr:`vehicle_ids`, in that order)."""
@@ -114,11 +122,11 @@ class TelemetryLog:
         if ids != self.vehicle_ids:
             raise ValueError(f"TelemetryLog.append: vehicles {ids}, expected "
                              f"{self.vehicle_ids}")
-        i = self._free_row()
-        self._ticks[i] = (snapshot.t, snapshot.leader, snapshot.pilot_flown, snapshot.cost,
-                          snapshot.path_east_m, snapshot.path_north_m)
-        self._vehicles[i] = [v[2:] for v in snapshot.vehicles]
-        self._n = i + 1
+        i, ticks, vehicles = self.next_row()
+        ticks[i] = (snapshot.t, snapshot.leader, snapshot.pilot_flown, snapshot.cost,
+                    snapshot.path_east_m, snapshot.path_north_m)
+        vehicles[i] = [v[2:] for v in snapshot.vehicles]
+        self.commit()
 
     def ticks(self, name: str):
         """The per-tick column ``name`` of TICK_FIELDS, (len,): a read-only view (the run's

@@ -215,7 +215,8 @@ def test_compiled_fleet_guidance_is_the_python_guidance_bit_for_bit(slow_down, w
     speed governor and the feed-forward) gives exactly Guidance.command's setpoints and
     carries the same held heading and latched turn, over a long random sequence that visits
     small, slow, behind and latched commands."""
-    from cosim.runner import _CFG_FIELDS, _guide_fleet
+    from cosim.runner.kernels import CFG_FIELDS as _CFG_FIELDS
+    from cosim.runner.kernels import _guide_fleet
 
     rng = np.random.default_rng(7)
     n = 3
@@ -259,7 +260,8 @@ def test_compiled_fleet_guidance_is_the_python_guidance_bit_for_bit(slow_down, w
 
 
 def test_compiled_guidance_refuses_what_the_python_guidance_refuses():
-    from cosim.runner import _CFG_FIELDS, _guide_fleet
+    from cosim.runner.kernels import CFG_FIELDS as _CFG_FIELDS
+    from cosim.runner.kernels import _guide_fleet
 
     g = Guidance()
     cfg = np.array([[float(getattr(g.config, f)) for f in _CFG_FIELDS]] * 2)
@@ -275,7 +277,7 @@ def test_compiled_guidance_refuses_what_the_python_guidance_refuses():
 
 
 def test_compiled_hypot_is_pythons():
-    from cosim.runner import _hypot
+    from cosim.runner.kernels import _hypot
 
     rng = np.random.default_rng(11)
     a = np.concatenate([rng.normal(scale=30.0, size=20000), rng.normal(scale=1e-3, size=20000),

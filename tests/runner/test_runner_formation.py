@@ -16,8 +16,11 @@ import numpy as np
 import pytest
 
 from cosim.aircraft import Failure
+from cosim.assemble import LEADER_FEED_FORWARD as _LEADER_FEED_FORWARD
+from cosim.assemble import build_mission
 from cosim.formation import FormationParams, formation_velocity
-from cosim.runner import _LEADER_FEED_FORWARD, _FormationLaw, build, build_mission
+from cosim.runner import build
+from cosim.runner.law import FormationLaw as _FormationLaw
 from cosim.scenario import load_scenario
 from cosim.sinks import Sink
 
@@ -74,11 +77,11 @@ def test_formation_law_built_once_matches_formation_velocity():
 
 
 def test_the_compiled_guidance_tick_is_its_parts_in_order():
-    """_JsbsimTruth.tick (one compiled call) gives what its parts give, called one by one
+    """JsbsimTruth.tick (one compiled call) gives what its parts give, called one by one
     as the runner did before: planar columns, cost and spacing, the law at the positions
     lead_s ahead, then _guide_fleet; bit for bit, with the leader autonomous (speed governor)
     or pilot-flown, for every leader, and the guidance state carried over."""
-    from cosim.runner import _cost_and_spacing, _guide_fleet, _planar_columns
+    from cosim.runner.kernels import _cost_and_spacing, _guide_fleet, _planar_columns
 
     sim = build(load_scenario("survey", ["duration=1", "advisor.enabled=false"]))
     truth, law = sim.truth, sim._law

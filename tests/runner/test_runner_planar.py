@@ -120,7 +120,7 @@ def test_ctrl_c_ends_cleanly(tmp_path):
 
 
 def test_flight_failure_ends_run_with_exit_1(tmp_path, monkeypatch):
-    from cosim import runner
+    from cosim.runner.truth import PlanarTruth
 
     class Failure:
         def __init__(self, t):
@@ -135,8 +135,8 @@ def test_flight_failure_ends_run_with_exit_1(tmp_path, monkeypatch):
             return [Failure(12.5)]
         return []
 
-    monkeypatch.setattr(runner._PlanarTruth, "failures", failures)
-    monkeypatch.setattr(runner._PlanarTruth, "terminated", lambda self: state["failed"])
+    monkeypatch.setattr(PlanarTruth, "failures", failures)
+    monkeypatch.setattr(PlanarTruth, "terminated", lambda self: state["failed"])
     res = run(_fig4("advisor.enabled=false"), out_dir=tmp_path)
     assert res.status == "failed" and res.exit_code == EXIT_FAILED
     s = summary(tmp_path)
@@ -282,7 +282,7 @@ def test_replay_of_an_advice_following_run(tmp_path, monkeypatch, capsys):
 
 
 def test_cost_and_spacing_against_numpy():
-    from cosim.runner import _cost_and_spacing
+    from cosim.runner.kernels import _cost_and_spacing
 
     rng = np.random.default_rng(3)
     for n in (2, 3, 5, 8):

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from runner_helpers import cli
 
-from cosim.runner import build_mission
+from cosim.assemble import build_mission
 from cosim.scenario import (
     Scenario,
     ScenarioError,

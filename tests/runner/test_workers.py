@@ -1,5 +1,5 @@
-"""The advisor's worker: thread (cosim.runner._AdvisorThread) and child process
-(_AdvisorProcess): hand-over, identical runs, failures, endings."""
+"""The advisor's workers (cosim.workers): inline, thread and child process: hand-over,
+identical runs, failures, endings; and the atomics they hand over with (cosim._atomics)."""
 
 from __future__ import annotations
 
@@ -20,8 +20,11 @@ from runner_helpers import (
     summary,
 )
 
+import cosim._atomics as ca
 import cosim.advisor
 import cosim.runner as cr
+import cosim.workers as cw
+from cosim.runner.truth import JsbsimTruth
 from cosim.scenario import load_scenario
 from cosim.sinks import Sink
 from cosim.sinks.tables import tables_identical
@@ -43,9 +46,9 @@ def test_replies_travel_as_marshal_or_pickle_and_come_back_equal():
         return Suggestion(**{**base, **kw})
 
     def roundtrip(value):
-        data = cr._encode_reply(("ok", value), _to_plain)
+        data = cw._encode_reply(("ok", value), _to_plain)
         buf = np.frombuffer(data, dtype=np.uint8).copy()   # as the reply buffer holds it
-        kind, back = cr._decode_reply(buf, _from_plain)
+        kind, back = cw._decode_reply(buf, _from_plain)
         buf[:] = 0                                         # the next reply overwrites it
         assert kind == "ok" and type(back) is Suggestion
         return data[:1], back
@@ -72,10 +75,10 @@ def test_replies_travel_as_marshal_or_pickle_and_come_back_equal():
             np.testing.assert_array_equal(back.predictions[k].times, p.times)
             np.testing.assert_array_equal(back.predictions[k].positions, p.positions)
             assert back.predictions[k].positions.dtype == p.positions.dtype
-    kind, exc = cr._decode_reply(cr._encode_reply(("err", ValueError("bad")), _to_plain),
+    kind, exc = cw._decode_reply(cw._encode_reply(("err", ValueError("bad")), _to_plain),
                                  _from_plain)
     assert kind == "err" and isinstance(exc, ValueError) and str(exc) == "bad"
-    kind, exc = cr._decode_reply(cr._encode_reply(("ok", lambda: 0), _to_plain), _from_plain)
+    kind, exc = cw._decode_reply(cw._encode_reply(("ok", lambda: 0), _to_plain), _from_plain)
     assert kind == "err" and "not picklable" in str(exc)
 
 
@@ -83,7 +86,7 @@ def test_a_result_due_before_an_interruption_is_published(monkeypatch):
     # The result due at an advisor tick is published after that tick's physics: a Ctrl-C in
     # the physics must not lose it (the run had reached its time).
     calls = [0]
-    step_fdm = cr._JsbsimTruth.step_fdm
+    step_fdm = JsbsimTruth.step_fdm
 
     def interrupted(self, n):
         calls[0] += 1
@@ -91,7 +94,7 @@ def test_a_result_due_before_an_interruption_is_published(monkeypatch):
             raise KeyboardInterrupt
         step_fdm(self, n)
 
-    monkeypatch.setattr(cr._JsbsimTruth, "step_fdm", interrupted)
+    monkeypatch.setattr(JsbsimTruth, "step_fdm", interrupted)
 
     class Advice(Sink):
         rate_hz = 10.0
@@ -111,24 +114,24 @@ def test_a_result_due_before_an_interruption_is_published(monkeypatch):
 
 def test_poll_sees_a_set_flag_and_gives_up_after_its_polls():
     flags = np.zeros(4, dtype=np.int64)
-    assert not cr._poll(flags, 0, 1, 1000, 3, 7)
+    assert not ca.poll(flags, 0, 1, 1000, 3, 7)
     assert flags[3] == 7                                     # stored before polling
     flags[0] = 2
-    assert cr._poll(flags, 0, 2, 1, -1, 0)
-    assert not cr._poll(flags, 0, 3, 1000, -1, 0)
+    assert ca.poll(flags, 0, 2, 1, -1, 0)
+    assert not ca.poll(flags, 0, 3, 1000, -1, 0)
 
 
 def test_poll_sees_a_flag_set_by_another_thread():
     # the flag is read by an atomic load: a plain load could be hoisted out of the loop
     flags = np.zeros(1, dtype=np.int64)
     threading.Timer(0.01, flags.__setitem__, (0, 1)).start()
-    assert cr._poll(flags, 0, 1, int(5.0 * cr._polls_per_s()), -1, 0)
+    assert ca.poll(flags, 0, 1, int(5.0 * ca.polls_per_s()), -1, 0)
 
 
 @pytest.mark.parametrize("poll_s", [None, 0.0])
 def test_updates_run_in_order_with_polls_and_with_events_only(monkeypatch, poll_s):
     if poll_s is not None:
-        monkeypatch.setattr(cr, "_POLL_S", {k: poll_s for k in cr._POLL_S})
+        monkeypatch.setattr(cw, "_POLL_S", {k: poll_s for k in cw._POLL_S})
     calls = []
 
     def update(t, positions, leader, pilot_velocity=None):
@@ -137,7 +140,7 @@ def test_updates_run_in_order_with_polls_and_with_events_only(monkeypatch, poll_
             time.sleep(2e-3)   # longer than every poll: the Event hand-over
         return (t, float(positions.sum()), threading.current_thread().name)
 
-    w = cr._AdvisorThread(update)
+    w = cw.AdvisorThread(update)
     try:
         for i in range(50):
             pv = np.array([1.0, 2.0]) if i % 2 else None
@@ -153,22 +156,30 @@ def test_updates_run_in_order_with_polls_and_with_events_only(monkeypatch, poll_
     assert not w._thread.is_alive()
 
 
-def test_a_failing_update_is_returned_and_the_worker_goes_on():
+@pytest.mark.parametrize("kind", ["inline", "thread"])
+def test_a_failing_update_raises_from_its_ticket_and_the_worker_goes_on(kind):
     def update(t, positions, leader, pilot_velocity=None):
         if t == 1.0:
             raise ValueError("boom")
-        if t == 2.0:
+        if t == 2.0 and kind == "thread":
             raise SystemExit(3)   # not an Exception: the thread must survive it too
         return t
 
-    w = cr._AdvisorThread(update)
+    w = (cw.AdvisorThread if kind == "thread" else cw.InlineWorker)(update)
+    out = []
     try:
-        out = [w.submit(float(i), np.zeros((2, 2)), 1, None).result() for i in range(4)]
+        for i in range(4):
+            ticket = w.submit(float(i), np.zeros((2, 2)), 1, None)
+            try:
+                out.append(ticket.result())
+            except BaseException as exc:
+                out.append(exc)
     finally:
         w.close()
     assert out[0] == 0.0 and out[3] == 3.0
-    assert isinstance(out[1], cr._AdvisorFailure) and str(out[1].error) == "boom"
-    assert isinstance(out[2], cr._AdvisorFailure) and isinstance(out[2].error, SystemExit)
+    assert isinstance(out[1], ValueError) and str(out[1]) == "boom"
+    if kind == "thread":
+        assert isinstance(out[2], SystemExit)
 
 
 def test_close_waits_for_the_update_in_flight():
@@ -179,7 +190,7 @@ def test_close_waits_for_the_update_in_flight():
         done.append(t)
         return t
 
-    w = cr._AdvisorThread(update)
+    w = cw.AdvisorThread(update)
     w.submit(0.0, np.zeros((2, 2)), 1, None)
     w.close()
     assert done == [0.0] and not w._thread.is_alive()
@@ -192,9 +203,9 @@ def test_two_updates_in_flight_answer_in_order(kind):
     child process starts the second update at once, the thread once the first is collected
     (its GIL hand-overs stay those of one update at a time)."""
     if kind == "thread":
-        w = cr._AdvisorThread(StampAdvisor().update)
+        w = cw.AdvisorThread(StampAdvisor().update)
     else:
-        w = cr._AdvisorProcess(StampAdvisor(), 2, (0.0, np.zeros((2, 2)), 1))
+        w = cw.AdvisorProcess(StampAdvisor(), 2, (0.0, np.zeros((2, 2)), 1))
         w.wait_ready()
     try:
         a = w.submit(1.0, np.zeros((2, 2)), 1, None)
@@ -224,7 +235,7 @@ def test_two_updates_in_flight_answer_in_order(kind):
 def test_a_reply_larger_than_its_slot_goes_through_the_pipe_without_a_hang():
     # the child used to write it into the pipe (which holds far less) before raising the
     # flag the simulation waits for before reading: both waited for good
-    w = cr._AdvisorProcess(BigReplyAdvisor(), 2, (0.0, np.zeros((2, 2)), 1))
+    w = cw.AdvisorProcess(BigReplyAdvisor(), 2, (0.0, np.zeros((2, 2)), 1))
     w.wait_ready()
     got = []
     try:
@@ -249,13 +260,13 @@ def test_the_child_ends_when_the_simulation_is_killed(tmp_path):
     script = tmp_path / "killed.py"
     script.write_text(
         "import os, signal, numpy as np\n"
-        "import cosim.runner as cr\n"
+        "import cosim.workers as cw\n"
         "class A:\n"
         "    def update(self, t, positions, leader, pilot_velocity=None):\n"
         "        return t\n"
-        "w = cr._AdvisorProcess(A(), 2, (0.0, np.zeros((2, 2)), 1))\n"
+        "w = cw.AdvisorProcess(A(), 2, (0.0, np.zeros((2, 2)), 1))\n"
         "w.wait_ready()\n"
-        "print(w._proc.pid, cr._start_method(), flush=True)\n"
+        "print(w._proc.pid, cw.start_method(), flush=True)\n"
         "os.kill(os.getpid(), signal.SIGKILL)\n", encoding="utf-8")
     # (not subprocess.run: a surviving child keeps the output pipe open)
     proc = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True)
@@ -293,7 +304,7 @@ def test_threaded_runs_with_and_without_polls_equal_inline(tmp_path, monkeypatch
     monkeypatch.setattr(cosim.advisor, "Advisor", Slow)
     FakeAdvisor.target, FakeAdvisor.t_on = 2, 8.0
     if poll_s is not None:
-        monkeypatch.setattr(cr, "_POLL_S", {k: poll_s for k in cr._POLL_S})
+        monkeypatch.setattr(cw, "_POLL_S", {k: poll_s for k in cw._POLL_S})
     base = ["duration=20", "pilot.advice.reaction_delay_s=1.5"]
     cr.run(_fig4(*base, "advisor.threaded=true"), out_dir=tmp_path / "a", plot=False)
     cr.run(_fig4(*base, "advisor.threaded=false"), out_dir=tmp_path / "b", plot=False)
@@ -365,13 +376,13 @@ def test_process_worker_runs_equal_inline(tmp_path, monkeypatch, method):
 
 
 def test_the_child_is_forked_only_from_a_single_threaded_process():
-    assert cr._start_method() == ("fork" if threading.active_count() == 1 else "spawn")
+    assert cw.start_method() == ("fork" if threading.active_count() == 1 else "spawn")
     ready, stop = threading.Event(), threading.Event()
     th = threading.Thread(target=lambda: (ready.set(), stop.wait()))
     th.start()
     try:
         ready.wait()
-        assert cr._start_method() == "spawn"
+        assert cw.start_method() == "spawn"
     finally:
         stop.set()
         th.join()

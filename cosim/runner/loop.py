@@ -1,0 +1,565 @@
+"""The co-simulation's clock and tick order.
+
+:func:`build` turns a :class:`~cosim.scenario.Scenario` into a :class:`CoSimulation`; its
+:meth:`~CoSimulation.run` flies it and returns a :class:`~cosim.runner.result.RunResult`. The
+runner owns an integer tick count, ``t = tick / fdm_hz``; every other rate divides the FDM
+rate, and the advisor and sink rates divide the guidance rate. The loop runs once per
+guidance tick, in this order:
+
+1. pilot sources put due commands into the one :class:`~cosim.pilot.PilotQueue`; the queue is
+   drained, each command applied, stamped with ``t`` and recorded; planar positions ->
+   formation law (the pilot's velocity for a pilot-flown leader) -> guidance -> autopilot
+   setpoints (the truth backend's tick, cosim.runner.truth); failures are checked;
+2. at advisor rate: a new advisor update starts on a snapshot (positions, leader, pilot
+   velocity) at ``t`` (cosim.workers: inline, in a thread or in a child process);
+3. at each sink's rate: sinks get a :class:`~cosim.sinks.Snapshot`, or a row of their
+   :class:`~cosim.sinks.TelemetryLog` (``telemetry_log``);
+4. the truth steps to the next guidance tick;
+5. at advisor rate: the suggestion computed from the previous advisor snapshot is published
+   at ``t`` (cosim.runner.publish: a fixed latency of one advisor period, so runs are
+   deterministic). Nothing of it can act before the next tick, so the simulation does the
+   outputs and one guidance period of physics before it needs the result.
+
+Ctrl-C (KeyboardInterrupt) or a failure ends the loop; sinks are always closed, so the files
+written so far are complete, and the summary says how the run ended.
+"""
+
+from __future__ import annotations
+
+import math
+import pickle
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cosim.assemble import assemble, rate_ratio
+from cosim.pilot import (
+    AdviceFollowingPilot,
+    ManualHeadingSpeed,
+    ManualVelocity,
+    PilotCommand,
+    PilotQueue,
+    Release,
+    ScriptedPilot,
+    SelectLeader,
+    TakeManual,
+)
+from cosim.runner.law import FormationLaw
+from cosim.runner.publish import AdvicePublisher
+from cosim.runner.result import (
+    EXIT_FAILED,
+    EXIT_INTERRUPTED,
+    EXIT_OK,
+    Progress,
+    RunResult,
+)
+from cosim.runner.summary import Stats, suggestion_text, summarize
+from cosim.runner.truth import make_truth
+from cosim.scenario import Scenario
+from cosim.sinks import (
+    ROLE_FOLLOWER,
+    ROLE_LEADER,
+    ROLE_PILOT,
+    Event,
+    RunInfo,
+    Snapshot,
+    TelemetryLog,
+)
+
+__all__ = ["CoSimulation", "build", "run"]
+
+#: Guidance ticks whose path point p(t) the loop evaluates in one call.
+_PATH_BLOCK = 256
+
+_new_tuple = tuple.__new__
+
+
+class CoSimulation:
+    """A built co-simulation; call :meth:`run` once. Build with :func:`build`."""
+
+    def __init__(self, sc: Scenario, *, out_dir: Path | None, sinks: Sequence[Any],
+                 realtime: bool, pilot_commands: Sequence[tuple[float, PilotCommand]] | None,
+                 progress: Callable[[Progress], None] | None):
+        from cosim.workers import auto_worker
+
+        self.scenario = sc
+        self.out_dir = out_dir
+        self.realtime = bool(realtime)
+        # predicted trajectories only for a sink that draws them (Rerun): sampling and
+        # shipping them costs the advisor's update time
+        comp = assemble(sc, predictions=any(getattr(s, "uses_predictions", False)
+                                             for s in sinks))
+        self.components = comp
+        self.fdm_hz = comp.fdm_hz
+        self.dt = 1.0 / self.fdm_hz
+        self.n_guid, self.n_adv, self.n_out = comp.n_guid, comp.n_adv, comp.n_out
+        # Sinks read guidance-rate state, so their rates divide the guidance rate; the loop
+        # then runs at guidance ticks and steps the FDMs in a tight inner loop between them.
+        g_hz = float(sc.rates.guidance_hz)
+        self._out_periods = sorted({self.n_out} | {
+            self.n_guid * rate_ratio(g_hz, float(s.rate_hz), f"{type(s).__name__}.rate_hz",
+                                     "the guidance rate")
+            for s in sinks})
+        self.error: BaseException | None = None  # the exception of an "error" ending
+        self.n_ticks = comp.n_ticks
+        self.n_vehicles = sc.n_vehicles
+        self.path = comp.path
+        self.params = comp.params
+        self.advisor_params = comp.advisor_params
+        self._law = FormationLaw(comp.law_params, self.path, self.n_vehicles)
+        self.sinks = list(sinks)
+        self.queue = PilotQueue()
+        replay = pilot_commands is not None
+        # In a replay the recorded commands are the only pilot: the scenario's timeline and
+        # advice policy already produced them.
+        self.script = ScriptedPilot(list(pilot_commands) if replay else list(comp.timeline))
+        self.advice_pilot = (AdviceFollowingPilot(sc.pilot.advice.reaction_delay_s)
+                             if (sc.pilot.advice is not None and not replay) else None)
+        self.progress = progress
+        self.leader = sc.formation.initial_leader
+        self.pilot_flown = False
+        self.pilot_velocity = np.zeros(2)
+        self.info = RunInfo(
+            name=sc.name, out_dir=out_dir, vehicle_ids=tuple(range(1, self.n_vehicles + 1)),
+            origin_lat_deg=sc.origin.lat_deg, origin_lon_deg=sc.origin.lon_deg,
+            origin_alt_m=sc.origin.alt_m, path=self.path, spacing_m=sc.formation.k,
+            duration_s=sc.duration, fdm=sc.fdm, realtime=self.realtime,
+            altitude_layers_m={a.id: a.altitude_m for a in sc.aircraft},
+            areas_of_interest=tuple(tuple(ar.vertices) for ar in sc.areas_of_interest),
+            scenario=sc)
+        self.truth = make_truth(sc, comp)
+        self.advisor = None
+        if comp.advisor_config is not None:
+            from cosim.advisor import Advisor
+
+            p, cfg = self.advisor_params, comp.advisor_config
+            self.advisor = Advisor(p, self.path, cfg)
+            self._advisor_factory = lambda: Advisor(p, self.path, cfg)
+        #: Where the advisor's updates run (advisor.threaded): "thread", "process", "inline".
+        self._auto_worker = sc.advisor.threaded == "auto"
+        self.worker = {True: "thread", False: "inline", "auto": None}.get(
+            sc.advisor.threaded, sc.advisor.threaded) or auto_worker()
+        self._ran = False
+
+    # -- events ------------------------------------------------------------------------------
+    def _emit(self, t: float, kind: str, message: str, vehicle: int | None = None,
+              **data: Any) -> None:
+        ev = Event(t=float(t), kind=kind, message=message, vehicle=vehicle, data=data)
+        for s in self.sinks:
+            s.on_event(ev)
+
+    def _roles(self) -> list[str]:
+        lead_role = ROLE_PILOT if self.pilot_flown else ROLE_LEADER
+        return [lead_role if i + 1 == self.leader else ROLE_FOLLOWER
+                for i in range(self.n_vehicles)]
+
+    # -- pilot commands ----------------------------------------------------------------------
+    def _apply(self, t: float, tick: int, cmd: PilotCommand, stats: Stats) -> None:
+        from cosim.pilot import command_to_dict
+
+        rec = command_to_dict(cmd)
+        applied = True
+        note = ""
+        if isinstance(cmd, SelectLeader):
+            if not 1 <= cmd.vehicle <= self.n_vehicles:
+                applied, note = False, f"no vehicle {cmd.vehicle}"
+            elif cmd.vehicle == self.leader and not self.pilot_flown:
+                applied, note = False, f"vehicle {cmd.vehicle} already leads"
+            else:
+                old = self.leader
+                self.leader = cmd.vehicle
+                self.pilot_flown = False
+                if old != cmd.vehicle:
+                    stats.leader_changes += 1
+                    stats.changes.append((t, cmd.vehicle, cmd.source))
+                    self._emit(t, "leader_change", f"vehicle {cmd.vehicle} leads (was {old}; "
+                               f"{cmd.source})", vehicle=cmd.vehicle, previous=old,
+                               source=cmd.source)
+        elif isinstance(cmd, TakeManual):
+            if self.pilot_flown:
+                applied, note = False, "already flying the leader"
+            else:
+                self.pilot_flown = True
+                stats.manual_takes += 1
+                # Until the first stick input the leader holds its current velocity.
+                samples = self.truth.samples(self._roles())
+                s = samples[self.leader - 1]
+                self.pilot_velocity = np.array([s.ve_mps, s.vn_mps])
+        elif isinstance(cmd, ManualVelocity | ManualHeadingSpeed):
+            if not self.pilot_flown:
+                applied, note = False, "the pilot is not flying the leader (take_manual first)"
+            elif isinstance(cmd, ManualVelocity):
+                self.pilot_velocity = np.array([cmd.east_mps, cmd.north_mps], dtype=float)
+            else:
+                self.pilot_velocity = cmd.speed_mps * np.array(
+                    [math.sin(cmd.heading_rad), math.cos(cmd.heading_rad)])
+            if not np.all(np.isfinite(self.pilot_velocity)):
+                self.pilot_velocity = np.zeros(2)
+                applied, note = False, "non-finite velocity"
+        elif isinstance(cmd, Release):
+            if not self.pilot_flown:
+                applied, note = False, "the pilot is not flying the leader"
+            else:
+                self.pilot_flown = False
+        msg = f"{type(cmd).__name__} from {cmd.source}" + ("" if applied else f" ignored: {note}")
+        self._emit(t, "pilot", msg, vehicle=self.leader, tick=tick, applied=applied,
+                   command=rec)
+
+    # -- the advisor's worker ----------------------------------------------------------------
+    def _start_worker(self, stats: Stats):
+        """Load the compiled kernels and start the advisor's worker (None without an
+        advisor); the clock starts after this."""
+        from cosim.workers import AdvisorProcess, AdvisorThread, InlineWorker, start_method
+
+        if self.advisor is not None and self.worker == "process" and self._auto_worker:
+            try:
+                pickle.dumps(self.advisor, protocol=pickle.HIGHEST_PROTOCOL)
+            except Exception:
+                self.worker = "inline"  # "auto" with an advisor of the caller's that does
+                # not pickle: the next best on any machine (the thread is slower for ours)
+        if self.advisor is None:
+            self._warm_up(advisor=False)
+            return None
+        if self.worker != "process":
+            self._warm_up()
+            make = AdvisorThread if self.worker == "thread" else InlineWorker
+            return make(self.advisor.update)
+        # A forked child gets this process's compiled kernels, so they are loaded first; a
+        # spawned one loads its own while this process warms up.
+        a0 = time.perf_counter()
+        fork = start_method() == "fork"
+        if fork:
+            self._warm_up()
+        proc = AdvisorProcess(self.advisor, self.n_vehicles,
+                              (0.0, self.truth.positions(), self.leader))
+        try:
+            if not fork:
+                self._warm_up(advisor=False)
+            proc.wait_ready()
+        except BaseException:
+            proc.close()
+            raise
+        stats.timing["advisor_start_s"] = time.perf_counter() - a0
+        return proc
+
+    def _warm_up(self, advisor: bool = True) -> None:
+        # Load the compiled kernels before the wall clock starts, so a real-time run does not
+        # begin a second behind and the advisor's compute-time statistics and the real-time
+        # factor do not count the loading. A throwaway advisor: the real one's state is
+        # untouched, so the run is the same as without the warm-up.
+        from cosim.workers import warm_advisor
+
+        self.truth.warm(self._law, self.leader)
+        if self.advisor is not None and advisor:
+            try:
+                warm_advisor(self._advisor_factory(), 0.0, self.truth.positions(), self.leader)
+            except Exception:
+                pass  # a failing update is reported by the run itself
+
+    def _start_sinks(self, worker) -> None:
+        started = []
+        for s in self.sinks:
+            try:
+                s.start(self.info, self.queue)
+            except Exception as exc:
+                # e.g. a port in use or no viewer to spawn: nothing has flown yet
+                if worker is not None:
+                    worker.close()
+                for done in started:
+                    try:
+                        done.close({"status": "error", "message": f"{exc}"})
+                    except Exception:
+                        pass
+                raise ValueError(f"{type(s).__name__} could not start: {exc}") from exc
+            started.append(s)
+
+    # -- the loop ----------------------------------------------------------------------------
+    def run(self) -> RunResult:
+        """Fly the scenario; always closes the sinks. Call once.
+
+        Raises
+        ------
+        ValueError
+            A sink could not start (nothing was flown; the sinks already started are closed),
+            or with ``advisor.threaded = "process"`` the advisor does not pickle or its
+            process cannot be started from here (nothing was flown).
+        """
+        if self._ran:
+            raise RuntimeError("a CoSimulation runs once; build another")
+        self._ran = True
+        sc = self.scenario
+        stats = Stats()
+        status, message = "completed", f"flew {sc.duration:g} s"
+        self._tick, self._t = 0, 0.0   # the tick flown (for an ending by exception)
+        tick = 0
+        worker = self._start_worker(stats)
+        wall0 = time.perf_counter()
+        self._start_sinks(worker)
+        advice = AdvicePublisher(self._emit, self.sinks, stats, self.advice_pilot)
+        try:
+            where = {"process": ", advisor in a child process", "thread":
+                     ", advisor in a thread", "inline": ""}[self.worker]
+            self._emit(0.0, "run", f"start {sc.name}: {self.n_vehicles} UAVs, fdm {sc.fdm}, "
+                                   f"{sc.duration:g} s"
+                                   f"{where if self.advisor is not None else ''}",
+                       fdm=sc.fdm, seed=sc.seed,
+                       advisor_worker=self.worker if self.advisor is not None else None)
+            for i, act in enumerate(sc.pilot.actions):
+                if act.t > sc.duration:
+                    self._emit(0.0, "warning", f"pilot.actions.{i} ({act.action} at "
+                               f"{act.t:g} s) is after the end ({sc.duration:g} s): never "
+                               f"happens")
+            status, message, tick = self._fly(worker, advice, stats, wall0)
+        except KeyboardInterrupt:
+            status = "interrupted"
+            tick = self._tick
+            message = f"interrupted by the user at t = {tick / self.fdm_hz:.2f} s"
+        except Exception as exc:  # a bug or an unexpected library error: end cleanly, say so
+            status = "error"
+            tick = self._tick
+            message = f"{type(exc).__name__}: {exc}"
+            self.error = exc
+        finally:
+            if advice.has_due and status != "error":
+                # ended between taking the result due at t and publishing it after the
+                # physics: it was due before the ending, as in a run that goes on
+                try:
+                    advice.publish(self._t, self.leader, self.pilot_flown)
+                except BaseException:
+                    pass
+            wall = time.perf_counter() - wall0
+            if worker is not None:
+                # after the flight, as the start is before it
+                c0 = time.perf_counter()
+                worker.close()
+                stats.timing["advisor_stop_s"] = time.perf_counter() - c0
+            t_end = tick / self.fdm_hz
+            summary = summarize(sc, stats, status=status, message=message, t_end=t_end,
+                                wall=wall, realtime=self.realtime, final_leader=self.leader,
+                                published=advice.published,
+                                commands_dropped=self.queue.dropped)
+            try:
+                self._emit(t_end, "run", f"end: {status}: {message}", status=status)
+            except Exception:
+                pass
+            for s in self.sinks:
+                try:
+                    s.close(summary)
+                except Exception as exc:
+                    summary.setdefault("sink_errors", []).append(
+                        f"{type(s).__name__}: {type(exc).__name__}: {exc}")
+        code = {"completed": EXIT_OK, "failed": EXIT_FAILED, "interrupted": EXIT_INTERRUPTED,
+                "error": EXIT_FAILED}[status]
+        return RunResult(status=status, exit_code=code, message=message, summary=summary,
+                         out_dir=self.out_dir)
+
+    def _fly(self, worker, advice: AdvicePublisher, stats: Stats,
+             wall0: float) -> tuple[str, str, int]:
+        """The loop over guidance ticks; returns (status, message, last tick). The tick and
+        its t are also kept in ``_tick``, ``_t`` for an ending by exception."""
+        sc = self.scenario
+        status, message = "completed", f"flew {sc.duration:g} s"
+        last_progress = -1.0
+        last_behind_warn = -math.inf
+        prev_cost = None
+        dt_g = self.n_guid * self.dt
+        path_j0, path_block = 0, []
+        out_periods = self._out_periods
+        self._sink_every, self._logs = self._sink_outputs()
+        tick = 0
+        while True:
+            self._tick = tick
+            t = self._t = tick / self.fdm_hz  # exact multiples of the rate print as such
+            # 1. pilot commands and guidance
+            g0 = time.perf_counter()
+            self.script.poll(t, self.queue)
+            if self.advice_pilot is not None:
+                self.advice_pilot.poll(t, self.queue, self.leader, self.pilot_flown)
+            out_now = False   # an output tick (of any sink)
+            for n in out_periods:
+                if tick % n == 0:
+                    out_now = True
+                    break
+            self.truth.refresh(sample=out_now)
+            leader_before, manual_before = self.leader, self.pilot_flown
+            for cmd in self.queue.drain():
+                self._apply(t, tick, cmd, stats)
+            if (self.leader, self.pilot_flown) != (leader_before, manual_before):
+                advice.pilot_acted()
+            j = tick // self.n_guid - path_j0
+            if j >= len(path_block):   # p(t) for the next guidance ticks, in one call
+                path_j0 += j
+                j = 0
+                path_block = self.path.position(
+                    (path_j0 + np.arange(_PATH_BLOCK)) * self.n_guid / self.fdm_hz).tolist()
+            pe, pn = path_block[j]
+            self._p_now = (t, pe, pn)
+            guiding = tick < self.n_ticks
+            pv = self.pilot_velocity.copy() if guiding and self.pilot_flown else None
+            cost, nn_mean, nn_max = self.truth.tick(t, self._law, self.leader, pv, pe, pn,
+                                                    guiding)
+            stats.add_cost(prev_cost, cost, nn_mean, nn_max, dt_g)
+            prev_cost = cost
+            fails = self.truth.failures()
+            stats.timing["guidance_s"] += time.perf_counter() - g0
+            if fails:
+                status, message = self._failed(fails, t, stats)
+            # 2. start the next advisor update on a snapshot at t
+            terminated = self.truth.terminated()
+            if tick % self.n_adv == 0:
+                started = None   # (ticket, t, leader and pilot_flown of its snapshot)
+                if worker is not None and tick < self.n_ticks and not terminated:
+                    w0 = time.perf_counter()
+                    # pv: the pilot's velocity at t, as the guidance tick took it (a copy)
+                    started = (worker.submit(t, self.truth.positions(), self.leader, pv), t,
+                               self.leader, self.pilot_flown)
+                    stats.timing["advisor_main_thread_s"] += time.perf_counter() - w0
+                advice.advance(started)
+            if terminated:
+                # A crash or NaN state ends the flight; a stall or overspeed is logged (the
+                # run ends "failed") but the aircraft fly on.
+                advice.publish(t, self.leader, self.pilot_flown)
+                self._output(t, cost, stats)
+                return status, message, tick
+            if self.realtime:
+                last_behind_warn = self._pace(t, wall0, stats, last_behind_warn)
+            if self.progress is not None:
+                wall = time.perf_counter() - wall0
+                if wall - last_progress >= 0.2 or tick >= self.n_ticks:
+                    last_progress = wall
+                    self.progress(Progress(
+                        t=t, duration=sc.duration,
+                        realtime_factor=t / wall if wall > 0 else math.inf,
+                        leader=self.leader, pilot_flown=self.pilot_flown,
+                        suggestion=suggestion_text(advice.published)))
+            # 3. outputs
+            if out_now:
+                self._output(t, prev_cost if prev_cost is not None else math.nan, stats)
+            if tick >= self.n_ticks:
+                advice.publish(t, self.leader, self.pilot_flown)
+                return status, message, tick
+            # 4. physics, up to the next guidance tick; 5. publish (at advisor rate)
+            f0 = time.perf_counter()
+            self.truth.step_fdm(self.n_guid)
+            stats.timing["fdm_s"] += time.perf_counter() - f0
+            advice.publish(t, self.leader, self.pilot_flown)
+            tick += self.n_guid
+
+    def _failed(self, fails: list, t: float, stats: Stats) -> tuple[str, str]:
+        """Record the tick's failures; the run's status and message from the first."""
+        for f in fails:
+            rec = {"t": float(getattr(f, "t", t)), "vehicle": getattr(f, "vehicle", None),
+                   "kind": str(getattr(f, "kind", "failure")),
+                   "message": str(getattr(f, "message", f))}
+            stats.failures.append(rec)
+            self._emit(rec["t"], "failure", rec["message"], vehicle=rec["vehicle"],
+                       failure=rec["kind"])
+        first = stats.failures[0]
+        return "failed", (f"flight failed: vehicle {first['vehicle']} {first['kind']} at "
+                          f"t = {first['t']:.2f} s: {first['message']}")
+
+    def _pace(self, t: float, wall0: float, stats: Stats, last_warn: float) -> float:
+        """Wait for the wall clock to reach ``t``; warn (every 10 s at most) when it is
+        behind. Returns the time of the last warning."""
+        lag = (time.perf_counter() - wall0) - t
+        if lag < 0:
+            time.sleep(-lag)
+        elif lag > 0.25:
+            stats.behind_s = max(stats.behind_s, lag)
+            if t - last_warn >= 10.0:
+                last_warn = t
+                self._emit(t, "warning", f"cannot keep up with real time: {lag:.2f} s behind",
+                           lag_s=lag)
+        return last_warn
+
+    def _sink_outputs(self) -> tuple[list, list]:
+        """(sink, FDM steps between its ticks) of the sinks taking Snapshots, and (log, FDM
+        steps between its rows) of the TelemetryLogs, one per rate, handed to the sinks
+        that read one (``telemetry_log``, cosim.sinks.Sink)."""
+        ticks, logs = [], {}
+        for s in self.sinks:
+            every = round(self.fdm_hz / s.rate_hz)
+            if getattr(s, "telemetry_log", False) is True:
+                log = logs.get(every)
+                if log is None:
+                    log = logs[every] = TelemetryLog(s.rate_hz, range(1, self.n_vehicles + 1),
+                                                     capacity=self.n_ticks // every + 1)
+                s.on_log(log)
+            else:
+                ticks.append((s, every))
+        return ticks, [(log, every) for every, log in logs.items()]
+
+    def _output(self, t: float, cost: float, stats: Stats) -> None:
+        o0 = time.perf_counter()
+        pt = getattr(self, "_p_now", None)
+        if pt is None or pt[0] != t:
+            p = self.path.position(t)
+            pt = (t, float(p[0]), float(p[1]))
+        tick = round(t * self.fdm_hz)
+        snap = None
+
+        def snapshot() -> Snapshot:   # built once, when a sink or a log needs it
+            nonlocal snap
+            if snap is None:
+                # Snapshot(t, vehicles, leader, pilot_flown, cost, path_east_m, path_north_m)
+                snap = _new_tuple(Snapshot, (t, self.truth.samples(self._roles()),
+                                             self.leader, self.pilot_flown, float(cost),
+                                             pt[1], pt[2]))
+            return snap
+
+        for log, every in self._logs:
+            if tick % every == 0:
+                self.truth.log(log, snapshot, t, self.leader, self.pilot_flown, float(cost),
+                               pt[1], pt[2])
+        for s, every in self._sink_every:
+            if tick % every == 0:
+                s.on_tick(snapshot())
+        stats.timing["outputs_s"] += time.perf_counter() - o0
+
+
+def build(sc: Scenario, *, out_dir: Path | None = None, sinks: Sequence[Any] | None = None,
+          tables: bool = True, plot: bool = True, realtime: bool = False,
+          pilot_commands: Sequence[tuple[float, PilotCommand]] | None = None,
+          progress: Callable[[Progress], None] | None = None) -> CoSimulation:
+    """Build the whole co-simulation from a scenario.
+
+    Parameters
+    ----------
+    sc : Scenario
+    out_dir : Path, optional
+        Run folder; created if missing. None: nothing is written (``tables`` is then off).
+    sinks : sequence of Sink, optional
+        Extra sinks (Rerun, MAVLink); they are called before the tables sink.
+    tables : bool
+        Write telemetry.parquet, advisor.parquet, events.jsonl, pilot_commands.jsonl,
+        scenario.toml and summary.json into ``out_dir``.
+    plot : bool
+        Also write summary.png (needs ``tables``).
+    realtime : bool
+        Pace the loop to the wall clock.
+    pilot_commands : sequence of (t, PilotCommand), optional
+        Replay: these recorded commands replace the scenario's pilot (timeline and advice).
+    progress : callable, optional
+        Called with a :class:`Progress` a few times per second.
+
+    Raises
+    ------
+    ValueError
+        Bad input (rates that do not divide the FDM rate, unknown models, bad mission path).
+    """
+    all_sinks = list(sinks or [])
+    if out_dir is not None and tables:
+        from cosim.sinks.tables import TablesSink
+
+        all_sinks.append(TablesSink(Path(out_dir), rate_hz=sc.rates.output_hz, plot=plot))
+    return CoSimulation(sc, out_dir=Path(out_dir) if out_dir is not None else None,
+                        sinks=all_sinks, realtime=realtime, pilot_commands=pilot_commands,
+                        progress=progress)
+
+
+def run(scenario: Scenario, **kwargs: Any) -> RunResult:
+    """``build(scenario, **kwargs).run()``."""
+    return build(scenario, **kwargs).run()

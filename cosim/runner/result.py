@@ -1,0 +1,54 @@
+"""What a run gives back: its result, and what a progress display is told."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+__all__ = ["EXIT_BAD_INPUT", "EXIT_FAILED", "EXIT_INTERRUPTED", "EXIT_OK", "Progress",
+           "RunResult"]
+
+EXIT_OK = 0
+EXIT_FAILED = 1
+EXIT_BAD_INPUT = 2
+EXIT_INTERRUPTED = 130   # 128 + SIGINT, the shell convention
+
+
+@dataclass(frozen=True)
+class Progress:
+    """What a progress display is told, a few times per wall-clock second."""
+
+    t: float                 # simulation time, s
+    duration: float          # planned duration, s
+    realtime_factor: float   # simulated s per wall s so far
+    leader: int
+    pilot_flown: bool
+    suggestion: str          # "switch to 2 in 4.1 s", "switch to 2 now", "stay", ""
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """How a run ended (SciPy-like: ``success``, ``status``, ``message``) and its summary.
+
+    Attributes
+    ----------
+    status : str
+        "completed", "failed" (a flight failure), "interrupted" (Ctrl-C) or "error".
+    exit_code : int
+        0, 1 (failed or error), 130 (interrupted).
+    message : str
+    summary : dict
+        The content of summary.json.
+    out_dir : Path or None
+    """
+
+    status: str
+    exit_code: int
+    message: str
+    summary: dict[str, Any]
+    out_dir: Path | None
+
+    @property
+    def success(self) -> bool:
+        return self.status == "completed"
