@@ -17,10 +17,9 @@ from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
+from cosim.guidance.fleet import ST_FIELDS
 from cosim.runner.kernels import (
-    CFG_FIELDS,
     SAMPLE_FIELDS,
-    ST_FIELDS,
     _cost_and_spacing,
     _log_row,
     _planar_columns,
@@ -227,11 +226,11 @@ class JsbsimTruth:
         # The compiled guidance tick (_guide_fleet) works on arrays: the guidance
         # parameters, the layers, and the guidance state of every vehicle (held heading,
         # NaN while none, and latched turn sign), as cosim.guidance.Guidance keeps them.
-        self._cfg = np.array([[float(getattr(g.config, f)) for f in CFG_FIELDS]
-                              for g in self._guidance])
+        self._cfg = np.array([g.config.row() for g in self._guidance])
         self._layers_a = np.array(self._layers, dtype=np.float64)
         self._held = np.full(len(self._uavs), np.nan)
         self._turn = np.zeros(len(self._uavs))
+        self._info = np.empty((len(self._uavs), 3))   # the guidance's flags (not used)
         self._sp = np.array(self._cmd, dtype=np.float64)   # setpoints before the first tick
         self._fleet = UAVFleet(self._uavs)
         # samples() converts only the motion columns of the fleet's rows to Python floats
@@ -274,7 +273,7 @@ class JsbsimTruth:
             self._full, self.lead_s, self._st, self._lp, pe, pn, self._k, guiding, mode,
             t + self.lead_s, law.data, law.out, lead, pilot_velocity is None,
             self.feed_forward_gain, self._cfg, self._layers_a, self._held, self._turn,
-            self._sp)
+            self._sp, self._info)
         if not ok:  # a non-finite command: the Python guidance says which, and raises
             vel = law.out.reshape(-1, 2)
             hint = float(self._st[lead, 4])
@@ -295,7 +294,7 @@ class JsbsimTruth:
             self._full.copy(), self.lead_s, self._st.copy(), self._lp.copy(), 0.0, 0.0,
             self._k, True, leader - 1, 0.0, law.data.copy(), law.out.copy(), leader - 1, True,
             self.feed_forward_gain, self._cfg, self._layers_a, self._held.copy(),
-            self._turn.copy(), self._sp.copy())
+            self._turn.copy(), self._sp.copy(), self._info.copy())
         row, ticks, vehicles = TelemetryLog(1.0, range(1, len(self._uavs) + 1),
                                             capacity=1).next_row()
         _log_row(self._full, self._log_cols, self._ve_at, self._vn_at, self._sp, ticks,

@@ -209,23 +209,24 @@ def _python_tick(guid, states, vel, pos, leader, governor, k, ff, layers, hint):
 @pytest.mark.parametrize("slow_down, wind_comp, with_hint",
                          [(0.0, True, True), (10.0, True, True), (10.0, False, False),
                           (0.0, True, False)])
-def test_compiled_fleet_guidance_is_the_python_guidance_bit_for_bit(slow_down, wind_comp,
-                                                                    with_hint):
-    """cosim.runner._guide_fleet (one compiled call per tick for all vehicles, with the
-    speed governor and the feed-forward) gives exactly Guidance.command's setpoints and
-    carries the same held heading and latched turn, over a long random sequence that visits
-    small, slow, behind and latched commands."""
-    from cosim.runner.kernels import CFG_FIELDS as _CFG_FIELDS
-    from cosim.runner.kernels import _guide_fleet
+def test_the_fleet_guidance_is_each_vehicles_guidance_in_one_call(slow_down, wind_comp,
+                                                                   with_hint):
+    """cosim.guidance.guide_fleet (one compiled call per tick for all vehicles, with the
+    speed governor and the feed-forward) gives exactly Guidance.command's setpoints, after
+    wait_for_followers and the feed-forward, and carries the same held heading and latched
+    turn, over a long random sequence that visits small, slow, behind and latched
+    commands."""
+    from cosim.guidance import WAIT_GAIN, WAIT_SLACK
+    from cosim.guidance.fleet import guide_fleet as _guide_fleet
 
     rng = np.random.default_rng(7)
     n = 3
     guid = [Guidance(GuidanceConfig(slow_down_speed=slow_down, wind_compensation=wind_comp))
             for _ in range(n)]
-    cfg = np.array([[float(getattr(g.config, f)) for f in _CFG_FIELDS] for g in guid])
+    cfg = np.array([g.config.row() for g in guid])
     held, turn = np.full(n, np.nan), np.zeros(n)
     layers = np.array([100.0, 115.0, 130.0])
-    out = np.empty((n, 3))
+    out, info = np.empty((n, 3)), np.empty((n, 3))
     seen = set()
     for _ in range(3000):
         states = [state(rng.uniform(0, 360), rng.uniform(16, 28),
@@ -244,40 +245,41 @@ def test_compiled_fleet_guidance_is_the_python_guidance_bit_for_bit(slow_down, w
         st = np.array([(s.east_m, s.north_m, s.ve_mps, s.vn_mps, s.heading_rad,
                         s.airspeed_mps) for s in states])
         lcfg = guid[leader - 1].config
-        assert _guide_fleet(st, vel, leader - 1, governor, lcfg.v_min, lcfg.v_max, 60.0, ff,
+        assert _guide_fleet(st, vel, leader - 1, governor, lcfg.v_min, lcfg.v_max, 60.0,
+                            WAIT_GAIN, WAIT_SLACK, ff,
                             cfg, layers, with_hint, 0.0 if hint is None else hint, held,
-                            turn, out)
+                            turn, out, info)
         np.testing.assert_array_equal(vel, ref_vel)
         np.testing.assert_array_equal(out, [(sp.heading_rad, sp.airspeed_mps, sp.altitude_m)
                                             for sp in ref])
         for i, g in enumerate(guid):
-            assert g._turn_sign == turn[i]
-            assert (g._held_heading is None and np.isnan(held[i])) or g._held_heading == held[i]
+            assert g._turn[0] == turn[i]
+            np.testing.assert_array_equal(g._held, held[i:i + 1])
         seen.update((sp.limited, sp.heading_held, sp.turning_back) for sp in ref)
     # the sequence exercised every branch: in band, clamped, held, turning back
     assert {("", False, False), ("v_max", False, False), ("v_min", True, False),
             ("v_min", False, True)} <= seen
 
 
-def test_compiled_guidance_refuses_what_the_python_guidance_refuses():
-    from cosim.runner.kernels import CFG_FIELDS as _CFG_FIELDS
-    from cosim.runner.kernels import _guide_fleet
+def test_the_fleet_guidance_refuses_what_guidance_command_refuses():
+    from cosim.guidance.fleet import guide_fleet as _guide_fleet
 
     g = Guidance()
-    cfg = np.array([[float(getattr(g.config, f)) for f in _CFG_FIELDS]] * 2)
+    cfg = np.array([g.config.row()] * 2)
     st = np.array([(0.0, 0.0, 0.0, 22.0, 0.0, 22.0), (50.0, 0.0, 0.0, 22.0, 0.0, 22.0)])
-    args = (np.full(2, np.nan), np.zeros(2), np.empty((2, 3)))
+    args = (np.full(2, np.nan), np.zeros(2), np.empty((2, 3)), np.empty((2, 3)))
     vel = np.array([[0.0, 22.0], [np.nan, 1.0]])
-    assert not _guide_fleet(st, vel, 0, False, 19.0, 25.5, 60.0, 0.0, cfg,
+    assert not _guide_fleet(st, vel, 0, False, 19.0, 25.5, 60.0, 0.1, 1.5, 0.0, cfg,
                             np.array([100.0, 100.0]), True, 0.0, *args)
     with pytest.raises(ValueError, match="velocity_en"):
         g.command(vel[1], state(), 100.0)
-    assert not _guide_fleet(st, np.ones((2, 2)), 0, False, 19.0, 25.5, 60.0, 0.0, cfg,
+    assert not _guide_fleet(st, np.ones((2, 2)), 0, False, 19.0, 25.5, 60.0, 0.1, 1.5, 0.0,
+                            cfg,
                             np.array([100.0, -5.0]), True, 0.0, *args)
 
 
 def test_compiled_hypot_is_pythons():
-    from cosim.runner.kernels import _hypot
+    from cosim.guidance.fleet import _hypot
 
     rng = np.random.default_rng(11)
     a = np.concatenate([rng.normal(scale=30.0, size=20000), rng.normal(scale=1e-3, size=20000),

@@ -81,7 +81,9 @@ def test_the_compiled_guidance_tick_is_its_parts_in_order():
     as the runner did before: planar columns, cost and spacing, the law at the positions
     lead_s ahead, then _guide_fleet; bit for bit, with the leader autonomous (speed governor)
     or pilot-flown, for every leader, and the guidance state carried over."""
-    from cosim.runner.kernels import _cost_and_spacing, _guide_fleet, _planar_columns
+    from cosim.guidance import WAIT_GAIN, WAIT_SLACK
+    from cosim.guidance.fleet import guide_fleet as _guide_fleet
+    from cosim.runner.kernels import _cost_and_spacing, _planar_columns
 
     sim = build(load_scenario("survey", ["duration=1", "advisor.enabled=false"]))
     truth, law = sim.truth, sim._law
@@ -104,8 +106,9 @@ def test_the_compiled_guidance_tick_is_its_parts_in_order():
         sp = np.empty((3, 3))
         cfg = truth._guidance[leader - 1].config
         assert _guide_fleet(st, vel, leader - 1, pv is None, cfg.v_min, cfg.v_max, truth._k,
+                            WAIT_GAIN, WAIT_SLACK,
                             truth.feed_forward_gain, truth._cfg, truth._layers_a, True,
-                            st[leader - 1, 4], held, turn, sp)
+                            st[leader - 1, 4], held, turn, sp, np.empty((3, 3)))
         governed += pv is None and not np.array_equal(vel[leader - 1], law_vel[leader - 1])
         assert truth.tick(t, law, leader, pv, pe, pn) == want
         np.testing.assert_array_equal(truth._st, st)

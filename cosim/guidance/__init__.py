@@ -28,6 +28,9 @@ guidance maps a commanded ground velocity ``v = (ve, vn)`` to what the autopilot
   altitude layers; the planar model ignores altitude).
 
 One :class:`Guidance` per vehicle: it holds that vehicle's held heading and latched turn.
+The implementation is compiled, for all vehicles in one call (cosim.guidance.fleet.guide_fleet,
+the runner's form); :class:`Guidance` and :func:`wait_for_followers` are views of it for one
+vehicle. Importing this module stays cheap: the compiled part loads on first use.
 
 Lag compensation
 ----------------
@@ -64,6 +67,9 @@ WAIT_GAIN = 0.1
 WAIT_SLACK = 1.5
 
 _TWO_PI = 2.0 * math.pi
+
+#: Setpoints.limited as a number in the compiled guidance's ``info``.
+_LIMITED = ("", "v_min", "v_max")
 
 
 def lead_positions(states, lead_s: float = DEFAULT_LEAD_S):
@@ -125,19 +131,19 @@ def wait_for_followers(velocity_en, positions, leader: int, k: float, v_min: flo
     (2,) tuple of float
         The command, m/s (unchanged when its speed is below the cap).
     """
-    ve, vn = float(velocity_en[0]), float(velocity_en[1])
-    speed = math.hypot(ve, vn)
-    if speed <= v_min:
-        return ve, vn
-    ue, un = ve / speed, vn / speed
-    el, nl = float(positions[leader - 1][0]), float(positions[leader - 1][1])
-    # how far behind the leader, along its direction of flight, the last follower is
-    behind = max(-((float(e) - el) * ue + (float(n) - nl) * un)
-                 for i, (e, n) in enumerate(positions) if i != leader - 1)
-    cap = max(v_min, v_max - gain * max(0.0, behind - slack * k))
-    if speed <= cap:
-        return ve, vn
-    return ve * cap / speed, vn * cap / speed
+    import numpy as np
+
+    from cosim.guidance.fleet import ST_FIELDS, _wait_single
+
+    pos = np.asarray(positions, dtype=np.float64).reshape(-1, 2)
+    st = np.zeros((pos.shape[0], len(ST_FIELDS)))
+    st[:, ST_FIELDS.index("east_m")] = pos[:, 0]
+    st[:, ST_FIELDS.index("north_m")] = pos[:, 1]
+    vel = np.zeros((pos.shape[0], 2))
+    vel[leader - 1] = (float(velocity_en[0]), float(velocity_en[1]))
+    _wait_single(vel, st, leader - 1, float(v_min), float(v_max), float(k), float(gain),
+                 float(slack))
+    return float(vel[leader - 1, 0]), float(vel[leader - 1, 1])
 
 
 def _wrap_pi(a: float) -> float:
@@ -153,6 +159,7 @@ def _num(where: str, name: str, v) -> float:
     if f - f != 0.0 or isinstance(v, bool):   # NaN, inf, or not a number
         raise ValueError(f"{where}: {name} must be a finite number, got {v!r}")
     return f
+
 
 
 @dataclass(frozen=True)
@@ -226,6 +233,15 @@ class GuidanceConfig:
         if not isinstance(self.wind_compensation, bool):
             raise ValueError(f"{where}: wind_compensation must be a bool")
 
+    def row(self):
+        """The parameters as the compiled guidance takes them, (8,) per
+        cosim.guidance.fleet.CFG_FIELDS."""
+        import numpy as np
+
+        from cosim.guidance.fleet import CFG_FIELDS
+
+        return np.array([float(getattr(self, f)) for f in CFG_FIELDS])
+
 
 class Setpoints(NamedTuple):
     """Autopilot setpoints from one guidance call (an immutable NamedTuple: built at the
@@ -256,7 +272,8 @@ class Setpoints(NamedTuple):
 
 
 class Guidance:
-    """Velocity-command guidance for one vehicle (see the module docstring).
+    """Velocity-command guidance for one vehicle (see the module docstring): a view of the
+    compiled :func:`guide_fleet`'s per-vehicle step, holding that vehicle's guidance state.
 
     Parameters
     ----------
@@ -268,13 +285,26 @@ class Guidance:
         self.config = GuidanceConfig() if config is None else config
         if not isinstance(self.config, GuidanceConfig):
             raise ValueError(f"Guidance: config must be a GuidanceConfig, got {config!r}")
-        self._held_heading: float | None = None
-        self._turn_sign = 0.0
+        import numpy as np
+
+        from cosim.guidance.fleet import ST_FIELDS, _guide_single
+
+        self._guide = _guide_single
+        self._st_at = tuple(ST_FIELDS.index(f) for f in (
+            "east_m", "north_m", "ve_mps", "vn_mps", "heading_rad", "airspeed_mps"))
+        self._cfg = self.config.row().reshape(1, -1)
+        self._held = np.full(1, np.nan)   # the held heading, rad (NaN: none yet)
+        self._turn = np.zeros(1)          # the latched turn sign
+        self._st = np.empty((1, len(ST_FIELDS)))
+        self._vel = np.empty((1, 2))
+        self._layer = np.empty(1)
+        self._out = np.empty((1, 3))
+        self._info = np.empty((1, 3))
 
     def reset(self) -> None:
         """Forget the held heading and the latched turn direction."""
-        self._held_heading = None
-        self._turn_sign = 0.0
+        self._held[0] = math.nan
+        self._turn[0] = 0.0
 
     def command(self, velocity_en, state, altitude_m: float, *, wind_en=None,
                 heading_hint_rad: float | None = None) -> Setpoints:
@@ -298,81 +328,29 @@ class Guidance:
         -------
         Setpoints
         """
-        cfg = self.config
         where = "Guidance.command"
         try:
             ve, vn = velocity_en
         except (TypeError, ValueError):
             raise ValueError(f"{where}: velocity_en must be a pair (ve, vn), got "
                              f"{velocity_en!r}") from None
-        try:  # fast path of the checks: this runs at the guidance rate for every vehicle
-            ve, vn, altitude_m = float(ve), float(vn), float(altitude_m)
-            ok = ve - ve == 0.0 and vn - vn == 0.0 and altitude_m > 0.0 \
-                and altitude_m - altitude_m == 0.0
-        except (TypeError, ValueError):
-            ok = False
-        if not ok:
-            _num(where, "velocity_en[0]", velocity_en[0])
-            _num(where, "velocity_en[1]", velocity_en[1])
-            _num(where, "altitude_m", altitude_m)
+        ve = _num(where, "velocity_en[0]", ve)
+        vn = _num(where, "velocity_en[1]", vn)
+        altitude_m = _num(where, "altitude_m", altitude_m)
+        if altitude_m <= 0.0:
             raise ValueError(f"{where}: altitude_m={altitude_m} must be above the ground")
-        psi = state.heading_rad
-
-        if cfg.wind_compensation:
-            if wind_en is None:
-                # wind = ground velocity - air velocity (sideslip neglected)
-                we = state.ve_mps - state.airspeed_mps * math.sin(psi)
-                wn = state.vn_mps - state.airspeed_mps * math.cos(psi)
-            else:
-                we, wn = (_num(where, "wind_en[i]", w) for w in wind_en)
-            ae, an = ve - we, vn - wn
-        else:
-            ae, an = ve, vn
-        speed = math.hypot(ae, an)
-
-        # held heading: hint, else the last defined heading, else where the nose points
-        if heading_hint_rad is not None:
-            held = _num(where, "heading_hint_rad", heading_hint_rad)
-        elif self._held_heading is not None:
-            held = self._held_heading
-        else:
-            held = psi
-        small = cfg.v_small
-        if speed >= small and cfg.slow_down_speed > small:
-            direction = math.atan2(ae, an)
-            if abs(_wrap_pi(direction - psi)) > cfg.behind_rad:
-                small = cfg.slow_down_speed    # behind and slow: slow down, do not loop
-        if speed < small:
-            target = held
-            heading_held = True
-        else:
-            direction = math.atan2(ae, an)
-            w = min(1.0, speed / small - 1.0)  # 0 at the threshold, 1 from twice it
-            target = held + w * _wrap_pi(direction - held)
-            heading_held = False
-            if w >= 1.0:
-                self._held_heading = direction % _TWO_PI
-
-        err = _wrap_pi(target - psi)
-        if abs(err) > cfg.latch_rad and self._turn_sign != 0.0:
-            # keep turning the way we started; err measured that way round
-            if math.copysign(1.0, err) != self._turn_sign:
-                err += self._turn_sign * _TWO_PI
-        elif abs(err) > cfg.behind_rad:
-            self._turn_sign = math.copysign(1.0, err)
-        else:
-            self._turn_sign = 0.0
-        turning_back = abs(err) > cfg.behind_rad
-        lead = max(-cfg.max_lead_rad, min(cfg.max_lead_rad, err))
-        heading_sp = (psi + lead) if turning_back else target
-
-        limited = ""
-        if turning_back or heading_held or speed <= cfg.v_min:
-            airspeed = cfg.v_min
-            limited = "v_min" if (speed < cfg.v_min or turning_back or heading_held) else ""
-        elif speed > cfg.v_max:
-            airspeed, limited = cfg.v_max, "v_max"
-        else:
-            airspeed = speed
-        return Setpoints(heading_sp % _TWO_PI, airspeed, altitude_m, limited, heading_held,
-                         turning_back)
+        has_wind = wind_en is not None
+        we, wn = ((_num(where, "wind_en[i]", w) for w in wind_en) if has_wind
+                  else (0.0, 0.0))
+        has_hint = heading_hint_rad is not None
+        hint = _num(where, "heading_hint_rad", heading_hint_rad) if has_hint else 0.0
+        self._st[0, self._st_at,] = (state.east_m, state.north_m, state.ve_mps, state.vn_mps,
+                                     state.heading_rad, state.airspeed_mps)
+        self._vel[0] = (ve, vn)
+        self._layer[0] = altitude_m
+        self._guide(self._st, self._vel, self._cfg, self._layer, has_hint, hint, has_wind,
+                      we, wn, self._held, self._turn, self._out, self._info)
+        heading, airspeed, alt = self._out[0].tolist()
+        limited, held, back = self._info[0].tolist()
+        return Setpoints(heading, airspeed, alt, _LIMITED[int(limited)], bool(held),
+                         bool(back))
