@@ -1,7 +1,8 @@
 """The `cosim` command. Thin: it parses arguments, loads a scenario and calls the runner.
 
-Exit codes: 0 the run completed, 1 the flight failed (crash, stall) or the run hit an error,
-2 bad input (scenario, overrides, flags), 130 interrupted by Ctrl-C.
+Exit codes (:mod:`cosim.exitcodes`): 0 the run completed, 1 the flight failed (crash, stall)
+or the run hit an error, 2 bad input (scenario, overrides, flags), 130 interrupted by Ctrl-C,
+141 stdout's reader went away.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ from datetime import datetime
 from pathlib import Path
 
 from cosim import __version__
+from cosim.exitcodes import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_PIPE
 
 DEFAULT_MAVLINK_URL = "udpout:127.0.0.1:14550"
 
@@ -57,7 +59,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="cosim",
         description="Fly a team of JSBSim UAVs with a switching-time leader-selection advisor.",
-        epilog="Exit codes: 0 ok, 1 the flight failed, 2 bad input, 130 interrupted.")
+        epilog=f"Exit codes: {EXIT_OK} ok, {EXIT_FAILED} the flight failed, {EXIT_BAD_INPUT} "
+               f"bad input, {EXIT_INTERRUPTED} interrupted.")
     parser.add_argument("--version", action="version", version=f"cosim {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
 
@@ -274,7 +277,7 @@ def _keep_serving(sinks: list, code: int) -> None:
     served = [s for s in sinks if getattr(s, "web_url", None) and hasattr(s, "stop_serving")]
     if not served:
         return
-    if code == 130:
+    if code == EXIT_INTERRUPTED:
         for s in served:
             s.stop_serving()
         return
@@ -355,7 +358,7 @@ def _compare_replay(run_dir: Path, out: Path, code: int, interrupted: bool = Fal
         return code
     if not new_file.is_file():
         print(f"replay: wrote no telemetry to compare ({out})", file=sys.stderr)
-        return code or 1
+        return code or EXIT_FAILED
     ref = pq.read_table(ref_file)
     new = pq.read_table(new_file)
     if new.num_rows < ref.num_rows and code:
@@ -367,7 +370,7 @@ def _compare_replay(run_dir: Path, out: Path, code: int, interrupted: bool = Fal
         print(f"replay: telemetry identical to {run_dir} ({new.num_rows} rows) -> {out}")
         return code
     print(f"replay: telemetry DIFFERS from {run_dir}: {why}", file=sys.stderr)
-    return code or 1
+    return code or EXIT_FAILED
 
 
 def _cmd_list(args: argparse.Namespace) -> int:
@@ -399,7 +402,7 @@ def _cmd_list(args: argparse.Namespace) -> int:
             print(f"  {d.name}")
     except FileNotFoundError as exc:
         print(f"  ({exc})")
-    return 0
+    return EXIT_OK
 
 
 def _cmd_show(args: argparse.Namespace) -> int:
@@ -410,7 +413,7 @@ def _cmd_show(args: argparse.Namespace) -> int:
         raise _BadInput(f"show: no built-in scenario {args.name!r} (built-in: "
                         f"{', '.join(b)})")
     sys.stdout.write(b[args.name].read_text(encoding="utf-8"))
-    return 0
+    return EXIT_OK
 
 
 def _cmd_validate(args: argparse.Namespace) -> int:
@@ -429,7 +432,7 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     print(f"OK: {sc.name}: {sc.n_vehicles} UAVs, {sc.duration:g} s, fdm {sc.fdm}, "
           f"{len(sc.pilot.actions)} pilot actions"
           + (", advice-following pilot" if sc.pilot.advice else ""))
-    return 0
+    return EXIT_OK
 
 
 def _cmd_view(args: argparse.Namespace) -> int:
@@ -452,7 +455,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
         print(summary_png(args.run_dir))
     except ValueError as exc:          # unreadable or empty tables (pyarrow errors included)
         raise _BadInput(str(exc)) from None
-    return 0
+    return EXIT_OK
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -460,7 +463,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.command is None:
         parser.print_help(sys.stderr)
-        return 2
+        return EXIT_BAD_INPUT
     handlers = {"run": _cmd_run, "list": _cmd_list, "show": _cmd_show,
                 "validate": _cmd_validate, "replay": _cmd_replay, "view": _cmd_view,
                 "report": _cmd_report}
@@ -469,16 +472,16 @@ def main(argv: list[str] | None = None) -> int:
         func = getattr(args, "func", None)
         if func is None:
             parser.print_help(sys.stderr)
-            return 2
+            return EXIT_BAD_INPUT
         return _quiet_on_broken_pipe(lambda: int(func(args) or 0))
     try:
         return _quiet_on_broken_pipe(lambda: handler(args))
     except _BadInput as exc:
         _err(str(exc))
-        return 2
+        return EXIT_BAD_INPUT
     except KeyboardInterrupt:
         _err("interrupted")
-        return 130
+        return EXIT_INTERRUPTED
 
 
 def _quiet_on_broken_pipe(call) -> int:
@@ -494,4 +497,4 @@ def _quiet_on_broken_pipe(call) -> int:
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())
         os.close(devnull)
-        return 141
+        return EXIT_PIPE
