@@ -1,4 +1,5 @@
-"""The `cosim` command. Thin: it parses arguments, loads a scenario and calls the runner.
+"""The `cosim` command. Thin: it parses arguments, loads a scenario (or a sweep file) and calls
+the runner (or the sweep).
 
 Exit codes (:mod:`cosim.exitcodes`): 0 the run completed, 1 the flight failed (crash, stall)
 or the run hit an error, 2 bad input (scenario, overrides, flags), 130 interrupted by Ctrl-C,
@@ -19,7 +20,14 @@ DEFAULT_MAVLINK_URL = "udpout:127.0.0.1:14550"
 
 
 class _BadInput(Exception):
-    """A problem with what the user gave us: printed as one line, exit code 2."""
+    """A problem with what the user gave us: printed as one line, exit code 2.
+
+    ``prog`` starts the line (``cosim sweep: error: ...``, as argparse writes a subcommand's).
+    """
+
+    def __init__(self, msg: str, prog: str = "cosim"):
+        super().__init__(msg)
+        self.prog = prog
 
 
 def _add_run_flags(p: argparse.ArgumentParser, replay: bool = False) -> None:
@@ -108,20 +116,40 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Redraw summary.png from RUN_DIR's tables.")
     p.add_argument("run_dir", metavar="RUN_DIR", type=Path)
 
-    try:  # the sweep command lives in cosim.sweep (another part of the project)
-        from cosim.sweep import add_parser as _add_sweep
-    except ImportError:
-        _add_sweep = None
-    if _add_sweep is not None:
-        _add_sweep(sub)
+    p = sub.add_parser(
+        "sweep", help="Monte-Carlo sweep of a scenario (local pool or Dask)",
+        description="Fly every run of a sweep file (or a built-in sweep) and write "
+                    "results.parquet, report.md and plots. Rerunning into the same folder "
+                    "resumes.")
+    p.add_argument("sweep", nargs="?", help="sweep file (TOML) or built-in sweep name")
+    p.add_argument("--out", metavar="DIR", help="sweep folder (default sweeps/<name>)")
+    p.add_argument("--runs", type=int, metavar="N",
+                   help="number of samples instead of the file's `runs` (try a sweep small "
+                        "first; a larger N later extends the same folder)")
+    p.add_argument("--dask", metavar="ADDRESS", help="'local' for a Dask LocalCluster, or the "
+                   "address of a running scheduler (tcp://HOST:PORT)")
+    p.add_argument("--workers", type=int, metavar="N",
+                   help="worker processes for the local pool or --dask local (default: all "
+                        "cores)")
+    p.add_argument("--keep-runs", action="store_true",
+                   help="write a full run folder per run under DIR/runs/")
+    p.add_argument("--max-retries", type=int, default=None, metavar="N",
+                   help="resubmit a run whose worker died at most N times (default 2; local "
+                        "pool and --dask local)")
+    p.add_argument("--retry-failed", action="store_true",
+                   help="on resume, fly again the runs recorded as error or lost")
+    p.add_argument("--no-report", action="store_true", help="skip report.md and plots")
+    p.add_argument("--list", action="store_true", help="list the built-in sweeps and exit")
+    p.add_argument("--show", action="store_true",
+                   help="print the sweep file (built-in or not) and its plan size, and exit")
     return parser
 
 
 # ------------------------------------------------------------------------------------------
 
 
-def _err(msg: str) -> None:
-    print(f"cosim: error: {msg}", file=sys.stderr)
+def _err(msg: str, prog: str = "cosim") -> None:
+    print(f"{prog}: error: {msg}", file=sys.stderr)
 
 
 def _default_out(name: str) -> Path:
@@ -458,6 +486,52 @@ def _cmd_report(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    """``cosim sweep``: 0 every run has a row (flight failures are results, counted in the
+    report), 1 some runs ended in an error or were lost, 2 bad input, 130 interrupted (rerun
+    the same command to resume)."""
+    import contextlib
+    import tomllib
+
+    from cosim.sweep import builtin_sweeps, load_sweep, run_sweep
+
+    prog = "cosim sweep"
+    if args.list:
+        for name, path in builtin_sweeps().items():
+            desc = ""
+            with contextlib.suppress(Exception):
+                desc = tomllib.loads(path.read_text(encoding="utf-8")).get("description", "")
+            print(f"{name:24s} {desc}")
+        return EXIT_OK
+    if not args.sweep:
+        raise _BadInput("give a sweep file or a built-in sweep name (--list)", prog)
+    try:
+        sweep = load_sweep(args.sweep, runs=args.runs)
+        if args.show:
+            print(sweep.text, end="" if sweep.text.endswith("\n") else "\n")
+            print(f"# {sweep.n_runs} runs = {sweep.runs} samples x {sweep.n_cells} grid "
+                  f"cells x {sweep.n_pairs} pair members")
+            return EXIT_OK
+        out = Path(args.out) if args.out else Path("sweeps") / sweep.name
+        res = run_sweep(sweep, out, dask=args.dask, workers=args.workers,
+                        keep_runs=args.keep_runs, max_retries=args.max_retries,
+                        retry_failed=args.retry_failed, progress=sys.stderr.isatty(),
+                        report=not args.no_report)
+    except ValueError as exc:       # SweepError (a ValueError) included
+        raise _BadInput(str(exc), prog) from None
+    except OSError as exc:          # e.g. an --out that cannot be created or written
+        where = f"{exc.filename}: " if exc.filename else ""
+        raise _BadInput(f"{where}{exc.strerror or exc}", prog) from None
+    except KeyboardInterrupt:
+        print(f"{prog}: interrupted; rerun the same command to resume", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    print(res.message)
+    print(f"results: {res.out_dir / 'results.parquet'}")
+    if not args.no_report:
+        print(f"report:  {res.out_dir / 'report.md'}")
+    return EXIT_OK if res.success else EXIT_FAILED
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -466,18 +540,12 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_BAD_INPUT
     handlers = {"run": _cmd_run, "list": _cmd_list, "show": _cmd_show,
                 "validate": _cmd_validate, "replay": _cmd_replay, "view": _cmd_view,
-                "report": _cmd_report}
-    handler = handlers.get(args.command)
-    if handler is None:  # a subcommand that registered its own handler (cosim sweep)
-        func = getattr(args, "func", None)
-        if func is None:
-            parser.print_help(sys.stderr)
-            return EXIT_BAD_INPUT
-        return _quiet_on_broken_pipe(lambda: int(func(args) or 0))
+                "report": _cmd_report, "sweep": _cmd_sweep}
+    handler = handlers[args.command]
     try:
         return _quiet_on_broken_pipe(lambda: handler(args))
     except _BadInput as exc:
-        _err(str(exc))
+        _err(str(exc), exc.prog)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:
         _err("interrupted")

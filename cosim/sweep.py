@@ -1,4 +1,4 @@
-"""Monte-Carlo sweeps of scenarios: ``cosim sweep``, on one machine or a Dask cluster.
+"""Monte-Carlo sweeps of scenarios (``cosim sweep``), on one machine or a Dask cluster.
 
 A sweep file (TOML, validated strictly) names a base scenario, fixed overrides, the keys to vary
 (grid values, or random draws from named distributions) and optional pairing (each draw flown
@@ -37,7 +37,6 @@ import hashlib
 import json
 import math
 import os
-import sys
 import time
 import tomllib
 import zlib
@@ -57,12 +56,10 @@ __all__ = [
     "Sweep",
     "SweepError",
     "SweepResult",
-    "add_parser",
     "builtin_sweeps",
     "comparable",
     "fly",
     "load_sweep",
-    "main",
     "paired_differences",
     "plan_runs",
     "read_table",
@@ -1432,85 +1429,3 @@ def write_report(table, sweep: Sweep, out_dir: str | Path) -> Path:
     path = out_dir / "report.md"
     path.write_text("\n".join(lines), encoding="utf-8")
     return path
-
-
-# ------------------------------------------------------------------------------------------
-# CLI: `cosim sweep`
-
-
-def add_parser(subparsers) -> Any:
-    """Add the ``sweep`` subcommand to an argparse ``subparsers`` object; returns its parser."""
-    p = subparsers.add_parser(
-        "sweep", help="Monte-Carlo sweep of a scenario (local pool or Dask)",
-        description="Fly every run of a sweep file (or a built-in sweep) and write "
-                    "results.parquet, report.md and plots. Rerunning into the same folder "
-                    "resumes.")
-    p.add_argument("sweep", nargs="?", help="sweep file (TOML) or built-in sweep name")
-    p.add_argument("--out", metavar="DIR", help="sweep folder (default sweeps/<name>)")
-    p.add_argument("--runs", type=int, metavar="N",
-                   help="number of samples instead of the file's `runs` (try a sweep small "
-                        "first; a larger N later extends the same folder)")
-    p.add_argument("--dask", metavar="ADDRESS", help="'local' for a Dask LocalCluster, or the "
-                   "address of a running scheduler (tcp://HOST:PORT)")
-    p.add_argument("--workers", type=int, metavar="N",
-                   help="worker processes for the local pool or --dask local (default: all "
-                        "cores)")
-    p.add_argument("--keep-runs", action="store_true",
-                   help="write a full run folder per run under DIR/runs/")
-    p.add_argument("--max-retries", type=int, default=None, metavar="N",
-                   help="resubmit a run whose worker died at most N times (default 2; local "
-                        "pool and --dask local)")
-    p.add_argument("--retry-failed", action="store_true",
-                   help="on resume, fly again the runs recorded as error or lost")
-    p.add_argument("--no-report", action="store_true", help="skip report.md and plots")
-    p.add_argument("--list", action="store_true", help="list the built-in sweeps and exit")
-    p.add_argument("--show", action="store_true",
-                   help="print the sweep file (built-in or not) and its plan size, and exit")
-    p.set_defaults(func=main)
-    return p
-
-
-def main(args) -> int:
-    """Run ``cosim sweep`` from parsed arguments; returns the exit code.
-
-    0: every run has a row (flight failures are results, counted in the report); 1: some
-    runs ended in an error or were lost; 2: bad input; 130: interrupted (resume by rerunning).
-    """
-    if args.list:
-        for name, path in builtin_sweeps().items():
-            desc = ""
-            with contextlib.suppress(Exception):
-                desc = tomllib.loads(path.read_text(encoding="utf-8")).get("description", "")
-            print(f"{name:24s} {desc}")
-        return 0
-    if not args.sweep:
-        print("cosim sweep: error: give a sweep file or a built-in sweep name (--list)",
-              file=sys.stderr)
-        return 2
-    try:
-        sweep = load_sweep(args.sweep, runs=args.runs)
-        if args.show:
-            print(sweep.text, end="" if sweep.text.endswith("\n") else "\n")
-            print(f"# {sweep.n_runs} runs = {sweep.runs} samples x {sweep.n_cells} grid "
-                  f"cells x {sweep.n_pairs} pair members")
-            return 0
-        out = Path(args.out) if args.out else Path("sweeps") / sweep.name
-        res = run_sweep(sweep, out, dask=args.dask, workers=args.workers,
-                        keep_runs=args.keep_runs, max_retries=args.max_retries,
-                        retry_failed=args.retry_failed, progress=sys.stderr.isatty(),
-                        report=not args.no_report)
-    except ValueError as exc:
-        print(f"cosim sweep: error: {exc}", file=sys.stderr)
-        return 2
-    except OSError as exc:          # e.g. an --out that cannot be created or written
-        where = f"{exc.filename}: " if exc.filename else ""
-        print(f"cosim sweep: error: {where}{exc.strerror or exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("cosim sweep: interrupted; rerun the same command to resume", file=sys.stderr)
-        return 130
-    print(res.message)
-    print(f"results: {res.out_dir / 'results.parquet'}")
-    if not args.no_report:
-        print(f"report:  {res.out_dir / 'report.md'}")
-    return 0 if res.success else 1

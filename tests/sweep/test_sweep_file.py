@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 import math
 import shlex
 from pathlib import Path
@@ -10,13 +9,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from cosim.cli import main as cosim_main
 from cosim.scenario import load_scenario
 from cosim.sweep import (
     SweepError,
-    add_parser,
     builtin_sweeps,
     load_sweep,
-    main,
     plan_runs,
 )
 
@@ -31,10 +29,7 @@ def write(tmp_path: Path, body: str, name: str = "s.toml") -> Path:
 
 
 def cli(argv: list[str]) -> int:
-    parser = argparse.ArgumentParser(prog="cosim")
-    add_parser(parser.add_subparsers(dest="command"))
-    args = parser.parse_args(["sweep", *argv])
-    return args.func(args)
+    return cosim_main(["sweep", *argv])
 
 
 BAD = {
@@ -213,13 +208,11 @@ def test_builtin_sweeps_load(capsys):
 
 
 def test_main_needs_a_sweep(capsys):
-    assert main(argparse.Namespace(list=False, sweep=None)) == 2
+    assert cli([]) == 2
     assert "give a sweep file" in capsys.readouterr().err
 
 
 def test_cosim_cli_sweep_bad_file_exit_2_and_show(tmp_path, capsys):
-    from cosim.cli import main as cosim_main
-
     bad = write(tmp_path, 'runs = 2\nseed = 1\n[vary."formation.k"]\ndist = "poisson"\n')
     assert cosim_main(["sweep", str(bad)]) == 2
     err = capsys.readouterr().err.strip()
@@ -229,8 +222,6 @@ def test_cosim_cli_sweep_bad_file_exit_2_and_show(tmp_path, capsys):
 
 
 def test_unwritable_out_is_one_line_exit_2(tmp_path, capsys):
-    from cosim.cli import main as cosim_main
-
     blocker = tmp_path / "file"
     blocker.write_text("x")        # --out below a file: the folder cannot be created
     assert cosim_main(["sweep", str(HERE / "small.toml"), "--out", str(blocker / "s")]) == 2
