@@ -247,7 +247,9 @@ def test_running_dask_scheduler_over_tcp_gives_the_same_table(tmp_path, referenc
         port = s.getsockname()[1]
     dask_cli = str(Path(sys.executable).with_name("dask"))
     addr = f"tcp://127.0.0.1:{port}"
-    env = {**os.environ, "PYTHONPATH": str(HERE)}
+    # The workers import sweep_helpers from here; the PYTHONPATH kept, the same cosim as us.
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(
+        [str(HERE), *filter(None, [os.environ.get("PYTHONPATH")])])}
     procs = [subprocess.Popen([dask_cli, "scheduler", "--host", "127.0.0.1", "--port",
                                str(port), "--no-dashboard"], env=env,
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
