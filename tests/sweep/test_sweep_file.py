@@ -247,7 +247,7 @@ k = 55.0
 
 def test_run_outcomes_become_status_and_failure_kind():
     from cosim.runner import RunResult
-    from cosim.sweep import _classify
+    from cosim.sweep.execute import _classify
 
     def result(status, message, **summary):
         return RunResult(status=status, exit_code=0, message=message, out_dir=None,
@@ -270,7 +270,7 @@ def test_run_outcomes_become_status_and_failure_kind():
 
 
 def test_progress_shows_runs_done_failures_and_eta(capsys):
-    from cosim.sweep import _Progress
+    from cosim.sweep.execute import _Progress
 
     bar = _Progress(total=5, done=2, enabled=True, failed=1)  # resumed: 2 done, 1 failed
     bar.advance(failed=True)
