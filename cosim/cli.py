@@ -1,7 +1,9 @@
-"""The `cosim` command. Thin: it parses arguments, loads a scenario and calls the runner.
+"""The `cosim` command. Thin: it parses arguments, loads a scenario (or a sweep file) and calls
+the runner (or the sweep).
 
-Exit codes: 0 the run completed, 1 the flight failed (crash, stall) or the run hit an error,
-2 bad input (scenario, overrides, flags), 130 interrupted by Ctrl-C.
+Exit codes (:mod:`cosim.exitcodes`): 0 the run completed, 1 the flight failed (crash, stall)
+or the run hit an error, 2 bad input (scenario, overrides, flags), 130 interrupted by Ctrl-C,
+141 stdout's reader went away.
 """
 
 from __future__ import annotations
@@ -12,12 +14,20 @@ from datetime import datetime
 from pathlib import Path
 
 from cosim import __version__
+from cosim.exitcodes import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_PIPE
 
 DEFAULT_MAVLINK_URL = "udpout:127.0.0.1:14550"
 
 
 class _BadInput(Exception):
-    """A problem with what the user gave us: printed as one line, exit code 2."""
+    """A problem with what the user gave us: printed as one line, exit code 2.
+
+    ``prog`` starts the line (``cosim sweep: error: ...``, as argparse writes a subcommand's).
+    """
+
+    def __init__(self, msg: str, prog: str = "cosim"):
+        super().__init__(msg)
+        self.prog = prog
 
 
 def _add_run_flags(p: argparse.ArgumentParser, replay: bool = False) -> None:
@@ -57,7 +67,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="cosim",
         description="Fly a team of JSBSim UAVs with a switching-time leader-selection advisor.",
-        epilog="Exit codes: 0 ok, 1 the flight failed, 2 bad input, 130 interrupted.")
+        epilog=f"Exit codes: {EXIT_OK} ok, {EXIT_FAILED} the flight failed, {EXIT_BAD_INPUT} "
+               f"bad input, {EXIT_INTERRUPTED} interrupted.")
     parser.add_argument("--version", action="version", version=f"cosim {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
 
@@ -105,20 +116,40 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Redraw summary.png from RUN_DIR's tables.")
     p.add_argument("run_dir", metavar="RUN_DIR", type=Path)
 
-    try:  # the sweep command lives in cosim.sweep (another part of the project)
-        from cosim.sweep import add_parser as _add_sweep
-    except ImportError:
-        _add_sweep = None
-    if _add_sweep is not None:
-        _add_sweep(sub)
+    p = sub.add_parser(
+        "sweep", help="Monte-Carlo sweep of a scenario (local pool or Dask)",
+        description="Fly every run of a sweep file (or a built-in sweep) and write "
+                    "results.parquet, report.md and plots. Rerunning into the same folder "
+                    "resumes.")
+    p.add_argument("sweep", nargs="?", help="sweep file (TOML) or built-in sweep name")
+    p.add_argument("--out", metavar="DIR", help="sweep folder (default sweeps/<name>)")
+    p.add_argument("--runs", type=int, metavar="N",
+                   help="number of samples instead of the file's `runs` (try a sweep small "
+                        "first; a larger N later extends the same folder)")
+    p.add_argument("--dask", metavar="ADDRESS", help="'local' for a Dask LocalCluster, or the "
+                   "address of a running scheduler (tcp://HOST:PORT)")
+    p.add_argument("--workers", type=int, metavar="N",
+                   help="worker processes for the local pool or --dask local (default: all "
+                        "cores)")
+    p.add_argument("--keep-runs", action="store_true",
+                   help="write a full run folder per run under DIR/runs/")
+    p.add_argument("--max-retries", type=int, default=None, metavar="N",
+                   help="resubmit a run whose worker died at most N times (default 2; local "
+                        "pool and --dask local)")
+    p.add_argument("--retry-failed", action="store_true",
+                   help="on resume, fly again the runs recorded as error or lost")
+    p.add_argument("--no-report", action="store_true", help="skip report.md and plots")
+    p.add_argument("--list", action="store_true", help="list the built-in sweeps and exit")
+    p.add_argument("--show", action="store_true",
+                   help="print the sweep file (built-in or not) and its plan size, and exit")
     return parser
 
 
 # ------------------------------------------------------------------------------------------
 
 
-def _err(msg: str) -> None:
-    print(f"cosim: error: {msg}", file=sys.stderr)
+def _err(msg: str, prog: str = "cosim") -> None:
+    print(f"{prog}: error: {msg}", file=sys.stderr)
 
 
 def _default_out(name: str) -> Path:
@@ -274,7 +305,7 @@ def _keep_serving(sinks: list, code: int) -> None:
     served = [s for s in sinks if getattr(s, "web_url", None) and hasattr(s, "stop_serving")]
     if not served:
         return
-    if code == 130:
+    if code == EXIT_INTERRUPTED:
         for s in served:
             s.stop_serving()
         return
@@ -355,7 +386,7 @@ def _compare_replay(run_dir: Path, out: Path, code: int, interrupted: bool = Fal
         return code
     if not new_file.is_file():
         print(f"replay: wrote no telemetry to compare ({out})", file=sys.stderr)
-        return code or 1
+        return code or EXIT_FAILED
     ref = pq.read_table(ref_file)
     new = pq.read_table(new_file)
     if new.num_rows < ref.num_rows and code:
@@ -367,7 +398,7 @@ def _compare_replay(run_dir: Path, out: Path, code: int, interrupted: bool = Fal
         print(f"replay: telemetry identical to {run_dir} ({new.num_rows} rows) -> {out}")
         return code
     print(f"replay: telemetry DIFFERS from {run_dir}: {why}", file=sys.stderr)
-    return code or 1
+    return code or EXIT_FAILED
 
 
 def _cmd_list(args: argparse.Namespace) -> int:
@@ -399,7 +430,7 @@ def _cmd_list(args: argparse.Namespace) -> int:
             print(f"  {d.name}")
     except FileNotFoundError as exc:
         print(f"  ({exc})")
-    return 0
+    return EXIT_OK
 
 
 def _cmd_show(args: argparse.Namespace) -> int:
@@ -410,7 +441,7 @@ def _cmd_show(args: argparse.Namespace) -> int:
         raise _BadInput(f"show: no built-in scenario {args.name!r} (built-in: "
                         f"{', '.join(b)})")
     sys.stdout.write(b[args.name].read_text(encoding="utf-8"))
-    return 0
+    return EXIT_OK
 
 
 def _cmd_validate(args: argparse.Namespace) -> int:
@@ -430,7 +461,7 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     print(f"OK: {sc.name}: {sc.n_vehicles} UAVs, {sc.duration:g} s, fdm {sc.fdm}, "
           f"{len(sc.pilot.actions)} pilot actions"
           + (", advice-following pilot" if sc.pilot.advice else ""))
-    return 0
+    return EXIT_OK
 
 
 def _cmd_view(args: argparse.Namespace) -> int:
@@ -453,7 +484,53 @@ def _cmd_report(args: argparse.Namespace) -> int:
         print(summary_png(args.run_dir))
     except ValueError as exc:          # unreadable or empty tables (pyarrow errors included)
         raise _BadInput(str(exc)) from None
-    return 0
+    return EXIT_OK
+
+
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    """``cosim sweep``: 0 every run has a row (flight failures are results, counted in the
+    report), 1 some runs ended in an error or were lost, 2 bad input, 130 interrupted (rerun
+    the same command to resume)."""
+    import contextlib
+    import tomllib
+
+    from cosim.sweep import builtin_sweeps, load_sweep, run_sweep
+
+    prog = "cosim sweep"
+    if args.list:
+        for name, path in builtin_sweeps().items():
+            desc = ""
+            with contextlib.suppress(Exception):
+                desc = tomllib.loads(path.read_text(encoding="utf-8")).get("description", "")
+            print(f"{name:24s} {desc}")
+        return EXIT_OK
+    if not args.sweep:
+        raise _BadInput("give a sweep file or a built-in sweep name (--list)", prog)
+    try:
+        sweep = load_sweep(args.sweep, runs=args.runs)
+        if args.show:
+            print(sweep.text, end="" if sweep.text.endswith("\n") else "\n")
+            print(f"# {sweep.n_runs} runs = {sweep.runs} samples x {sweep.n_cells} grid "
+                  f"cells x {sweep.n_pairs} pair members")
+            return EXIT_OK
+        out = Path(args.out) if args.out else Path("sweeps") / sweep.name
+        res = run_sweep(sweep, out, dask=args.dask, workers=args.workers,
+                        keep_runs=args.keep_runs, max_retries=args.max_retries,
+                        retry_failed=args.retry_failed, progress=sys.stderr.isatty(),
+                        report=not args.no_report)
+    except ValueError as exc:       # SweepError (a ValueError) included
+        raise _BadInput(str(exc), prog) from None
+    except OSError as exc:          # e.g. an --out that cannot be created or written
+        where = f"{exc.filename}: " if exc.filename else ""
+        raise _BadInput(f"{where}{exc.strerror or exc}", prog) from None
+    except KeyboardInterrupt:
+        print(f"{prog}: interrupted; rerun the same command to resume", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    print(res.message)
+    print(f"results: {res.out_dir / 'results.parquet'}")
+    if not args.no_report:
+        print(f"report:  {res.out_dir / 'report.md'}")
+    return EXIT_OK if res.success else EXIT_FAILED
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -461,25 +538,19 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.command is None:
         parser.print_help(sys.stderr)
-        return 2
+        return EXIT_BAD_INPUT
     handlers = {"run": _cmd_run, "list": _cmd_list, "show": _cmd_show,
                 "validate": _cmd_validate, "replay": _cmd_replay, "view": _cmd_view,
-                "report": _cmd_report}
-    handler = handlers.get(args.command)
-    if handler is None:  # a subcommand that registered its own handler (cosim sweep)
-        func = getattr(args, "func", None)
-        if func is None:
-            parser.print_help(sys.stderr)
-            return 2
-        return _quiet_on_broken_pipe(lambda: int(func(args) or 0))
+                "report": _cmd_report, "sweep": _cmd_sweep}
+    handler = handlers[args.command]
     try:
         return _quiet_on_broken_pipe(lambda: handler(args))
     except _BadInput as exc:
-        _err(str(exc))
-        return 2
+        _err(str(exc), exc.prog)
+        return EXIT_BAD_INPUT
     except KeyboardInterrupt:
         _err("interrupted")
-        return 130
+        return EXIT_INTERRUPTED
 
 
 def _quiet_on_broken_pipe(call) -> int:
@@ -495,4 +566,4 @@ def _quiet_on_broken_pipe(call) -> int:
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())
         os.close(devnull)
-        return 141
+        return EXIT_PIPE
