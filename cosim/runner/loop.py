@@ -49,13 +49,7 @@ from cosim.pilot import (
 )
 from cosim.runner.law import FormationLaw
 from cosim.runner.publish import AdvicePublisher
-from cosim.runner.result import (
-    EXIT_FAILED,
-    EXIT_INTERRUPTED,
-    EXIT_OK,
-    Progress,
-    RunResult,
-)
+from cosim.runner.result import EXIT_CODE_OF, Progress, RunResult
 from cosim.runner.summary import Stats, suggestion_text, summarize
 from cosim.runner.truth import make_truth
 from cosim.scenario import Scenario
@@ -351,10 +345,8 @@ class CoSimulation:
                 except Exception as exc:
                     summary.setdefault("sink_errors", []).append(
                         f"{type(s).__name__}: {type(exc).__name__}: {exc}")
-        code = {"completed": EXIT_OK, "failed": EXIT_FAILED, "interrupted": EXIT_INTERRUPTED,
-                "error": EXIT_FAILED}[status]
-        return RunResult(status=status, exit_code=code, message=message, summary=summary,
-                         out_dir=self.out_dir)
+        return RunResult(status=status, exit_code=EXIT_CODE_OF[status], message=message,
+                         summary=summary, out_dir=self.out_dir)
 
     def _fly(self, worker, advice: AdvicePublisher, stats: Stats,
              wall0: float) -> tuple[str, str, int]:

@@ -6,13 +6,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-__all__ = ["EXIT_BAD_INPUT", "EXIT_FAILED", "EXIT_INTERRUPTED", "EXIT_OK", "Progress",
-           "RunResult"]
+__all__ = ["EXIT_BAD_INPUT", "EXIT_CODE_OF", "EXIT_FAILED", "EXIT_INTERRUPTED", "EXIT_OK",
+           "Progress", "RunResult"]
 
-EXIT_OK = 0
-EXIT_FAILED = 1
-EXIT_BAD_INPUT = 2
-EXIT_INTERRUPTED = 130   # 128 + SIGINT, the shell convention
+from cosim.exitcodes import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK
+
+#: RunResult.exit_code (and summary.json's "exit_code") of each status.
+EXIT_CODE_OF = {"completed": EXIT_OK, "failed": EXIT_FAILED, "interrupted": EXIT_INTERRUPTED,
+                "error": EXIT_FAILED}
 
 
 @dataclass(frozen=True)

@@ -8,13 +8,10 @@ from typing import Any
 
 import numpy as np
 
+from cosim.runner.result import EXIT_CODE_OF
 from cosim.scenario import Scenario
 
 __all__ = ["Stats", "suggestion_text", "summarize"]
-
-#: RunResult.exit_code and summary.json's "exit_code" of each status.
-EXIT_CODES = {"completed": 0, "failed": 1, "interrupted": 130, "error": 1}
-
 
 @dataclass
 class Stats:
@@ -91,7 +88,7 @@ def summarize(sc: Scenario, stats: Stats, *, status: str, message: str, t_end: f
         "cosim_version": __version__,
         "status": status,
         "message": message,
-        "exit_code": EXIT_CODES[status],
+        "exit_code": EXIT_CODE_OF[status],
         "fdm": sc.fdm,
         "seed": sc.seed,
         "vehicles": sc.n_vehicles,
