@@ -3,9 +3,9 @@
 Why this exists (the measured reason): the advisor's worker and the simulation hand each update
 over two or three times per advisor period, on the simulation's critical path. Handed over by
 ``threading.Event`` or a pipe alone, each wake-up of a sleeping side costs a futex wake and a
-vCPU that went idle, tens to hundreds of microseconds; a poll of a flag in shared memory sees it
-within nanoseconds. ``python tools/bench_runner.py --only stub`` measures both: the row
-"thread, no polls" hands over by Events only. Python has no atomic loads and stores on shared
+vCPU that went idle: 50-200 us each on the 2-core development machine, where a poll of a flag in
+shared memory sees it within nanoseconds. ``python tools/bench_runner.py --only stub`` measures
+the difference on any machine: its row "thread, no polls" hands over by Events only. Python has no atomic loads and stores on shared
 memory, so the flags are read and written here with LLVM's atomic instructions (acquire loads,
 release stores, a sequentially consistent fence), correct on weakly ordered CPUs too.
 
