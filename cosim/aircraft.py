@@ -10,7 +10,7 @@ with the JSBSim definition, its ``systems/`` (actuators, propulsion, autopilot) 
 
 Frames and conventions
 ----------------------
-* Position: ENU about the origin, from exact WGS84 geodetic -> ECEF -> ENU.
+* Position: ENU about the origin, from exact WGS84 geodetic -> ECEF -> ENU (cosim.geo).
 * Altitudes: ``alt_msl_m`` is JSBSim's altitude above the WGS84 ellipsoid, taken as mean
   sea level. ``GeoOrigin.alt_m`` is the ENU origin's altitude and the (flat) terrain
   elevation. Altitude setpoints are metres above the origin's altitude (``alt_msl -
@@ -24,6 +24,7 @@ Frames and conventions
 
 from __future__ import annotations
 
+import hashlib
 import math
 import tomllib
 from dataclasses import dataclass, field, fields
@@ -31,6 +32,7 @@ from functools import cache
 from pathlib import Path
 from typing import NamedTuple
 
+from cosim.geo import GeoOrigin, basis_geodetic_to_enu, compiled_basis_geodetic_to_enu, enu_basis
 from cosim.resources import aircraft_dir
 
 __all__ = [
@@ -55,11 +57,6 @@ _KT = 1852.0 / 3600.0              # m/s per knot
 _DEG = math.pi / 180.0
 _TWO_PI = 2.0 * math.pi
 _new_tuple = tuple.__new__
-
-# --- WGS84 ------------------------------------------------------------------------------------
-_WGS84_A = 6378137.0
-_WGS84_F = 1.0 / 298.257223563
-_WGS84_E2 = _WGS84_F * (2.0 - _WGS84_F)
 
 # --- JSBSim property names; the suffix names the unit -----------------------------------------
 P_LAT_GEOD_DEG = "position/lat-geod-deg"
@@ -171,41 +168,6 @@ def _finite_value(uav, name, v) -> float:
 
 
 # --- records ----------------------------------------------------------------------------------
-
-@dataclass(frozen=True)
-class GeoOrigin:
-    """Geodetic origin of the scenario's local ENU frame.
-
-    Parameters
-    ----------
-    lat_deg, lon_deg : float
-        Geodetic latitude [-90, 90] and longitude [-180, 180], degrees (WGS84).
-    alt_m : float
-        Altitude of ENU 0 above mean sea level, m. The terrain is flat at this altitude.
-    """
-
-    lat_deg: float
-    lon_deg: float
-    alt_m: float = 0.0
-
-    def __post_init__(self):
-        _finite("GeoOrigin", lat_deg=self.lat_deg, lon_deg=self.lon_deg, alt_m=self.alt_m)
-        if not -89.0 <= self.lat_deg <= 89.0:
-            raise ValueError(f"GeoOrigin: lat_deg={self.lat_deg} outside [-89, 89]")
-        if not -180.0 <= self.lon_deg <= 180.0:
-            raise ValueError(f"GeoOrigin: lon_deg={self.lon_deg} outside [-180, 180]")
-        if not -500.0 <= self.alt_m <= 9000.0:
-            raise ValueError(f"GeoOrigin: alt_m={self.alt_m} outside [-500, 9000] m")
-
-    def enu_to_geodetic(self, east_m: float, north_m: float, up_m: float):
-        """(east, north, up) m -> (lat_deg, lon_deg, alt_m above the ellipsoid)."""
-        x, y, z = _enu_to_ecef(self, east_m, north_m, up_m)
-        return _ecef_to_geodetic(x, y, z)
-
-    def geodetic_to_enu(self, lat_deg: float, lon_deg: float, alt_m: float):
-        """(lat_deg, lon_deg, alt_m) -> (east, north, up) m about this origin."""
-        return _ecef_to_enu(self, *_geodetic_to_ecef(lat_deg, lon_deg, alt_m))
-
 
 @dataclass(frozen=True)
 class AirStart:
@@ -447,71 +409,6 @@ def model_envelope(model: str = "aerosonde") -> ModelEnvelope:
     return ModelEnvelope(**{k: float(v) for k, v in env.items()})
 
 
-# --- geodesy (exact WGS84) --------------------------------------------------------------------
-
-def _geodetic_to_ecef(lat_deg, lon_deg, h):
-    lat, lon = lat_deg * _DEG, lon_deg * _DEG
-    s, c = math.sin(lat), math.cos(lat)
-    n = _WGS84_A / math.sqrt(1.0 - _WGS84_E2 * s * s)
-    return ((n + h) * c * math.cos(lon), (n + h) * c * math.sin(lon),
-            (n * (1.0 - _WGS84_E2) + h) * s)
-
-
-def _ecef_to_geodetic(x, y, z):
-    lon = math.atan2(y, x)
-    p = math.hypot(x, y)
-    lat = math.atan2(z, p * (1.0 - _WGS84_E2))
-    for _ in range(5):  # converges to < 1e-12 rad in 3 iterations near the surface
-        s = math.sin(lat)
-        n = _WGS84_A / math.sqrt(1.0 - _WGS84_E2 * s * s)
-        h = p / math.cos(lat) - n
-        lat = math.atan2(z, p * (1.0 - _WGS84_E2 * n / (n + h)))
-    s = math.sin(lat)
-    n = _WGS84_A / math.sqrt(1.0 - _WGS84_E2 * s * s)
-    h = p / math.cos(lat) - n
-    return lat / _DEG, lon / _DEG, h
-
-
-@cache
-def _enu_basis(origin: GeoOrigin):
-    lat, lon = origin.lat_deg * _DEG, origin.lon_deg * _DEG
-    sl, cl, so, co = math.sin(lat), math.cos(lat), math.sin(lon), math.cos(lon)
-    e = (-so, co, 0.0)
-    n = (-sl * co, -sl * so, cl)
-    u = (cl * co, cl * so, sl)
-    return _geodetic_to_ecef(origin.lat_deg, origin.lon_deg, origin.alt_m), e, n, u
-
-
-def _geodetic_to_enu_fast(basis, lat_deg, lon_deg, h):
-    """geodetic -> ENU with a precomputed basis (the state() hot path, inlined)."""
-    (x0, y0, z0), e, n, u = basis
-    lat, lon = lat_deg * _DEG, lon_deg * _DEG
-    sl, cl = math.sin(lat), math.cos(lat)
-    nn = _WGS84_A / math.sqrt(1.0 - _WGS84_E2 * sl * sl)
-    r = (nn + h) * cl
-    dx = r * math.cos(lon) - x0
-    dy = r * math.sin(lon) - y0
-    dz = (nn * (1.0 - _WGS84_E2) + h) * sl - z0
-    return (e[0] * dx + e[1] * dy,
-            n[0] * dx + n[1] * dy + n[2] * dz,
-            u[0] * dx + u[1] * dy + u[2] * dz)
-
-
-def _ecef_to_enu(origin, x, y, z):
-    (x0, y0, z0), e, n, u = _enu_basis(origin)
-    dx, dy, dz = x - x0, y - y0, z - z0
-    return (e[0] * dx + e[1] * dy,
-            n[0] * dx + n[1] * dy + n[2] * dz,
-            u[0] * dx + u[1] * dy + u[2] * dz)
-
-
-def _enu_to_ecef(origin, east, north, up):
-    (x0, y0, z0), e, n, u = _enu_basis(origin)
-    return (x0 + e[0] * east + n[0] * north + u[0] * up,
-            y0 + e[1] * east + n[1] * north + u[1] * up,
-            z0 + n[2] * north + u[2] * up)
-
-
 # --- the vehicle ------------------------------------------------------------------------------
 
 def _new_fdm(model_dir: Path):
@@ -610,7 +507,7 @@ class UAV:
         self._state_getters = [n.get_double_value for n in self._state_nodes]
         self._n_time = node(P_SIM_TIME_S)
         self._n_alpha = node(P_ALPHA_RAD)
-        self._enu = _enu_basis(origin)
+        self._enu = enu_basis(origin)
         self._origin_alt = origin.alt_m
         self._n_vt = node(P_VT_FPS)
         self._n_alt_sp = node(P_AP_ALT_SP_M)
@@ -886,7 +783,7 @@ class UAV:
         (t, lat, lon, h_ft, ve, vn, vd, phi, theta, psi, vt, alpha, beta, thr, p, q, r,
          de, da, dr) = [get() for get in self._state_getters]
         h = h_ft * _FT
-        e, n, u = _geodetic_to_enu_fast(self._enu, lat, lon, h)
+        e, n, u = basis_geodetic_to_enu(self._enu, lat, lon, h)
         ve *= _FT
         vn *= _FT
         # tuple.__new__ skips the NamedTuple's keyword-handling constructor (hot path)
@@ -930,54 +827,66 @@ _PARTS = {"all": tuple(range(20)), "motion": tuple(range(1, 11)),
 _GS_AT = AircraftState._fields.index("groundspeed_mps")
 
 
+# The geodetic -> ENU conversion of _convert_rows: cosim.geo's, compiled in _fleet_kernel.
+_GEODETIC_TO_ENU = basis_geodetic_to_enu
+
+
+def _convert_rows(vals, cols, keep, raw, basis, origin_alt, out):
+    """UAVFleet.read's JSBSim -> SI conversion (compiled by _fleet_kernel).
+
+    The values read, vals (N * len(cols),), go into raw (N, 20) (in _state_nodes order) at
+    columns cols, except in the rows where keep is 0 (they keep their last values); then
+    every row gets UAV._read_state's operations in the same order (bit-identical results).
+    basis (N, 12) holds each vehicle's EnuBasis flattened.
+    """
+    m = cols.shape[0]
+    for i in range(raw.shape[0]):
+        if keep[i]:
+            for j in range(m):
+                raw[i, cols[j]] = vals[i * m + j]
+        lat_deg = raw[i, 1]
+        lon_deg = raw[i, 2]
+        h = raw[i, 3] * _FT
+        b = basis[i]
+        e, n, u = _GEODETIC_TO_ENU(((b[0], b[1], b[2]), (b[3], b[4], b[5]),
+                                    (b[6], b[7], b[8]), (b[9], b[10], b[11])),
+                                   lat_deg, lon_deg, h)
+        out[i, 0] = raw[i, 0]
+        out[i, 1] = e
+        out[i, 2] = n
+        out[i, 3] = u
+        out[i, 4] = lat_deg
+        out[i, 5] = lon_deg
+        out[i, 6] = h
+        out[i, 7] = h - origin_alt[i]
+        out[i, 8] = raw[i, 4] * _FT
+        out[i, 9] = raw[i, 5] * _FT
+        out[i, 10] = -raw[i, 6] * _FT
+        out[i, 11] = raw[i, 7]
+        out[i, 12] = raw[i, 8]
+        out[i, 13] = raw[i, 9] % _TWO_PI
+        out[i, 14] = raw[i, 10] * _FT
+        for j in range(11, 20):
+            out[i, j + 4] = raw[i, j]
+
+
 @cache
 def _fleet_kernel():
-    """The compiled JSBSim -> SI conversion of UAVFleet.read (numba is imported here, not
-    when this module is: importing cosim.aircraft stays cheap)."""
+    """_convert_rows compiled (cache=True) with cosim.geo's compiled conversion; numba is
+    imported here, not when this module is, so importing cosim.aircraft stays cheap. Numba's
+    cache follows only the file of the function it compiles, so the copy's name carries a
+    digest of both files' stamps (cosim.timing._engine's way): an edit of cosim.geo
+    recompiles it."""
     import numpy as np
     from numba import njit
 
-    @njit(cache=True, nogil=True)
-    def convert(vals, cols, keep, raw, basis, origin_alt, out):
-        # The values read, vals (N * len(cols),), into raw (N, 20) (in _state_nodes order) at
-        # columns cols, except in the rows where keep is 0 (they keep their last values);
-        # then UAV._read_state and _geodetic_to_enu_fast for every row, the same operations
-        # in the same order (bit-identical results).
-        m = cols.shape[0]
-        for i in range(raw.shape[0]):
-            if keep[i]:
-                for j in range(m):
-                    raw[i, cols[j]] = vals[i * m + j]
-            lat_deg = raw[i, 1]
-            lon_deg = raw[i, 2]
-            h = raw[i, 3] * _FT
-            lat = lat_deg * _DEG
-            lon = lon_deg * _DEG
-            sl = math.sin(lat)
-            cl = math.cos(lat)
-            nn = _WGS84_A / math.sqrt(1.0 - _WGS84_E2 * sl * sl)
-            r = (nn + h) * cl
-            dx = r * math.cos(lon) - basis[i, 0]
-            dy = r * math.sin(lon) - basis[i, 1]
-            dz = (nn * (1.0 - _WGS84_E2) + h) * sl - basis[i, 2]
-            out[i, 0] = raw[i, 0]
-            out[i, 1] = basis[i, 3] * dx + basis[i, 4] * dy
-            out[i, 2] = basis[i, 6] * dx + basis[i, 7] * dy + basis[i, 8] * dz
-            out[i, 3] = basis[i, 9] * dx + basis[i, 10] * dy + basis[i, 11] * dz
-            out[i, 4] = lat_deg
-            out[i, 5] = lon_deg
-            out[i, 6] = h
-            out[i, 7] = h - origin_alt[i]
-            out[i, 8] = raw[i, 4] * _FT
-            out[i, 9] = raw[i, 5] * _FT
-            out[i, 10] = -raw[i, 6] * _FT
-            out[i, 11] = raw[i, 7]
-            out[i, 12] = raw[i, 8]
-            out[i, 13] = raw[i, 9] % _TWO_PI
-            out[i, 14] = raw[i, 10] * _FT
-            for j in range(11, 20):
-                out[i, j + 4] = raw[i, j]
+    from cosim.timing._engine import _copy, _stamp
 
+    tag = hashlib.sha256(repr((_stamp(_convert_rows), _stamp(basis_geodetic_to_enu))).encode())
+    g = dict(globals())
+    g["_GEODETIC_TO_ENU"] = compiled_basis_geodetic_to_enu()
+    convert = njit(cache=True, nogil=True)(
+        _copy(_convert_rows, g, f"_convert_rows_{tag.hexdigest()[:16]}"))
     return convert, np
 
 
@@ -1001,11 +910,8 @@ class UAVFleet:
             raise ValueError("UAVFleet: uavs must be a non-empty sequence of UAV")
         self._convert, np = _fleet_kernel()
         n = len(self.uavs)
-        basis = []
-        for u in self.uavs:
-            (x0, y0, z0), e, nv, up = u._enu
-            basis.append((x0, y0, z0, *e, *nv, *up))
-        self._basis = np.array(basis, dtype=np.float64)
+        self._basis = np.array([[c for axis in u._enu for c in axis] for u in self.uavs],
+                               dtype=np.float64)
         self._origin_alt = np.array([u._origin_alt for u in self.uavs], dtype=np.float64)
         self._np = np
         self._parts = {}

@@ -159,6 +159,11 @@ def test_geo_origin_refuses_bad_values(kw, match):
         geo.GeoOrigin(**kw)
 
 
+def test_geo_origin_is_re_exported_by_cosim_aircraft():
+    from cosim.aircraft import GeoOrigin
+    assert GeoOrigin is geo.GeoOrigin
+
+
 def test_as_geo_origin_forms():
     want = geo.GeoOrigin(47.0, 8.0, 0.0)
     assert geo.as_geo_origin((47.0, 8.0)) == want
