@@ -40,6 +40,8 @@ from typing import Any
 import numpy as np
 from numba import njit
 
+from cosim import geo
+
 __all__ = [
     "MissionPath",
     "geodetic_to_enu",
@@ -53,11 +55,6 @@ _HEADER = 8  # [n_segments, length_m, speed_mps, loop (0/1), 0, 0, 0, 0]
 _ROW = 8  # [s0_m, length_m, kind, a, b, c, d, e]
 _LINE = 0.0  # a, b = start point; c, d = unit direction
 _ARC = 1.0  # a, b = centre; c = radius; d = start angle (rad); e = +1 left turn, -1 right turn
-
-# WGS84 (NIMA TR8350.2)
-_WGS84_A = 6378137.0
-_WGS84_F = 1.0 / 298.257223563
-_WGS84_E2 = _WGS84_F * (2.0 - _WGS84_F)
 
 _FILE_KEYS = {"name", "description", "speed", "turn_radius", "loop", "frame", "waypoints",
               "lawnmower", "origin"}
@@ -281,43 +278,22 @@ def geodetic_to_enu(lat_deg: Any, lon_deg: Any, origin: Any) -> np.ndarray:
     Parameters
     ----------
     lat_deg, lon_deg : float or (K,) array
-    origin : (lat_deg, lon_deg[, alt_m]) sequence, or an object with ``lat_deg``, ``lon_deg``
-        (and optionally ``alt_m``) attributes, e.g. the scenario's geodetic origin.
+    origin : GeoOrigin, (lat_deg, lon_deg[, alt_m]) sequence, or an object with ``lat_deg``,
+        ``lon_deg`` (and optionally ``alt_m``) attributes, e.g. the scenario's geodetic
+        origin (:func:`cosim.geo.as_geo_origin`).
 
     Returns
     -------
-    (..., 2) float64 east, north in metres (exact ECEF->ENU rotation, not a flat-earth guess).
+    (..., 2) float64 east, north in metres (exact, :func:`cosim.geo.geodetic_to_enu`; not a
+    flat-earth guess).
     """
-    lat0, lon0, h0 = _origin_tuple(origin)
-
-    def ecef(lat: np.ndarray, lon: np.ndarray, h: float) -> np.ndarray:
-        la, lo = np.radians(lat), np.radians(lon)
-        nrad = _WGS84_A / np.sqrt(1.0 - _WGS84_E2 * np.sin(la) ** 2)
-        return np.stack([(nrad + h) * np.cos(la) * np.cos(lo),
-                         (nrad + h) * np.cos(la) * np.sin(lo),
-                         (nrad * (1.0 - _WGS84_E2) + h) * np.sin(la)], axis=-1)
-
-    lat = np.asarray(lat_deg, dtype=np.float64)
-    lon = np.asarray(lon_deg, dtype=np.float64)
-    d = ecef(lat, lon, h0) - ecef(np.asarray(lat0), np.asarray(lon0), h0)
-    la0, lo0 = math.radians(lat0), math.radians(lon0)
-    east = -math.sin(lo0) * d[..., 0] + math.cos(lo0) * d[..., 1]
-    north = (-math.sin(la0) * math.cos(lo0) * d[..., 0]
-             - math.sin(la0) * math.sin(lo0) * d[..., 1] + math.cos(la0) * d[..., 2])
-    return np.stack([east, north], axis=-1)
-
-
-def _origin_tuple(origin: Any) -> tuple[float, float, float]:
-    if hasattr(origin, "lat_deg") and hasattr(origin, "lon_deg"):
-        vals = [origin.lat_deg, origin.lon_deg, getattr(origin, "alt_m", 0.0)]
-    else:
-        vals = list(origin) + ([0.0] if len(origin) == 2 else [])
-        if len(vals) != 3:
-            raise ValueError(f"origin must be (lat_deg, lon_deg[, alt_m]), got {origin!r}")
-    lat, lon, alt = (float(v) for v in vals)
-    if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 360.0 and math.isfinite(alt)):
-        raise ValueError(f"origin out of range: lat {lat}, lon {lon}, alt {alt}")
-    return lat, lon, alt
+    o = geo.as_geo_origin(origin)
+    lat, lon = np.broadcast_arrays(np.asarray(lat_deg, dtype=np.float64),
+                                   np.asarray(lon_deg, dtype=np.float64))
+    out = np.empty((*lat.shape, 2))
+    for i in np.ndindex(lat.shape):
+        out[i] = geo.geodetic_to_enu(o, float(lat[i]), float(lon[i]), o.alt_m)[:2]
+    return out
 
 
 # ---------------------------------------------------------------------------------------------
