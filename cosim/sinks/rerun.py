@@ -51,6 +51,7 @@ import pyarrow as pa
 import rerun as rr
 import rerun.blueprint as rrb
 
+from cosim.geo import enu_to_geodetic_tangent
 from cosim.sinks import ROLE_FOLLOWER, ROLE_LEADER, ROLE_PILOT, Event, RunInfo, Snapshot
 
 __all__ = ["RerunSink", "build_blueprint", "enu_to_geodetic", "view"]
@@ -95,22 +96,18 @@ _GHOST_UI = rr.components.Radius.ui_points(1.0)
 
 _EVENT_LEVELS = {"failure": rr.TextLogLevel.ERROR, "warning": rr.TextLogLevel.WARN}
 
-# WGS-84 (NIMA TR8350.2): semi-major axis and first eccentricity squared.
-_WGS84_A = 6378137.0
-_WGS84_E2 = 6.69437999014e-3
-
 
 def vehicle_color(vid: int) -> tuple[int, int, int]:
     """Fixed identity colour of vehicle ``vid`` (1..N) for plots."""
     return VEHICLE_PALETTE[(vid - 1) % len(VEHICLE_PALETTE)]
 
 
-def enu_to_geodetic(east_m: Any, north_m: Any, lat0_deg: float, lon0_deg: float
-                    ) -> tuple[np.ndarray, np.ndarray]:
+def enu_to_geodetic(east_m: Any, north_m: Any, lat0_deg: float, lon0_deg: float,
+                    alt0_m: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """Latitude and longitude (deg) of local ENU points, tangent-plane approximation.
 
-    Uses the WGS-84 radii of curvature at the origin; the error grows with the square of the
-    distance (about 1 m at 10 km), far below what a map view shows. Vehicle positions are
+    :func:`cosim.geo.enu_to_geodetic_tangent`, the planar backend's conversion, point by
+    point: far below what a map view shows over a mission's few km. Vehicle positions are
     logged from the simulator's own geodetic output; this serves static geometry only.
 
     Parameters
@@ -119,14 +116,20 @@ def enu_to_geodetic(east_m: Any, north_m: Any, lat0_deg: float, lon0_deg: float
         Local ENU coordinates, m.
     lat0_deg, lon0_deg : float
         Geodetic origin, deg.
+    alt0_m : float
+        The origin's altitude above mean sea level, m.
+
+    Returns
+    -------
+    lat, lon : (K,) float64 arrays, deg
     """
-    lat0 = math.radians(lat0_deg)
-    s = math.sin(lat0)
-    w = math.sqrt(1.0 - _WGS84_E2 * s * s)
-    r_meridian = _WGS84_A * (1.0 - _WGS84_E2) / w**3
-    r_normal = _WGS84_A / w
-    lat = lat0_deg + np.degrees(np.asarray(north_m, dtype=float) / r_meridian)
-    lon = lon0_deg + np.degrees(np.asarray(east_m, dtype=float) / (r_normal * math.cos(lat0)))
+    origin = (lat0_deg, lon0_deg, alt0_m)
+    east, north = np.broadcast_arrays(np.asarray(east_m, dtype=float),
+                                      np.asarray(north_m, dtype=float))
+    lat, lon = np.empty(east.shape), np.empty(east.shape)
+    for i in np.ndindex(east.shape):
+        lat[i], lon[i], _ = enu_to_geodetic_tangent(float(east[i]), float(north[i]), 0.0,
+                                                    origin)
     return lat, lon
 
 
