@@ -26,6 +26,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, model_validator
 
+from cosim import geo
 from cosim.resources import aircraft_dir, mission_paths_dir, scenarios_dir
 
 __all__ = [
@@ -70,12 +71,13 @@ class _Section(BaseModel):
 
 
 class OriginSection(_Section):
-    """Geodetic origin of the local ENU frame."""
+    """Geodetic origin of the local ENU frame; the limits are cosim.geo.GeoOrigin's."""
 
-    lat_deg: float = Field(33.7756, ge=-90.0, le=90.0, description="latitude of ENU (0, 0), deg")
-    lon_deg: float = Field(-84.3963, ge=-180.0, le=180.0,
+    lat_deg: float = Field(33.7756, ge=-geo.ORIGIN_LAT_MAX_DEG, le=geo.ORIGIN_LAT_MAX_DEG,
+                           description="latitude of ENU (0, 0), deg")
+    lon_deg: float = Field(-84.3963, ge=-geo.ORIGIN_LON_MAX_DEG, le=geo.ORIGIN_LON_MAX_DEG,
                            description="longitude of ENU (0, 0), deg")
-    alt_m: float = Field(300.0, ge=-500.0, le=9000.0,
+    alt_m: float = Field(300.0, ge=geo.ORIGIN_ALT_MIN_M, le=geo.ORIGIN_ALT_MAX_M,
                          description="MSL altitude of ENU up = 0, m")
 
 

@@ -10,7 +10,8 @@ import pymap3d as pm
 import pytest
 
 from cosim import geo
-from cosim.scenario import load_scenario
+from cosim.cli import main
+from cosim.scenario import ScenarioError, load_scenario
 
 RNG = np.random.default_rng(20240518)
 # geodetic points: latitudes within the origin limit, any longitude, aircraft to airliner heights
@@ -175,3 +176,36 @@ def test_as_geo_origin_forms():
         geo.as_geo_origin((1.0,))
     with pytest.raises(ValueError, match="outside"):
         geo.as_geo_origin((91.0, 0.0))
+
+
+BOUNDS = [("lat_deg", -geo.ORIGIN_LAT_MAX_DEG, -1.0), ("lat_deg", geo.ORIGIN_LAT_MAX_DEG, 1.0),
+          ("lon_deg", -geo.ORIGIN_LON_MAX_DEG, -1.0), ("lon_deg", geo.ORIGIN_LON_MAX_DEG, 1.0),
+          ("alt_m", geo.ORIGIN_ALT_MIN_M, -1.0), ("alt_m", geo.ORIGIN_ALT_MAX_M, 1.0)]
+
+
+@pytest.mark.parametrize("key, bound, outward", BOUNDS)
+def test_scenario_origin_and_geo_origin_share_one_rule(key, bound, outward):
+    base = {"lat_deg": 10.0, "lon_deg": 20.0, "alt_m": 100.0}
+    for value, ok in ((bound, True), (bound + outward * 1e-6, False)):
+        vals = {**base, key: value}
+        if ok:
+            sc = load_scenario("survey", [f"origin.{key}={value!r}"])
+            assert getattr(sc.origin, key) == value
+            geo.GeoOrigin(**vals)
+        else:
+            with pytest.raises(ScenarioError, match=rf"origin\.{key}"):
+                load_scenario("survey", [f"origin.{key}={value!r}"])
+            with pytest.raises(ValueError, match=key):
+                geo.GeoOrigin(**vals)
+
+
+@pytest.mark.parametrize("lat", ["95", "89.5", "-89.000001"])
+def test_cli_validate_refuses_a_bad_origin_latitude(lat, capsys):
+    code = main(["validate", "survey", "--set", f"origin.lat_deg={lat}"])
+    err = capsys.readouterr().err
+    assert code == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert "origin.lat_deg: Input should be" in lines[0]
+    assert f"{geo.ORIGIN_LAT_MAX_DEG:g}" in lines[0]
+    assert "Traceback" not in err
