@@ -486,7 +486,7 @@ class RerunSink:
                                     labels=["mission path"], show_labels=False), static=True)
             if self._map:
                 lat, lon = enu_to_geodetic(p[:, 0], p[:, 1], run.origin_lat_deg,
-                                           run.origin_lon_deg)
+                                           run.origin_lon_deg, run.origin_alt_m)
                 rec.log("map/mission_path",
                         rr.GeoLineStrings(lat_lon=[np.column_stack([lat, lon])],
                                           colors=[PATH_COLOR], radii=_LINE_UI), static=True)
@@ -499,7 +499,8 @@ class RerunSink:
                                     labels=["area of interest"] * len(closed)), static=True)
             if self._map:
                 geo = [np.column_stack(enu_to_geodetic(q[:, 0], q[:, 1], run.origin_lat_deg,
-                                                       run.origin_lon_deg)) for q in closed]
+                                                       run.origin_lon_deg, run.origin_alt_m))
+                       for q in closed]
                 rec.log("map/areas_of_interest",
                         rr.GeoLineStrings(lat_lon=geo, colors=[AOI_COLOR],
                                           radii=rr.components.Radius.ui_points(2.5)),

@@ -9,6 +9,7 @@ import pytest
 from rerun_fakes import run_info
 from scipy.spatial.transform import Rotation
 
+from cosim.geo import enu_to_geodetic_tangent
 from cosim.sinks import Snapshot, VehicleSample
 from cosim.sinks.rerun import RerunSink, _quat_xyzw, build_blueprint, enu_to_geodetic, view
 
@@ -43,6 +44,16 @@ def test_enu_to_geodetic_against_wgs84_radii():
     lat, lon = enu_to_geodetic([0.0, 1000.0], [1000.0, 0.0], 45.0, 7.0)
     np.testing.assert_allclose(lat, [45.0 + 0.0089983, 45.0], atol=2e-7)
     np.testing.assert_allclose(lon, [7.0, 7.0 + 0.0126829], atol=2e-7)
+
+
+def test_enu_to_geodetic_is_the_planar_backends_tangent_plane():
+    # the map's static geometry sits where the planar backend's vehicles would: same origin
+    # altitude in the radii, same arithmetic
+    e, n = np.array([-4000.0, 0.0, 2500.0]), np.array([3000.0, -1500.0, 0.0])
+    lat, lon = enu_to_geodetic(e, n, 47.4, 8.5, 488.0)
+    want = [enu_to_geodetic_tangent(a, b, 0.0, (47.4, 8.5, 488.0))[:2] for a, b in zip(e, n)]
+    assert np.array_equal(np.column_stack([lat, lon]), want)
+    assert not np.array_equal(enu_to_geodetic(e, n, 47.4, 8.5)[0], lat)  # the altitude counts
 
 
 def test_constructor_rejects_bad_input(tmp_path):
