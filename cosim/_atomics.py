@@ -5,9 +5,10 @@ over two or three times per advisor period, on the simulation's critical path. H
 ``threading.Event`` or a pipe alone, each wake-up of a sleeping side costs a futex wake and a
 vCPU that went idle: 50-200 us each on the 2-core development machine, where a poll of a flag in
 shared memory sees it within nanoseconds. ``python tools/bench_runner.py --only stub`` measures
-the difference on any machine: its row "thread, no polls" hands over by Events only. Python has no atomic loads and stores on shared
-memory, so the flags are read and written here with LLVM's atomic instructions (acquire loads,
-release stores, a sequentially consistent fence), correct on weakly ordered CPUs too.
+the difference on any machine: its row "thread, no polls" hands over by Events only.
+Python has no atomic loads and stores on shared memory, so the flags are read and written here
+with LLVM's atomic instructions (acquire loads, release stores, a sequentially consistent
+fence), correct on weakly ordered CPUs too.
 
 Nothing else in cosim writes LLVM IR; only cosim.workers uses this module.
 """

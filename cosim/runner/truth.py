@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
+from cosim.geo import enu_to_geodetic_tangent
 from cosim.guidance.fleet import ST_FIELDS
 from cosim.runner.kernels import (
     SAMPLE_FIELDS,
@@ -36,25 +37,6 @@ if TYPE_CHECKING:
 __all__ = ["JsbsimTruth", "PlanarTruth", "Truth", "make_truth"]
 
 _new_tuple = tuple.__new__
-
-_WGS84_A = 6378137.0
-_WGS84_E2 = 6.69437999014e-3
-
-
-def enu_to_geodetic_tangent(east: float, north: float, up: float,
-                            origin: tuple[float, float, float]) -> tuple[float, float, float]:
-    # Local tangent-plane inverse with the WGS84 radii of curvature at the origin; over the few
-    # km of a mission the error is far below a metre (used by the planar backend only).
-    lat0, lon0, alt0 = origin
-    la = math.radians(lat0)
-    s = math.sin(la)
-    w = math.sqrt(1.0 - _WGS84_E2 * s * s)
-    r_n = _WGS84_A / w                              # prime vertical
-    r_m = _WGS84_A * (1.0 - _WGS84_E2) / w ** 3     # meridian
-    lat = lat0 + math.degrees(north / (r_m + alt0))
-    lon = lon0 + math.degrees(east / ((r_n + alt0) * math.cos(la)))
-    return lat, lon, alt0 + up
-
 
 class Truth(Protocol):
     """What the loop asks of a truth backend, once per guidance tick (in this order)."""
