@@ -499,11 +499,7 @@ class UAV:
 
         self._node = node
         # state read once per state() call, in this order
-        self._state_nodes = [node(p) for p in (
-            P_SIM_TIME_S, P_LAT_GEOD_DEG, P_LON_DEG, P_ALT_SL_FT, P_V_EAST_FPS, P_V_NORTH_FPS,
-            P_V_DOWN_FPS, P_PHI_RAD, P_THETA_RAD, P_PSI_RAD, P_VT_FPS, P_ALPHA_RAD, P_BETA_RAD,
-            P_THROTTLE_NORM, P_P_RADPS, P_Q_RADPS, P_R_RADPS, P_ELEVATOR_RAD, P_AILERON_RAD,
-            P_RUDDER_RAD)]
+        self._state_nodes = [node(p) for p in _STATE_PROPS]
         self._state_getters = [n.get_double_value for n in self._state_nodes]
         self._n_time = node(P_SIM_TIME_S)
         self._n_alpha = node(P_ALPHA_RAD)
@@ -810,6 +806,18 @@ class UAV:
 
 # --- several UAVs read at once -----------------------------------------------------------------
 
+#: The JSBSim properties of a state, read in this order (UAV._state_nodes).
+_STATE_PROPS = (
+    P_SIM_TIME_S, P_LAT_GEOD_DEG, P_LON_DEG, P_ALT_SL_FT, P_V_EAST_FPS, P_V_NORTH_FPS,
+    P_V_DOWN_FPS, P_PHI_RAD, P_THETA_RAD, P_PSI_RAD, P_VT_FPS, P_ALPHA_RAD, P_BETA_RAD,
+    P_THROTTLE_NORM, P_P_RADPS, P_Q_RADPS, P_R_RADPS, P_ELEVATOR_RAD, P_AILERON_RAD,
+    P_RUDDER_RAD)
+# their columns in UAVFleet's raw array, by name
+(_R_T, _R_LAT, _R_LON, _R_H_FT, _R_VE_FPS, _R_VN_FPS, _R_VD_FPS, _R_PHI, _R_THETA, _R_PSI,
+ _R_VT_FPS, _R_ALPHA) = (_STATE_PROPS.index(p) for p in (
+    P_SIM_TIME_S, P_LAT_GEOD_DEG, P_LON_DEG, P_ALT_SL_FT, P_V_EAST_FPS, P_V_NORTH_FPS,
+    P_V_DOWN_FPS, P_PHI_RAD, P_THETA_RAD, P_PSI_RAD, P_VT_FPS, P_ALPHA_RAD))
+
 #: Columns of :meth:`UAVFleet.read`'s array: the AircraftState fields without ``vehicle`` and
 #: ``groundspeed_mps`` (the row index is the vehicle, and :meth:`UAVFleet.state` computes the
 #: ground speed as :meth:`UAV.state` does).
@@ -817,13 +825,19 @@ FLEET_FIELDS = tuple(f for f in AircraftState._fields if f not in ("vehicle", "g
 #: The columns of FLEET_FIELDS that UAVFleet.read(part) reads: "motion" from the position,
 #: NED velocity, attitude and true airspeed; "track" from the position, horizontal velocity,
 #: heading and true airspeed.
-MOTION_FIELDS = FLEET_FIELDS[1:15]
+MOTION_FIELDS = FLEET_FIELDS[FLEET_FIELDS.index("east_m"):FLEET_FIELDS.index("airspeed_mps") + 1]
 TRACK_FIELDS = tuple(f for f in MOTION_FIELDS
                      if f not in ("vu_mps", "roll_rad", "pitch_rad"))
-# The indices of UAV._state_nodes behind each part (t, lat, lon, h, v east/north/down, phi,
-# theta, psi, vt, ...).
-_PARTS = {"all": tuple(range(20)), "motion": tuple(range(1, 11)),
-          "track": (1, 2, 3, 4, 5, 9, 10)}
+# The raw columns (UAV._state_nodes) behind each part.
+_PARTS = {"all": tuple(range(len(_STATE_PROPS))),
+          "motion": tuple(range(_R_LAT, _R_VT_FPS + 1)),
+          "track": (_R_LAT, _R_LON, _R_H_FT, _R_VE_FPS, _R_VN_FPS, _R_PSI, _R_VT_FPS)}
+# The columns of FLEET_FIELDS that _convert_rows writes, by name; from alpha_rad on, the raw
+# columns from _R_ALPHA on, as read.
+(_F_T, _F_E, _F_N, _F_U, _F_LAT, _F_LON, _F_ALT_MSL, _F_ALT, _F_VE, _F_VN, _F_VU, _F_ROLL,
+ _F_PITCH, _F_HDG, _F_TAS, _F_ALPHA) = (FLEET_FIELDS.index(f) for f in (
+    "t", "east_m", "north_m", "up_m", "lat_deg", "lon_deg", "alt_msl_m", "alt_m", "ve_mps",
+    "vn_mps", "vu_mps", "roll_rad", "pitch_rad", "heading_rad", "airspeed_mps", "alpha_rad"))
 _GS_AT = AircraftState._fields.index("groundspeed_mps")
 
 
@@ -844,30 +858,30 @@ def _convert_rows(vals, cols, keep, raw, basis, origin_alt, out):
         if keep[i]:
             for j in range(m):
                 raw[i, cols[j]] = vals[i * m + j]
-        lat_deg = raw[i, 1]
-        lon_deg = raw[i, 2]
-        h = raw[i, 3] * _FT
+        lat_deg = raw[i, _R_LAT]
+        lon_deg = raw[i, _R_LON]
+        h = raw[i, _R_H_FT] * _FT
         b = basis[i]
         e, n, u = _GEODETIC_TO_ENU(((b[0], b[1], b[2]), (b[3], b[4], b[5]),
                                     (b[6], b[7], b[8]), (b[9], b[10], b[11])),
                                    lat_deg, lon_deg, h)
-        out[i, 0] = raw[i, 0]
-        out[i, 1] = e
-        out[i, 2] = n
-        out[i, 3] = u
-        out[i, 4] = lat_deg
-        out[i, 5] = lon_deg
-        out[i, 6] = h
-        out[i, 7] = h - origin_alt[i]
-        out[i, 8] = raw[i, 4] * _FT
-        out[i, 9] = raw[i, 5] * _FT
-        out[i, 10] = -raw[i, 6] * _FT
-        out[i, 11] = raw[i, 7]
-        out[i, 12] = raw[i, 8]
-        out[i, 13] = raw[i, 9] % _TWO_PI
-        out[i, 14] = raw[i, 10] * _FT
-        for j in range(11, 20):
-            out[i, j + 4] = raw[i, j]
+        out[i, _F_T] = raw[i, _R_T]
+        out[i, _F_E] = e
+        out[i, _F_N] = n
+        out[i, _F_U] = u
+        out[i, _F_LAT] = lat_deg
+        out[i, _F_LON] = lon_deg
+        out[i, _F_ALT_MSL] = h
+        out[i, _F_ALT] = h - origin_alt[i]
+        out[i, _F_VE] = raw[i, _R_VE_FPS] * _FT
+        out[i, _F_VN] = raw[i, _R_VN_FPS] * _FT
+        out[i, _F_VU] = -raw[i, _R_VD_FPS] * _FT
+        out[i, _F_ROLL] = raw[i, _R_PHI]
+        out[i, _F_PITCH] = raw[i, _R_THETA]
+        out[i, _F_HDG] = raw[i, _R_PSI] % _TWO_PI
+        out[i, _F_TAS] = raw[i, _R_VT_FPS] * _FT
+        for j in range(_R_ALPHA, raw.shape[1]):
+            out[i, j - _R_ALPHA + _F_ALPHA] = raw[i, j]
 
 
 @cache

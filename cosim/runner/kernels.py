@@ -25,11 +25,15 @@ from cosim.aircraft import FLEET_FIELDS
 from cosim.guidance import WAIT_GAIN, WAIT_SLACK
 from cosim.guidance.fleet import CFG_FIELDS, ST_FIELDS, _hypot
 from cosim.guidance.fleet import guide_fleet as _guide_fleet
+from cosim.sinks import SAMPLE_FIELDS as _SINK_FIELDS
 
-#: The telemetry log's per-vehicle columns up to the airspeed (cosim.sinks.SAMPLE_FIELDS),
-#: as AircraftState names them; the ground speed and the setpoints follow.
-SAMPLE_FIELDS = ("east_m", "north_m", "up_m", "lat_deg", "lon_deg", "alt_msl_m", "ve_mps",
-                 "vn_mps", "vu_mps", "roll_rad", "pitch_rad", "heading_rad", "airspeed_mps")
+#: The telemetry log's per-vehicle columns (cosim.sinks.SAMPLE_FIELDS) up to the airspeed, as
+#: the fleet's rows name them (AircraftState's alt_msl_m is the sample's alt_m); the ground
+#: speed and the setpoints follow, in _log_row.
+SAMPLE_FIELDS = tuple({"alt_m": "alt_msl_m"}.get(f, f) for f in
+                      _SINK_FIELDS[:_SINK_FIELDS.index("groundspeed_mps")])
+assert _SINK_FIELDS[len(SAMPLE_FIELDS):] == ("groundspeed_mps", "cmd_heading_rad",
+                                             "cmd_airspeed_mps", "cmd_altitude_m")
 
 # the fleet's columns that the planar state is made of
 _F_EAST, _F_NORTH, _F_VE, _F_VN, _F_HDG, _F_TAS = (FLEET_FIELDS.index(f) for f in ST_FIELDS)
