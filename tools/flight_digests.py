@@ -2,7 +2,9 @@
 
 Flies each built-in scenario on JSBSim and on the planar backend (no recording, no plot) and
 hashes its telemetry.parquet, advisor.parquet (less the wall-clock column compute_time_s) and
-events.jsonl (less the run's wall-clock figures), column by column, bit for bit.
+events.jsonl (less the run's wall-clock figures), column by column, bit for bit. Where a digest
+differs, the run's summary figures (cost integral, spacing error, leader changes, "switch now"
+suggestions) are shown next to the saved ones, to tell a last-bit change from a real one.
 
     python tools/flight_digests.py --save before.json          # on the commit before a change
     python tools/flight_digests.py --check before.json         # after it: exit 1 if any differ
@@ -25,6 +27,8 @@ from pathlib import Path
 _ADVISOR_WALL = ("compute_time_s",)
 #: events.jsonl data keys that measure the wall clock.
 _EVENT_WALL = ("lag_s",)
+#: summary.json figures shown next to a digest that differs.
+_FIGURES = ("cost_integral_m2s", "spacing_error_mean_m", "leader_changes", "suggestions")
 
 
 def _table_digest(path: Path, drop: tuple[str, ...] = ()) -> str:
@@ -83,11 +87,14 @@ def fly(name: str, fdm: str, duration: float | None) -> dict[str, str] | None:
     with tempfile.TemporaryDirectory(prefix="cosim-digest-") as tmp:
         out = Path(tmp)
         result = build(sc, out_dir=out, plot=False).run()
+        s = result.summary
         return {
             "status": result.status,
             "telemetry": _table_digest(out / "telemetry.parquet"),
             "advisor": _table_digest(out / "advisor.parquet", _ADVISOR_WALL),
             "events": _events_digest(out / "events.jsonl"),
+            # what a change of the digests amounts to (not compared)
+            "figures": {k: s[k] for k in _FIGURES},
         }
 
 
@@ -122,10 +129,13 @@ def main(argv: list[str] | None = None) -> int:
                 f"{k}={v}" for k, v in d.items() if k != "status"), flush=True)
             continue
         want = ref.get(key)
-        diff = [k for k in d if want is None or want.get(k) != d[k]]
+        diff = [k for k in d if k != "figures" and (want is None or want.get(k) != d[k])]
         bad += bool(diff)
         print(f"{key:32s} {'identical' if not diff else 'DIFFERS: ' + ', '.join(diff)}",
               flush=True)
+        if diff and want is not None and "figures" in want:
+            print("    " + ", ".join(f"{k} {want['figures'][k]:.6g} -> {d['figures'][k]:.6g}"
+                                     for k in _FIGURES), flush=True)
     if args.save:
         args.save.write_text(json.dumps(out, indent=1, sort_keys=True) + "\n")
         print(f"saved {len(out) - 1} digests to {args.save}")
