@@ -284,7 +284,7 @@ def _suggestion_of(*values: Any) -> Suggestion:
 
 
 # The wire form of a Suggestion between the runner's advisor process and the simulation
-# (cosim.runner._encode_reply): its field values, its predictions' arrays as bytes, all of
+# (cosim.workers._encode_reply): its field values, its predictions' arrays as bytes, all of
 # them values that marshal gives back exactly. The simulation loads it in about 20 % less
 # time than the Suggestion's pickle, and in 40 % of the time with the predictions of a Rerun
 # recording (3 of 61 points: 23 against 59 us; medians of loads each after 18 JSBSim steps,
