@@ -149,6 +149,15 @@ TURBULENCE_LEVELS: dict[str, tuple[float, int]] = {
 FAILURE_KINDS = ("nan", "ground", "stall", "overspeed")
 
 
+def _hypot(x: float, y: float) -> float:
+    """The C library's hypot (numpy's, as numba's math.hypot in the compiled code): a ground
+    speed computed here is then the compiled one's, bit for bit (CPython's math.hypot rounds
+    differently in the last bit for about 1 in 200 arguments)."""
+    from numpy import hypot  # not at import: importing this module stays cheap
+
+    return float(hypot(x, y))
+
+
 def _finite(where: str, **values: float) -> None:
     for name, v in values.items():
         if not isinstance(v, int | float) or isinstance(v, bool) or not math.isfinite(v):
@@ -785,7 +794,7 @@ class UAV:
         # tuple.__new__ skips the NamedTuple's keyword-handling constructor (hot path)
         return _new_tuple(AircraftState, (
             t, self.vehicle_id, e, n, u, lat, lon, h, h - self._origin_alt, ve, vn, -vd * _FT,
-            phi, theta, psi % _TWO_PI, vt * _FT, math.hypot(ve, vn), alpha, beta, thr, p, q,
+            phi, theta, psi % _TWO_PI, vt * _FT, _hypot(ve, vn), alpha, beta, thr, p, q,
             r, de, da, dr))
 
     def _last_known_position(self) -> str:
@@ -994,7 +1003,7 @@ class UAVFleet:
                                f"read() first")
         row = self.rows()[i]
         vals = [row[0], self.uavs[i].vehicle_id, *row[1:]]
-        vals.insert(_GS_AT, math.hypot(vals[_VE_AT], vals[_VN_AT]))
+        vals.insert(_GS_AT, _hypot(vals[_VE_AT], vals[_VN_AT]))
         return _new_tuple(AircraftState, vals)
 
 

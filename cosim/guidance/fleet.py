@@ -23,60 +23,9 @@ CFG_FIELDS = ("v_min", "v_max", "v_small", "behind_rad", "latch_rad", "max_lead_
 ST_FIELDS = ("east_m", "north_m", "ve_mps", "vn_mps", "heading_rad", "airspeed_mps")
 
 _TWO_PI = 2.0 * math.pi
-_HUGE = 134217729.0   # 2**27 + 1, Veltkamp's splitter
 _S_E, _S_N, _S_VE, _S_VN, _S_HDG, _S_TAS = range(len(ST_FIELDS))
 (_C_VMIN, _C_VMAX, _C_SMALL, _C_BEHIND, _C_LATCH, _C_LEAD, _C_SLOW,
  _C_WIND) = range(len(CFG_FIELDS))
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _dl_mul(x, y):
-    # x * y = hi + lo exactly (Dekker's product, no fma needed)
-    hi = x * y
-    c = _HUGE * x
-    xh = c - (c - x)
-    xl = x - xh
-    c = _HUGE * y
-    yh = c - (c - y)
-    yl = y - yh
-    return hi, ((xh * yh - hi) + xh * yl + xl * yh) + xl * yl
-
-
-@njit(cache=True, nogil=True)
-def _hypot(a, b):
-    """CPython 3.11's math.hypot(a, b) bit for bit (its vector_norm: lossless scaling and
-    squaring, one correction step); numba's hypot (the C library's) differs in the last bit
-    for about 1 in 500 arguments."""
-    x = abs(a)
-    y = abs(b)
-    mx = max(x, y)
-    if mx == math.inf:
-        return mx
-    if x != x or y != y:
-        return math.nan
-    if mx == 0.0:
-        return mx
-    e = math.frexp(mx)[1]
-    if e < -1021:
-        return math.hypot(a, b)   # subnormal arguments: never a velocity or a distance
-    scale = math.ldexp(1.0, -e)
-    csum = 1.0
-    frac1 = 0.0
-    frac2 = 0.0
-    for v in (x * scale, y * scale):
-        phi, plo = _dl_mul(v, v)
-        s = csum + phi
-        frac2 += phi - (s - csum)
-        csum = s
-        frac1 += plo
-    h = math.sqrt(csum - 1.0 + (frac1 + frac2))
-    phi, plo = _dl_mul(-h, h)
-    s = csum + phi
-    frac2 += phi - (s - csum)
-    csum = s
-    frac1 += plo
-    h += (csum - 1.0 + (frac1 + frac2)) / (2.0 * h)
-    return h / scale
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -99,7 +48,7 @@ def _governor(vel, st, leader0, v_min, v_max, k, gain, slack):
     # wait_for_followers on vel[leader0], in place
     ve = vel[leader0, 0]
     vn = vel[leader0, 1]
-    speed = _hypot(ve, vn)
+    speed = math.hypot(ve, vn)
     if speed > v_min:
         ue = ve / speed
         un = vn / speed
@@ -137,7 +86,7 @@ def _guide_one(i, st, vel, cfg, layers, has_hint, hint, has_wind, wind_e, wind_n
     else:
         ae = ve
         an = vn
-    speed = _hypot(ae, an)
+    speed = math.hypot(ae, an)
     # held heading: the hint, else the last defined heading, else where the nose points
     if has_hint:
         hold = hint

@@ -16,6 +16,7 @@ constants.
 from __future__ import annotations
 
 import hashlib
+import math
 from functools import cache
 
 import numpy as np
@@ -23,7 +24,7 @@ from numba import njit
 
 from cosim.aircraft import FLEET_FIELDS
 from cosim.guidance import WAIT_GAIN, WAIT_SLACK
-from cosim.guidance.fleet import CFG_FIELDS, ST_FIELDS, _hypot
+from cosim.guidance.fleet import CFG_FIELDS, ST_FIELDS
 from cosim.guidance.fleet import guide_fleet as _guide_fleet
 from cosim.sinks import SAMPLE_FIELDS as _SINK_FIELDS
 
@@ -58,7 +59,7 @@ def _cost_and_spacing(pos, pe, pn, k):
     dmin = np.full(n, np.inf)
     for i in range(n):   # each pair once
         for j in range(i + 1, n):
-            d = _hypot(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1])
+            d = math.hypot(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1])
             if d < dmin[i]:
                 dmin[i] = d
             if d < dmin[j]:
@@ -96,9 +97,9 @@ def _log_row(full, cols, ve_at, vn_at, sp, ticks, vehicles, row, t, leader, flow
              pn):
     """Row ``row`` of a cosim.sinks.TelemetryLog (its arrays ``ticks``, ``vehicles``) from
     the fleet's read ``full``: per vehicle the columns ``cols`` of it (VehicleSample's fields
-    up to airspeed), the ground speed math.hypot(ve, vn) of its columns ``ve_at``, ``vn_at``
-    (as UAVFleet.state computes it), then the setpoints ``sp`` (N, 3) heading, airspeed,
-    altitude: the numbers of JsbsimTruth.samples."""
+    up to airspeed), the ground speed hypot(ve, vn) of its columns ``ve_at``, ``vn_at``
+    (the C library's, as UAVFleet.state computes it), then the setpoints ``sp`` (N, 3)
+    heading, airspeed, altitude: the numbers of JsbsimTruth.samples."""
     tk = ticks[row]
     tk[0] = t
     tk[1] = leader
@@ -111,7 +112,7 @@ def _log_row(full, cols, ve_at, vn_at, sp, ticks, vehicles, row, t, leader, flow
         v = vehicles[row, i]
         for j in range(m):
             v[j] = full[i, cols[j]]
-        v[m] = _hypot(full[i, ve_at], full[i, vn_at])
+        v[m] = math.hypot(full[i, ve_at], full[i, vn_at])
         v[m + 1] = sp[i, 0]
         v[m + 2] = sp[i, 1]
         v[m + 3] = sp[i, 2]

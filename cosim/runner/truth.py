@@ -37,6 +37,9 @@ if TYPE_CHECKING:
 __all__ = ["JsbsimTruth", "PlanarTruth", "Truth", "make_truth"]
 
 _new_tuple = tuple.__new__
+#: The C library's hypot (numpy's is; so is numba's math.hypot, which the compiled code uses):
+#: the ground speed of a sample is then the telemetry log's, bit for bit.
+_hypot = np.hypot
 
 class Truth(Protocol):
     """What the loop asks of a truth backend, once per guidance tick (in this order)."""
@@ -347,6 +350,6 @@ class JsbsimTruth:
         pick = self._sample_cols
         for i, row in enumerate(self._full[:, self._motion].tolist()):
             s = pick(row)
-            out.append(_new_tuple(VehicleSample, (i + 1, roles[i], *s, math.hypot(s[6], s[7]),
-                                                  *self._cmd[i])))
+            gs = float(_hypot(s[6], s[7]))
+            out.append(_new_tuple(VehicleSample, (i + 1, roles[i], *s, gs, *self._cmd[i])))
         return tuple(out)

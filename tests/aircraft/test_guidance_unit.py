@@ -276,15 +276,3 @@ def test_the_fleet_guidance_refuses_what_guidance_command_refuses():
     assert not _guide_fleet(st, np.ones((2, 2)), 0, False, 19.0, 25.5, 60.0, 0.1, 1.5, 0.0,
                             cfg,
                             np.array([100.0, -5.0]), True, 0.0, *args)
-
-
-def test_compiled_hypot_is_pythons():
-    from cosim.guidance.fleet import _hypot
-
-    rng = np.random.default_rng(11)
-    a = np.concatenate([rng.normal(scale=30.0, size=20000), rng.normal(scale=1e-3, size=20000),
-                        [0.0, -0.0, 3.0, np.inf, 1e300, 5e-310]])
-    b = np.concatenate([rng.normal(scale=30.0, size=20000), rng.normal(scale=5.0, size=20000),
-                        [0.0, 4.0, -4.0, 1.0, 1e300, 1e-309]])
-    assert [_hypot(x, y) for x, y in zip(a, b)] == [math.hypot(x, y) for x, y in zip(a, b)]
-    assert math.isnan(_hypot(np.nan, 1.0))
