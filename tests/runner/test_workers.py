@@ -357,7 +357,7 @@ def _no_children() -> bool:
 @pytest.mark.parametrize("method", ["fork", "spawn"])
 def test_process_worker_runs_equal_inline(tmp_path, monkeypatch, method):
     # a spawned child imports a fresh runner_helpers: its FakeAdvisor has the class defaults
-    monkeypatch.setattr(cr, "_start_method", lambda: method)
+    monkeypatch.setattr(cw, "start_method", lambda: method)
     monkeypatch.setattr(cosim.advisor, "Advisor", SlowAdvisor)
     monkeypatch.setattr(FakeAdvisor, "target", 2)
     monkeypatch.setattr(FakeAdvisor, "t_on", 10.0)
