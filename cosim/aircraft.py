@@ -1,5 +1,8 @@
 """One JSBSim fixed-wing UAV: load, air-start trimmed, autopilot setpoints in, state out.
 
+Why one long file: it is the only module that imports jsbsim (one adapter per external
+system), so every JSBSim property name and unit conversion lives here and nowhere else.
+
 This is the only cosim module that imports :mod:`jsbsim`. JSBSim works in feet, degrees
 and its own NED/geodetic frames; everything that leaves this module is SI in the
 scenario's local ENU frame (east, north, up metres about a geodetic origin).

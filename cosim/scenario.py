@@ -1,5 +1,8 @@
 """Scenario files: a typed, strictly validated record of everything one run needs.
 
+Why one long file: the scenario is one typed record, and every field's type, unit, range and
+comment stay together where ``cosim show`` and the schema reference read them.
+
 A scenario is TOML. Loading it checks every key (unknown keys, wrong types and out-of-range
 values are errors naming the file, the key path and what was expected, on one line), applies
 ``--set key.path=value`` overrides on top (validated the same way) and returns a frozen

@@ -1,5 +1,8 @@
 """Rerun sink: live streams and ``.rrd`` recordings of a run (the only module importing rerun).
 
+Why one long file: it is the only module that imports rerun (one adapter per external
+system), so the recording's layout, styling, blueprint and viewer launch live together.
+
 What a viewer sees (entity paths, all on the ``sim_time`` timeline in simulated seconds):
 
 ``world`` (3D, ENU metres, z up)
