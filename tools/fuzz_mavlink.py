@@ -37,6 +37,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests" / "mavlink"))
 from mavlink_testkit import Gcs, make_run, make_snapshot  # noqa: E402
 
+from cosim.mission import MissionPath  # noqa: E402
 from cosim.pilot import ManualVelocity, PilotQueue, SelectLeader  # noqa: E402
 from cosim.sinks.mavlink import (  # noqa: E402
     _SETTING_RANGES,
@@ -64,6 +65,13 @@ def seed_messages() -> list:
         M.MAVLink_mission_request_list_message(1, 1, 0),
         M.MAVLink_mission_count_message(1, 1, 3, 0),
         M.MAVLink_mission_clear_all_message(1, 1, 0),
+        M.MAVLink_mission_request_int_message(1, 1, 2, 0),
+        M.MAVLink_mission_request_message(2, 1, 0, 1),
+        M.MAVLink_mission_ack_message(1, 1, 0, 0),
+        M.MAVLink_mission_item_message(1, 1, 0, 3, 16, 0, 1, 0, 0, 0, 0, 33.7, -84.4, 100, 0),
+        M.MAVLink_mission_item_int_message(1, 1, 0, 3, 16, 0, 1, 0, 0, 0, 0, 337756000,
+                                           -843963000, 100, 0),
+        M.MAVLink_mission_write_partial_list_message(1, 1, 0, 2, 0),
         M.MAVLink_file_transfer_protocol_message(0, 1, 1, [0] * 251),
         M.MAVLink_request_data_stream_message(1, 1, 0, 4, 1),
         M.MAVLink_setup_signing_message(1, 1, [7] * 32, 1),
@@ -195,7 +203,10 @@ def _check_open(bridge: MavlinkBridge, cmds: list, ids: tuple[int, ...], out: li
 def fuzz(n_frames: int = 100_000, seed: int = 1) -> FuzzReport:
     """Run the fuzzer; see the module docstring. Deterministic for a given seed."""
     rng = random.Random(seed)
-    run = make_run()
+    # a mission and an area, so that mission item requests are answered with items
+    run = make_run(path=MissionPath.from_waypoints([(0.0, 0.0), (800.0, 0.0), (800.0, 300.0)],
+                                                   speed=20.0, loop=True),
+                   areas=[[(100.0, 100.0), (300.0, 100.0), (200.0, 250.0)]])
     msgs = seed_messages()
     senders = [Gcs(255), Gcs(255, key=KEY), Gcs(17), Gcs(255, key=bytes(32))]
     v1 = M.MAVLink(None, srcSystem=255, srcComponent=190)

@@ -59,6 +59,13 @@ from cosim.sinks.mavlink_frames import (
     split_datagram,
     unix_to_signing_timestamp,
 )
+from cosim.sinks.mavlink_mission import (
+    MissionReply,
+    Missions,
+    build_missions,
+    location_ints,
+    mission_reply,
+)
 from cosim.sinks.mavlink_transport import UdpEndpoint, parse_url
 
 __all__ = [
@@ -119,10 +126,16 @@ DATA_STREAMS: dict[int, tuple[int, ...]] = {
 DATA_STREAMS[M.MAV_DATA_STREAM_ALL] = tuple(m for g in list(DATA_STREAMS.values()) for m in g)
 
 # Capabilities we implement (MAV_PROTOCOL_CAPABILITY, common.xml): MAVLink 2, float params
-# encoded by C cast (as ArduPilot), COMMAND_INT. Not FTP, not missions, not offboard setpoints.
+# encoded by C cast (as ArduPilot), COMMAND_INT, the mission protocol (float and int items)
+# with fence and rally lists: QGroundControl asks for fences and rally points only when
+# these bits are set. Not FTP, not offboard setpoints.
 CAPABILITIES = (M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
                 | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
-                | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT)
+                | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                | M.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
+                | M.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+                | M.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
+                | M.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY)
 
 # MAVLink FTP (https://mavlink.io/en/services/ftp.html): NAK opcode and error code.
 FTP_OPCODE_NAK = 129
@@ -143,7 +156,10 @@ HANDLED = frozenset({
     M.MAVLINK_MSG_ID_RC_CHANNELS_OVERRIDE, M.MAVLINK_MSG_ID_PARAM_REQUEST_LIST,
     M.MAVLINK_MSG_ID_PARAM_REQUEST_READ, M.MAVLINK_MSG_ID_PARAM_SET,
     M.MAVLINK_MSG_ID_MISSION_REQUEST_LIST, M.MAVLINK_MSG_ID_MISSION_COUNT,
-    M.MAVLINK_MSG_ID_MISSION_CLEAR_ALL, M.MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL,
+    M.MAVLINK_MSG_ID_MISSION_CLEAR_ALL, M.MAVLINK_MSG_ID_MISSION_REQUEST_INT,
+    M.MAVLINK_MSG_ID_MISSION_REQUEST, M.MAVLINK_MSG_ID_MISSION_ACK,
+    M.MAVLINK_MSG_ID_MISSION_ITEM, M.MAVLINK_MSG_ID_MISSION_ITEM_INT,
+    M.MAVLINK_MSG_ID_MISSION_WRITE_PARTIAL_LIST, M.MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL,
     M.MAVLINK_MSG_ID_REQUEST_DATA_STREAM, M.MAVLINK_MSG_ID_SETUP_SIGNING,
     M.MAVLINK_MSG_ID_TIMESYNC,
 })
@@ -152,6 +168,19 @@ HANDLED = frozenset({
 # Checksum seeds of the dialect: frames of unknown ids (no CRC_EXTRA) cannot be checked and are
 # dropped as "unknown message ids".
 CRC_EXTRAS: dict[int, int] = {mid: cls.crc_extra for mid, cls in M.mavlink_map.items()}
+
+# Mission-protocol messages, by the request name cosim.sinks.mavlink_mission answers.
+MISSION_REQUESTS: dict[int, str] = {
+    M.MAVLINK_MSG_ID_MISSION_REQUEST_LIST: "request_list",
+    M.MAVLINK_MSG_ID_MISSION_REQUEST_INT: "request_int",
+    M.MAVLINK_MSG_ID_MISSION_REQUEST: "request",
+    M.MAVLINK_MSG_ID_MISSION_COUNT: "count",
+    M.MAVLINK_MSG_ID_MISSION_CLEAR_ALL: "clear_all",
+    M.MAVLINK_MSG_ID_MISSION_ITEM: "item",
+    M.MAVLINK_MSG_ID_MISSION_ITEM_INT: "item",
+    M.MAVLINK_MSG_ID_MISSION_WRITE_PARTIAL_LIST: "write_partial_list",
+    M.MAVLINK_MSG_ID_MISSION_ACK: "ack",
+}
 
 
 # --------------------------------------------------------------------------------------------
@@ -205,6 +234,7 @@ class TeamView:
     spacing_m: float = 0.0
     altitude_layers_m: Mapping[int, float] = field(default_factory=dict)
     intervals_s: Mapping[tuple[int, int], float] = field(default_factory=dict)  # inf = off
+    missions: Mapping[int, Missions] = field(default_factory=dict)  # what each vehicle serves
 
     def role(self, vid: int) -> str:
         if vid != self.leader:
@@ -616,23 +646,8 @@ def decode(inb: Inbound, view: TeamView) -> Decoded:
         return Decoded(replies=tuple((vid, _param_value_msg(view2, vid, idx))
                                      for vid in view.vehicle_ids), settings=new)
 
-    if mid == M.MAVLINK_MSG_ID_MISSION_REQUEST_LIST:
-        tg = _targets(msg.target_system, msg.target_component, view)
-        if not tg:
-            return Decoded(drop="unknown_target")
-        return Decoded(replies=tuple((vid, M.MAVLink_mission_count_message(
-            target_system=inb.sysid, target_component=inb.compid, count=0,
-            mission_type=msg.mission_type)) for vid in tg))
-    if mid in (M.MAVLINK_MSG_ID_MISSION_COUNT, M.MAVLINK_MSG_ID_MISSION_CLEAR_ALL):
-        tg = _targets(msg.target_system, msg.target_component, view)
-        if not tg:
-            return Decoded(drop="unknown_target")
-        # The list stays empty: clearing it (or uploading nothing) succeeds, uploads do not.
-        empty = mid == M.MAVLINK_MSG_ID_MISSION_CLEAR_ALL or msg.count == 0
-        result = M.MAV_MISSION_ACCEPTED if empty else M.MAV_MISSION_UNSUPPORTED
-        return Decoded(replies=tuple((vid, M.MAVLink_mission_ack_message(
-            target_system=inb.sysid, target_component=inb.compid, type=result,
-            mission_type=msg.mission_type)) for vid in tg))
+    if mid in MISSION_REQUESTS:
+        return _decode_mission(inb, view, MISSION_REQUESTS[mid])
 
     if mid == M.MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL:
         tg = _targets(msg.target_system, msg.target_component, view)
@@ -668,6 +683,46 @@ def decode(inb: Inbound, view: TeamView) -> Decoded:
         return Decoded(intervals=tuple((vid, m, iv) for vid in tg for m in ids))
 
     return Decoded(drop="unhandled")
+
+
+_NO_MISSIONS = Missions()
+
+
+def _decode_mission(inb: Inbound, view: TeamView, request: str) -> Decoded:
+    """The mission protocol (cosim.sinks.mavlink_mission): downloads are open to anyone (they
+    only read), uploads are refused to everyone."""
+    msg = inb.msg
+    tg = _targets(msg.target_system, msg.target_component, view)
+    if not tg:
+        return Decoded(drop="unknown_target")
+    mtype = msg.mission_type
+    replies = []
+    for vid in tg:
+        r = mission_reply(request, view.missions.get(vid, _NO_MISSIONS), mtype,
+                          seq=getattr(msg, "seq", 0), count=getattr(msg, "count", 0))
+        if r is not None:
+            replies.append((vid, _mission_message(r, inb)))
+    refused = any(r.get_type() == "MISSION_ACK" and r.type == M.MAV_MISSION_DENIED
+                  for _, r in replies)
+    return Decoded(replies=tuple(replies), drop="mission_write_refused" if refused else "")
+
+
+def _mission_message(r: MissionReply, inb: Inbound) -> Any:
+    """The MAVLink message of a mission reply, addressed to the requester."""
+    to = dict(target_system=inb.sysid, target_component=inb.compid, mission_type=r.mission_type)
+    if r.kind == "count":
+        return M.MAVLink_mission_count_message(count=r.count, **to)
+    if r.kind == "ack":
+        return M.MAVLink_mission_ack_message(type=r.result, **to)
+    it = r.item
+    assert it is not None
+    common = dict(seq=r.seq, frame=it.frame, command=it.command, current=0, autocontinue=1,
+                  param1=it.param1, param2=it.param2, param3=it.param3, param4=it.param4,
+                  z=it.z, **to)
+    if r.kind == "item_int":
+        x, y = location_ints(it)
+        return M.MAVLink_mission_item_int_message(x=x, y=y, **common)
+    return M.MAVLink_mission_item_message(x=it.x, y=it.y, **common)
 
 
 def _param_index(param_id: bytes | str) -> int | None:
@@ -921,6 +976,7 @@ class MavlinkBridge:
         self._run = run
         self._queue = pilot_queue
         self._ids = tuple(run.vehicle_ids)
+        self._missions = build_missions(run)
         self._packers: dict[int, Any] = {}
         for vid in self._ids:
             mav = M.MAVLink(None, srcSystem=vid, srcComponent=COMP_ID)
@@ -1100,7 +1156,7 @@ class MavlinkBridge:
                         gcs_sysid=self.gcs_sysid, signing=self._key is not None,
                         settings=self.settings, spacing_m=float(self._run.spacing_m),
                         altitude_layers_m=self._run.altitude_layers_m,
-                        intervals_s=self._intervals)
+                        intervals_s=self._intervals, missions=self._missions)
 
     def _put(self, cmd: PilotCommand) -> None:
         self.stats["commands"] += 1

@@ -15,11 +15,14 @@ ORIGIN = (47.397742, 8.545594, 488.0)   # lat, lon, MSL alt of the ENU origin
 R_EARTH = 6378137.0
 
 
-def make_run(n: int = 3) -> RunInfo:
-    return RunInfo(name="test", out_dir=None, vehicle_ids=tuple(range(1, n + 1)),
+def make_run(n: int = 3, path=None, areas=(), out_dir=None) -> RunInfo:
+    """A run of ``n`` vehicles; ``path`` a cosim.mission.MissionPath (None: no mission),
+    ``areas`` ENU polygons."""
+    return RunInfo(name="test", out_dir=out_dir, vehicle_ids=tuple(range(1, n + 1)),
                    origin_lat_deg=ORIGIN[0], origin_lon_deg=ORIGIN[1], origin_alt_m=ORIGIN[2],
-                   path=None, spacing_m=40.0, duration_s=60.0, fdm="planar", realtime=False,
-                   altitude_layers_m={i: 100.0 + 10 * i for i in range(1, n + 1)})
+                   path=path, spacing_m=40.0, duration_s=60.0, fdm="planar", realtime=False,
+                   altitude_layers_m={i: 100.0 + 10 * i for i in range(1, n + 1)},
+                   areas_of_interest=tuple(tuple(map(tuple, a)) for a in areas))
 
 
 def make_sample(vid: int, t: float, leader: int, pilot_flown: bool = False) -> VehicleSample:

@@ -239,11 +239,14 @@ def test_message_requests_and_intervals():
     assert d.intervals == () and d.replies[0][1].result == M.MAV_RESULT_UNSUPPORTED
 
 
-def test_autopilot_version_claims_no_ftp():
+def test_autopilot_version_claims_missions_not_ftp():
     m = roundtrip(encode(M.MAVLINK_MSG_ID_AUTOPILOT_VERSION, make_sample(1, 0, 1), 0.0, CTX))
     assert m.capabilities & M.MAV_PROTOCOL_CAPABILITY_MAVLINK2
     assert not m.capabilities & M.MAV_PROTOCOL_CAPABILITY_FTP
-    assert not m.capabilities & M.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+    # QGroundControl downloads fences and rally points only from vehicles that claim them
+    for cap in (M.MAV_PROTOCOL_CAPABILITY_MISSION_INT, M.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE,
+                M.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY):
+        assert m.capabilities & cap
 
 
 def test_autopilot_version_of_pre_release_and_dev_versions(monkeypatch):
@@ -323,3 +326,4 @@ def test_rate_limiter_buckets_and_bound():
     assert len(rl) == 3               # bounded table
     with pytest.raises(ValueError, match="positive"):
         RateLimiter(rate=0)
+
