@@ -280,6 +280,7 @@ class TelemetryContext:
     pilot_flown: bool
     manual_mode: int = MODE_FBWA          # custom mode shown for a pilot-flown leader
     body_rates_radps: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    fence_present: bool = False           # the vehicle serves a fence (areas of interest)
 
 
 def _int(x: float, lo: int, hi: int, nan: int = 0) -> int:
@@ -361,9 +362,14 @@ def encode(msgid: int, v: VehicleSample, t: float, ctx: TelemetryContext) -> Any
                    | M.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
                    | M.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
                    | M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL)
+        # Geofence, as ArduPilot reports it: present when a fence is served, not enabled
+        # (nothing enforces the areas of interest), and healthy always, since a cleared
+        # health bit is what ground stations read as a breach (MAVProxy: "fence breach").
+        fence = M.MAV_SYS_STATUS_GEOFENCE
         return M.MAVLink_sys_status_message(
-            onboard_control_sensors_present=sensors, onboard_control_sensors_enabled=sensors,
-            onboard_control_sensors_health=sensors, load=0, voltage_battery=UINT16_MAX,
+            onboard_control_sensors_present=sensors | (fence if ctx.fence_present else 0),
+            onboard_control_sensors_enabled=sensors,
+            onboard_control_sensors_health=sensors | fence, load=0, voltage_battery=UINT16_MAX,
             current_battery=-1, battery_remaining=-1, drop_rate_comm=0, errors_comm=0,
             errors_count1=0, errors_count2=0, errors_count3=0, errors_count4=0)
     if msgid == M.MAVLINK_MSG_ID_GPS_RAW_INT:
@@ -1212,7 +1218,8 @@ class MavlinkBridge:
             origin_alt_m=self._run.origin_alt_m,
             leader=snap.leader if snap is not None else self._ids[0],
             pilot_flown=snap.pilot_flown if snap is not None else False,
-            manual_mode=self._manual_mode, body_rates_radps=rates)
+            manual_mode=self._manual_mode, body_rates_radps=rates,
+            fence_present=bool(self._missions[vid].fence))
 
     def _send_telemetry(self, vid: int, msgid: int, v: VehicleSample, t: float) -> None:
         self._send(vid, encode(msgid, v, t, self._ctx(vid, v, t)))

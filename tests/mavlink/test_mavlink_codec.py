@@ -327,3 +327,19 @@ def test_rate_limiter_buckets_and_bound():
     with pytest.raises(ValueError, match="positive"):
         RateLimiter(rate=0)
 
+
+def test_sys_status_never_reports_a_fence_breach():
+    """MAVProxy says "fence breach" when the GEOFENCE health bit is clear."""
+    fence = M.MAV_SYS_STATUS_GEOFENCE
+    for present in (False, True):
+        ctx = TelemetryContext(origin_lat_deg=47.0, origin_lon_deg=8.0, origin_alt_m=488.0,
+                               leader=1, pilot_flown=False, fence_present=present)
+        m = roundtrip(encode(M.MAVLINK_MSG_ID_SYS_STATUS, make_sample(1, 0, 1), 0.0, ctx))
+        assert m.onboard_control_sensors_health & fence
+        assert bool(m.onboard_control_sensors_present & fence) == present
+        assert not m.onboard_control_sensors_enabled & fence     # nothing enforces it
+        # every other sensor: present, enabled and healthy alike
+        others = m.onboard_control_sensors_present & ~fence
+        assert others and m.onboard_control_sensors_enabled == others
+        assert m.onboard_control_sensors_health & ~fence == others
+

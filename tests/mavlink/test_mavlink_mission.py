@@ -170,7 +170,7 @@ def test_decode_refuses_uploads_even_from_the_pilot():
 
 
 def test_bridge_serves_its_run():
-    """The bridge builds the lists from its RunInfo."""
+    """The bridge builds the lists from its RunInfo and the fence shows in SYS_STATUS."""
     sent = []
     b = MavlinkBridge(urls=[])
     b.add_listener(lambda vid, msg, data: sent.append((vid, msg, data)))
@@ -187,6 +187,7 @@ def test_bridge_serves_its_run():
     lat, lon = mm.enu_to_latlon(ORIGIN, *WAYPOINTS[3])
     assert (got["MISSION_ITEM_INT"].x, got["MISSION_ITEM_INT"].y) == (round(lat * 1e7),
                                                                       round(lon * 1e7))
+    assert got["SYS_STATUS"].onboard_control_sensors_present & M.MAV_SYS_STATUS_GEOFENCE
     # the frames on the wire check (the new messages' CRC seeds are the dialect's)
     for _, m, data in sent:
         if m.get_type().startswith("MISSION"):
