@@ -75,6 +75,7 @@ __all__ = [
     "Inbound",
     "MavlinkBridge",
     "TeamView",
+    "announcement",
     "decode",
     "encode",
     "load_signing_key",
@@ -442,6 +443,41 @@ def suggestion_text(leader: int, best: int | None, switch_in: float | None,
     if switch_in < 0.5:
         return f"switch to UAV {best} in <1 s"
     return f"switch to UAV {best} in {switch_in:.0f} s"
+
+
+@dataclass(frozen=True)
+class Announcement:
+    """An advisor suggestion as announced to the pilot (STATUSTEXT)."""
+
+    key: tuple[int, int | None, bool]   # (leader, suggested vehicle or None = keep, now)
+    text: str
+    switch_in: float | None             # s to the suggested switch, when announced
+    t: float                            # simulation time of the announcement, s
+
+
+def announcement(prev: Announcement | None, t: float, leader: int, best: int | None,
+                 switch_in: float | None, switch_now: bool) -> Announcement | None:
+    """What to announce for the advice at simulation time ``t`` (s), or None: no news. Pure.
+
+    News is another leader, suggested vehicle or "now" (a suggestion of the leader itself
+    means keep it), or a suggested switching time that moved by more than max(2 s, 25 %) from
+    where the last announcement's countdown has got to. The countdown stops at zero: a switch
+    that is due and still advised is not news again. Never the same text twice in a row.
+    """
+    if best == leader:
+        best = None
+    key = (leader, best, bool(switch_now) and best is not None)
+    text = suggestion_text(leader, best, switch_in, switch_now)
+    if prev is not None:
+        if text == prev.text:
+            return None
+        if key == prev.key:
+            if switch_in is None or prev.switch_in is None:
+                return None
+            predicted = max(0.0, prev.switch_in - (t - prev.t))
+            if abs(switch_in - predicted) <= max(2.0, 0.25 * predicted):
+                return None
+    return Announcement(key, text, switch_in, t)
 
 
 def suggestion_values(t: float, leader: int, best: int | None, switch_in: float | None,
@@ -1003,7 +1039,7 @@ class MavlinkBridge:
         self._manual_last_t = 0.0
         self._manual_mode = MODE_FBWA
         self._suggestion: tuple | None = None
-        self._announced: tuple | None = None   # (key, switch_in, t)
+        self._announced: Announcement | None = None
         self._last_values_t = -math.inf
         self._last_leader: int | None = None
         self._chunk_id = 0
@@ -1103,18 +1139,11 @@ class MavlinkBridge:
         changed = self._suggestion is None or new[:2] + new[3:4] != \
             self._suggestion[:2] + self._suggestion[3:4]
         self._suggestion = new
-        key = (leader, best, switch_now)
-        ann = self._announced
-        announce = ann is None or ann[0] != key
-        if not announce and switch_in is not None and ann[1] is not None:
-            predicted = ann[1] - (t - ann[2])
-            # A countdown that runs as announced is not news; a moved switching time is.
-            announce = abs(switch_in - predicted) > max(2.0, 0.25 * abs(predicted))
-        if announce:
-            self._announced = (key, switch_in, t)
-            self._send_text(leader, suggestion_text(leader, best, switch_in, switch_now),
-                            SEV_NOTICE)
-        if announce or changed:
+        ann = announcement(self._announced, t, leader, best, switch_in, switch_now)
+        if ann is not None:
+            self._announced = ann
+            self._send_text(leader, ann.text, SEV_NOTICE)
+        if ann is not None or changed:
             self._send_values(t)
 
     def on_event(self, event: Event) -> None:

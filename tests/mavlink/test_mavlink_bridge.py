@@ -123,6 +123,26 @@ def test_suggestion_statustext_and_values(bridge_factory, sent):
     assert by_type(sent)["NAMED_VALUE_FLOAT"] == 2 * 6
 
 
+def test_statustext_once_per_advice_change(bridge_factory, sent):
+    """An advice that stays the same for seconds (a due switch the pilot has not made, the
+    pilot-flown leader suggested for itself) is one STATUSTEXT, from the leader's system."""
+    b = bridge_factory()
+    t = fly(b, 0.0, 1.0, leader=3)
+    sent.clear()
+    # (best, switch_in, switch_now) at 10 Hz: a 6 s countdown, then due for 10 s, then the
+    # leader suggested for itself for 10 s, no suggestion, a blip, no suggestion
+    advice = [(2, max(0.0, 6.0 - 0.1 * k), False) for k in range(60)]
+    advice += [(2, 0.0, True)] * 100 + [(3, 0.0, False)] * 100 + [(None, None, False)] * 20
+    advice += [(1, 0.0, False), (None, None, False)]
+    for k, (best, switch_in, now) in enumerate(advice):
+        tk = t + 0.1 * k
+        b.on_advice(tk, FakeSuggestion(tk, 3, best, switch_in, now))
+    texts = [(v, m.text) for v, m in sent if m.get_type() == "STATUSTEXT"]
+    assert texts == [(3, "switch to UAV 2 in 6 s"), (3, "switch to UAV 2 now"),
+                     (3, "keep UAV 3 as leader"), (3, "switch to UAV 1 in <1 s"),
+                     (3, "keep UAV 3 as leader")]
+
+
 def test_leader_change_pushes_params_and_event_text(bridge_factory, sent):
     b = bridge_factory()
     t = fly(b, 0.0, 0.5)

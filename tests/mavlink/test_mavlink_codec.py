@@ -19,6 +19,7 @@ from cosim.sinks.mavlink import (
     Inbound,
     TeamView,
     TelemetryContext,
+    announcement,
     decode,
     encode,
     param_table,
@@ -343,3 +344,21 @@ def test_sys_status_never_reports_a_fence_breach():
         assert others and m.onboard_control_sensors_enabled == others
         assert m.onboard_control_sensors_health & ~fence == others
 
+
+def test_announcement_only_on_news():
+    a = announcement(None, 10.0, 1, 2, 8.0, False)
+    assert a.text == "switch to UAV 2 in 8 s"
+    # the countdown running as announced, then due and still advised: no news
+    for t, left in ((11.0, 7.1), (15.0, 3.0), (18.0, 0.0), (25.0, 0.0), (40.0, 0.0)):
+        assert announcement(a, t, 1, 2, left, False) is None
+    # a moved switching time is
+    assert announcement(a, 12.0, 1, 2, 12.0, False).text == "switch to UAV 2 in 12 s"
+    now = announcement(a, 18.0, 1, 2, 0.0, True)
+    assert now.text == "switch to UAV 2 now"
+    assert announcement(now, 30.0, 1, 2, 0.0, True) is None
+    # "keep" in either form (no suggestion, or the leader itself) is one announcement
+    keep = announcement(now, 31.0, 1, None, None, False)
+    assert keep.text == "keep UAV 1 as leader"
+    assert announcement(keep, 32.0, 1, 1, 0.0, False) is None
+    assert announcement(keep, 33.0, 1, 1, 0.0, True) is None
+    assert announcement(keep, 34.0, 3, None, None, False).text == "keep UAV 3 as leader"
