@@ -31,6 +31,7 @@ import time
 from collections import Counter
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mav2
@@ -66,6 +67,7 @@ from cosim.sinks.mavlink_mission import (
     location_ints,
     mission_reply,
 )
+from cosim.sinks.mavlink_tlog import TLOG_NAME, TlogWriter
 from cosim.sinks.mavlink_transport import UdpEndpoint, parse_url
 
 __all__ = [
@@ -182,6 +184,9 @@ MISSION_REQUESTS: dict[int, str] = {
     M.MAVLINK_MSG_ID_MISSION_WRITE_PARTIAL_LIST: "write_partial_list",
     M.MAVLINK_MSG_ID_MISSION_ACK: "ack",
 }
+
+# Received frames held for the telemetry log between two ticks; more are counted, not logged.
+TLOG_RX_MAX = 4096
 
 
 # --------------------------------------------------------------------------------------------
@@ -910,6 +915,10 @@ class MavlinkBridge:
         must not turn into a long tick.
     sender_rate_hz, sender_burst : float
         Per-sender (host, port) token bucket of datagrams.
+    tlog : bool
+        Write every frame sent and received to ``mavlink.tlog`` in the run folder
+        (:attr:`RunInfo.out_dir`; none when the run has no folder): see
+        :mod:`cosim.sinks.mavlink_tlog`.
     """
 
     def __init__(self, urls: Sequence[str] = ("udpout:127.0.0.1:14550",),
@@ -918,7 +927,7 @@ class MavlinkBridge:
                  rx_queue_size: int = 1024, max_per_tick: int = 64,
                  max_replies_per_tick: int = 128,
                  sender_rate_hz: float = 400.0, sender_burst: float = 800.0,
-                 wall_clock: Callable[[], float] = time.time):
+                 tlog: bool = True, wall_clock: Callable[[], float] = time.time):
         if isinstance(urls, str):
             urls = [urls]
         self._urls = tuple(str(parse_url(u)) for u in urls)
@@ -950,6 +959,11 @@ class MavlinkBridge:
         self.stats: Counter[str] = Counter()
         self._listeners: list[Callable[[int, Any, bytes], None]] = []
         self._endpoints: list[UdpEndpoint] = []
+        self._tlog_wanted = bool(tlog)
+        self._tlog: TlogWriter | None = None
+        self._tlog_rx: list[bytes] = []      # received frames, logged at the next tick
+        self._tlog_lock = threading.Lock()
+        self._t = 0.0                        # simulation time of what is sent now, s
         self._started = False
         self._closed = False
 
@@ -962,6 +976,11 @@ class MavlinkBridge:
     @property
     def endpoints(self) -> tuple[UdpEndpoint, ...]:
         return tuple(self._endpoints)
+
+    @property
+    def tlog_path(self) -> Path | None:
+        """The telemetry log being written, or None."""
+        return self._tlog.path if self._tlog is not None else None
 
     def feed_datagram(self, data: bytes, sender: tuple = ("local", 0)) -> None:
         """Receive one datagram (what each transport's thread calls). Thread-safe.
@@ -977,6 +996,12 @@ class MavlinkBridge:
         frames = split_datagram(data, CRC_EXTRAS)
         if not frames:
             self.stats["no_valid_frame"] += 1
+        if self._tlog is not None and frames:
+            with self._tlog_lock:
+                if len(self._tlog_rx) + len(frames) <= TLOG_RX_MAX:
+                    self._tlog_rx.extend(fr.raw for fr in frames)
+                else:
+                    self.stats["tlog_rx_dropped"] += len(frames)
         for fr in frames:
             self.stats["rx_frames"] += 1
             if fr.msgid not in HANDLED:
@@ -1043,6 +1068,10 @@ class MavlinkBridge:
         self._last_values_t = -math.inf
         self._last_leader: int | None = None
         self._chunk_id = 0
+        if self._tlog_wanted and run.out_dir is not None:
+            out = Path(run.out_dir)
+            out.mkdir(parents=True, exist_ok=True)
+            self._tlog = TlogWriter(out / TLOG_NAME)
         self._started = True
         try:
             for u in self._urls:
@@ -1058,12 +1087,15 @@ class MavlinkBridge:
                     self._endpoints.append(ep)
         except Exception:
             self._close_endpoints()
+            self._close_tlog()
             raise
 
     def on_tick(self, snapshot: Snapshot) -> None:
         """Handle what arrived, run the manual timeout, send the telemetry that is due."""
         t = snapshot.t
         self._snap = snapshot
+        self._t = t
+        self._log_received(t)
         if self._pending_leader is not None:
             vid, t0 = self._pending_leader
             if snapshot.leader == vid or t - t0 > 1.0:
@@ -1122,6 +1154,7 @@ class MavlinkBridge:
         """Announce a changed suggestion (STATUSTEXT) and publish its values."""
         if not self._started:
             return
+        self._t = max(self._t, t)
         best = getattr(suggestion, "best", None)
         switch_in = getattr(suggestion, "switch_in", None)
         switch_now = bool(getattr(suggestion, "switch_now", False))
@@ -1150,6 +1183,7 @@ class MavlinkBridge:
         """Forward failures, warnings and refused MAVLink pilot commands as STATUSTEXT."""
         if not self._started:
             return
+        self._t = max(self._t, event.t)
         vid = event.vehicle if event.vehicle in self._ids else (
             self._snap.leader if self._snap is not None else self._ids[0])
         if event.kind in ("failure", "warning"):
@@ -1169,6 +1203,7 @@ class MavlinkBridge:
         self._closed = True
         try:
             self._close_endpoints()
+            self._close_tlog()
             if any(self.stats.values()):
                 log.info("MAVLink bridge: %s", dict(self.stats))
         except Exception:
@@ -1180,6 +1215,20 @@ class MavlinkBridge:
         for ep in self._endpoints:
             ep.close()
         self._endpoints = []
+
+    def _log_received(self, t: float) -> None:
+        """Write the frames received since the last tick to the telemetry log, at ``t``."""
+        if self._tlog is None:
+            return
+        with self._tlog_lock:
+            frames, self._tlog_rx = self._tlog_rx, []
+        for raw in frames:
+            self._tlog.write(t, raw)
+
+    def _close_tlog(self) -> None:
+        if self._tlog is not None:
+            self._log_received(self._t)
+            self._tlog.close()
 
     def _view(self, t: float) -> TeamView:
         snap = self._snap
@@ -1258,6 +1307,8 @@ class MavlinkBridge:
         for ep in self._endpoints:
             if ep.vehicle is None or ep.vehicle == vid:
                 ep.send(data)
+        if self._tlog is not None:
+            self._tlog.write(self._t, data)
         for fn in self._listeners:
             fn(vid, msg, data)
         self.stats["tx"] += 1

@@ -172,7 +172,7 @@ def test_decode_refuses_uploads_even_from_the_pilot():
 def test_bridge_serves_its_run():
     """The bridge builds the lists from its RunInfo and the fence shows in SYS_STATUS."""
     sent = []
-    b = MavlinkBridge(urls=[])
+    b = MavlinkBridge(urls=[], tlog=False)
     b.add_listener(lambda vid, msg, data: sent.append((vid, msg, data)))
     b.start(run_with(), PilotQueue())
     try:
