@@ -11,9 +11,14 @@ with a :class:`cosim.sinks.mavlink.MavlinkBridge` sending to a MAVProxy started 
 4. with ``--signed``: the bridge requires signing; ``mode AUTO`` without the key must be
    DENIED, then ``signing key PASSPHRASE`` and the same command must be ACCEPTED.
 
-Usage: python tools/mavlink_interop.py [--signed] [--duration 20] [--keep DIR]
+With ``--mission`` it runs the survey scenario instead and checks what MAVProxy's wp and fence
+modules download: ``wp list`` shows home and the scenario's waypoints, ``fence list`` the areas
+of interest, and no "fence breach" is announced.
+
+Usage: python tools/mavlink_interop.py [--signed | --mission] [--duration 20] [--keep DIR]
 Exit code 0 when every check passed; the MAVProxy transcript is printed with ``-v``.
-The tests in tests/mavlink/test_mavlink_mavproxy.py call :func:`mavproxy_session`.
+The tests in tests/mavlink/test_mavlink_mavproxy.py call :func:`mavproxy_session` and
+:func:`mavproxy_mission_session`.
 """
 
 from __future__ import annotations
@@ -68,12 +73,13 @@ class SessionResult:
 
 
 class _Mavproxy:
-    def __init__(self, exe: str, port: int, workdir: Path):
+    def __init__(self, exe: str, port: int, workdir: Path,
+                 modules: str = "mode,signing,param,cmdlong,rc"):
         self.lines: queue.Queue[str] = queue.Queue()
         self.transcript: list[str] = []
         self.p = subprocess.Popen(
             [sys.executable, exe, f"--master=udpin:127.0.0.1:{port}", "--source-system=255",
-             f"--state-basedir={workdir}", "--default-modules=mode,signing,param,cmdlong,rc"],
+             f"--state-basedir={workdir}", f"--default-modules={modules}"],
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
             cwd=workdir, env={**os.environ, "PYTHONUNBUFFERED": "1"})
         threading.Thread(target=self._read, daemon=True).start()
@@ -178,9 +184,96 @@ def mavproxy_session(out_dir: Path, *, signed: bool = False, duration: float = 2
                          wall_s=time.monotonic() - t0)
 
 
+ITEM_RE = re.compile(r"^(\d+) (\d+) (-?\d+\.\d+) (-?\d+\.\d+) (-?\d+\.\d+) p1=(-?[\d.]+)")
+
+
+def _listed(mpx: _Mavproxy, command: str, what: str, timeout: float = 10.0) -> list[tuple]:
+    """Send ``wp list`` or ``fence list``; the items MAVProxy prints, as (command, frame, lat,
+    lon, alt, p1) tuples (``show_and_save``: one line per item after "Requesting N ...")."""
+    start = len(mpx.transcript)
+    mpx.send(command)
+    line = mpx.expect(rf"Requesting (\d+) {what}", timeout)
+    if line is None:
+        return []
+    n = int(re.search(r"Requesting (\d+)", line).group(1))
+    items: list[tuple] = []
+    end = time.monotonic() + timeout
+    while len(items) < n and time.monotonic() < end:
+        if mpx.expect(ITEM_RE.pattern, end - time.monotonic()) is None:
+            break
+        items = [tuple(float(g) for g in m.groups()) for x in mpx.transcript[start:]
+                 if (m := ITEM_RE.match(x))]
+    return items
+
+
+def mavproxy_mission_session(out_dir: Path, *, duration: float = 20.0,
+                             exe: str | None = None) -> SessionResult:
+    """A realtime planar run of the survey scenario watched by MAVProxy's wp and fence
+    modules: ``wp list`` on vehicle 2 must list home and the scenario's waypoints at UAV 2's
+    altitude layer, ``fence list`` the areas of interest, and MAVProxy must never say
+    "fence breach"."""
+    import numpy as np
+
+    from cosim.mission import geodetic_to_enu
+    from cosim.runner import build, build_mission
+    from cosim.scenario import load_scenario
+    from cosim.sinks.mavlink import MavlinkBridge
+
+    exe = exe or find_mavproxy()
+    if exe is None:
+        raise FileNotFoundError("mavproxy.py not found (pip install MAVProxy)")
+    out_dir = Path(out_dir)
+    mpx_dir = out_dir / "mavproxy"
+    mpx_dir.mkdir(parents=True, exist_ok=True)
+    sc = load_scenario("survey", ["fdm=planar", f"duration={duration:g}",
+                                  "advisor.enabled=false", "pilot.actions=[]"])
+    origin = (sc.origin.lat_deg, sc.origin.lon_deg, sc.origin.alt_m)
+    port = _free_udp_port()
+    bridge = MavlinkBridge([f"udpout:127.0.0.1:{port}"])
+    sim = build(sc, out_dir=out_dir / "run", sinks=[bridge], realtime=True, plot=False)
+    checks: dict[str, bool] = {}
+    mpx = _Mavproxy(exe, port, mpx_dir, modules="mode,param,wp,fence")
+    t0 = time.monotonic()
+    th = threading.Thread(target=sim.run, daemon=True)
+    th.start()
+    try:
+        checks["detects all vehicles"] = all(
+            mpx.expect(rf"Detected vehicle {i}:1", 30.0) is not None for i in (1, 2, 3))
+        mpx.send("vehicle 2")
+        mpx.expect(r"Set vehicle 2", 5.0)
+        wps = _listed(mpx, "wp list", "waypoints")
+        layer = next(a.altitude_m for a in sc.aircraft if a.id == 2)
+        want = build_mission(sc).waypoints
+        ok = len(wps) == 1 + len(want) and wps[0][:2] == (16.0, 0.0)
+        if ok:
+            got = geodetic_to_enu(np.array([w[2] for w in wps[1:]]),
+                                  np.array([w[3] for w in wps[1:]]), origin)
+            ok = (bool(np.allclose(got, want, rtol=0, atol=0.05))
+                  and all(w[:2] == (16.0, 3.0) and w[4] == layer for w in wps[1:]))
+        checks["wp list shows the waypoints"] = ok
+        fence = _listed(mpx, "fence list", "fence items")
+        verts = [v for ar in sc.areas_of_interest for v in ar.vertices]
+        ok = len(fence) == len(verts) and all(f[0] == 5001.0 for f in fence)
+        if ok:
+            got = geodetic_to_enu(np.array([f[2] for f in fence]),
+                                  np.array([f[3] for f in fence]), origin)
+            ok = bool(np.allclose(got, verts, rtol=0, atol=0.05))
+        checks["fence list shows the areas"] = ok
+        time.sleep(1.5)      # SYS_STATUS at 1 Hz
+        mpx.drain()
+        checks["no fence breach"] = not any("fence breach" in x for x in mpx.transcript)
+    finally:
+        mpx.close()
+        th.join(timeout=duration + 30)
+    return SessionResult(ok=all(checks.values()), checks=checks, transcript=mpx.transcript,
+                         stats=dict(bridge.stats), wall_s=time.monotonic() - t0)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--signed", action="store_true", help="require MAVLink 2 signing")
+    ap.add_argument("--mission", action="store_true",
+                    help="instead: MAVProxy's wp list and fence list against the survey")
     ap.add_argument("--duration", type=float, default=25.0, help="simulated (= wall) seconds")
     ap.add_argument("--keep", type=Path, help="keep the run folder here")
     ap.add_argument("-v", "--verbose", action="store_true", help="print the MAVProxy transcript")
@@ -190,7 +283,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     with tempfile.TemporaryDirectory() as tmp:
         out = a.keep or Path(tmp)
-        res = mavproxy_session(out, signed=a.signed, duration=a.duration)
+        res = (mavproxy_mission_session(out, duration=a.duration) if a.mission
+               else mavproxy_session(out, signed=a.signed, duration=a.duration))
     if a.verbose:
         print("\n".join(res.transcript))
     for k, v in res.checks.items():

@@ -3,7 +3,9 @@
 Needs MAVProxy (``pip install MAVProxy``); skipped without it. One signed session (about 30 s
 of wall time) covers the issue's MAVProxy checks: it detects every vehicle, the advisor's
 suggestion appears as STATUSTEXT, ``mode AUTO`` on vehicle 2 without the key is DENIED, and with
-``signing key`` it is ACCEPTED and UAV 2 becomes the leader in the run's events.
+``signing key`` it is ACCEPTED and UAV 2 becomes the leader in the run's events. Another
+session (survey) checks that ``wp list`` and ``fence list`` show the scenario's waypoints and
+areas of interest and that MAVProxy announces no fence breach.
 """
 
 from __future__ import annotations
@@ -34,3 +36,11 @@ def test_mavproxy_signed_session(tmp_path):
     res = tool.mavproxy_session(tmp_path, signed=True)
     assert res.ok, f"failed: {res.failed()}\n" + "\n".join(res.transcript[-40:])
     assert res.stats.get("commands", 0) >= 1 and res.stats.get("unauthorized", 0) >= 1
+
+
+def test_mavproxy_lists_the_mission_and_the_fence(tmp_path):
+    tool = _tool()
+    if tool.find_mavproxy() is None:
+        pytest.skip("MAVProxy is not installed (pip install MAVProxy)")
+    res = tool.mavproxy_mission_session(tmp_path)
+    assert res.ok, f"failed: {res.failed()}\n" + "\n".join(res.transcript[-40:])
