@@ -1,13 +1,21 @@
 """MAVLink bridge: every simulated UAV a MAVLink vehicle, the ground station the pilot's interface.
 
-The only module of cosim that imports pymavlink. It has two pure halves and one stateful shell:
+The only module of cosim that imports pymavlink, and long for that reason: every message the
+bridge builds or reads is written here, while the jobs that need no pymavlink live beside it
+(framing and signing, transport, mission lists, telemetry log). Two pure halves and one
+stateful shell:
 
 * :func:`encode` — one telemetry message of one vehicle from a :class:`VehicleSample` and the
   simulation time (no sockets, no clocks);
 * :func:`decode` — one received message, with what the bridge knows (:class:`TeamView`), to a
   :class:`Decoded` record of effects: pilot commands, replies, stream-rate changes;
 * :class:`MavlinkBridge` — the :class:`cosim.sinks.Sink`: receive threads, signing, rate
-  limits, the telemetry schedule on simulation time, the manual-control timeout.
+  limits, the telemetry schedule on simulation time, the manual-control timeout, the
+  announcements of the advice (:func:`announcement`, pure) and the telemetry log.
+
+The mission, fence and rally lists and the mission protocol's answers are in
+:mod:`cosim.sinks.mavlink_mission` (pure, without pymavlink), the .tlog format in
+:mod:`cosim.sinks.mavlink_tlog`; see docs/mavlink.md for what a ground station sees.
 
 Mode mapping (ArduPlane custom modes, ``PLANE_MODE`` in ardupilotmega.xml, so ground stations
 print familiar names): the autonomous leader reports AUTO (10), a pilot-flown leader FBWA (5)
