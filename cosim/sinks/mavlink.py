@@ -1,13 +1,21 @@
 """MAVLink bridge: every simulated UAV a MAVLink vehicle, the ground station the pilot's interface.
 
-The only module of cosim that imports pymavlink. It has two pure halves and one stateful shell:
+The only module of cosim that imports pymavlink, and long for that reason: every message the
+bridge builds or reads is written here, while the jobs that need no pymavlink live beside it
+(framing and signing, transport, mission lists, telemetry log). Two pure halves and one
+stateful shell:
 
 * :func:`encode` — one telemetry message of one vehicle from a :class:`VehicleSample` and the
   simulation time (no sockets, no clocks);
 * :func:`decode` — one received message, with what the bridge knows (:class:`TeamView`), to a
   :class:`Decoded` record of effects: pilot commands, replies, stream-rate changes;
 * :class:`MavlinkBridge` — the :class:`cosim.sinks.Sink`: receive threads, signing, rate
-  limits, the telemetry schedule on simulation time, the manual-control timeout.
+  limits, the telemetry schedule on simulation time, the manual-control timeout, the
+  announcements of the advice (:func:`announcement`, pure) and the telemetry log.
+
+The mission, fence and rally lists and the mission protocol's answers are in
+:mod:`cosim.sinks.mavlink_mission` (pure, without pymavlink), the .tlog format in
+:mod:`cosim.sinks.mavlink_tlog`; see docs/mavlink.md for what a ground station sees.
 
 Mode mapping (ArduPlane custom modes, ``PLANE_MODE`` in ardupilotmega.xml, so ground stations
 print familiar names): the autonomous leader reports AUTO (10), a pilot-flown leader FBWA (5)
@@ -31,6 +39,7 @@ import time
 from collections import Counter
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mav2
@@ -59,6 +68,14 @@ from cosim.sinks.mavlink_frames import (
     split_datagram,
     unix_to_signing_timestamp,
 )
+from cosim.sinks.mavlink_mission import (
+    MissionReply,
+    Missions,
+    build_missions,
+    location_ints,
+    mission_reply,
+)
+from cosim.sinks.mavlink_tlog import TLOG_NAME, TlogWriter
 from cosim.sinks.mavlink_transport import UdpEndpoint, parse_url
 
 __all__ = [
@@ -68,6 +85,7 @@ __all__ = [
     "Inbound",
     "MavlinkBridge",
     "TeamView",
+    "announcement",
     "decode",
     "encode",
     "load_signing_key",
@@ -119,10 +137,16 @@ DATA_STREAMS: dict[int, tuple[int, ...]] = {
 DATA_STREAMS[M.MAV_DATA_STREAM_ALL] = tuple(m for g in list(DATA_STREAMS.values()) for m in g)
 
 # Capabilities we implement (MAV_PROTOCOL_CAPABILITY, common.xml): MAVLink 2, float params
-# encoded by C cast (as ArduPilot), COMMAND_INT. Not FTP, not missions, not offboard setpoints.
+# encoded by C cast (as ArduPilot), COMMAND_INT, the mission protocol (float and int items)
+# with fence and rally lists: QGroundControl asks for fences and rally points only when
+# these bits are set. Not FTP, not offboard setpoints.
 CAPABILITIES = (M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
                 | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
-                | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT)
+                | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                | M.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
+                | M.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+                | M.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
+                | M.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY)
 
 # MAVLink FTP (https://mavlink.io/en/services/ftp.html): NAK opcode and error code.
 FTP_OPCODE_NAK = 129
@@ -143,7 +167,10 @@ HANDLED = frozenset({
     M.MAVLINK_MSG_ID_RC_CHANNELS_OVERRIDE, M.MAVLINK_MSG_ID_PARAM_REQUEST_LIST,
     M.MAVLINK_MSG_ID_PARAM_REQUEST_READ, M.MAVLINK_MSG_ID_PARAM_SET,
     M.MAVLINK_MSG_ID_MISSION_REQUEST_LIST, M.MAVLINK_MSG_ID_MISSION_COUNT,
-    M.MAVLINK_MSG_ID_MISSION_CLEAR_ALL, M.MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL,
+    M.MAVLINK_MSG_ID_MISSION_CLEAR_ALL, M.MAVLINK_MSG_ID_MISSION_REQUEST_INT,
+    M.MAVLINK_MSG_ID_MISSION_REQUEST, M.MAVLINK_MSG_ID_MISSION_ACK,
+    M.MAVLINK_MSG_ID_MISSION_ITEM, M.MAVLINK_MSG_ID_MISSION_ITEM_INT,
+    M.MAVLINK_MSG_ID_MISSION_WRITE_PARTIAL_LIST, M.MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL,
     M.MAVLINK_MSG_ID_REQUEST_DATA_STREAM, M.MAVLINK_MSG_ID_SETUP_SIGNING,
     M.MAVLINK_MSG_ID_TIMESYNC,
 })
@@ -152,6 +179,22 @@ HANDLED = frozenset({
 # Checksum seeds of the dialect: frames of unknown ids (no CRC_EXTRA) cannot be checked and are
 # dropped as "unknown message ids".
 CRC_EXTRAS: dict[int, int] = {mid: cls.crc_extra for mid, cls in M.mavlink_map.items()}
+
+# Mission-protocol messages, by the request name cosim.sinks.mavlink_mission answers.
+MISSION_REQUESTS: dict[int, str] = {
+    M.MAVLINK_MSG_ID_MISSION_REQUEST_LIST: "request_list",
+    M.MAVLINK_MSG_ID_MISSION_REQUEST_INT: "request_int",
+    M.MAVLINK_MSG_ID_MISSION_REQUEST: "request",
+    M.MAVLINK_MSG_ID_MISSION_COUNT: "count",
+    M.MAVLINK_MSG_ID_MISSION_CLEAR_ALL: "clear_all",
+    M.MAVLINK_MSG_ID_MISSION_ITEM: "item",
+    M.MAVLINK_MSG_ID_MISSION_ITEM_INT: "item",
+    M.MAVLINK_MSG_ID_MISSION_WRITE_PARTIAL_LIST: "write_partial_list",
+    M.MAVLINK_MSG_ID_MISSION_ACK: "ack",
+}
+
+# Received frames held for the telemetry log between two ticks; more are counted, not logged.
+TLOG_RX_MAX = 4096
 
 
 # --------------------------------------------------------------------------------------------
@@ -205,6 +248,7 @@ class TeamView:
     spacing_m: float = 0.0
     altitude_layers_m: Mapping[int, float] = field(default_factory=dict)
     intervals_s: Mapping[tuple[int, int], float] = field(default_factory=dict)  # inf = off
+    missions: Mapping[int, Missions] = field(default_factory=dict)  # what each vehicle serves
 
     def role(self, vid: int) -> str:
         if vid != self.leader:
@@ -250,6 +294,7 @@ class TelemetryContext:
     pilot_flown: bool
     manual_mode: int = MODE_FBWA          # custom mode shown for a pilot-flown leader
     body_rates_radps: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    fence_present: bool = False           # the vehicle serves a fence (areas of interest)
 
 
 def _int(x: float, lo: int, hi: int, nan: int = 0) -> int:
@@ -331,9 +376,14 @@ def encode(msgid: int, v: VehicleSample, t: float, ctx: TelemetryContext) -> Any
                    | M.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
                    | M.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
                    | M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL)
+        # Geofence, as ArduPilot reports it: present when a fence is served, not enabled
+        # (nothing enforces the areas of interest), and healthy always, since a cleared
+        # health bit is what ground stations read as a breach (MAVProxy: "fence breach").
+        fence = M.MAV_SYS_STATUS_GEOFENCE
         return M.MAVLink_sys_status_message(
-            onboard_control_sensors_present=sensors, onboard_control_sensors_enabled=sensors,
-            onboard_control_sensors_health=sensors, load=0, voltage_battery=UINT16_MAX,
+            onboard_control_sensors_present=sensors | (fence if ctx.fence_present else 0),
+            onboard_control_sensors_enabled=sensors,
+            onboard_control_sensors_health=sensors | fence, load=0, voltage_battery=UINT16_MAX,
             current_battery=-1, battery_remaining=-1, drop_rate_comm=0, errors_comm=0,
             errors_count1=0, errors_count2=0, errors_count3=0, errors_count4=0)
     if msgid == M.MAVLINK_MSG_ID_GPS_RAW_INT:
@@ -406,6 +456,41 @@ def suggestion_text(leader: int, best: int | None, switch_in: float | None,
     if switch_in < 0.5:
         return f"switch to UAV {best} in <1 s"
     return f"switch to UAV {best} in {switch_in:.0f} s"
+
+
+@dataclass(frozen=True)
+class Announcement:
+    """An advisor suggestion as announced to the pilot (STATUSTEXT)."""
+
+    key: tuple[int, int | None, bool]   # (leader, suggested vehicle or None = keep, now)
+    text: str
+    switch_in: float | None             # s to the suggested switch, when announced
+    t: float                            # simulation time of the announcement, s
+
+
+def announcement(prev: Announcement | None, t: float, leader: int, best: int | None,
+                 switch_in: float | None, switch_now: bool) -> Announcement | None:
+    """What to announce for the advice at simulation time ``t`` (s), or None: no news. Pure.
+
+    News is another leader, suggested vehicle or "now" (a suggestion of the leader itself
+    means keep it), or a suggested switching time that moved by more than max(2 s, 25 %) from
+    where the last announcement's countdown has got to. The countdown stops at zero: a switch
+    that is due and still advised is not news again. Never the same text twice in a row.
+    """
+    if best == leader:
+        best = None
+    key = (leader, best, bool(switch_now) and best is not None)
+    text = suggestion_text(leader, best, switch_in, switch_now)
+    if prev is not None:
+        if text == prev.text:
+            return None
+        if key == prev.key:
+            if switch_in is None or prev.switch_in is None:
+                return None
+            predicted = max(0.0, prev.switch_in - (t - prev.t))
+            if abs(switch_in - predicted) <= max(2.0, 0.25 * predicted):
+                return None
+    return Announcement(key, text, switch_in, t)
 
 
 def suggestion_values(t: float, leader: int, best: int | None, switch_in: float | None,
@@ -616,23 +701,8 @@ def decode(inb: Inbound, view: TeamView) -> Decoded:
         return Decoded(replies=tuple((vid, _param_value_msg(view2, vid, idx))
                                      for vid in view.vehicle_ids), settings=new)
 
-    if mid == M.MAVLINK_MSG_ID_MISSION_REQUEST_LIST:
-        tg = _targets(msg.target_system, msg.target_component, view)
-        if not tg:
-            return Decoded(drop="unknown_target")
-        return Decoded(replies=tuple((vid, M.MAVLink_mission_count_message(
-            target_system=inb.sysid, target_component=inb.compid, count=0,
-            mission_type=msg.mission_type)) for vid in tg))
-    if mid in (M.MAVLINK_MSG_ID_MISSION_COUNT, M.MAVLINK_MSG_ID_MISSION_CLEAR_ALL):
-        tg = _targets(msg.target_system, msg.target_component, view)
-        if not tg:
-            return Decoded(drop="unknown_target")
-        # The list stays empty: clearing it (or uploading nothing) succeeds, uploads do not.
-        empty = mid == M.MAVLINK_MSG_ID_MISSION_CLEAR_ALL or msg.count == 0
-        result = M.MAV_MISSION_ACCEPTED if empty else M.MAV_MISSION_UNSUPPORTED
-        return Decoded(replies=tuple((vid, M.MAVLink_mission_ack_message(
-            target_system=inb.sysid, target_component=inb.compid, type=result,
-            mission_type=msg.mission_type)) for vid in tg))
+    if mid in MISSION_REQUESTS:
+        return _decode_mission(inb, view, MISSION_REQUESTS[mid])
 
     if mid == M.MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL:
         tg = _targets(msg.target_system, msg.target_component, view)
@@ -668,6 +738,46 @@ def decode(inb: Inbound, view: TeamView) -> Decoded:
         return Decoded(intervals=tuple((vid, m, iv) for vid in tg for m in ids))
 
     return Decoded(drop="unhandled")
+
+
+_NO_MISSIONS = Missions()
+
+
+def _decode_mission(inb: Inbound, view: TeamView, request: str) -> Decoded:
+    """The mission protocol (cosim.sinks.mavlink_mission): downloads are open to anyone (they
+    only read), uploads are refused to everyone."""
+    msg = inb.msg
+    tg = _targets(msg.target_system, msg.target_component, view)
+    if not tg:
+        return Decoded(drop="unknown_target")
+    mtype = msg.mission_type
+    replies = []
+    for vid in tg:
+        r = mission_reply(request, view.missions.get(vid, _NO_MISSIONS), mtype,
+                          seq=getattr(msg, "seq", 0), count=getattr(msg, "count", 0))
+        if r is not None:
+            replies.append((vid, _mission_message(r, inb)))
+    refused = any(r.get_type() == "MISSION_ACK" and r.type == M.MAV_MISSION_DENIED
+                  for _, r in replies)
+    return Decoded(replies=tuple(replies), drop="mission_write_refused" if refused else "")
+
+
+def _mission_message(r: MissionReply, inb: Inbound) -> Any:
+    """The MAVLink message of a mission reply, addressed to the requester."""
+    to = dict(target_system=inb.sysid, target_component=inb.compid, mission_type=r.mission_type)
+    if r.kind == "count":
+        return M.MAVLink_mission_count_message(count=r.count, **to)
+    if r.kind == "ack":
+        return M.MAVLink_mission_ack_message(type=r.result, **to)
+    it = r.item
+    assert it is not None
+    common = dict(seq=r.seq, frame=it.frame, command=it.command, current=0, autocontinue=1,
+                  param1=it.param1, param2=it.param2, param3=it.param3, param4=it.param4,
+                  z=it.z, **to)
+    if r.kind == "item_int":
+        x, y = location_ints(it)
+        return M.MAVLink_mission_item_int_message(x=x, y=y, **common)
+    return M.MAVLink_mission_item_message(x=it.x, y=it.y, **common)
 
 
 def _param_index(param_id: bytes | str) -> int | None:
@@ -813,6 +923,10 @@ class MavlinkBridge:
         must not turn into a long tick.
     sender_rate_hz, sender_burst : float
         Per-sender (host, port) token bucket of datagrams.
+    tlog : bool
+        Write every frame sent and received to ``mavlink.tlog`` in the run folder
+        (:attr:`RunInfo.out_dir`; none when the run has no folder): see
+        :mod:`cosim.sinks.mavlink_tlog`.
     """
 
     def __init__(self, urls: Sequence[str] = ("udpout:127.0.0.1:14550",),
@@ -821,7 +935,7 @@ class MavlinkBridge:
                  rx_queue_size: int = 1024, max_per_tick: int = 64,
                  max_replies_per_tick: int = 128,
                  sender_rate_hz: float = 400.0, sender_burst: float = 800.0,
-                 wall_clock: Callable[[], float] = time.time):
+                 tlog: bool = True, wall_clock: Callable[[], float] = time.time):
         if isinstance(urls, str):
             urls = [urls]
         self._urls = tuple(str(parse_url(u)) for u in urls)
@@ -853,6 +967,11 @@ class MavlinkBridge:
         self.stats: Counter[str] = Counter()
         self._listeners: list[Callable[[int, Any, bytes], None]] = []
         self._endpoints: list[UdpEndpoint] = []
+        self._tlog_wanted = bool(tlog)
+        self._tlog: TlogWriter | None = None
+        self._tlog_rx: list[bytes] = []      # received frames, logged at the next tick
+        self._tlog_lock = threading.Lock()
+        self._t = 0.0                        # simulation time of what is sent now, s
         self._started = False
         self._closed = False
 
@@ -865,6 +984,11 @@ class MavlinkBridge:
     @property
     def endpoints(self) -> tuple[UdpEndpoint, ...]:
         return tuple(self._endpoints)
+
+    @property
+    def tlog_path(self) -> Path | None:
+        """The telemetry log being written, or None."""
+        return self._tlog.path if self._tlog is not None else None
 
     def feed_datagram(self, data: bytes, sender: tuple = ("local", 0)) -> None:
         """Receive one datagram (what each transport's thread calls). Thread-safe.
@@ -880,6 +1004,12 @@ class MavlinkBridge:
         frames = split_datagram(data, CRC_EXTRAS)
         if not frames:
             self.stats["no_valid_frame"] += 1
+        if self._tlog is not None and frames:
+            with self._tlog_lock:
+                if len(self._tlog_rx) + len(frames) <= TLOG_RX_MAX:
+                    self._tlog_rx.extend(fr.raw for fr in frames)
+                else:
+                    self.stats["tlog_rx_dropped"] += len(frames)
         for fr in frames:
             self.stats["rx_frames"] += 1
             if fr.msgid not in HANDLED:
@@ -921,6 +1051,7 @@ class MavlinkBridge:
         self._run = run
         self._queue = pilot_queue
         self._ids = tuple(run.vehicle_ids)
+        self._missions = build_missions(run)
         self._packers: dict[int, Any] = {}
         for vid in self._ids:
             mav = M.MAVLink(None, srcSystem=vid, srcComponent=COMP_ID)
@@ -941,10 +1072,14 @@ class MavlinkBridge:
         self._manual_last_t = 0.0
         self._manual_mode = MODE_FBWA
         self._suggestion: tuple | None = None
-        self._announced: tuple | None = None   # (key, switch_in, t)
+        self._announced: Announcement | None = None
         self._last_values_t = -math.inf
         self._last_leader: int | None = None
         self._chunk_id = 0
+        if self._tlog_wanted and run.out_dir is not None:
+            out = Path(run.out_dir)
+            out.mkdir(parents=True, exist_ok=True)
+            self._tlog = TlogWriter(out / TLOG_NAME)
         self._started = True
         try:
             for u in self._urls:
@@ -960,12 +1095,15 @@ class MavlinkBridge:
                     self._endpoints.append(ep)
         except Exception:
             self._close_endpoints()
+            self._close_tlog()
             raise
 
     def on_tick(self, snapshot: Snapshot) -> None:
         """Handle what arrived, run the manual timeout, send the telemetry that is due."""
         t = snapshot.t
         self._snap = snapshot
+        self._t = t
+        self._log_received(t)
         if self._pending_leader is not None:
             vid, t0 = self._pending_leader
             if snapshot.leader == vid or t - t0 > 1.0:
@@ -1024,6 +1162,7 @@ class MavlinkBridge:
         """Announce a changed suggestion (STATUSTEXT) and publish its values."""
         if not self._started:
             return
+        self._t = max(self._t, t)
         best = getattr(suggestion, "best", None)
         switch_in = getattr(suggestion, "switch_in", None)
         switch_now = bool(getattr(suggestion, "switch_now", False))
@@ -1041,24 +1180,18 @@ class MavlinkBridge:
         changed = self._suggestion is None or new[:2] + new[3:4] != \
             self._suggestion[:2] + self._suggestion[3:4]
         self._suggestion = new
-        key = (leader, best, switch_now)
-        ann = self._announced
-        announce = ann is None or ann[0] != key
-        if not announce and switch_in is not None and ann[1] is not None:
-            predicted = ann[1] - (t - ann[2])
-            # A countdown that runs as announced is not news; a moved switching time is.
-            announce = abs(switch_in - predicted) > max(2.0, 0.25 * abs(predicted))
-        if announce:
-            self._announced = (key, switch_in, t)
-            self._send_text(leader, suggestion_text(leader, best, switch_in, switch_now),
-                            SEV_NOTICE)
-        if announce or changed:
+        ann = announcement(self._announced, t, leader, best, switch_in, switch_now)
+        if ann is not None:
+            self._announced = ann
+            self._send_text(leader, ann.text, SEV_NOTICE)
+        if ann is not None or changed:
             self._send_values(t)
 
     def on_event(self, event: Event) -> None:
         """Forward failures, warnings and refused MAVLink pilot commands as STATUSTEXT."""
         if not self._started:
             return
+        self._t = max(self._t, event.t)
         vid = event.vehicle if event.vehicle in self._ids else (
             self._snap.leader if self._snap is not None else self._ids[0])
         if event.kind in ("failure", "warning"):
@@ -1078,6 +1211,7 @@ class MavlinkBridge:
         self._closed = True
         try:
             self._close_endpoints()
+            self._close_tlog()
             if any(self.stats.values()):
                 log.info("MAVLink bridge: %s", dict(self.stats))
         except Exception:
@@ -1090,6 +1224,20 @@ class MavlinkBridge:
             ep.close()
         self._endpoints = []
 
+    def _log_received(self, t: float) -> None:
+        """Write the frames received since the last tick to the telemetry log, at ``t``."""
+        if self._tlog is None:
+            return
+        with self._tlog_lock:
+            frames, self._tlog_rx = self._tlog_rx, []
+        for raw in frames:
+            self._tlog.write(t, raw)
+
+    def _close_tlog(self) -> None:
+        if self._tlog is not None:
+            self._log_received(self._t)
+            self._tlog.close()
+
     def _view(self, t: float) -> TeamView:
         snap = self._snap
         leader = snap.leader if snap is not None else self._ids[0]
@@ -1100,7 +1248,7 @@ class MavlinkBridge:
                         gcs_sysid=self.gcs_sysid, signing=self._key is not None,
                         settings=self.settings, spacing_m=float(self._run.spacing_m),
                         altitude_layers_m=self._run.altitude_layers_m,
-                        intervals_s=self._intervals)
+                        intervals_s=self._intervals, missions=self._missions)
 
     def _put(self, cmd: PilotCommand) -> None:
         self.stats["commands"] += 1
@@ -1156,7 +1304,8 @@ class MavlinkBridge:
             origin_alt_m=self._run.origin_alt_m,
             leader=snap.leader if snap is not None else self._ids[0],
             pilot_flown=snap.pilot_flown if snap is not None else False,
-            manual_mode=self._manual_mode, body_rates_radps=rates)
+            manual_mode=self._manual_mode, body_rates_radps=rates,
+            fence_present=bool(self._missions[vid].fence))
 
     def _send_telemetry(self, vid: int, msgid: int, v: VehicleSample, t: float) -> None:
         self._send(vid, encode(msgid, v, t, self._ctx(vid, v, t)))
@@ -1166,6 +1315,8 @@ class MavlinkBridge:
         for ep in self._endpoints:
             if ep.vehicle is None or ep.vehicle == vid:
                 ep.send(data)
+        if self._tlog is not None:
+            self._tlog.write(self._t, data)
         for fn in self._listeners:
             fn(vid, msg, data)
         self.stats["tx"] += 1

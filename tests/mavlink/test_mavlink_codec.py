@@ -19,6 +19,7 @@ from cosim.sinks.mavlink import (
     Inbound,
     TeamView,
     TelemetryContext,
+    announcement,
     decode,
     encode,
     param_table,
@@ -239,11 +240,14 @@ def test_message_requests_and_intervals():
     assert d.intervals == () and d.replies[0][1].result == M.MAV_RESULT_UNSUPPORTED
 
 
-def test_autopilot_version_claims_no_ftp():
+def test_autopilot_version_claims_missions_not_ftp():
     m = roundtrip(encode(M.MAVLINK_MSG_ID_AUTOPILOT_VERSION, make_sample(1, 0, 1), 0.0, CTX))
     assert m.capabilities & M.MAV_PROTOCOL_CAPABILITY_MAVLINK2
     assert not m.capabilities & M.MAV_PROTOCOL_CAPABILITY_FTP
-    assert not m.capabilities & M.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+    # QGroundControl downloads fences and rally points only from vehicles that claim them
+    for cap in (M.MAV_PROTOCOL_CAPABILITY_MISSION_INT, M.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE,
+                M.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY):
+        assert m.capabilities & cap
 
 
 def test_autopilot_version_of_pre_release_and_dev_versions(monkeypatch):
@@ -323,3 +327,38 @@ def test_rate_limiter_buckets_and_bound():
     assert len(rl) == 3               # bounded table
     with pytest.raises(ValueError, match="positive"):
         RateLimiter(rate=0)
+
+
+def test_sys_status_never_reports_a_fence_breach():
+    """MAVProxy says "fence breach" when the GEOFENCE health bit is clear."""
+    fence = M.MAV_SYS_STATUS_GEOFENCE
+    for present in (False, True):
+        ctx = TelemetryContext(origin_lat_deg=47.0, origin_lon_deg=8.0, origin_alt_m=488.0,
+                               leader=1, pilot_flown=False, fence_present=present)
+        m = roundtrip(encode(M.MAVLINK_MSG_ID_SYS_STATUS, make_sample(1, 0, 1), 0.0, ctx))
+        assert m.onboard_control_sensors_health & fence
+        assert bool(m.onboard_control_sensors_present & fence) == present
+        assert not m.onboard_control_sensors_enabled & fence     # nothing enforces it
+        # every other sensor: present, enabled and healthy alike
+        others = m.onboard_control_sensors_present & ~fence
+        assert others and m.onboard_control_sensors_enabled == others
+        assert m.onboard_control_sensors_health & ~fence == others
+
+
+def test_announcement_only_on_news():
+    a = announcement(None, 10.0, 1, 2, 8.0, False)
+    assert a.text == "switch to UAV 2 in 8 s"
+    # the countdown running as announced, then due and still advised: no news
+    for t, left in ((11.0, 7.1), (15.0, 3.0), (18.0, 0.0), (25.0, 0.0), (40.0, 0.0)):
+        assert announcement(a, t, 1, 2, left, False) is None
+    # a moved switching time is
+    assert announcement(a, 12.0, 1, 2, 12.0, False).text == "switch to UAV 2 in 12 s"
+    now = announcement(a, 18.0, 1, 2, 0.0, True)
+    assert now.text == "switch to UAV 2 now"
+    assert announcement(now, 30.0, 1, 2, 0.0, True) is None
+    # "keep" in either form (no suggestion, or the leader itself) is one announcement
+    keep = announcement(now, 31.0, 1, None, None, False)
+    assert keep.text == "keep UAV 1 as leader"
+    assert announcement(keep, 32.0, 1, 1, 0.0, False) is None
+    assert announcement(keep, 33.0, 1, 1, 0.0, True) is None
+    assert announcement(keep, 34.0, 3, None, None, False).text == "keep UAV 3 as leader"
