@@ -68,7 +68,7 @@ def enu_to_latlon(origin: tuple[float, float, float], east_m: float, north_m: fl
     """WGS84 latitude and longitude (deg) of a local ENU point at the origin's height.
 
     The one place this module converts coordinates, with the project's exact WGS84 geodesy
-    (:meth:`cosim.aircraft.GeoOrigin.enu_to_geodetic`).
+    (:meth:`cosim.geo.GeoOrigin.enu_to_geodetic`).
 
     Parameters
     ----------
@@ -77,7 +77,7 @@ def enu_to_latlon(origin: tuple[float, float, float], east_m: float, north_m: fl
     east_m, north_m : float
         The point, m.
     """
-    from cosim.aircraft import GeoOrigin
+    from cosim.geo import GeoOrigin
 
     lat, lon, _ = GeoOrigin(*origin).enu_to_geodetic(east_m, north_m, 0.0)
     return lat, lon
