@@ -45,7 +45,7 @@ import numpy as np
 from numba import njit
 
 from cosim.mission import _HEADER, _ROW, MissionPath, path_state
-from cosim.timing._engine import _base_steps as _base_steps_py
+from cosim.timing import _engine
 from cosim.timing.system import _check_step, grid_args
 
 __all__ = [
@@ -172,20 +172,19 @@ def _table_put(data, tb, cap, t):
     return i
 
 
-# The engine's count of its grid's base nodes (cosim.timing._engine._base_steps, a template
-# the engine compiles into its own kernels), compiled for the table's fill.
-_base_steps = njit(cache=True, nogil=True, inline="always")(_base_steps_py)
+# The engine's walk of its grid (templates it compiles into its own kernels), compiled for
+# the table's fill: the table's times are the grid's by construction.
+_base_steps = njit(cache=True, nogil=True, inline="always")(_engine._base_steps)
+_base_node = njit(cache=True, nogil=True, inline="always")(_engine._base_node)
 
 
 @njit(cache=True, nogil=True)
 def _tabulate(data, t0, tf, step, k1, far):
-    """Fill the table with the grid's times as the engine forms them (cosim.timing._engine
-    _grid: nodes t0 + k step up to k1, then t1 + m far, the last tf; midpoints t + 0.5 h), as
-    many as fit."""
+    """Fill the table with the engine's grid on [t0, tf]: its base nodes (the walk of
+    cosim.timing._engine._grid) and the midpoints t + 0.5 h of their steps, as many as fit."""
     tb = _table_at(data)
     cap = int(data[tb + _TB_CAP])
-    t1 = t0 + k1 * step
-    k_base, k1 = _base_steps(t0, tf, step, k1, far)
+    k_base, k1, t1 = _base_steps(t0, tf, step, k1, far)
     data[tb] = 0.0
     data[tb + 1] = t0
     data[tb + 2] = 2.0 / step
@@ -197,12 +196,7 @@ def _tabulate(data, t0, tf, step, k1, far):
     n = _table_put(data, tb, cap, t0) + 1
     a = t0
     for k in range(1, k_base + 1):
-        if k == k_base:
-            b = tf
-        elif k <= k1:
-            b = t0 + k * step
-        else:
-            b = t1 + (k - k1) * far
+        b = _base_node(k, k_base, k1, t0, t1, tf, step, far)
         n = max(n, _table_put(data, tb, cap, a + 0.5 * (b - a)) + 1)   # the step's midpoint
         n = max(n, _table_put(data, tb, cap, b) + 1)
         a = b

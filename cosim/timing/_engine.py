@@ -47,9 +47,10 @@ FD_REL = 6e-6
 
 
 def _base_steps(t0, tf, step, k1, far):
-    """(k_base, k1) of _grid's base nodes on [t0, tf]: their number of steps, and how many of
-    them are fine steps (all of them where tf <= t0 + k1 step). cosim.formation's path table
-    counts the grid's nodes with it too."""
+    """(k_base, k1, t1) of _grid's base nodes on [t0, tf]: their number of steps, how many of
+    them are fine steps (all of them where tf <= t0 + k1 step), and t1 = t0 + k1 step (k1 as
+    given), where the far steps start. With :func:`_base_node` the grid's walk, which
+    cosim.formation's path table takes its times from too."""
     t1 = t0 + k1 * step
     n_far = (tf - t1) / far
     tol = 1e-9 * (k1 + n_far)   # a last step shorter than this fraction of one is dropped
@@ -61,7 +62,17 @@ def _base_steps(t0, tf, step, k1, far):
         k1 = k_base
     if k_base < 1:
         k_base = 1
-    return k_base, k1
+    return k_base, k1, t1
+
+
+def _base_node(k, k_base, k1, t0, t1, tf, step, far):
+    """Time of _grid's base node k, 1 <= k <= k_base ((k_base, k1, t1) of _base_steps):
+    t0 + k step up to k1, then t1 + (k - k1) far, the last tf."""
+    if k == k_base:
+        return tf
+    if k <= k1:
+        return t0 + k * step
+    return t1 + (k - k1) * far
 
 
 def _grid(seq, tau, t0, tf, step, k1, far, T, modes, node_tau):
@@ -69,21 +80,15 @@ def _grid(seq, tau, t0, tf, step, k1, far, T, modes, node_tau):
 
     Base nodes t0 + k step up to k = k1, then t1 + m far (t1 = t0 + k1 step), the last tf
     (where tf <= t1: t0 + k step throughout). k1 = 0 and far = step give t0 + k step exactly.
-    cosim.formation's path table forms the same times (a test checks it)."""
+    The walk is _base_steps and _base_node, shared with cosim.formation's path table."""
     M = tau.shape[0]
-    t1 = t0 + k1 * step
-    k_base, k1 = _base_steps(t0, tf, step, k1, far)
+    k_base, k1, t1 = _base_steps(t0, tf, step, k1, far)
     K = 0
     i = 0
     seg = 0
     T[0] = t0
     for k in range(1, k_base + 1):
-        if k == k_base:
-            b = tf
-        elif k <= k1:
-            b = t0 + k * step
-        else:
-            b = t1 + (k - k1) * far
+        b = _base_node(k, k_base, k1, t0, t1, tf, step, far)
         while i < M and tau[i] <= b:
             K += 1
             T[K] = tau[i]
@@ -1180,6 +1185,7 @@ def _insertion(mode, data, T, modes, K, X, LAM, out):
 
 _TEMPLATES = (
     "_base_steps",
+    "_base_node",
     "_grid",
     "_forward",
     "_vecmat",
@@ -1211,7 +1217,8 @@ _TEMPLATES = (
 
 _INLINE = frozenset(
     {"_vecmat", "_vecmat_acc", "_adj_stage", "_adj_vjp", "_adj_step", "_phi", "_matvec",
-     "_matvec_rows", "_ft", "_lam_slope", "_keep_node", "_base_steps"}
+     "_matvec_rows", "_ft", "_lam_slope", "_keep_node", "_base_steps",
+     "_base_node"}
 )
 
 
