@@ -170,7 +170,7 @@ def test_speed_saturation_caps_every_command():
 def test_saturation_factor_is_the_eighth_root_it_stands_for():
     """sat(u) = g u with g = (1 + (r/V)^8)^(-1/8): up to V a polynomial, beyond it square
     roots; both within a few ulps of the closed form, also where they meet at r = V."""
-    from cosim.formation import _sat_factor
+    from cosim.formation.saturation import _sat_factor
 
     v_lim = 25.0
     r = np.concatenate([np.linspace(0.0, 1.6 * v_lim, 4001), v_lim * (1.0 + np.array(
@@ -208,7 +208,8 @@ def test_path_table_gives_the_same_results_bit_for_bit_and_is_used(speed_limit):
              (t0, [2, 1], [t0 + 3.0], 0.025)]
     for start, seq, tau, h in cases:
         _assert_same_evaluations(plain, table, seq, tau, x0, start, tf, h)
-    from cosim.formation import _TB_HEAD, _table_at
+    from cosim.formation.layout import _TB_HEAD
+    from cosim.formation.table import _table_at
 
     tb = _table_at(model.data)
     assert model.data[tb] == 2 * 200 + 1           # every node and midpoint of the grid
@@ -232,7 +233,8 @@ def test_path_table_of_a_coarsening_grid_gives_the_same_results(speed_limit):
     x0 = _random_state(np.random.default_rng(6), 3)
     t0, tf, grid = 128.0, 148.0, (0.1, 5.0, 0.3)
     model.tabulate_path(t0, tf, grid)
-    from cosim.formation import _TB_CAP, _TB_HEAD, _table_at
+    from cosim.formation.layout import _TB_CAP, _TB_HEAD
+    from cosim.formation.table import _table_at
 
     tb = _table_at(model.data)
     assert model.data[tb] == 2 * (50 + 50) + 1   # 50 steps of 0.1 s, 50 of 0.3 s
