@@ -119,7 +119,7 @@ def _log_row(full, cols, ve_at, vn_at, sp, ticks, vehicles, row, t, leader, flow
 
 
 #: The formation law's right-hand side in _guidance_tick: a placeholder that tick_kernel
-#: binds to cosim.formation.formation_rhs or formation_rhs_sat.
+#: binds to the formation law (a cosim.formation kernel set's rhs).
 _RHS = None
 
 

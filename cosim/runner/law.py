@@ -15,12 +15,12 @@ class FormationLaw:
     data) and its argument checks cost more than the compiled law itself."""
 
     def __init__(self, params, path, n: int):
-        from cosim.formation import FormationModel, formation_rhs, formation_rhs_sat
+        from cosim.formation import FormationModel
 
         self._model = FormationModel(params, path, n)
-        #: The compiled law (formation_rhs, or formation_rhs_sat with a speed limit), its
-        #: model's data, and its output buffer (2N,): what a compiled caller passes it.
-        self.rhs = formation_rhs if params.speed_limit is None else formation_rhs_sat
+        #: The compiled law (the model's kernel set's, saturated or not), its model's data,
+        #: and its output buffer (2N,): what a compiled caller passes it.
+        self.rhs = self._model.kernel_set.rhs
         self.data = self._model.data
         self.out = np.empty(2 * n)
         self._n = n
