@@ -1,5 +1,8 @@
 """The numerical core: forward RK4, costate, Hessian, insertion gradient — written once.
 
+Why one long file: the templates below are bound together, as one set (:func:`bind` copies
+every template with one globals namespace), so they live in one module.
+
 The functions below are *templates*: they call the model through the module-level names
 ``rhs, jac, cost, cost_grad, cost_hess, fxx, ft, vjp`` (kernel signatures in the package
 docstring) and the flags ``HAS_FXX, HAS_FT, HAS_VJP``. :func:`bind` makes a copy of every template
