@@ -154,7 +154,7 @@ def test_turbulence_is_seeded_and_deterministic():
 
 def test_instances_are_independent_of_stepping_order():
     # The runner steps its aircraft one after the other between two guidance ticks
-    # (cosim.runner._JsbsimTruth.step_fdm), not one step of each in turn: that is only the
+    # (cosim.runner.truth.JsbsimTruth.step_fdm), not one step of each in turn: that is only the
     # same flight if no JSBSim instance shares state (a random generator, say) with another.
     def fleet():
         return [make_uav(vehicle_id=i, heading=0.5 * i,
