@@ -66,7 +66,6 @@ DEFAULT_LEAD_S = 0.8
 WAIT_GAIN = 0.1
 WAIT_SLACK = 1.5
 
-_TWO_PI = 2.0 * math.pi
 
 #: Setpoints.limited as a number in the compiled guidance's ``info``.
 _LIMITED = ("", "v_min", "v_max")
@@ -144,11 +143,6 @@ def wait_for_followers(velocity_en, positions, leader: int, k: float, v_min: flo
     _wait_single(vel, st, leader - 1, float(v_min), float(v_max), float(k), float(gain),
                  float(slack))
     return float(vel[leader - 1, 0]), float(vel[leader - 1, 1])
-
-
-def _wrap_pi(a: float) -> float:
-    """Angle wrapped to [-pi, pi]."""
-    return math.remainder(a, _TWO_PI)
 
 
 def _num(where: str, name: str, v) -> float:
