@@ -17,7 +17,6 @@ constants, so an edit of any of them recompiles it (cosim.timing._engine's way).
 from __future__ import annotations
 
 import hashlib
-import os
 import threading
 from typing import Any
 
@@ -29,7 +28,7 @@ from cosim.formation.fxx import _fxx_impl
 from cosim.formation.insertion import _insertion_impl
 from cosim.formation.law import _ft_impl, _jac_impl, _rhs_impl, _rk4_impl, _vjp_impl
 from cosim.formation.table import _tabulate
-from cosim.timing._engine import _copy, _stamp, _stamp_deep
+from cosim.timing._engine import _copy, _stamp, _stamp_deep, source_digest
 
 __all__ = ["FormationKernels", "kernel_set"]
 
@@ -163,8 +162,7 @@ class FormationKernels:
 def _compiled(template, g: dict, name: str):
     """``template`` with the globals ``g``, jitted (cache=True, nogil=True) under ``name``
     and a digest of the source stamps of every jitted function it reaches and of layout.py."""
-    st = os.stat(layout.__file__)
-    deps = [_stamp(template), f"{layout.__file__}:{st.st_mtime_ns}:{st.st_size}"]
+    deps = [_stamp(template), source_digest(layout.__file__)]
     deps += [_stamp_deep(g[nm]) for nm in template.__code__.co_names
              if hasattr(g.get(nm), "py_func")]
     tag = hashlib.sha256(repr(deps).encode()).hexdigest()[:16]

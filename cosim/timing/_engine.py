@@ -30,6 +30,7 @@ Status codes returned by the templates: 0 ok, 1 non-finite state or cost, 2 non-
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import math
 import os
@@ -1267,17 +1268,34 @@ def _stamp_deep(func) -> str:
 
 
 def _stamp(func) -> str:
-    """Identity of a kernel for the cache key: module, qualname, and its source file's stamp."""
+    """Identity of a kernel for the cache key: module, qualname, and its source file's digest.
+
+    The digest is of the file's bytes, not its path or mtime, so a checkout or a copy of the
+    tree keeps using the compiled kernels of the same source.
+    """
     py = getattr(func, "py_func", func)
     mod = getattr(py, "__module__", "?")
     qual = getattr(py, "__qualname__", repr(py))
-    path = getattr(getattr(py, "__code__", None), "co_filename", "")
+    path = getattr(getattr(py, "__code__", None), "co_filename", "") or getattr(py, "__file__", "")
+    return f"{mod}:{qual}:{source_digest(path)}"
+
+
+def source_digest(path: str) -> str:
+    """A short digest of a source file's bytes ("nofile" when it cannot be read)."""
     try:
         st = os.stat(path)
-        src = f"{st.st_mtime_ns}:{st.st_size}"
     except OSError:
-        src = "nofile"
-    return f"{mod}:{qual}:{path}:{src}"
+        return "nofile"
+    return _file_digest(path, st.st_mtime_ns, st.st_size)
+
+
+@functools.lru_cache(maxsize=256)
+def _file_digest(path: str, mtime_ns: int, size: int) -> str:
+    try:
+        with open(path, "rb") as fh:
+            return hashlib.sha256(fh.read()).hexdigest()[:16]
+    except OSError:
+        return "nofile"
 
 
 def bind_python(kernels: dict) -> Bound:
