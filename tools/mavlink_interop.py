@@ -24,6 +24,7 @@ The tests in tests/mavlink/test_mavlink_mavproxy.py call :func:`mavproxy_session
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import queue
@@ -124,12 +125,15 @@ class _Mavproxy:
         self.drain()
 
 
-def mavproxy_session(out_dir: Path, *, signed: bool = False, duration: float = 25.0,
-                     exe: str | None = None) -> SessionResult:
-    """Fly a realtime planar run watched and commanded by MAVProxy; see the module docstring."""
+@contextlib.contextmanager
+def _session(out_dir: Path, scenario: str, overrides: list[str], duration: float,
+             exe: str | None, key=None, modules: str | None = None):
+    """A realtime planar run of ``scenario`` sending to a MAVProxy started on a free port:
+    yields (scenario, bridge, mavproxy, start time, an event set at the bridge's first
+    message); closes MAVProxy and waits for the run."""
     from cosim.runner import build
     from cosim.scenario import load_scenario
-    from cosim.sinks.mavlink import MavlinkBridge, load_signing_key
+    from cosim.sinks.mavlink import MavlinkBridge
 
     exe = exe or find_mavproxy()
     if exe is None:
@@ -137,20 +141,34 @@ def mavproxy_session(out_dir: Path, *, signed: bool = False, duration: float = 2
     out_dir = Path(out_dir)
     mpx_dir = out_dir / "mavproxy"
     mpx_dir.mkdir(parents=True, exist_ok=True)
-    sc = load_scenario("fig4-leader-switch", ["fdm=planar", f"duration={duration:g}",
-                                              "pilot.actions=[]"])
+    sc = load_scenario(scenario, ["fdm=planar", f"duration={duration:g}", "pilot.actions=[]",
+                                  *overrides])
     port = _free_udp_port()
-    key = load_signing_key(PASSPHRASE) if signed else None
     bridge = MavlinkBridge([f"udpout:127.0.0.1:{port}"], signing_key=key)
     sim = build(sc, out_dir=out_dir / "run", sinks=[bridge], realtime=True, plot=False)
-    checks: dict[str, bool] = {}
     first_tx = threading.Event()
     bridge.add_listener(lambda vid, msg, data: first_tx.set())
-    mpx = _Mavproxy(exe, port, mpx_dir)
+    extra = {} if modules is None else {"modules": modules}
+    mpx = _Mavproxy(exe, port, mpx_dir, **extra)
     t0 = time.monotonic()
     th = threading.Thread(target=sim.run, daemon=True)
     th.start()
     try:
+        yield sc, bridge, mpx, t0, first_tx
+    finally:
+        mpx.close()
+        th.join(timeout=duration + 30)
+
+
+def mavproxy_session(out_dir: Path, *, signed: bool = False, duration: float = 25.0,
+                     exe: str | None = None) -> SessionResult:
+    """Fly a realtime planar run watched and commanded by MAVProxy; see the module docstring."""
+    from cosim.sinks.mavlink import load_signing_key
+
+    key = load_signing_key(PASSPHRASE) if signed else None
+    checks: dict[str, bool] = {}
+    with _session(out_dir, "fig4-leader-switch", [], duration, exe, key=key) as (
+            _sc, bridge, mpx, t0, first_tx):
         # The first run compiles the advisor's kernels (numba, cached afterwards).
         first_tx.wait(timeout=300)
         time.sleep(1.5)      # the advisor's first suggestion, then MAVProxy's heartbeat wait
@@ -170,10 +188,7 @@ def mavproxy_session(out_dir: Path, *, signed: bool = False, duration: float = 2
         checks["suggestion shown"] = (
             any(SUGGESTION_RE.search(x) for x in mpx.transcript)
             or mpx.expect(SUGGESTION_RE.pattern, 8.0) is not None)
-    finally:
-        mpx.close()
-        th.join(timeout=duration + 30)
-    ev_path = out_dir / "run" / "events.jsonl"
+    ev_path = Path(out_dir) / "run" / "events.jsonl"
     events = ([json.loads(x) for x in ev_path.read_text().splitlines() if x]
               if ev_path.exists() else [])
     checks["UAV 2 leads in the run's events"] = any(
@@ -215,28 +230,12 @@ def mavproxy_mission_session(out_dir: Path, *, duration: float = 20.0,
     import numpy as np
 
     from cosim.mission import geodetic_to_enu
-    from cosim.runner import build, build_mission
-    from cosim.scenario import load_scenario
-    from cosim.sinks.mavlink import MavlinkBridge
+    from cosim.runner import build_mission
 
-    exe = exe or find_mavproxy()
-    if exe is None:
-        raise FileNotFoundError("mavproxy.py not found (pip install MAVProxy)")
-    out_dir = Path(out_dir)
-    mpx_dir = out_dir / "mavproxy"
-    mpx_dir.mkdir(parents=True, exist_ok=True)
-    sc = load_scenario("survey", ["fdm=planar", f"duration={duration:g}",
-                                  "advisor.enabled=false", "pilot.actions=[]"])
-    origin = (sc.origin.lat_deg, sc.origin.lon_deg, sc.origin.alt_m)
-    port = _free_udp_port()
-    bridge = MavlinkBridge([f"udpout:127.0.0.1:{port}"])
-    sim = build(sc, out_dir=out_dir / "run", sinks=[bridge], realtime=True, plot=False)
     checks: dict[str, bool] = {}
-    mpx = _Mavproxy(exe, port, mpx_dir, modules="mode,param,wp,fence")
-    t0 = time.monotonic()
-    th = threading.Thread(target=sim.run, daemon=True)
-    th.start()
-    try:
+    with _session(out_dir, "survey", ["advisor.enabled=false"], duration, exe,
+                  modules="mode,param,wp,fence") as (sc, bridge, mpx, t0, _first):
+        origin = (sc.origin.lat_deg, sc.origin.lon_deg, sc.origin.alt_m)
         checks["detects all vehicles"] = all(
             mpx.expect(rf"Detected vehicle {i}:1", 30.0) is not None for i in (1, 2, 3))
         mpx.send("vehicle 2")
@@ -262,9 +261,6 @@ def mavproxy_mission_session(out_dir: Path, *, duration: float = 20.0,
         time.sleep(1.5)      # SYS_STATUS at 1 Hz
         mpx.drain()
         checks["no fence breach"] = not any("fence breach" in x for x in mpx.transcript)
-    finally:
-        mpx.close()
-        th.join(timeout=duration + 30)
     return SessionResult(ok=all(checks.values()), checks=checks, transcript=mpx.transcript,
                          stats=dict(bridge.stats), wall_s=time.monotonic() - t0)
 
