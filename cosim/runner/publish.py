@@ -94,6 +94,9 @@ class AdvicePublisher:
                                getattr(sug, "merits", {}).items()},
                        switch_in=num(getattr(sug, "switch_in", None)))
             self._last_best = best
+        if self._last_now and not (fresh and now and best == stats.episodes[-1]["vehicle"]):
+            stats.episodes[-1]["end"] = t      # the standing "switch now" is withdrawn
+            self._last_now = False
         if fresh and now and not self._last_now:
             stats.episodes.append({"t": t, "vehicle": best, "leader": leader})
             self._emit(t, "switch_now", f"switch to {best} now", vehicle=best, leader=leader)

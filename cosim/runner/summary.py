@@ -62,14 +62,15 @@ def suggestion_text(s: Any) -> str:
 
 
 def _accepted(stats: Stats) -> list[float]:
-    # A "switch now" episode is accepted when the next leader change after it goes to the
-    # suggested vehicle (before the next episode starts): its delays, s.
+    # A "switch now" episode is accepted when the first leader change after it goes to the
+    # suggested vehicle while the suggestion still stands (a change after it was withdrawn
+    # is the pilot's own): its delays, s.
     accepted = []
-    for i, ep in enumerate(stats.episodes):
-        t_next = stats.episodes[i + 1]["t"] if i + 1 < len(stats.episodes) else math.inf
+    for ep in stats.episodes:
+        end = ep.get("end", math.inf)
         for t_c, v, _src in stats.changes:
-            if ep["t"] <= t_c < t_next + 1e-9:
-                if v == ep["vehicle"]:
+            if t_c >= ep["t"]:
+                if v == ep["vehicle"] and t_c <= end:
                     accepted.append(t_c - ep["t"])
                 break
     return accepted

@@ -369,3 +369,18 @@ def test_predictions_only_for_a_sink_that_draws_them(tmp_path, uses):
         assert p.positions.shape == (p.times.size, 3, 2) and p.times[-1] - p.times[0] > 20.0
     else:
         assert all(p == {} for p in got)
+
+
+def test_a_change_after_the_suggestion_was_withdrawn_is_not_accepted():
+    from cosim.runner.summary import Stats, _accepted
+
+    st = Stats()
+    st.episodes = [{"t": 10.0, "vehicle": 2, "leader": 1, "end": 12.0},
+                   {"t": 30.0, "vehicle": 3, "leader": 1}]
+    st.changes = [(15.0, 2, "pilot"), (31.5, 3, "advice")]
+    # the change to 2 at 15 s came after "switch to 2 now" stood down at 12 s
+    assert _accepted(st) == [1.5]
+    st.episodes[0]["end"] = 15.0
+    assert _accepted(st) == [5.0, 1.5]
+    st.changes = [(11.0, 3, "pilot"), (31.5, 3, "advice")]   # the pilot chose another vehicle
+    assert _accepted(st) == [1.5]
