@@ -117,6 +117,13 @@ class AdvisorConfig:
         what is.
     near : float
         Seconds at ``step`` from the start of each window when ``far_step`` is set (>= 0).
+    switch_cost : float
+        Price of one leader change inside the window, m^2 s (>= 0), added to a candidate
+        sequence's cost once per change it makes before the window end: it stands for what
+        the model does not see of a hand-over (the pilot's attention, the reshaping of the
+        formation by aircraft that cannot turn on the spot). A candidate then pays only when
+        it saves more than its changes cost, and a two-switch sequence only when its second
+        change pays for itself. 0: the paper's cost.
     """
 
     window: float = 30.0
@@ -134,6 +141,7 @@ class AdvisorConfig:
     costate_step: float | None = 0.2
     far_step: float | None = None
     near: float = 5.0
+    switch_cost: float = 0.0
 
     def __post_init__(self) -> None:
         def num(name: str, lo: float, hi: float = math.inf, lo_open: bool = True) -> None:
@@ -172,6 +180,7 @@ class AdvisorConfig:
                 raise ValueError(f"AdvisorConfig: far_step must be >= step ({self.step:g}), got "
                                  f"{self.far_step!r}")
         num("near", 0.0, lo_open=False)
+        num("switch_cost", 0.0, lo_open=False)
 
 
 @dataclass(frozen=True)
@@ -210,7 +219,8 @@ class Suggestion:
         merit passes the threshold (with hysteresis). Always False while pilot-flown (handing
         back is the pilot's call).
     merits : dict[int, float]
-        Cost saved over the window (m^2 s) by switching to each vehicle at its optimal time;
+        Cost saved over the window (m^2 s) by switching to each vehicle at its optimal time,
+        less the price of its leader changes (``AdvisorConfig.switch_cost``), at least 0;
         0 for the leader. Pilot-flown: saving of handing back to each vehicle (the flown one
         included) compared with flying on at the current velocity.
     tau : dict[int, float]
@@ -220,7 +230,8 @@ class Suggestion:
         Predicted cost of staying with the current leader (mode) over the window, m^2 s.
     candidate_costs : dict[int, float]
         Predicted cost of each candidate at ``tau``, m^2 s (exact cost at the switching time
-        evaluated this tick; ``tau`` is after this tick's Newton step).
+        evaluated this tick; ``tau`` is after this tick's Newton step), with the price of its
+        leader changes.
     phase : int
         1 or 2 (paper §III-A).
     iterations : int
@@ -356,6 +367,13 @@ class _Seq:
     # held at "now" by the window start: (dJ/dtau there at the last check, its fall per
     # update since the check before (inf: no check before), updates since); Advisor._held_now
     now_check: tuple[float, float, int] | None = None
+
+
+def _changes(s: _Seq, hi: float) -> int:
+    """Leader changes sequence ``s`` makes before the window end ``hi`` (a switching time
+    pinned at the end is no change; handing a pilot-flown leader back to itself is none)."""
+    return sum(1 for i, tau in enumerate(s.tau)
+               if tau < hi - 1e-9 and s.leaders[i + 1] != s.leaders[i])
 
 
 class Advisor:
@@ -779,10 +797,15 @@ class Advisor:
             stay = self._system.evaluate([cur], [], x, lo, hi, self._grid, order=0)
         stay_cost = stay.cost
         best_by_target: dict[int, _Seq] = {}
+        priced: dict[int, float] = {}    # id(seq) -> its cost with its changes' price
         converged = True
         for s in self._seqs:
+            p = s.cost
+            if c.switch_cost > 0.0:
+                p += c.switch_cost * _changes(s, hi)
+            priced[id(s)] = p
             b = best_by_target.get(s.target)
-            if b is None or s.cost < b.cost:
+            if b is None or p < priced[id(b)]:
                 best_by_target[s.target] = s
             converged = converged and s.step_norm <= c.tol
         merits: dict[int, float] = {}
@@ -794,9 +817,9 @@ class Advisor:
             if s is None:
                 merits[j] = 0.0
                 continue
-            merits[j] = max(0.0, stay_cost - s.cost)
+            merits[j] = max(0.0, stay_cost - priced[id(s)])
             taus[j] = float(s.tau[0])
-            costs[j] = float(s.cost)
+            costs[j] = float(priced[id(s)])
             seqs[j] = s.leaders
         # the best candidate (the lowest id among equal merits); keep the previous one when it
         # is within 5 % (no flicker)

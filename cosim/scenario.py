@@ -169,6 +169,9 @@ class AdvisorSection(_Section):
         "'switch now' only when merit > this fraction of the cost of staying"))
     hysteresis: float = Field(0.5, ge=0.0, le=1.0, description=(
         "an active 'switch now' holds until merit < hysteresis * merit_threshold * stay cost"))
+    switch_cost_m2s: float = Field(0.0, ge=0.0, le=1e9, description=(
+        "price of one leader change in the advisor's cost, m^2 s: a candidate must save more "
+        "than its changes cost (0 = the paper's cost; docs/advisor.md)"))
     threaded: bool | Literal["process", "auto"] = Field("auto", description=(
         "run updates in a child process (\"process\": the whole update beside the FDMs; "
         "milliseconds to start, about 0.7 s where the child must be spawned), a worker thread "

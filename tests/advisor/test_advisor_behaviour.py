@@ -203,3 +203,51 @@ def test_predictions_on_the_coarsening_grid_sample_every_prediction_step():
         want = 0.5 * np.arange(rel.size - 1)
         assert np.all(rel[:-1] >= want - 1e-9) and np.all(rel[:-1] < want + 0.3 + 1e-9), j
         assert rel[-1] == pytest.approx(30.0)
+
+
+def test_a_price_on_switching_is_taken_off_every_merit():
+    """switch_cost: each candidate's merit falls by the price of its one change (to 0 where the
+    price exceeds the saving), and "switch now" needs the saving net of it."""
+    fleet = _settled_fleet(SATURATED)
+    cfg = AdvisorConfig(window=30.0, step=0.05, rate=10.0)
+    free = Advisor(SATURATED, STRAIGHT, cfg).solve(fleet.t, fleet.positions, 2)
+    assert free.best == 1 and free.switch_now
+    price = 0.5 * free.merits[1]
+    priced = Advisor(SATURATED, STRAIGHT, AdvisorConfig(
+        window=30.0, step=0.05, rate=10.0, switch_cost=price)).solve(fleet.t, fleet.positions, 2)
+    assert priced.tau[1] == free.tau[1]          # a constant price does not move the optimum
+    assert priced.merits[1] == pytest.approx(free.merits[1] - price, rel=1e-12)
+    assert priced.candidate_costs[1] == pytest.approx(free.candidate_costs[1] + price, rel=1e-12)
+    assert priced.best == 1 and priced.switch_now
+    dear = Advisor(SATURATED, STRAIGHT, AdvisorConfig(
+        window=30.0, step=0.05, rate=10.0, switch_cost=2.0 * free.merits[1])).solve(
+        fleet.t, fleet.positions, 2)
+    assert dear.best is None and not dear.switch_now
+    assert all(m == 0.0 for m in dear.merits.values())
+
+
+def test_a_second_change_must_pay_for_itself():
+    """With two switches allowed, a price on each change keeps a two-change sequence only
+    while its second change saves more than the price (survey at 90 s, leader 2: (2, 3, 1)
+    beats (2, 3) when changes are free)."""
+    path = MissionPath.builtin("survey")
+    fleet = PlanarFleet(SATURATED, path, [[0.0, 0.0], [-60.0, 30.0], [-60.0, -30.0]])
+    for _ in range(900):
+        fleet.step(0.1, leader=1)
+
+    def solve(switches, price=0.0):
+        cfg = AdvisorConfig(window=30.0, step=0.05, rate=10.0, max_switches=switches,
+                            switch_cost=price)
+        return Advisor(SATURATED, path, cfg).solve(fleet.t, fleet.positions, 2)
+
+    one, two = solve(1), solve(2)
+    assert two.sequences[3] == (2, 3, 1)
+    gain = one.candidate_costs[3] - two.candidate_costs[3]    # what the second change saves
+    assert gain > 1000.0
+    cheap = solve(2, 0.5 * gain)
+    assert cheap.sequences[3] == (2, 3, 1)
+    assert cheap.candidate_costs[3] == pytest.approx(two.candidate_costs[3] + gain, rel=1e-9)
+    dear = solve(2, 2.0 * gain)
+    assert dear.sequences[3] == (2, 3)
+    assert dear.candidate_costs[3] == pytest.approx(one.candidate_costs[3] + 2.0 * gain,
+                                                    rel=1e-9)
