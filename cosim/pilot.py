@@ -196,6 +196,9 @@ class AdviceFollowingPilot:
     ----------
     reaction_delay_s : float
         Time between the suggestion becoming "switch now" and the pilot's SelectLeader, s.
+    dwell_s : float
+        The pilot lets a leader lead at least this long, s: a "switch now" seen earlier after
+        the last leader change (or the start) is ignored (0: none).
 
     The pilot does not second-guess: the decision is taken when the suggestion is seen and
     carried out ``reaction_delay_s`` later, unless the leader has meanwhile changed or the
@@ -204,15 +207,26 @@ class AdviceFollowingPilot:
     started before a leader change) are ignored.
     """
 
-    def __init__(self, reaction_delay_s: float = 2.0):
-        if not (isinstance(reaction_delay_s, int | float) and reaction_delay_s >= 0.0):
-            raise ValueError(f"reaction_delay_s must be >= 0 s, got {reaction_delay_s!r}")
+    source = "advice"
+
+    def __init__(self, reaction_delay_s: float = 2.0, dwell_s: float = 0.0):
+        for name, v in (("reaction_delay_s", reaction_delay_s), ("dwell_s", dwell_s)):
+            if isinstance(v, bool) or not (isinstance(v, int | float) and 0.0 <= v < math.inf):
+                raise ValueError(f"{name} must be a finite number >= 0 s, got {v!r}")
         self.reaction_delay_s = float(reaction_delay_s)
+        self.dwell_s = float(dwell_s)
         self._pending: tuple[float, int, int] | None = None  # (due t, vehicle, leader then)
+        self._led: tuple[int, float] | None = None   # (leader, since when), s
+
+    def _dwelt(self, t: float, leader: int) -> bool:
+        """Has ``leader`` led for dwell_s at ``t``? (Tracks leader changes as it is asked.)"""
+        if self._led is None or self._led[0] != leader:
+            self._led = (leader, 0.0 if self._led is None else t)
+        return t + 1e-9 >= self._led[1] + self.dwell_s
 
     def observe(self, t: float, suggestion, leader: int, pilot_flown: bool) -> None:
         """See the advisor's published ``suggestion`` at simulation time ``t``."""
-        if pilot_flown or self._pending is not None:
+        if pilot_flown or self._pending is not None or not self._dwelt(t, leader):
             return
         if getattr(suggestion, "leader", leader) != leader:
             return
@@ -222,11 +236,51 @@ class AdviceFollowingPilot:
 
     def poll(self, t: float, pilot_queue: PilotQueue, leader: int, pilot_flown: bool) -> int:
         """Queue the decided switch once its reaction delay has passed; returns 0 or 1."""
+        self._dwelt(t, leader)
         if self._pending is None or t + 1e-9 < self._pending[0]:
             return 0
         _, vehicle, leader_then = self._pending
         self._pending = None
         if pilot_flown or leader != leader_then or vehicle == leader:
             return 0
-        pilot_queue.put(SelectLeader(vehicle, source="advice"))
+        pilot_queue.put(SelectLeader(vehicle, source=self.source))
         return 1
+
+
+class GreedyPilot(AdviceFollowingPilot):
+    """A baseline pilot without the advisor: the vehicle nearest p(t) should lead.
+
+    Whenever the autonomous leader has led for ``dwell_s`` and another vehicle is nearer the
+    path point p(t), the pilot designates that vehicle, ``reaction_delay_s`` after seeing it
+    (the same delay and dwell as :class:`AdviceFollowingPilot`, so the two compare).
+
+    Parameters
+    ----------
+    reaction_delay_s, dwell_s : float
+        As for :class:`AdviceFollowingPilot`, s.
+    positions : callable
+        () -> (N, 2) planar positions of the vehicles now, m (row i = vehicle i + 1).
+    target : callable
+        t -> (east, north) of p(t), m.
+    """
+
+    source = "greedy"
+
+    def __init__(self, reaction_delay_s: float, dwell_s: float, positions, target):
+        super().__init__(reaction_delay_s, dwell_s)
+        self._positions = positions
+        self._target = target
+
+    def observe(self, t: float, suggestion, leader: int, pilot_flown: bool) -> None:
+        """The advisor's suggestions do not matter to this pilot."""
+
+    def poll(self, t: float, pilot_queue: PilotQueue, leader: int, pilot_flown: bool) -> int:
+        """Decide on the nearest vehicle (once dwelt), queue it after the reaction delay."""
+        if self._pending is None and not pilot_flown and self._dwelt(t, leader):
+            pos = self._positions()
+            pe, pn = self._target(t)
+            d2 = [(float(e) - pe) ** 2 + (float(n) - pn) ** 2 for e, n in pos]
+            nearest = min(range(len(d2)), key=d2.__getitem__) + 1
+            if nearest != leader:
+                self._pending = (t + self.reaction_delay_s, nearest, leader)
+        return super().poll(t, pilot_queue, leader, pilot_flown)

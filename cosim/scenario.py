@@ -264,10 +264,16 @@ PilotAction = Annotated[
 
 
 class AdviceFollowing(_Section):
-    """A scripted pilot that accepts every 'switch now' after a reaction delay."""
+    """A scripted pilot that accepts every 'switch now' after a reaction delay (or, as a
+    baseline, designates the vehicle nearest p(t))."""
 
     reaction_delay_s: float = Field(2.0, ge=0.0, le=120.0,
                                     description="delay between 'switch now' and the switch, s")
+    dwell_s: float = Field(0.0, ge=0.0, le=3600.0, description=(
+        "the pilot lets a leader lead at least this long before switching again, s"))
+    policy: Literal["advisor", "greedy"] = Field("advisor", description=(
+        "'advisor': accept every 'switch now'; 'greedy' (a baseline without the advisor): "
+        "designate the vehicle nearest p(t) whenever it is not the leader"))
 
 
 class PilotSection(_Section):

@@ -38,6 +38,7 @@ import numpy as np
 from cosim.assemble import assemble, rate_ratio
 from cosim.pilot import (
     AdviceFollowingPilot,
+    GreedyPilot,
     ManualHeadingSpeed,
     ManualVelocity,
     PilotCommand,
@@ -110,8 +111,6 @@ class CoSimulation:
         # In a replay the recorded commands are the only pilot: the scenario's timeline and
         # advice policy already produced them.
         self.script = ScriptedPilot(list(pilot_commands) if replay else list(comp.timeline))
-        self.advice_pilot = (AdviceFollowingPilot(sc.pilot.advice.reaction_delay_s)
-                             if (sc.pilot.advice is not None and not replay) else None)
         self.progress = progress
         self.leader = sc.formation.initial_leader
         self.pilot_flown = False
@@ -125,6 +124,7 @@ class CoSimulation:
             areas_of_interest=tuple(tuple(ar.vertices) for ar in sc.areas_of_interest),
             scenario=sc)
         self.truth = make_truth(sc, comp)
+        self.advice_pilot = None if replay else _policy_pilot(sc, self.truth, self.path)
         self.advisor = None
         if comp.advisor_config is not None:
             from cosim.advisor import Advisor
@@ -555,3 +555,17 @@ def build(sc: Scenario, *, out_dir: Path | None = None, sinks: Sequence[Any] | N
 def run(scenario: Scenario, **kwargs: Any) -> RunResult:
     """``build(scenario, **kwargs).run()``."""
     return build(scenario, **kwargs).run()
+
+
+def _policy_pilot(sc: Scenario, truth, path) -> AdviceFollowingPilot | None:
+    """The scenario's switching pilot (pilot.advice): one who follows the advisor's "switch
+    now", or the greedy baseline (the vehicle nearest p(t) leads); None without one."""
+    a = sc.pilot.advice
+    if a is None:
+        return None
+    if a.policy == "greedy":
+        def target(t: float) -> tuple[float, float]:
+            e, n = path.position(t)
+            return float(e), float(n)
+        return GreedyPilot(a.reaction_delay_s, a.dwell_s, truth.positions, target)
+    return AdviceFollowingPilot(a.reaction_delay_s, a.dwell_s)

@@ -10,6 +10,7 @@ from runner_helpers import make_suggestion
 
 from cosim.pilot import (
     AdviceFollowingPilot,
+    GreedyPilot,
     ManualHeadingSpeed,
     ManualVelocity,
     PilotQueue,
@@ -73,6 +74,38 @@ def test_advice_pilot_ignores_stale_and_busy_moments():
     assert q.drain() == []
     with pytest.raises(ValueError, match="reaction_delay_s"):
         AdviceFollowingPilot(-1.0)
+
+
+def test_advice_pilot_lets_a_leader_dwell():
+    q = PilotQueue()
+    p = AdviceFollowingPilot(1.0, dwell_s=30.0)
+    p.observe(10.0, _sug(10.0, 1, 3, True), leader=1, pilot_flown=False)   # 1 led since 0 s
+    assert p.poll(11.0, q, 1, False) == 0 and q.drain() == []
+    p.observe(31.0, _sug(31.0, 1, 3, True), leader=1, pilot_flown=False)
+    assert p.poll(32.0, q, 1, False) == 1 and q.drain() == [SelectLeader(3, source="advice")]
+    p.poll(32.05, q, 3, False)                                   # 3 leads from 32.05 s
+    p.observe(50.0, _sug(50.0, 3, 2, True), leader=3, pilot_flown=False)
+    assert p.poll(51.0, q, 3, False) == 0
+    p.observe(62.1, _sug(62.1, 3, 2, True), leader=3, pilot_flown=False)
+    assert p.poll(63.1, q, 3, False) == 1 and q.drain() == [SelectLeader(2, source="advice")]
+    with pytest.raises(ValueError, match="dwell_s"):
+        AdviceFollowingPilot(1.0, dwell_s=-1.0)
+
+
+def test_greedy_pilot_designates_the_vehicle_nearest_the_path_point():
+    q = PilotQueue()
+    pos = [[0.0, 0.0], [50.0, 0.0], [-50.0, 0.0]]
+    p = GreedyPilot(2.0, 20.0, lambda: pos, lambda t: (100.0, 0.0))
+    p.observe(1.0, _sug(1.0, 1, 3, True), leader=1, pilot_flown=False)    # advice: no matter
+    assert p.poll(10.0, q, 1, False) == 0                  # 1 has led only 10 of 20 s
+    assert p.poll(20.0, q, 1, False) == 0                  # decided: 2 is nearest
+    assert p.poll(22.0, q, 1, False) == 1 and q.drain() == [SelectLeader(2, source="greedy")]
+    assert p.poll(22.05, q, 2, False) == 0                 # 2 nearest and leading: nothing
+    pos[2] = [120.0, 0.0]
+    assert p.poll(30.0, q, 2, False) == 0                  # 2 led only since 22.05 s
+    assert p.poll(42.05, q, 2, True) == 0                  # flown by hand: the pilot is busy
+    assert p.poll(43.0, q, 2, False) == 0 and p.poll(45.0, q, 2, False) == 1
+    assert q.drain() == [SelectLeader(3, source="greedy")]
 
 
 @pytest.mark.parametrize("cmd", [SelectLeader(3, source="mavlink"), TakeManual(), Release(),

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -384,3 +385,25 @@ def test_a_change_after_the_suggestion_was_withdrawn_is_not_accepted():
     assert _accepted(st) == [5.0, 1.5]
     st.changes = [(11.0, 3, "pilot"), (31.5, 3, "advice")]   # the pilot chose another vehicle
     assert _accepted(st) == [1.5]
+
+
+def test_the_greedy_baseline_pilot_flies_without_the_advisor(tmp_path):
+    # survey, planar, no advisor: the pilot designates the vehicle nearest p(t) after 30 s of
+    # dwell; every change is recorded with its source
+    sc = load_scenario("survey", ["fdm=planar", "duration=200", "advisor.enabled=false",
+                                  'pilot.advice.policy="greedy"', "pilot.advice.dwell_s=30",
+                                  "pilot.advice.reaction_delay_s=2"])
+    res = run(sc, out_dir=tmp_path / "a")
+    assert res.status == "completed"
+    changes = [e for e in events(tmp_path / "a") if e["kind"] == "leader_change"]
+    greedy = [e for e in changes if e["data"]["source"] == "greedy"]
+    assert greedy, changes
+    times = [e["t"] for e in changes]
+    assert all(b - a >= 30.0 - 1e-9 for a, b in itertools.pairwise(times))
+    tel = telemetry(tmp_path / "a")
+    for e in greedy:     # the designated vehicle was the nearest to p(t) 2 s before
+        t0 = round(e["t"] - 2.0, 1)
+        rows = [i for i, t in enumerate(tel["t_s"]) if abs(t - t0) < 1e-6]
+        d = {tel["id"][i]: math.hypot(tel["east_m"][i] - tel["path_east_m"][i],
+                                      tel["north_m"][i] - tel["path_north_m"][i]) for i in rows}
+        assert min(d, key=d.get) == e["vehicle"]
