@@ -61,16 +61,22 @@ def suggestion_text(s: Any) -> str:
     return f"switch to {best} in {num(getattr(s, 'switch_in', None)):.1f} s"
 
 
+#: A change up to this long after a "switch now" stood down still answers it (a pilot's
+#: reaction time), s.
+ACCEPT_GRACE_S = 2.0
+
+
 def _accepted(stats: Stats) -> list[float]:
     # A "switch now" episode is accepted when the first leader change after it goes to the
-    # suggested vehicle while the suggestion still stands (a change after it was withdrawn
-    # is the pilot's own): its delays, s.
+    # suggested vehicle while the suggestion stands (or within ACCEPT_GRACE_S after it stood
+    # down); the advice pilot's changes answer the suggestion by construction. A matching
+    # change long after the suggestion was withdrawn is the pilot's own: its delays, s.
     accepted = []
     for ep in stats.episodes:
-        end = ep.get("end", math.inf)
-        for t_c, v, _src in stats.changes:
+        end = ep.get("end", math.inf) + ACCEPT_GRACE_S
+        for t_c, v, src in stats.changes:
             if t_c >= ep["t"]:
-                if v == ep["vehicle"] and t_c <= end:
+                if v == ep["vehicle"] and (t_c <= end or src == "advice"):
                     accepted.append(t_c - ep["t"])
                 break
     return accepted

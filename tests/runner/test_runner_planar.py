@@ -378,10 +378,13 @@ def test_a_change_after_the_suggestion_was_withdrawn_is_not_accepted():
     st = Stats()
     st.episodes = [{"t": 10.0, "vehicle": 2, "leader": 1, "end": 12.0},
                    {"t": 30.0, "vehicle": 3, "leader": 1}]
-    st.changes = [(15.0, 2, "pilot"), (31.5, 3, "advice")]
-    # the change to 2 at 15 s came after "switch to 2 now" stood down at 12 s
+    st.changes = [(15.0, 2, "script"), (31.5, 3, "advice")]
+    # the change to 2 at 15 s came 3 s after "switch to 2 now" stood down at 12 s
     assert _accepted(st) == [1.5]
-    st.episodes[0]["end"] = 15.0
+    st.episodes[0]["end"] = 13.0            # within the pilot's reaction time of it
+    assert _accepted(st) == [5.0, 1.5]
+    st.episodes[0]["end"] = 11.0
+    st.changes[0] = (15.0, 2, "advice")     # the advice pilot's decision, carried out late
     assert _accepted(st) == [5.0, 1.5]
     st.changes = [(11.0, 3, "pilot"), (31.5, 3, "advice")]   # the pilot chose another vehicle
     assert _accepted(st) == [1.5]
