@@ -16,6 +16,7 @@ deterministic and the same with any worker.
 from __future__ import annotations
 
 import marshal
+import math
 import os
 import pickle
 import threading
@@ -29,8 +30,8 @@ from numba import njit
 
 from cosim._atomics import flag_get, poll, polls_per_s, set_then_get
 
-__all__ = ["AdvisorFailure", "AdvisorProcess", "AdvisorThread", "InlineWorker", "auto_worker",
-           "start_method", "warm_advisor"]
+__all__ = ["AdvisorFailure", "AdvisorGone", "AdvisorProcess", "AdvisorThread", "FallbackWorker",
+           "InlineWorker", "auto_worker", "start_method", "warm_advisor"]
 
 #: Wait, after handing an update to the advisor thread, until that thread has started it.
 #: The simulation thread holds the GIL nearly all the time (JSBSim's run() does not release
@@ -64,6 +65,11 @@ class AdvisorFailure:
     """An update's exception, carried to its publication instead of raised in the worker."""
 
     error: Exception
+
+
+class AdvisorGone(RuntimeError):
+    """The advisor's child process is gone (it died, was killed, or hung past its deadline):
+    this update and every later one of that worker fail."""
 
 
 class Ticket:
@@ -230,8 +236,6 @@ class AdvisorThread:
 # next update before it collects the last one's reply, so the child goes on from one update
 # to the next without waiting for the simulation's work in between.
 
-#: Longest wait for the child to start (interpreter, imports, compiled kernels), s.
-_PROCESS_START_TIMEOUT_S = 120.0
 #: A sleeping side re-checks its flag (and whether the other side is alive) this often, s.
 _PROCESS_NAP_S = 0.01
 #: Shared reply buffer, bytes (a Suggestion with its predictions for three vehicles takes
@@ -414,9 +418,14 @@ class AdvisorProcess:
     warm : tuple
         (t, positions (N, 2), leader) of the child's warm-up updates (warm_advisor), on a
         throwaway copy.
+    deadline_s : float or None
+        Longest wall-clock wait for a reply, s: a child that has not answered by then is
+        taken for hung, killed, and the update fails with :class:`AdvisorGone` (None: wait
+        while the child lives).
     """
 
-    def __init__(self, advisor: Any, n_vehicles: int, warm: tuple):
+    def __init__(self, advisor: Any, n_vehicles: int, warm: tuple,
+                 deadline_s: float | None = None):
         import multiprocessing
         import signal
 
@@ -466,22 +475,24 @@ class AdvisorProcess:
         self._seq = 0
         self._collected = 0
         self._dead: Exception | None = None
+        self._deadline_s = deadline_s
 
-    def wait_ready(self, timeout: float = _PROCESS_START_TIMEOUT_S) -> None:
-        """Wait until the child has warmed up (or has failed to start: every update then
-        fails, and says why)."""
-        t_end = time.perf_counter() + timeout
+    def wait_ready(self) -> None:
+        """Wait until the child has warmed up, for as long as it lives (it may be loading or
+        compiling kernels: never killed for being slow), or until it has failed to start
+        (every update then fails, and says why). Ctrl-C ends the wait."""
         while not self._flags[_P_READY]:
-            if not self._proc.is_alive() or time.perf_counter() > t_end:
+            if not self._proc.is_alive():
                 self._gone()
                 return
             time.sleep(1e-3)
 
-    def _gone(self) -> None:
-        if self._proc.is_alive():   # too slow to start: it would answer out of turn
-            self._proc.terminate()
+    def _gone(self, why: str = "") -> None:
+        if self._proc.is_alive():   # hung: SIGKILL reaches a stopped process too
+            self._proc.kill()
             self._proc.join(1.0)
-        self._dead = RuntimeError(f"advisor process gone (exit code {self._proc.exitcode})")
+        self._dead = AdvisorGone(f"advisor process gone ({why or 'exit code'} "
+                                 f"{self._proc.exitcode})")
 
     def submit(self, t: float, positions: np.ndarray, leader: int,
                pilot_velocity: np.ndarray | None) -> Ticket:
@@ -516,6 +527,8 @@ class AdvisorProcess:
         self._collected = seq
         flags = self._flags
         if self._dead is None and not poll(flags, _P_DONE, seq, self._n_result, -1, 0):
+            t_end = (math.inf if self._deadline_s is None
+                     else time.perf_counter() + self._deadline_s)
             while flag_get(flags, _P_DONE) < seq:
                 if set_then_get(flags, _P_MAIN_SLEEPS, 1, _P_DONE) < seq and (
                         not _nap(self._m_rx.fileno(), _PROCESS_NAP_S)
@@ -524,6 +537,9 @@ class AdvisorProcess:
                         self._gone()
                         break
                 flags[_P_MAIN_SLEEPS] = 0
+                if time.perf_counter() > t_end and flag_get(flags, _P_DONE) < seq:
+                    self._gone(f"no reply in {self._deadline_s:g} s: killed, exit code")
+                    break
         flags[_P_MAIN_SLEEPS] = 0
         if self._dead is not None:
             raise self._dead
@@ -543,5 +559,73 @@ class AdvisorProcess:
         if self._proc.is_alive():
             self._proc.terminate()
             self._proc.join(1.0)
+        if self._proc.is_alive():   # stopped (SIGSTOP) or deaf to SIGTERM
+            self._proc.kill()
+            self._proc.join(1.0)
         for end in (self._c_tx, self._m_rx, self._d_rx):
             end.close()
+
+
+class FallbackWorker:
+    """A worker that survives its process: while the child lives, its updates; once it is
+    gone (:class:`AdvisorGone`: died, killed, hung past its deadline), the updates then
+    uncollected fail, and every later one runs in an :class:`InlineWorker` on ``fallback``,
+    a fresh advisor (its tracking restarts with phase 1). Deterministic for a given moment of
+    loss; ``lost_at`` tells whether and when it happened (the tick's t, s).
+
+    Parameters
+    ----------
+    primary : AdvisorProcess
+    fallback : callable
+        The update of the advisor that takes over (``Advisor.update``).
+    """
+
+    def __init__(self, primary: Any, fallback: Callable[..., Any]):
+        self._primary = primary
+        self._fallback_update = fallback
+        self._inline: InlineWorker | None = None
+        self.lost_at: float | None = None
+
+    def submit(self, t: float, positions: np.ndarray, leader: int,
+               pilot_velocity: np.ndarray | None) -> Any:
+        if self._inline is not None:
+            # run at collection, so that an update submitted while a ticket of the process
+            # was still out runs after it: results (and the advisor's clock) keep their order
+            return _Late(self._inline, (t, positions, leader, pilot_velocity))
+        return _Guarded(self, self._primary.submit(t, positions, leader, pilot_velocity), t)
+
+    def _lost(self, t: float) -> None:
+        if self._inline is None:
+            self.lost_at = t
+            self._inline = InlineWorker(self._fallback_update)
+
+    def close(self) -> None:
+        self._primary.close()
+
+
+class _Guarded:
+    """A ticket of FallbackWorker's process: on AdvisorGone the worker falls back."""
+
+    __slots__ = ("_inner", "_owner", "_t")
+
+    def __init__(self, owner: FallbackWorker, inner: Any, t: float):
+        self._owner, self._inner, self._t = owner, inner, t
+
+    def result(self) -> Any:
+        try:
+            return self._inner.result()
+        except AdvisorGone:
+            self._owner._lost(self._t)
+            raise
+
+
+class _Late:
+    """An update of FallbackWorker after the loss: runs inline when collected."""
+
+    __slots__ = ("_inline", "_job")
+
+    def __init__(self, inline: InlineWorker, job: tuple):
+        self._inline, self._job = inline, job
+
+    def result(self) -> Any:
+        return self._inline.submit(*self._job).result()

@@ -68,6 +68,10 @@ __all__ = ["CoSimulation", "build", "run"]
 
 #: Guidance ticks whose path point p(t) the loop evaluates in one call.
 _PATH_BLOCK = 256
+#: Longest wall-clock wait for the advisor's child to answer, s, in fast time and in real
+#: time: a child silent that long is taken for hung, killed, and the advisor goes on in the
+#: simulation's thread (an update takes milliseconds; the wait bounds a freeze).
+ADVISOR_DEADLINE_S = {False: 10.0, True: 1.0}
 
 _new_tuple = tuple.__new__
 
@@ -206,7 +210,7 @@ class CoSimulation:
     def _start_worker(self, stats: Stats):
         """Load the compiled kernels and start the advisor's worker (None without an
         advisor); the clock starts after this."""
-        from cosim.workers import AdvisorProcess, AdvisorThread, InlineWorker, start_method
+        from cosim.workers import AdvisorProcess, AdvisorThread, FallbackWorker, InlineWorker
 
         if self.advisor is not None and self.worker == "process" and self._auto_worker:
             try:
@@ -221,23 +225,21 @@ class CoSimulation:
             self._warm_up()
             make = AdvisorThread if self.worker == "thread" else InlineWorker
             return make(self.advisor.update)
-        # A forked child gets this process's compiled kernels, so they are loaded first; a
-        # spawned one loads its own while this process warms up.
+        # The kernels are compiled (or loaded) here first, so the child never compiles: a
+        # forked child inherits them loaded, a spawned one loads them from numba's cache.
+        # If the child dies or hangs, the advisor goes on in this thread (FallbackWorker).
         a0 = time.perf_counter()
-        fork = start_method() == "fork"
-        if fork:
-            self._warm_up()
+        self._warm_up()
         proc = AdvisorProcess(self.advisor, self.n_vehicles,
-                              (0.0, self.truth.positions(), self.leader))
+                              (0.0, self.truth.positions(), self.leader),
+                              deadline_s=ADVISOR_DEADLINE_S[self.realtime])
         try:
-            if not fork:
-                self._warm_up(advisor=False)
             proc.wait_ready()
         except BaseException:
             proc.close()
             raise
         stats.timing["advisor_start_s"] = time.perf_counter() - a0
-        return proc
+        return FallbackWorker(proc, self.advisor.update)
 
     def _warm_up(self, advisor: bool = True) -> None:
         # Load the compiled kernels before the wall clock starts, so a real-time run does not
@@ -292,7 +294,8 @@ class CoSimulation:
         worker = self._start_worker(stats)
         wall0 = time.perf_counter()
         self._start_sinks(worker)
-        advice = AdvicePublisher(self._emit, self.sinks, stats, self.advice_pilot)
+        advice = AdvicePublisher(self._emit, self.sinks, stats, self.advice_pilot,
+                                 period_s=self.n_adv / self.fdm_hz)
         try:
             where = {"process": ", advisor in a child process", "thread":
                      ", advisor in a thread", "inline": ""}[self.worker]
@@ -307,6 +310,17 @@ class CoSimulation:
                                f"{act.t:g} s) is after the end ({sc.duration:g} s): never "
                                f"happens")
             status, message, tick = self._fly(worker, advice, stats, wall0)
+            if status == "completed" and stats.advisor_errors:
+                # flown, but the pilot was without fresh advice for part of it: not a success
+                status = "degraded"
+                message += (f", but without fresh advice for {stats.advice_missing_s:.1f} s "
+                            f"({stats.advisor_errors} failed advisor update"
+                            f"{'' if stats.advisor_errors == 1 else 's'}; first: "
+                            f"{stats.advisor_first_error})")
+                lost = getattr(worker, "lost_at", None)
+                if lost is not None:
+                    message += (f"; the advisor's process was lost at {lost:g} s and the "
+                                f"advisor went on in the simulation's thread")
         except KeyboardInterrupt:
             status = "interrupted"
             tick = self._tick

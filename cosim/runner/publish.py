@@ -33,14 +33,22 @@ class AdvicePublisher:
         The run's statistics (compute times, "switch now" episodes, advisor errors).
     advice_pilot : AdviceFollowingPilot or None
         Sees every fresh suggestion.
+    period_s : float
+        The advisor's period, s: each failed update leaves the pilot that long without
+        fresh advice (Stats.advice_missing_s).
+
+    Failed updates are counted; each run of consecutive failures (an episode) is one warning
+    event when it starts and one when it ends, not one per update.
     """
 
     def __init__(self, emit: Callable[..., None], sinks: Sequence[Any], stats: Stats,
-                 advice_pilot: Any = None):
+                 advice_pilot: Any = None, period_s: float = 0.0):
         self._emit = emit
         self._sinks = sinks
         self._stats = stats
         self._pilot = advice_pilot
+        self._period = float(period_s)
+        self._failing: list | None = None   # [t of the first failure, failures] of an episode
         #: The last suggestion published (None before the first).
         self.published: Any = None
         self._pending: tuple | None = None   # (ticket, t, leader, pilot_flown) in flight
@@ -73,14 +81,27 @@ class AdvicePublisher:
             sug = ticket.result()
         except Exception as exc:
             # The advisor is a decision aid: its failure is logged and counted, the flight
-            # goes on and the next update tries again.
+            # goes on and the next update tries again (a lost process: in this thread).
             sug = None
-            stats.advisor_errors.append(f"t = {t_snap:g} s: {type(exc).__name__}: {exc}")
-            self._emit(t, "warning", f"advisor update on the state at {t_snap:g} s failed: "
-                       f"{type(exc).__name__}: {exc}", advisor_error=type(exc).__name__)
+            stats.advisor_errors += 1
+            stats.advice_missing_s += self._period
+            if stats.advisor_first_error is None:
+                stats.advisor_first_error = f"t = {t_snap:g} s: {type(exc).__name__}: {exc}"
+            if self._failing is None:
+                self._failing = [t, 0]
+                self._emit(t, "warning", f"advisor update on the state at {t_snap:g} s "
+                           f"failed: {type(exc).__name__}: {exc}; no fresh advice until an "
+                           f"update succeeds", advisor_error=type(exc).__name__)
+            self._failing[1] += 1
         stats.timing["advisor_main_thread_s"] += time.perf_counter() - w0
         if sug is None:
             return
+        if self._failing is not None:
+            t0, n = self._failing
+            self._failing = None
+            self._emit(t, "warning", f"advisor back after {n} failed update"
+                       f"{'' if n == 1 else 's'} ({t - t0:.1f} s without fresh advice)",
+                       advisor_failures=n)
         self.published = sug
         stats.compute.append(num(getattr(sug, "compute_time", None)))
         for s in self._sinks:

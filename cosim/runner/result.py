@@ -13,7 +13,7 @@ from cosim.exitcodes import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_
 
 #: RunResult.exit_code (and summary.json's "exit_code") of each status.
 EXIT_CODE_OF = {"completed": EXIT_OK, "failed": EXIT_FAILED, "interrupted": EXIT_INTERRUPTED,
-                "error": EXIT_FAILED}
+                "error": EXIT_FAILED, "degraded": EXIT_FAILED}
 
 
 @dataclass(frozen=True)
@@ -35,9 +35,11 @@ class RunResult:
     Attributes
     ----------
     status : str
-        "completed", "failed" (a flight failure), "interrupted" (Ctrl-C) or "error".
+        "completed", "failed" (a flight failure), "interrupted" (Ctrl-C), "error", or
+        "degraded" (flown to the end, but advisor updates failed: the pilot was without
+        fresh advice for ``summary["advice_missing_s"]``).
     exit_code : int
-        0, 1 (failed or error), 130 (interrupted).
+        0, 1 (failed, error or degraded), 130 (interrupted).
     message : str
     summary : dict
         The content of summary.json.

@@ -31,7 +31,9 @@ class Stats:
         "fdm_s": 0.0, "guidance_s": 0.0, "advisor_main_thread_s": 0.0, "outputs_s": 0.0})
     behind_s: float = 0.0
     failures: list[dict] = field(default_factory=list)
-    advisor_errors: list[str] = field(default_factory=list)
+    advisor_errors: int = 0                  # failed advisor updates
+    advisor_first_error: str | None = None
+    advice_missing_s: float = 0.0            # simulated time without fresh advice, s
 
     def add_cost(self, prev_cost: float | None, cost: float, nn_mean: float, nn_max: float,
                  dt: float) -> None:
@@ -120,8 +122,9 @@ def summarize(sc: Scenario, stats: Stats, *, status: str, message: str, t_end: f
         "manual_control_periods": stats.manual_takes,
         "final_leader": final_leader,
         "advisor_updates": len(stats.compute),
-        "advisor_errors": len(stats.advisor_errors),
-        "advisor_first_error": stats.advisor_errors[0] if stats.advisor_errors else None,
+        "advisor_errors": stats.advisor_errors,
+        "advisor_first_error": stats.advisor_first_error,
+        "advice_missing_s": stats.advice_missing_s,
         "advisor_compute_s": {
             "median": float(np.median(comp)) if comp.size else None,
             "p99": float(np.percentile(comp, 99)) if comp.size else None,

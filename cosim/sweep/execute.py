@@ -125,6 +125,9 @@ def _classify(result: Any) -> tuple[dict[str, Any], dict[str, Any]]:
     summary.pop("seed", None)  # the row has it already
     if status == "completed":
         return {"status": "ok", "failure_kind": None, "message": None}, summary
+    if status == "degraded":     # flown, with advisor updates failed
+        return {"status": "failed", "failure_kind": "advice_missing",
+                "message": message}, summary
     if status == "failed":
         fails = summary.get("failures") or [{}]
         kind = str(fails[0].get("kind") or "failure")

@@ -135,11 +135,37 @@ class BigReplyAdvisor:
 
 
 class DyingAdvisor(FakeAdvisor):
-    """A :class:`FakeAdvisor` whose process exits (as on a crash) at its update at 3 s."""
+    """A :class:`FakeAdvisor` whose child process exits (as on a crash) at its update at 3 s;
+    in the process that made it (the fallback), it lives on."""
+
+    def __init__(self, params, path, config):
+        import os
+
+        super().__init__(params, path, config)
+        self.home = os.getpid()
 
     def update(self, t, positions, leader, pilot_velocity=None):
         import os
 
-        if t >= 3.0:
+        if t >= 3.0 and os.getpid() != self.home:
             os._exit(7)
+        return super().update(t, positions, leader, pilot_velocity)
+
+
+class HangingAdvisor(FakeAdvisor):
+    """A :class:`FakeAdvisor` whose child process stops itself (SIGSTOP, as a hung process)
+    at its update at 3 s; in the process that made it (the fallback), it lives on."""
+
+    def __init__(self, params, path, config):
+        import os
+
+        super().__init__(params, path, config)
+        self.home = os.getpid()
+
+    def update(self, t, positions, leader, pilot_velocity=None):
+        import os
+        import signal
+
+        if t >= 3.0 and os.getpid() != self.home:
+            os.kill(os.getpid(), signal.SIGSTOP)
         return super().update(t, positions, leader, pilot_velocity)

@@ -310,12 +310,14 @@ def test_a_failing_advisor_update_is_logged_and_the_flight_goes_on(tmp_path, mon
     monkeypatch.setattr(cosim.advisor, "Advisor", Flaky)
     FakeAdvisor.target, FakeAdvisor.t_on = 2, 100.0
     res = run(_fig4("duration=10", f"advisor.threaded={threaded}"), out_dir=tmp_path)
-    assert res.status == "completed"
+    assert res.status == "degraded" and res.exit_code == 1
+    assert "without fresh advice for 0.3 s (3 failed advisor updates" in res.message
     s = summary(tmp_path)
     assert s["advisor_errors"] == 3 and "non-finite" in s["advisor_first_error"]
     warn = [e for e in events(tmp_path) if e["kind"] == "warning" and "advisor" in e["message"]]
-    # published one advisor period after the failing snapshots at 5.0, 5.1, 5.2 s
-    assert [round(e["t"], 6) for e in warn] == [5.1, 5.2, 5.3]
+    # published one advisor period after the failing snapshots at 5.0, 5.1, 5.2 s: one
+    # warning when the episode starts, one when the advisor is back
+    assert [round(e["t"], 6) for e in warn] == [5.1, 5.4]
     adv = advisor_rows(tmp_path)
     assert len(adv["t_s"]) == 100 - 3
 

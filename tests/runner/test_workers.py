@@ -14,6 +14,7 @@ from runner_helpers import (
     DyingAdvisor,
     FakeAdvisor,
     FlakyAdvisor,
+    HangingAdvisor,
     SlowAdvisor,
     StampAdvisor,
     events,
@@ -405,22 +406,35 @@ def test_process_worker_failing_update_is_logged_and_the_flight_goes_on(tmp_path
                                                                          monkeypatch):
     monkeypatch.setattr(cosim.advisor, "Advisor", FlakyAdvisor)
     res = cr.run(_fig4("duration=10", "advisor.threaded=process"), out_dir=tmp_path)
-    assert res.status == "completed"
+    assert res.status == "degraded" and res.exit_code == 1
     s = summary(tmp_path)
     assert s["advisor_errors"] == 3 and "non-finite" in s["advisor_first_error"]
+    assert s["advice_missing_s"] == pytest.approx(0.3)
     warn = [e for e in events(tmp_path) if e["kind"] == "warning" and "advisor" in e["message"]]
-    assert [round(e["t"], 6) for e in warn] == [5.1, 5.2, 5.3]
+    # one episode: its start (the first failure, published at 5.1 s) and its end
+    assert [round(e["t"], 6) for e in warn] == [5.1, 5.4]
+    assert "3 failed updates" in warn[1]["message"]
     assert _no_children()
 
 
-def test_process_worker_that_dies_fails_every_later_update(tmp_path, monkeypatch):
-    monkeypatch.setattr(cosim.advisor, "Advisor", DyingAdvisor)
+@pytest.mark.parametrize("advisor", [DyingAdvisor, HangingAdvisor], ids=["dies", "hangs"])
+def test_a_lost_advisor_process_falls_back_to_the_simulations_thread(tmp_path, monkeypatch,
+                                                                      advisor):
+    # the child exits, or stops (SIGSTOP), at its update on the state at 3.0 s: that update
+    # and the one already handed over fail; from the next on the advisor runs inline (a
+    # fresh one: phase 1 again), the run says so and does not call itself a success
+    import cosim.runner.loop as loop
+
+    monkeypatch.setattr(loop, "ADVISOR_DEADLINE_S", {False: 3.0, True: 3.0})
+    monkeypatch.setattr(cosim.advisor, "Advisor", advisor)
     res = cr.run(_fig4("duration=6", "advisor.threaded=process"), out_dir=tmp_path)
-    assert res.status == "completed"
+    assert res.status == "degraded" and res.exit_code == 1
+    assert "lost at 3 s" in res.message
     s = summary(tmp_path)
-    # updates on the states at 0.0 .. 2.9 s answer, those at 3.0 .. 5.9 s fail
-    assert s["advisor_updates"] == 30 and s["advisor_errors"] == 30
-    assert "advisor process gone (exit code 7)" in s["advisor_first_error"]
+    assert s["advisor_updates"] == 60 - 2 and s["advisor_errors"] == 2
+    assert "advisor process gone" in s["advisor_first_error"]
+    warn = [e for e in events(tmp_path) if e["kind"] == "warning" and "advisor" in e["message"]]
+    assert [round(e["t"], 6) for e in warn] == [3.1, 3.3]
     assert _no_children()
 
 
