@@ -14,7 +14,15 @@ from datetime import datetime
 from pathlib import Path
 
 from cosim import __version__
-from cosim.exitcodes import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_PIPE
+from cosim.exitcodes import (
+    EXIT_BAD_INPUT,
+    EXIT_FAILED,
+    EXIT_HANGUP,
+    EXIT_INTERRUPTED,
+    EXIT_OK,
+    EXIT_PIPE,
+    EXIT_TERMINATED,
+)
 
 DEFAULT_MAVLINK_URL = "udpout:127.0.0.1:14550"
 
@@ -305,7 +313,7 @@ def _keep_serving(sinks: list, code: int) -> None:
     served = [s for s in sinks if getattr(s, "web_url", None) and hasattr(s, "stop_serving")]
     if not served:
         return
-    if code == EXIT_INTERRUPTED:
+    if code in (EXIT_INTERRUPTED, EXIT_TERMINATED, EXIT_HANGUP):
         for s in served:
             s.stop_serving()
         return
@@ -523,9 +531,12 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     except OSError as exc:          # e.g. an --out that cannot be created or written
         where = f"{exc.filename}: " if exc.filename else ""
         raise _BadInput(f"{where}{exc.strerror or exc}", prog) from None
-    except KeyboardInterrupt:
-        print(f"{prog}: interrupted; rerun the same command to resume", file=sys.stderr)
-        return EXIT_INTERRUPTED
+    except KeyboardInterrupt as exc:
+        from cosim.interrupts import exit_code_of, signal_name
+
+        print(f"{prog}: interrupted ({signal_name(exc)}); rerun the same command to resume",
+              file=sys.stderr)
+        return exit_code_of(exc)
     print(res.message)
     print(f"results: {res.out_dir / 'results.parquet'}")
     if not args.no_report:
@@ -543,14 +554,17 @@ def main(argv: list[str] | None = None) -> int:
                 "validate": _cmd_validate, "replay": _cmd_replay, "view": _cmd_view,
                 "report": _cmd_report, "sweep": _cmd_sweep}
     handler = handlers[args.command]
+    from cosim.interrupts import ending_signals, exit_code_of, signal_name
+
     try:
-        return _quiet_on_broken_pipe(lambda: handler(args))
+        with ending_signals():   # SIGTERM and SIGHUP end a run as Ctrl-C does
+            return _quiet_on_broken_pipe(lambda: handler(args))
     except _BadInput as exc:
         _err(str(exc), exc.prog)
         return EXIT_BAD_INPUT
-    except KeyboardInterrupt:
-        _err("interrupted")
-        return EXIT_INTERRUPTED
+    except KeyboardInterrupt as exc:
+        _err(f"interrupted ({signal_name(exc)})")
+        return exit_code_of(exc)
 
 
 def _quiet_on_broken_pipe(call) -> int:

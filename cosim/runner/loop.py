@@ -20,8 +20,10 @@ guidance tick, in this order:
    deterministic). Nothing of it can act before the next tick, so the simulation does the
    outputs and one guidance period of physics before it needs the result.
 
-Ctrl-C (KeyboardInterrupt) or a failure ends the loop; sinks are always closed, so the files
-written so far are complete, and the summary says how the run ended.
+Ctrl-C (KeyboardInterrupt; SIGTERM and SIGHUP too under the ``cosim`` command, see
+cosim.interrupts) or a failure ends the loop. The finishing step (the advisor stopped, every
+sink closed, so the files are complete and the summary says how the run ended) holds these
+signals until it is done.
 """
 
 from __future__ import annotations
@@ -36,6 +38,7 @@ from typing import Any
 import numpy as np
 
 from cosim.assemble import assemble, rate_ratio
+from cosim.interrupts import exit_code_of, held, signal_name
 from cosim.pilot import (
     AdviceFollowingPilot,
     ManualHeadingSpeed,
@@ -49,7 +52,7 @@ from cosim.pilot import (
 )
 from cosim.runner.law import FormationLaw
 from cosim.runner.publish import AdvicePublisher
-from cosim.runner.result import EXIT_CODE_OF, Progress, RunResult
+from cosim.runner.result import Progress, RunResult
 from cosim.runner.summary import Stats, suggestion_text, summarize
 from cosim.runner.truth import make_truth
 from cosim.scenario import Scenario
@@ -289,6 +292,7 @@ class CoSimulation:
         status, message = "completed", f"flew {sc.duration:g} s"
         self._tick, self._t = 0, 0.0   # the tick flown (for an ending by exception)
         tick = 0
+        interrupt: BaseException | None = None
         worker = self._start_worker(stats)
         wall0 = time.perf_counter()
         self._start_sinks(worker)
@@ -307,46 +311,64 @@ class CoSimulation:
                                f"{act.t:g} s) is after the end ({sc.duration:g} s): never "
                                f"happens")
             status, message, tick = self._fly(worker, advice, stats, wall0)
-        except KeyboardInterrupt:
+        except KeyboardInterrupt as exc:   # Ctrl-C, or SIGTERM / SIGHUP (cosim.interrupts)
             status = "interrupted"
             tick = self._tick
-            message = f"interrupted by the user at t = {tick / self.fdm_hz:.2f} s"
+            interrupt = exc
+            who = ("the user" if signal_name(exc) == "SIGINT" else signal_name(exc))
+            message = f"interrupted by {who} at t = {tick / self.fdm_hz:.2f} s"
         except Exception as exc:  # a bug or an unexpected library error: end cleanly, say so
             status = "error"
             tick = self._tick
             message = f"{type(exc).__name__}: {exc}"
             self.error = exc
         finally:
-            if advice.has_due and status != "error":
-                # ended between taking the result due at t and publishing it after the
-                # physics: it was due before the ending, as in a run that goes on
-                try:
-                    advice.publish(self._t, self.leader, self.pilot_flown)
-                except BaseException:
-                    pass
-            wall = time.perf_counter() - wall0
-            if worker is not None:
-                # after the flight, as the start is before it
-                c0 = time.perf_counter()
-                worker.close()
-                stats.timing["advisor_stop_s"] = time.perf_counter() - c0
-            t_end = tick / self.fdm_hz
-            summary = summarize(sc, stats, status=status, message=message, t_end=t_end,
-                                wall=wall, realtime=self.realtime, final_leader=self.leader,
-                                published=advice.published,
-                                commands_dropped=self.queue.dropped)
-            try:
-                self._emit(t_end, "run", f"end: {status}: {message}", status=status)
-            except Exception:
-                pass
-            for s in self.sinks:
-                try:
-                    s.close(summary)
-                except Exception as exc:
-                    summary.setdefault("sink_errors", []).append(
-                        f"{type(s).__name__}: {type(exc).__name__}: {exc}")
-        return RunResult(status=status, exit_code=EXIT_CODE_OF[status], message=message,
+            # The finishing step is not cut short: a second Ctrl-C (or any ending signal)
+            # waits until every sink is closed; repeated while an interrupted run finishes
+            # it is dropped, else delivered once the folder is complete.
+            with held(deliver=status != "interrupted"):
+                summary = self._finish(worker, advice, stats, status, message, tick,
+                                       wall0, interrupt)
+        return RunResult(status=status, exit_code=summary["exit_code"], message=message,
                          summary=summary, out_dir=self.out_dir)
+
+    def _finish(self, worker, advice: AdvicePublisher, stats: Stats, status: str,
+                message: str, tick: int, wall0: float,
+                interrupt: BaseException | None) -> dict[str, Any]:
+        """Stop the advisor, write the summary and close every sink; returns the summary."""
+        sc = self.scenario
+        if advice.has_due and status != "error":
+            # ended between taking the result due at t and publishing it after the
+            # physics: it was due before the ending, as in a run that goes on
+            try:
+                advice.publish(self._t, self.leader, self.pilot_flown)
+            except BaseException:
+                pass
+        wall = time.perf_counter() - wall0
+        if worker is not None:
+            # after the flight, as the start is before it
+            c0 = time.perf_counter()
+            worker.close()
+            stats.timing["advisor_stop_s"] = time.perf_counter() - c0
+        t_end = tick / self.fdm_hz
+        summary = summarize(sc, stats, status=status, message=message, t_end=t_end,
+                            wall=wall, realtime=self.realtime, final_leader=self.leader,
+                            published=advice.published,
+                            commands_dropped=self.queue.dropped)
+        if interrupt is not None:
+            summary["exit_code"] = exit_code_of(interrupt)
+            summary["signal"] = signal_name(interrupt)
+        try:
+            self._emit(t_end, "run", f"end: {status}: {message}", status=status)
+        except Exception:
+            pass
+        for s in self.sinks:
+            try:
+                s.close(summary)
+            except Exception as exc:
+                summary.setdefault("sink_errors", []).append(
+                    f"{type(s).__name__}: {type(exc).__name__}: {exc}")
+        return summary
 
     def _fly(self, worker, advice: AdvicePublisher, stats: Stats,
              wall0: float) -> tuple[str, str, int]:

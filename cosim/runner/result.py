@@ -11,7 +11,8 @@ __all__ = ["EXIT_BAD_INPUT", "EXIT_CODE_OF", "EXIT_FAILED", "EXIT_INTERRUPTED", 
 
 from cosim.exitcodes import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK
 
-#: RunResult.exit_code (and summary.json's "exit_code") of each status.
+#: RunResult.exit_code (and summary.json's "exit_code") of each status; an interrupted run
+#: has 128 + the signal's number (cosim.interrupts.exit_code_of): 130 is Ctrl-C's.
 EXIT_CODE_OF = {"completed": EXIT_OK, "failed": EXIT_FAILED, "interrupted": EXIT_INTERRUPTED,
                 "error": EXIT_FAILED}
 
@@ -35,9 +36,10 @@ class RunResult:
     Attributes
     ----------
     status : str
-        "completed", "failed" (a flight failure), "interrupted" (Ctrl-C) or "error".
+        "completed", "failed" (a flight failure), "interrupted" (Ctrl-C, SIGTERM, SIGHUP)
+        or "error".
     exit_code : int
-        0, 1 (failed or error), 130 (interrupted).
+        0, 1 (failed or error), 130 / 143 / 129 (interrupted by SIGINT / SIGTERM / SIGHUP).
     message : str
     summary : dict
         The content of summary.json.

@@ -33,15 +33,12 @@ events) is logged as it happens. docs/rerun.md describes the views and the measu
 
 from __future__ import annotations
 
-import contextlib
 import functools
 import itertools
 import math
 import shutil
-import signal
 import subprocess
 import sys
-import threading
 import time
 import warnings
 from collections import deque
@@ -55,6 +52,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from cosim.geo import enu_to_geodetic_tangent
+from cosim.interrupts import held
 from cosim.sinks import ROLE_FOLLOWER, ROLE_LEADER, ROLE_PILOT, Event, RunInfo, Snapshot
 
 __all__ = ["RerunSink", "build_blueprint", "enu_to_geodetic", "view"]
@@ -791,10 +789,11 @@ class RerunSink:
     def _flush(self) -> None:
         """Send every buffered sample in columns and empty the buffers.
 
-        A Ctrl-C arriving meanwhile is held until the batch is out: an interrupt between
-        taking the buffers and sending them would lose them (close() then finds them empty).
+        A Ctrl-C (or SIGTERM, SIGHUP) arriving meanwhile is held until the batch is out: an
+        interrupt between taking the buffers and sending them would lose them (close() then
+        finds them empty).
         """
-        with _sigint_deferred():
+        with held():
             self._flush_now()
 
     def _flush_now(self) -> None:
@@ -948,24 +947,6 @@ class RerunSink:
             raise ValueError("RerunSink: start() must be called first" if not self._closed
                              else "RerunSink: already closed")
         return self._rec
-
-
-@contextlib.contextmanager
-def _sigint_deferred():
-    """Hold SIGINT for the duration of the block, then hand it to the previous handler."""
-    if threading.current_thread() is not threading.main_thread():
-        yield                   # signals are only delivered to the main thread anyway
-        return
-    caught: list[tuple] = []
-    previous = signal.signal(signal.SIGINT, lambda sig, frame: caught.append((sig, frame)))
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, signal.SIG_DFL if previous is None else previous)
-        if caught and callable(previous):
-            previous(*caught[0])
-        elif caught and previous == signal.SIG_DFL:
-            raise KeyboardInterrupt
 
 
 def view(path: Path | str, *, web: bool = False) -> int:

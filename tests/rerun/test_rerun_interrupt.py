@@ -62,19 +62,3 @@ def test_sigint_mid_flight_leaves_verifying_recording(tmp_path):
     assert max(times) < 3600.0
     assert len(times) == round(max(times) * 10) + 1
 
-
-def test_ctrl_c_during_a_flush_is_held_until_the_batch_is_sent():
-    from cosim.sinks.rerun import _sigint_deferred
-
-    done = []
-    try:
-        with _sigint_deferred():
-            os.kill(os.getpid(), signal.SIGINT)
-            time.sleep(0.05)           # the signal arrives here and must not interrupt
-            done.append(True)
-    except KeyboardInterrupt:
-        interrupted = True
-    else:
-        interrupted = False
-    assert done == [True]
-    assert interrupted                 # and is delivered once the block is over
