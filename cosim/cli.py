@@ -39,9 +39,13 @@ class _BadInput(Exception):
 
 
 def _add_run_flags(p: argparse.ArgumentParser, replay: bool = False) -> None:
-    p.add_argument("--out", metavar="DIR", type=Path,
-                   help="run folder (default: runs/<scenario>-<timestamp>/"
-                        + (" inside RUN_DIR)" if replay else ")"))
+    p.add_argument("--out", metavar="DIR",
+                   help=("replay folder (default: RUN_DIR/replay-<timestamp>/)" if replay else
+                         "run folder (default: runs/<scenario>-<timestamp>/)")
+                        + "; refused when it holds a run's files, unless --force")
+    p.add_argument("--force", action="store_true",
+                   help="replace the files of a previous run in --out (they are deleted "
+                        "first, so the folder holds one run) and an existing --rrd FILE")
     p.add_argument("--realtime", action="store_true",
                    help="pace the simulation to the wall clock (live ground stations, a "
                         "human pilot); reports when it cannot keep up")
@@ -51,7 +55,7 @@ def _add_run_flags(p: argparse.ArgumentParser, replay: bool = False) -> None:
     rr = p.add_argument_group("Rerun recording and viewer")
     rr.add_argument("--rrd", metavar="FILE", type=Path,
                     help="write the Rerun recording here (default: recording.rrd in the run "
-                         "folder)")
+                         "folder); refused when FILE exists, unless --force")
     rr.add_argument("--no-rrd", action="store_true", help="do not write a Rerun recording")
     rr.add_argument("--spawn", action="store_true", help="open a local Rerun viewer, live")
     rr.add_argument("--connect", metavar="URL", help="stream to a running Rerun viewer")
@@ -160,9 +164,9 @@ def _err(msg: str, prog: str = "cosim") -> None:
     print(f"{prog}: error: {msg}", file=sys.stderr)
 
 
-def _default_out(name: str) -> Path:
-    stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
-    base = Path("runs") / f"{name}-{stamp}"
+def _default_out(parent: Path, name: str) -> Path:
+    """``parent/<name>-<timestamp>``, with ``-2``, ``-3``... when that exists already."""
+    base = parent / f"{name}-{datetime.now():%Y%m%d-%H%M%S}"
     out, i = base, 1
     while out.exists():
         i += 1
@@ -170,12 +174,48 @@ def _default_out(name: str) -> Path:
     return out
 
 
-def _check_out(out: Path) -> None:
+def _out_arg(args: argparse.Namespace) -> Path | None:
+    """``--out`` as a Path (None when not given); an empty name is refused (it would write
+    the run's files loose into the current folder)."""
+    if args.out is None:
+        return None
+    if not args.out.strip():
+        raise _BadInput("--out: empty folder name")
+    return Path(args.out)
+
+
+def _run_files() -> tuple[str, ...]:
+    """The names of every file a run writes into its folder."""
+    from cosim.sinks.mavlink_tlog import TLOG_NAME
+    from cosim.sinks.tables import TablesSink
+
+    return (*TablesSink.FILES, "recording.rrd", TLOG_NAME)
+
+
+def _check_out(out: Path, rrd: Path | None, force: bool) -> None:
+    """Refuse to overwrite: a folder holding a previous run's files, an existing ``--rrd``
+    file, or an ``--rrd`` that names one of the run's own files. With ``force`` the previous
+    run's files are deleted (the folder then holds one run, not a mix of two)."""
     if out.exists() and not out.is_dir():
         raise _BadInput(f"--out {out}: exists and is not a folder")
-    if out.is_dir() and any((out / f).exists() for f in ("summary.json", "telemetry.parquet",
-                                                         "events.jsonl")):
-        raise _BadInput(f"--out {out}: already holds a run; choose another folder")
+    names = _run_files()
+    if rrd is not None:
+        if rrd.is_dir():
+            raise _BadInput(f"--rrd {rrd}: is a folder")
+        if rrd.resolve().parent == out.resolve() and rrd.name in names and \
+                rrd.name != "recording.rrd":
+            raise _BadInput(f"--rrd {rrd}: is one of the run's own files")
+        if rrd.exists() and not force:
+            raise _BadInput(f"--rrd {rrd}: exists; choose another name or add --force")
+    held = [f for f in names if (out / f).exists()] if out.is_dir() else []
+    if held and not force:
+        raise _BadInput(f"--out {out}: holds a previous run's files ({', '.join(held)}); "
+                        f"choose another folder or add --force")
+    for f in held:
+        try:
+            (out / f).unlink()
+        except OSError as exc:
+            raise _BadInput(f"--out {out}: cannot replace {f}: {exc.strerror}") from None
 
 
 def _sinks(args: argparse.Namespace, out: Path, rate_hz: float,
@@ -268,7 +308,7 @@ def _fly(args: argparse.Namespace, sc, out: Path, pilot_commands=None) -> tuple[
     """Fly ``sc`` into ``out``; returns the exit code and the sinks (closed)."""
     from cosim.runner import build
 
-    _check_out(out)
+    _check_out(out, args.rrd, args.force)
     sinks, notes = _sinks(args, out, sc.rates.output_hz, sc.rates.guidance_hz)
     if not args.quiet:
         for n in notes:
@@ -332,6 +372,7 @@ def _keep_serving(sinks: list, code: int) -> None:
 def _cmd_run(args: argparse.Namespace) -> int:
     from cosim.scenario import ScenarioError, load_scenario
 
+    out = _out_arg(args)
     overrides = list(args.overrides)
     if args.fdm:
         overrides.append(f"fdm={args.fdm}")
@@ -339,7 +380,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         sc = load_scenario(args.scenario, overrides)
     except ScenarioError as exc:
         raise _BadInput(str(exc)) from None
-    out = args.out if args.out is not None else _default_out(sc.name)
+    out = out or _default_out(Path("runs"), sc.name)
     code, sinks = _fly(args, sc, out)
     _keep_serving(sinks, code)
     return code
@@ -350,6 +391,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     from cosim.sinks.tables import read_pilot_commands
 
     run_dir = args.run_dir
+    out = _out_arg(args)
     if not (run_dir / "scenario.toml").is_file():
         raise _BadInput(f"{run_dir}: not a cosim run folder (no scenario.toml)")
     cut = _interrupted_at(run_dir)
@@ -363,7 +405,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     if cut is not None and not args.quiet:
         print(f"replay: {run_dir} was interrupted at t = {cut:g} s; replaying up to there",
               file=sys.stderr)
-    out = args.out if args.out is not None else run_dir / f"replay-{datetime.now():%Y%m%d-%H%M%S}"
+    out = out or _default_out(run_dir, "replay")
     code, sinks = _fly(args, sc, out, pilot_commands=commands)
     try:
         return _compare_replay(run_dir, out, code, interrupted=cut is not None)
@@ -514,6 +556,8 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         return EXIT_OK
     if not args.sweep:
         raise _BadInput("give a sweep file or a built-in sweep name (--list)", prog)
+    if args.out is not None and not args.out.strip():
+        raise _BadInput("--out: empty folder name", prog)
     try:
         sweep = load_sweep(args.sweep, runs=args.runs)
         if args.show:
@@ -521,7 +565,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
             print(f"# {sweep.n_runs} runs = {sweep.runs} samples x {sweep.n_cells} grid "
                   f"cells x {sweep.n_pairs} pair members")
             return EXIT_OK
-        out = Path(args.out) if args.out else Path("sweeps") / sweep.name
+        out = Path(args.out) if args.out is not None else Path("sweeps") / sweep.name
         res = run_sweep(sweep, out, dask=args.dask, workers=args.workers,
                         keep_runs=args.keep_runs, max_retries=args.max_retries,
                         retry_failed=args.retry_failed, progress=sys.stderr.isatty(),

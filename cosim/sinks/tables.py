@@ -95,6 +95,10 @@ class TablesSink:
         Write summary.png (cosim.report) before summary.json.
     """
 
+    #: Every file the sink writes into the run folder.
+    FILES = ("scenario.toml", "events.jsonl", "pilot_commands.jsonl", "telemetry.parquet",
+             "advisor.parquet", "summary.png", "summary.json")
+
     def __init__(self, out_dir: Path, rate_hz: float = 10.0, plot: bool = True):
         if not (isinstance(rate_hz, int | float) and rate_hz > 0):
             raise ValueError(f"TablesSink: rate_hz must be > 0, got {rate_hz!r}")

@@ -122,7 +122,7 @@ def test_run_writes_a_complete_folder(capsys, tmp_path):
     # the same folder again is refused (it holds a run)
     code, _, err = cli(capsys, "run", "fig4-leader-switch", "--fdm", "planar", "--out", out,
                        "--no-rrd")
-    assert code == 2 and "already holds a run" in err
+    assert code == 2 and "holds a previous run's files" in err
 
 
 def test_default_folder_is_runs_name_timestamp(capsys, tmp_path, monkeypatch):
