@@ -9,6 +9,7 @@ or the run hit an error, 2 bad input (scenario, overrides, flags), 130 interrupt
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 from datetime import datetime
 from pathlib import Path
@@ -68,33 +69,63 @@ def _add_run_flags(p: argparse.ArgumentParser, replay: bool = False) -> None:
     mv.add_argument("--mavlink", metavar="URL", nargs="?", action="append",
                     const=DEFAULT_MAVLINK_URL,
                     help=f"show the team to ground stations over MAVLink and take pilot "
-                         f"commands from them (repeatable; default URL {DEFAULT_MAVLINK_URL})")
+                         f"commands from them (repeatable; default URL {DEFAULT_MAVLINK_URL}; "
+                         f"the next word is the URL only when it reads MODE:HOST:PORT, so "
+                         f"`--mavlink SCENARIO` keeps the scenario)")
     mv.add_argument("--mavlink-key", metavar="PASSPHRASE|FILE",
-                    help="MAVLink 2 signing: only signed control messages are accepted")
+                    help="MAVLink 2 signing: only signed control messages are accepted (an "
+                         "empty key is refused)")
     mv.add_argument("--gcs-sysid", metavar="N", type=int, default=None,
                     help="system id of the pilot's ground station (default 255)")
+
+
+def _add_scenario_flags(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--set", dest="overrides", metavar="KEY=VALUE", action="append",
+                   default=[], help="override a scenario key, e.g. --set duration=60 "
+                                    "--set aircraft.0.model=aerosonde (repeatable)")
+    p.add_argument("--duration", metavar="S", type=float,
+                   help="simulated duration, s (short for --set duration=S)")
+    p.add_argument("--seed", metavar="N", type=int, help="seed (short for --set seed=N)")
+    p.add_argument("--fdm", choices=("jsbsim", "planar"),
+                   help="truth model (short for --set fdm=...)")
+
+
+def _overrides(args: argparse.Namespace) -> list[str]:
+    """``--set`` overrides, then the shortcuts' (which therefore win)."""
+    out = list(args.overrides)
+    if args.duration is not None:
+        out.append(f"duration={args.duration!r}")
+    if args.seed is not None:
+        out.append(f"seed={args.seed}")
+    if args.fdm:
+        out.append(f"fdm={args.fdm}")
+    return out
+
+
+_EPILOG = (f"Exit codes: {EXIT_OK} ok, {EXIT_FAILED} the flight failed (or a replay differs), "
+           f"{EXIT_BAD_INPUT} bad input, {EXIT_INTERRUPTED} interrupted by Ctrl-C (SIGINT), "
+           f"{EXIT_TERMINATED} by SIGTERM, {EXIT_HANGUP} by SIGHUP (the run's folder is "
+           f"complete in each case), {EXIT_PIPE} stdout's reader went away.")
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="cosim",
         description="Fly a team of JSBSim UAVs with a switching-time leader-selection advisor.",
-        epilog=f"Exit codes: {EXIT_OK} ok, {EXIT_FAILED} the flight failed, {EXIT_BAD_INPUT} "
-               f"bad input, {EXIT_INTERRUPTED} interrupted.")
+        epilog=_EPILOG)
     parser.add_argument("--version", action="version", version=f"cosim {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    # each subcommand's parser, to report an error with that subcommand's usage (main)
+    parser.subcommands = sub.choices
 
     p = sub.add_parser("run", help="fly a scenario end to end and write a run folder",
+                       epilog=_EPILOG,
                        description="Fly SCENARIO (a built-in name or a TOML file; default "
                                    "survey) and write telemetry, advisor tables, events, "
                                    "the resolved scenario, summary.json and summary.png.")
     p.add_argument("scenario", nargs="?", default="survey", metavar="SCENARIO",
                    help="built-in scenario name (see `cosim list`) or a scenario file")
-    p.add_argument("--set", dest="overrides", metavar="KEY=VALUE", action="append",
-                   default=[], help="override a scenario key, e.g. --set duration=60 "
-                                    "--set aircraft.0.model=aerosonde (repeatable)")
-    p.add_argument("--fdm", choices=("jsbsim", "planar"),
-                   help="truth model (overrides the scenario's fdm)")
+    _add_scenario_flags(p)
     _add_run_flags(p)
 
     sub.add_parser("list", help="list built-in scenarios, mission paths and aircraft",
@@ -108,10 +139,10 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Validate a scenario file (and overrides); prints OK or "
                                    "one line naming the problem (exit 2).")
     p.add_argument("file", metavar="FILE")
-    p.add_argument("--set", dest="overrides", metavar="KEY=VALUE", action="append",
-                   default=[], help="override a key before validating (repeatable)")
+    _add_scenario_flags(p)
 
     p = sub.add_parser("replay", help="fly a run again from its folder, exactly",
+                       epilog=_EPILOG,
                        description="Re-fly RUN_DIR from its scenario.toml and recorded pilot "
                                    "commands and check that the telemetry is identical "
                                    "(exit 1 if it is not).")
@@ -129,7 +160,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("run_dir", metavar="RUN_DIR", type=Path)
 
     p = sub.add_parser(
-        "sweep", help="Monte-Carlo sweep of a scenario (local pool or Dask)",
+        "sweep", help="Monte-Carlo sweep of a scenario (local pool or Dask)", epilog=_EPILOG,
         description="Fly every run of a sweep file (or a built-in sweep) and write "
                     "results.parquet, report.md and plots. Rerunning into the same folder "
                     "resumes.")
@@ -373,11 +404,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from cosim.scenario import ScenarioError, load_scenario
 
     out = _out_arg(args)
-    overrides = list(args.overrides)
-    if args.fdm:
-        overrides.append(f"fdm={args.fdm}")
     try:
-        sc = load_scenario(args.scenario, overrides)
+        sc = load_scenario(args.scenario, _overrides(args))
     except ScenarioError as exc:
         raise _BadInput(str(exc)) from None
     out = out or _default_out(Path("runs"), sc.name)
@@ -498,7 +526,7 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     from cosim.scenario import ScenarioError, load_scenario
 
     try:
-        sc = load_scenario(args.file, list(args.overrides))
+        sc = load_scenario(args.file, _overrides(args))
     except ScenarioError as exc:
         raise _BadInput(str(exc)) from None
     from cosim.assemble import assemble
@@ -588,9 +616,36 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     return EXIT_OK if res.success else EXIT_FAILED
 
 
+def _mavlink_url_attached(argv: list[str]) -> list[str]:
+    """``--mavlink [URL]``: the next word is its URL only when it reads ``MODE:...`` (every
+    MAVLink URL does); else the default URL is attached, so ``cosim run --mavlink survey``
+    keeps ``survey`` as the scenario instead of taking it as the URL."""
+    out: list[str] = []
+    i = 0
+    while i < len(argv):
+        a = argv[i]
+        if a == "--":
+            out.extend(argv[i:])
+            break
+        if a == "--mavlink":
+            nxt = argv[i + 1] if i + 1 < len(argv) else ""
+            if re.match(r"^[A-Za-z]+:", nxt):
+                out.append(f"--mavlink={nxt}")
+                i += 2
+                continue
+            a = f"--mavlink={DEFAULT_MAVLINK_URL}"
+        out.append(a)
+        i += 1
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    argv = _mavlink_url_attached(list(sys.argv[1:] if argv is None else argv))
+    args, extra = parser.parse_known_args(argv)
+    if extra:   # reported by the subcommand's parser, with its usage (exits 2)
+        parser.subcommands.get(args.command, parser).error(
+            f"unrecognized arguments: {' '.join(extra)}")
     if args.command is None:
         parser.print_help(sys.stderr)
         return EXIT_BAD_INPUT

@@ -194,3 +194,71 @@ def test_a_sink_that_cannot_start_is_bad_input(capsys, tmp_path, monkeypatch):
                        tmp_path / "r")
     assert code == 2 and "Broken could not start: address already in use" in err
     assert not started and not (tmp_path / "r" / "summary.json").exists()
+
+
+# -- the command line itself -------------------------------------------------------------------
+
+def test_mavlink_without_a_url_keeps_the_scenario(capsys, tmp_path):
+    from cosim.cli import DEFAULT_MAVLINK_URL, _mavlink_url_attached
+
+    def parsed(*argv):
+        return build_parser().parse_args(_mavlink_url_attached(list(argv)))
+
+    a = parsed("run", "--mavlink", "fig4-leader-switch")
+    assert a.scenario == "fig4-leader-switch" and a.mavlink == [DEFAULT_MAVLINK_URL]
+    a = parsed("run", "--mavlink", "udpin:0.0.0.0:14551", "--mavlink", "fig4-leader-switch")
+    assert a.scenario == "fig4-leader-switch"
+    assert a.mavlink == ["udpin:0.0.0.0:14551", DEFAULT_MAVLINK_URL]
+    a = parsed("run", "--mavlink=udpout:127.0.0.1:14552", "survey")
+    assert a.scenario == "survey" and a.mavlink == ["udpout:127.0.0.1:14552"]
+    a = parsed("run", "--mavlink")
+    assert a.scenario == "survey" and a.mavlink == [DEFAULT_MAVLINK_URL]
+    # and a real run flies the scenario named after the flag
+    out = tmp_path / "r"
+    code, _, err = cli(capsys, "run", "--mavlink", "udpout:127.0.0.1:14553", "--mavlink",
+                       "fig4-leader-switch", "--fdm", "planar", "--duration", "1",
+                       "--set", "advisor.enabled=false", "--out", out, "--no-rrd", "--no-png",
+                       "-q")
+    assert code == 0, err
+    assert tomllib.loads((out / "scenario.toml").read_text())["name"] == "fig4-leader-switch"
+
+
+@pytest.mark.parametrize("argv, prog", [(["run", "survey", "--bogus"], "cosim run"),
+                                        (["replay", "x", "--nope", "1"], "cosim replay"),
+                                        (["sweep", "--runs"], "cosim sweep"),
+                                        (["validate"], "cosim validate")])
+def test_a_subcommands_error_prints_its_usage(capsys, argv, prog):
+    with pytest.raises(SystemExit) as exc:
+        cli(capsys, *argv)
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"usage: {prog} ") and f"{prog}: error: " in err
+
+
+def test_the_epilog_lists_every_exit_code(capsys):
+    import cosim.exitcodes as ec
+
+    codes = [v for k, v in vars(ec).items() if k.startswith("EXIT_")]
+    assert {0, 1, 2, 129, 130, 141, 143} <= set(codes)
+    for cmd in ([], ["run"], ["replay"], ["sweep"]):
+        with pytest.raises(SystemExit):
+            build_parser().parse_args([*cmd, "--help"])
+        text = " ".join(capsys.readouterr().out.split())
+        for code in codes:
+            assert f"{code} " in text.partition("Exit codes:")[2], (cmd, code)
+
+
+def test_duration_and_seed_shortcuts(capsys, tmp_path):
+    out = tmp_path / "r"
+    code, _, err = cli(capsys, "run", "fig4-leader-switch", "--fdm", "planar", "--duration",
+                       "1.5", "--seed", "7", "--set", "advisor.enabled=false", "--out", out,
+                       "--no-rrd", "--no-png", "-q")
+    assert code == 0, err
+    s = summary(out)
+    assert s["duration_flown_s"] == 1.5 and s["seed"] == 7
+    # the shortcut wins over a --set of the same key, and is validated like one
+    code, stdout, _ = cli(capsys, "validate", "fig4-leader-switch", "--set", "duration=9",
+                          "--duration", "4")
+    assert code == 0 and ", 4 s," in stdout
+    code, _, err = cli(capsys, "validate", "fig4-leader-switch", "--duration", "-1")
+    assert code == 2 and "duration" in err and err.count("\n") == 1
