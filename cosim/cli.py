@@ -274,7 +274,8 @@ def _sinks(args: argparse.Namespace, out: Path, rate_hz: float,
             except ValueError as exc:
                 raise _BadInput(str(exc)) from None
     urls = getattr(args, "mavlink", None)
-    if urls or getattr(args, "mavlink_key", None) or getattr(args, "gcs_sysid", None) is not None:
+    key_text = getattr(args, "mavlink_key", None)   # "" too: an unset $MAVLINK_KEY
+    if urls or key_text is not None or getattr(args, "gcs_sysid", None) is not None:
         if not urls:
             raise _BadInput("--mavlink-key and --gcs-sysid need --mavlink")
         try:
@@ -282,11 +283,11 @@ def _sinks(args: argparse.Namespace, out: Path, rate_hz: float,
         except ImportError as exc:
             raise _BadInput(f"MAVLink output is not available: {exc}") from None
         key = None
-        if args.mavlink_key:
+        if key_text is not None:   # an empty key is refused, never taken as "no signing"
             try:
                 from cosim.sinks.mavlink_frames import load_signing_key
 
-                key = load_signing_key(args.mavlink_key)
+                key = load_signing_key(key_text)
             except ImportError as exc:
                 raise _BadInput(f"MAVLink signing is not available: {exc}") from None
             except (ValueError, OSError) as exc:

@@ -237,7 +237,7 @@ def load_signing_key(text_or_path: str | Path) -> bytes:
     Raises
     ------
     ValueError
-        On an empty passphrase, an empty key file or a path that is not a file.
+        On an empty or blank passphrase, an empty key file or a path that is not a file.
     """
     if isinstance(text_or_path, str) and text_or_path and not _is_file(text_or_path) and (
             "/" in text_or_path or os.sep in text_or_path or text_or_path[0] in "~."):
@@ -255,11 +255,12 @@ def load_signing_key(text_or_path: str | Path) -> bytes:
         text = data.decode("utf-8", errors="strict").strip("\r\n")
         if len(text) == 2 * KEY_LEN and all(c in "0123456789abcdefABCDEF" for c in text):
             return bytes.fromhex(text)
-        if not text:
+        if not text.strip():
             raise ValueError(f"signing key file {path} is empty")
         return hashlib.sha256(text.encode("utf-8")).digest()
-    if not isinstance(text_or_path, str) or not text_or_path:
-        raise ValueError("signing key: empty passphrase")
+    if not isinstance(text_or_path, str) or not text_or_path.strip():
+        raise ValueError("signing key: empty passphrase (only white space)"
+                         if text_or_path else "signing key: empty passphrase")
     return hashlib.sha256(text_or_path.encode("utf-8")).digest()
 
 

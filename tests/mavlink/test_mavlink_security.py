@@ -190,3 +190,22 @@ def test_flood_neither_stalls_nor_grows(run_info, pilot_queue):
         assert peak < 16 * 2**20, f"memory grew by {peak / 2**20:.1f} MiB during the flood"
     finally:
         b.close({})
+
+
+@pytest.mark.parametrize("key", ["", "   "])
+def test_an_empty_signing_key_is_refused_not_taken_as_no_signing(tmp_path, capsys, key):
+    # `--mavlink-key "$MAVLINK_KEY"` with the variable unset must not open the link
+    from cosim.cli import main
+
+    out = tmp_path / "r"
+    code = main(["run", "fig4-leader-switch", "--fdm", "planar", "--mavlink",
+                 "udpout:127.0.0.1:14559", "--mavlink-key", key, "--out", str(out),
+                 "--no-rrd"])
+    err = capsys.readouterr().err
+    assert code == 2 and "--mavlink-key" in err and "empty" in err, err
+    assert err.count("\n") == 1
+    assert not out.exists()
+    # and without --mavlink, an empty key is still an orphan flag, not ignored
+    code = main(["run", "fig4-leader-switch", "--fdm", "planar", "--mavlink-key", "",
+                 "--out", str(out), "--no-rrd"])
+    assert code == 2 and "need --mavlink" in capsys.readouterr().err
