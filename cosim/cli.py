@@ -423,6 +423,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     out = _out_arg(args)
     if not (run_dir / "scenario.toml").is_file():
         raise _BadInput(f"{run_dir}: not a cosim run folder (no scenario.toml)")
+    ref = _reference_telemetry(run_dir)    # before flying: a replay needs something to check
     cut = _interrupted_at(run_dir)
     try:
         # an interrupted run is replayed up to where it stopped, not to its planned end
@@ -437,7 +438,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     out = out or _default_out(run_dir, "replay")
     code, sinks = _fly(args, sc, out, pilot_commands=commands)
     try:
-        return _compare_replay(run_dir, out, code, interrupted=cut is not None)
+        return _compare_replay(run_dir, ref, out, code, interrupted=cut is not None)
     finally:
         _keep_serving(sinks, code)
 
@@ -454,20 +455,37 @@ def _interrupted_at(run_dir: Path) -> float | None:
     return flown if s.get("status") == "interrupted" and flown > 0 else None
 
 
-def _compare_replay(run_dir: Path, out: Path, code: int, interrupted: bool = False) -> int:
+def _read_telemetry(f: Path):
+    """The table in ``f``; ValueError (one line) when it is missing or unreadable."""
     import pyarrow.parquet as pq
 
+    if not f.is_file():
+        raise ValueError(f"{f}: missing")
+    try:
+        return pq.read_table(f)
+    except Exception as exc:     # pyarrow's errors (ArrowInvalid, OSError) on a cut file
+        raise ValueError(f"{f}: unreadable ({str(exc).splitlines()[0]})") from None
+
+
+def _reference_telemetry(run_dir: Path):
+    """The telemetry a replay of ``run_dir`` is compared with; bad input when there is none
+    (nothing would be checked) or it cannot be read (a truncated file)."""
+    if not (run_dir / "telemetry.parquet").is_file():
+        raise _BadInput(f"{run_dir}: no telemetry.parquet to compare a replay with")
+    try:
+        return _read_telemetry(run_dir / "telemetry.parquet")
+    except ValueError as exc:
+        raise _BadInput(str(exc)) from None
+
+
+def _compare_replay(run_dir: Path, ref, out: Path, code: int, interrupted: bool = False) -> int:
     from cosim.sinks.tables import tables_identical
 
-    ref_file, new_file = run_dir / "telemetry.parquet", out / "telemetry.parquet"
-    if not ref_file.is_file():
-        print(f"cosim: note: {run_dir} has no telemetry.parquet to compare with", file=sys.stderr)
-        return code
-    if not new_file.is_file():
-        print(f"replay: wrote no telemetry to compare ({out})", file=sys.stderr)
+    try:
+        new = _read_telemetry(out / "telemetry.parquet")
+    except ValueError as exc:
+        print(f"replay: no telemetry to compare: {exc}", file=sys.stderr)
         return code or EXIT_FAILED
-    ref = pq.read_table(ref_file)
-    new = pq.read_table(new_file)
     if new.num_rows < ref.num_rows and code:
         ref = ref.slice(0, new.num_rows)  # the replay stopped early: compare what it flew
     if new.num_rows > ref.num_rows and interrupted:

@@ -262,3 +262,24 @@ def test_duration_and_seed_shortcuts(capsys, tmp_path):
     assert code == 0 and ", 4 s," in stdout
     code, _, err = cli(capsys, "validate", "fig4-leader-switch", "--duration", "-1")
     assert code == 2 and "duration" in err and err.count("\n") == 1
+
+
+@pytest.mark.parametrize("damage", ["missing", "truncated", "garbage"])
+def test_replay_with_nothing_to_compare_stops_before_flying(capsys, tmp_path, damage):
+    run = tmp_path / "r"
+    code, _, err = cli(capsys, "run", "fig4-leader-switch", "--fdm", "planar", "--duration",
+                       "2", "--set", "advisor.enabled=false", "--out", run, "--no-rrd",
+                       "--no-png", "-q")
+    assert code == 0, err
+    tel = run / "telemetry.parquet"
+    if damage == "missing":
+        tel.unlink()
+    elif damage == "truncated":
+        data = tel.read_bytes()
+        tel.write_bytes(data[: len(data) // 2])
+    else:
+        tel.write_bytes(b"not parquet at all")
+    code, _, err = cli(capsys, "replay", run, "--no-rrd", "--no-png")
+    assert code == 2 and err.count("\n") == 1 and "Traceback" not in err, err
+    assert ("no telemetry.parquet to compare" if damage == "missing" else "unreadable") in err
+    assert not any(p.name.startswith("replay-") for p in run.iterdir())   # nothing flown
