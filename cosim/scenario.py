@@ -51,6 +51,7 @@ __all__ = [
     "load_scenario",
     "parse_scenario",
     "resolve_scenario_source",
+    "resolved",
     "schema_reference",
 ]
 
@@ -63,6 +64,12 @@ def _tuple(v: Any) -> Any:
     # TOML arrays arrive as lists; frozen records hold tuples. Converting before the strict
     # check keeps element types strict.
     return tuple(v) if isinstance(v, list) else v
+
+
+def _auto_is_unset(v: Any) -> Any:
+    # "auto" spells out an optional key's unset default in a resolved scenario (dump_toml):
+    # TOML has no null
+    return None if v == "auto" else v
 
 
 Point = Annotated[tuple[float, float], BeforeValidator(_tuple)]
@@ -121,10 +128,12 @@ class FormationSection(_Section):
     k_c: float = Field(0.03, gt=0.0, le=100.0,
                        description="follower spacing gain k_c, 1/(m s)")
     initial_leader: int = Field(1, ge=1, description="vehicle id that leads at t = 0")
-    speed_limit_mps: float | None = Field(None, gt=0.0, le=100.0, description=(
-        "smooth speed saturation of the formation law (and the advisor's predictions), m/s; "
-        "unset = the paper's model, except that with fdm = jsbsim and formation.feed_forward "
-        "> 0 the advisor predicts with the slowest aircraft's top airspeed"))
+    speed_limit_mps: Annotated[float | None, BeforeValidator(_auto_is_unset)] = Field(
+        None, gt=0.0, le=100.0, description=(
+            "smooth speed saturation of the formation law (and the advisor's predictions), "
+            "m/s; unset or \"auto\" = the paper's model, except that with fdm = jsbsim and "
+            "formation.feed_forward > 0 the advisor predicts with the slowest aircraft's top "
+            "airspeed"))
     feed_forward: float | None = Field(None, ge=0.0, le=1.0, description=(
         "leader feed-forward c: every follower's velocity gets c times the leader's added, in "
         "the truth (JSBSim followers' commands, or the planar model) and in the advisor's "
@@ -619,9 +628,30 @@ def _dump_table(d: dict[str, Any], prefix: str, lines: list[str]) -> None:
                 _dump_table(item, key, lines)
 
 
-def dump_toml(sc: Scenario) -> str:
-    """The resolved scenario as TOML (every default spelled out); loads back to ``sc``."""
+def resolved(sc: Scenario) -> dict[str, Any]:
+    """``sc`` as a dict with the defaults that depend on other keys worked out: the leader
+    feed-forward (by fdm), the advisor's sliding-window floor (window_s / 2) and far step
+    (step_s); an unset speed limit is written "auto". It validates to a scenario that flies
+    the same as ``sc``."""
+    from cosim.assemble import feed_forward_of
+
     data = sc.model_dump(mode="python")
+    f, a = data["formation"], data["advisor"]
+    if f["feed_forward"] is None:
+        f["feed_forward"] = feed_forward_of(sc)[0]
+    if f["speed_limit_mps"] is None:
+        f["speed_limit_mps"] = "auto"
+    if a["min_window_s"] is None:
+        a["min_window_s"] = 0.5 * a["window_s"]
+    if a["far_step_s"] is None:
+        a["far_step_s"] = a["step_s"]
+    return data
+
+
+def dump_toml(sc: Scenario) -> str:
+    """The resolved scenario as TOML (every default spelled out, :func:`resolved`); it loads
+    back to a scenario that flies the same as ``sc`` (and dumps to the same text)."""
+    data = resolved(sc)
     lines = [f"# resolved scenario {sc.name!r}: every key spelled out"]
     _dump_table(data, "", lines)
     return "\n".join(lines) + "\n"
@@ -638,6 +668,7 @@ def _type_name(ann: Any) -> str:
         s = "[east_m, north_m]" if "..." not in s else "array of [east_m, north_m]"
     if s.startswith("Literal["):
         s = " or ".join(f'"{x.strip().strip(chr(39))}"' for x in s[8:-1].split(","))
+    s = s.replace("Annotated[", "").split(", BeforeValidator")[0]
     return s.replace(" | None", " (optional)").replace(" | ", " or ")
 
 

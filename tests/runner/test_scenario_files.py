@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import math
+import tomllib
 from pathlib import Path
 
 import numpy as np
+import pyarrow.parquet as pq
 import pytest
 from runner_helpers import cli
 
@@ -17,6 +19,7 @@ from cosim.scenario import (
     builtin_scenarios,
     dump_toml,
     load_scenario,
+    resolved,
     schema_reference,
 )
 
@@ -47,12 +50,13 @@ def test_builtins_are_shipped_and_valid():
 
 
 @pytest.mark.parametrize("name", sorted(REQUIRED))
-def test_resolved_dump_loads_back_identically(name, tmp_path):
+def test_resolved_dump_loads_back_to_the_same_run(name, tmp_path):
     sc = load_scenario(name)
     f = tmp_path / "scenario.toml"
     f.write_text(dump_toml(sc))
     again = load_scenario(f)
-    assert again == sc
+    # equal once the defaults that depend on other keys are worked out (resolved)
+    assert resolved(again) == resolved(sc) and dump_toml(again) == dump_toml(sc)
 
 
 def test_overrides_are_typed_and_validated():
@@ -102,7 +106,47 @@ def test_mission_file_relative_to_the_scenario(tmp_path):
     sc = load_scenario(f)
     # resolved to an absolute file, so the copy in the run folder still finds it
     assert Path(sc.mission.path) == (tmp_path / "paths" / "line.toml").resolve()
-    assert load_scenario(_write(tmp_path / "again.toml", dump_toml(sc))) == sc
+    again = load_scenario(_write(tmp_path / "again.toml", dump_toml(sc)))
+    assert again.mission == sc.mission and dump_toml(again) == dump_toml(sc)
+
+
+@pytest.mark.parametrize("fdm", ["jsbsim", "planar"])
+def test_the_resolved_scenario_spells_out_every_default(tmp_path, fdm):
+    from cosim.assemble import assemble
+
+    sc = load_scenario("survey", [f"fdm={fdm}"])
+    text = dump_toml(sc)
+    data = tomllib.loads(text)
+    assert data["formation"]["feed_forward"] == (0.6 if fdm == "jsbsim" else 0.0)
+    assert data["formation"]["speed_limit_mps"] == "auto"
+    assert data["advisor"]["min_window_s"] == 0.5 * sc.advisor.window_s
+    assert data["advisor"]["far_step_s"] == sc.advisor.far_step_s
+    # every key of the schema is written (the optional mission sources aside)
+    for section in ("origin", "formation", "advisor", "rates", "wind"):
+        model = type(getattr(sc, section))
+        assert set(data[section]) == set(model.model_fields), section
+    again = load_scenario(_write(tmp_path / "again.toml", text))
+    assert dump_toml(again) == text                    # a fixed point
+    a, b = assemble(sc), assemble(again)               # the same law, truth and advisor
+    assert (a.params, a.law_params, a.advisor_params) == (b.params, b.law_params,
+                                                          b.advisor_params)
+
+
+def test_the_resolved_scenario_flies_the_same(tmp_path):
+    from cosim.runner import run
+    from cosim.sinks.tables import tables_identical
+
+    sc = load_scenario("fig4-leader-switch", ["fdm=planar", "duration=8",
+                                              "advisor.threaded=false"])
+    again = load_scenario(_write(tmp_path / "again.toml", dump_toml(sc)))
+    assert sc.advisor.min_window_s is None and again.advisor.min_window_s is not None
+    for name, s in (("a", sc), ("b", again)):
+        assert run(s, out_dir=tmp_path / name, plot=False).success
+    for table in ("telemetry.parquet", "advisor.parquet"):
+        x, y = (pq.read_table(tmp_path / n / table) for n in "ab")
+        cols = [c for c in x.column_names if c != "compute_time_s"]
+        same, why = tables_identical(x.select(cols), y.select(cols))
+        assert same, f"{table}: {why}"
 
 
 def test_inline_waypoints_take_turn_radius_and_loop(tmp_path):
