@@ -9,12 +9,21 @@ or the run hit an error, 2 bad input (scenario, overrides, flags), 130 interrupt
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 from datetime import datetime
 from pathlib import Path
 
 from cosim import __version__
-from cosim.exitcodes import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_PIPE
+from cosim.exitcodes import (
+    EXIT_BAD_INPUT,
+    EXIT_FAILED,
+    EXIT_HANGUP,
+    EXIT_INTERRUPTED,
+    EXIT_OK,
+    EXIT_PIPE,
+    EXIT_TERMINATED,
+)
 
 DEFAULT_MAVLINK_URL = "udpout:127.0.0.1:14550"
 
@@ -31,9 +40,13 @@ class _BadInput(Exception):
 
 
 def _add_run_flags(p: argparse.ArgumentParser, replay: bool = False) -> None:
-    p.add_argument("--out", metavar="DIR", type=Path,
-                   help="run folder (default: runs/<scenario>-<timestamp>/"
-                        + (" inside RUN_DIR)" if replay else ")"))
+    p.add_argument("--out", metavar="DIR",
+                   help=("replay folder (default: RUN_DIR/replay-<timestamp>/)" if replay else
+                         "run folder (default: runs/<scenario>-<timestamp>/)")
+                        + "; refused when it holds a run's files, unless --force")
+    p.add_argument("--force", action="store_true",
+                   help="replace the files of a previous run in --out (they are deleted "
+                        "first, so the folder holds one run) and an existing --rrd FILE")
     p.add_argument("--realtime", action="store_true",
                    help="pace the simulation to the wall clock (live ground stations, a "
                         "human pilot); reports when it cannot keep up")
@@ -43,7 +56,7 @@ def _add_run_flags(p: argparse.ArgumentParser, replay: bool = False) -> None:
     rr = p.add_argument_group("Rerun recording and viewer")
     rr.add_argument("--rrd", metavar="FILE", type=Path,
                     help="write the Rerun recording here (default: recording.rrd in the run "
-                         "folder)")
+                         "folder); refused when FILE exists, unless --force")
     rr.add_argument("--no-rrd", action="store_true", help="do not write a Rerun recording")
     rr.add_argument("--spawn", action="store_true", help="open a local Rerun viewer, live")
     rr.add_argument("--connect", metavar="URL", help="stream to a running Rerun viewer")
@@ -56,33 +69,63 @@ def _add_run_flags(p: argparse.ArgumentParser, replay: bool = False) -> None:
     mv.add_argument("--mavlink", metavar="URL", nargs="?", action="append",
                     const=DEFAULT_MAVLINK_URL,
                     help=f"show the team to ground stations over MAVLink and take pilot "
-                         f"commands from them (repeatable; default URL {DEFAULT_MAVLINK_URL})")
+                         f"commands from them (repeatable; default URL {DEFAULT_MAVLINK_URL}; "
+                         f"the next word is the URL only when it reads MODE:HOST:PORT, so "
+                         f"`--mavlink SCENARIO` keeps the scenario)")
     mv.add_argument("--mavlink-key", metavar="PASSPHRASE|FILE",
-                    help="MAVLink 2 signing: only signed control messages are accepted")
+                    help="MAVLink 2 signing: only signed control messages are accepted (an "
+                         "empty key is refused)")
     mv.add_argument("--gcs-sysid", metavar="N", type=int, default=None,
                     help="system id of the pilot's ground station (default 255)")
+
+
+def _add_scenario_flags(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--set", dest="overrides", metavar="KEY=VALUE", action="append",
+                   default=[], help="override a scenario key, e.g. --set duration=60 "
+                                    "--set aircraft.0.model=aerosonde (repeatable)")
+    p.add_argument("--duration", metavar="S", type=float,
+                   help="simulated duration, s (short for --set duration=S)")
+    p.add_argument("--seed", metavar="N", type=int, help="seed (short for --set seed=N)")
+    p.add_argument("--fdm", choices=("jsbsim", "planar"),
+                   help="truth model (short for --set fdm=...)")
+
+
+def _overrides(args: argparse.Namespace) -> list[str]:
+    """``--set`` overrides, then the shortcuts' (which therefore win)."""
+    out = list(args.overrides)
+    if args.duration is not None:
+        out.append(f"duration={args.duration!r}")
+    if args.seed is not None:
+        out.append(f"seed={args.seed}")
+    if args.fdm:
+        out.append(f"fdm={args.fdm}")
+    return out
+
+
+_EPILOG = (f"Exit codes: {EXIT_OK} ok, {EXIT_FAILED} the flight failed (or a replay differs), "
+           f"{EXIT_BAD_INPUT} bad input, {EXIT_INTERRUPTED} interrupted by Ctrl-C (SIGINT), "
+           f"{EXIT_TERMINATED} by SIGTERM, {EXIT_HANGUP} by SIGHUP (the run's folder is "
+           f"complete in each case), {EXIT_PIPE} stdout's reader went away.")
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="cosim",
         description="Fly a team of JSBSim UAVs with a switching-time leader-selection advisor.",
-        epilog=f"Exit codes: {EXIT_OK} ok, {EXIT_FAILED} the flight failed, {EXIT_BAD_INPUT} "
-               f"bad input, {EXIT_INTERRUPTED} interrupted.")
+        epilog=_EPILOG)
     parser.add_argument("--version", action="version", version=f"cosim {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    # each subcommand's parser, to report an error with that subcommand's usage (main)
+    parser.subcommands = sub.choices
 
     p = sub.add_parser("run", help="fly a scenario end to end and write a run folder",
+                       epilog=_EPILOG,
                        description="Fly SCENARIO (a built-in name or a TOML file; default "
                                    "survey) and write telemetry, advisor tables, events, "
                                    "the resolved scenario, summary.json and summary.png.")
     p.add_argument("scenario", nargs="?", default="survey", metavar="SCENARIO",
                    help="built-in scenario name (see `cosim list`) or a scenario file")
-    p.add_argument("--set", dest="overrides", metavar="KEY=VALUE", action="append",
-                   default=[], help="override a scenario key, e.g. --set duration=60 "
-                                    "--set aircraft.0.model=aerosonde (repeatable)")
-    p.add_argument("--fdm", choices=("jsbsim", "planar"),
-                   help="truth model (overrides the scenario's fdm)")
+    _add_scenario_flags(p)
     _add_run_flags(p)
 
     sub.add_parser("list", help="list built-in scenarios, mission paths and aircraft",
@@ -96,10 +139,10 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Validate a scenario file (and overrides); prints OK or "
                                    "one line naming the problem (exit 2).")
     p.add_argument("file", metavar="FILE")
-    p.add_argument("--set", dest="overrides", metavar="KEY=VALUE", action="append",
-                   default=[], help="override a key before validating (repeatable)")
+    _add_scenario_flags(p)
 
     p = sub.add_parser("replay", help="fly a run again from its folder, exactly",
+                       epilog=_EPILOG,
                        description="Re-fly RUN_DIR from its scenario.toml and recorded pilot "
                                    "commands and check that the telemetry is identical "
                                    "(exit 1 if it is not).")
@@ -117,7 +160,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("run_dir", metavar="RUN_DIR", type=Path)
 
     p = sub.add_parser(
-        "sweep", help="Monte-Carlo sweep of a scenario (local pool or Dask)",
+        "sweep", help="Monte-Carlo sweep of a scenario (local pool or Dask)", epilog=_EPILOG,
         description="Fly every run of a sweep file (or a built-in sweep) and write "
                     "results.parquet, report.md and plots. Rerunning into the same folder "
                     "resumes.")
@@ -152,9 +195,9 @@ def _err(msg: str, prog: str = "cosim") -> None:
     print(f"{prog}: error: {msg}", file=sys.stderr)
 
 
-def _default_out(name: str) -> Path:
-    stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
-    base = Path("runs") / f"{name}-{stamp}"
+def _default_out(parent: Path, name: str) -> Path:
+    """``parent/<name>-<timestamp>``, with ``-2``, ``-3``... when that exists already."""
+    base = parent / f"{name}-{datetime.now():%Y%m%d-%H%M%S}"
     out, i = base, 1
     while out.exists():
         i += 1
@@ -162,12 +205,48 @@ def _default_out(name: str) -> Path:
     return out
 
 
-def _check_out(out: Path) -> None:
+def _out_arg(args: argparse.Namespace) -> Path | None:
+    """``--out`` as a Path (None when not given); an empty name is refused (it would write
+    the run's files loose into the current folder)."""
+    if args.out is None:
+        return None
+    if not args.out.strip():
+        raise _BadInput("--out: empty folder name")
+    return Path(args.out)
+
+
+def _run_files() -> tuple[str, ...]:
+    """The names of every file a run writes into its folder."""
+    from cosim.sinks.mavlink_tlog import TLOG_NAME
+    from cosim.sinks.tables import TablesSink
+
+    return (*TablesSink.FILES, "recording.rrd", TLOG_NAME)
+
+
+def _check_out(out: Path, rrd: Path | None, force: bool) -> None:
+    """Refuse to overwrite: a folder holding a previous run's files, an existing ``--rrd``
+    file, or an ``--rrd`` that names one of the run's own files. With ``force`` the previous
+    run's files are deleted (the folder then holds one run, not a mix of two)."""
     if out.exists() and not out.is_dir():
         raise _BadInput(f"--out {out}: exists and is not a folder")
-    if out.is_dir() and any((out / f).exists() for f in ("summary.json", "telemetry.parquet",
-                                                         "events.jsonl")):
-        raise _BadInput(f"--out {out}: already holds a run; choose another folder")
+    names = _run_files()
+    if rrd is not None:
+        if rrd.is_dir():
+            raise _BadInput(f"--rrd {rrd}: is a folder")
+        if rrd.resolve().parent == out.resolve() and rrd.name in names and \
+                rrd.name != "recording.rrd":
+            raise _BadInput(f"--rrd {rrd}: is one of the run's own files")
+        if rrd.exists() and not force:
+            raise _BadInput(f"--rrd {rrd}: exists; choose another name or add --force")
+    held = [f for f in names if (out / f).exists()] if out.is_dir() else []
+    if held and not force:
+        raise _BadInput(f"--out {out}: holds a previous run's files ({', '.join(held)}); "
+                        f"choose another folder or add --force")
+    for f in held:
+        try:
+            (out / f).unlink()
+        except OSError as exc:
+            raise _BadInput(f"--out {out}: cannot replace {f}: {exc.strerror}") from None
 
 
 def _sinks(args: argparse.Namespace, out: Path, rate_hz: float,
@@ -195,7 +274,8 @@ def _sinks(args: argparse.Namespace, out: Path, rate_hz: float,
             except ValueError as exc:
                 raise _BadInput(str(exc)) from None
     urls = getattr(args, "mavlink", None)
-    if urls or getattr(args, "mavlink_key", None) or getattr(args, "gcs_sysid", None) is not None:
+    key_text = getattr(args, "mavlink_key", None)   # "" too: an unset $MAVLINK_KEY
+    if urls or key_text is not None or getattr(args, "gcs_sysid", None) is not None:
         if not urls:
             raise _BadInput("--mavlink-key and --gcs-sysid need --mavlink")
         try:
@@ -203,11 +283,11 @@ def _sinks(args: argparse.Namespace, out: Path, rate_hz: float,
         except ImportError as exc:
             raise _BadInput(f"MAVLink output is not available: {exc}") from None
         key = None
-        if args.mavlink_key:
+        if key_text is not None:   # an empty key is refused, never taken as "no signing"
             try:
                 from cosim.sinks.mavlink_frames import load_signing_key
 
-                key = load_signing_key(args.mavlink_key)
+                key = load_signing_key(key_text)
             except ImportError as exc:
                 raise _BadInput(f"MAVLink signing is not available: {exc}") from None
             except (ValueError, OSError) as exc:
@@ -260,7 +340,7 @@ def _fly(args: argparse.Namespace, sc, out: Path, pilot_commands=None) -> tuple[
     """Fly ``sc`` into ``out``; returns the exit code and the sinks (closed)."""
     from cosim.runner import build
 
-    _check_out(out)
+    _check_out(out, args.rrd, args.force)
     sinks, notes = _sinks(args, out, sc.rates.output_hz, sc.rates.guidance_hz)
     if not args.quiet:
         for n in notes:
@@ -305,7 +385,7 @@ def _keep_serving(sinks: list, code: int) -> None:
     served = [s for s in sinks if getattr(s, "web_url", None) and hasattr(s, "stop_serving")]
     if not served:
         return
-    if code == EXIT_INTERRUPTED:
+    if code in (EXIT_INTERRUPTED, EXIT_TERMINATED, EXIT_HANGUP):
         for s in served:
             s.stop_serving()
         return
@@ -324,14 +404,12 @@ def _keep_serving(sinks: list, code: int) -> None:
 def _cmd_run(args: argparse.Namespace) -> int:
     from cosim.scenario import ScenarioError, load_scenario
 
-    overrides = list(args.overrides)
-    if args.fdm:
-        overrides.append(f"fdm={args.fdm}")
+    out = _out_arg(args)
     try:
-        sc = load_scenario(args.scenario, overrides)
+        sc = load_scenario(args.scenario, _overrides(args))
     except ScenarioError as exc:
         raise _BadInput(str(exc)) from None
-    out = args.out if args.out is not None else _default_out(sc.name)
+    out = out or _default_out(Path("runs"), sc.name)
     code, sinks = _fly(args, sc, out)
     _keep_serving(sinks, code)
     return code
@@ -342,8 +420,10 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     from cosim.sinks.tables import read_pilot_commands
 
     run_dir = args.run_dir
+    out = _out_arg(args)
     if not (run_dir / "scenario.toml").is_file():
         raise _BadInput(f"{run_dir}: not a cosim run folder (no scenario.toml)")
+    ref = _reference_telemetry(run_dir)    # before flying: a replay needs something to check
     cut = _interrupted_at(run_dir)
     try:
         # an interrupted run is replayed up to where it stopped, not to its planned end
@@ -355,10 +435,10 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     if cut is not None and not args.quiet:
         print(f"replay: {run_dir} was interrupted at t = {cut:g} s; replaying up to there",
               file=sys.stderr)
-    out = args.out if args.out is not None else run_dir / f"replay-{datetime.now():%Y%m%d-%H%M%S}"
+    out = out or _default_out(run_dir, "replay")
     code, sinks = _fly(args, sc, out, pilot_commands=commands)
     try:
-        return _compare_replay(run_dir, out, code, interrupted=cut is not None)
+        return _compare_replay(run_dir, ref, out, code, interrupted=cut is not None)
     finally:
         _keep_serving(sinks, code)
 
@@ -375,20 +455,37 @@ def _interrupted_at(run_dir: Path) -> float | None:
     return flown if s.get("status") == "interrupted" and flown > 0 else None
 
 
-def _compare_replay(run_dir: Path, out: Path, code: int, interrupted: bool = False) -> int:
+def _read_telemetry(f: Path):
+    """The table in ``f``; ValueError (one line) when it is missing or unreadable."""
     import pyarrow.parquet as pq
 
+    if not f.is_file():
+        raise ValueError(f"{f}: missing")
+    try:
+        return pq.read_table(f)
+    except Exception as exc:     # pyarrow's errors (ArrowInvalid, OSError) on a cut file
+        raise ValueError(f"{f}: unreadable ({str(exc).splitlines()[0]})") from None
+
+
+def _reference_telemetry(run_dir: Path):
+    """The telemetry a replay of ``run_dir`` is compared with; bad input when there is none
+    (nothing would be checked) or it cannot be read (a truncated file)."""
+    if not (run_dir / "telemetry.parquet").is_file():
+        raise _BadInput(f"{run_dir}: no telemetry.parquet to compare a replay with")
+    try:
+        return _read_telemetry(run_dir / "telemetry.parquet")
+    except ValueError as exc:
+        raise _BadInput(str(exc)) from None
+
+
+def _compare_replay(run_dir: Path, ref, out: Path, code: int, interrupted: bool = False) -> int:
     from cosim.sinks.tables import tables_identical
 
-    ref_file, new_file = run_dir / "telemetry.parquet", out / "telemetry.parquet"
-    if not ref_file.is_file():
-        print(f"cosim: note: {run_dir} has no telemetry.parquet to compare with", file=sys.stderr)
-        return code
-    if not new_file.is_file():
-        print(f"replay: wrote no telemetry to compare ({out})", file=sys.stderr)
+    try:
+        new = _read_telemetry(out / "telemetry.parquet")
+    except ValueError as exc:
+        print(f"replay: no telemetry to compare: {exc}", file=sys.stderr)
         return code or EXIT_FAILED
-    ref = pq.read_table(ref_file)
-    new = pq.read_table(new_file)
     if new.num_rows < ref.num_rows and code:
         ref = ref.slice(0, new.num_rows)  # the replay stopped early: compare what it flew
     if new.num_rows > ref.num_rows and interrupted:
@@ -448,7 +545,7 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     from cosim.scenario import ScenarioError, load_scenario
 
     try:
-        sc = load_scenario(args.file, list(args.overrides))
+        sc = load_scenario(args.file, _overrides(args))
     except ScenarioError as exc:
         raise _BadInput(str(exc)) from None
     from cosim.assemble import assemble
@@ -506,6 +603,8 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         return EXIT_OK
     if not args.sweep:
         raise _BadInput("give a sweep file or a built-in sweep name (--list)", prog)
+    if args.out is not None and not args.out.strip():
+        raise _BadInput("--out: empty folder name", prog)
     try:
         sweep = load_sweep(args.sweep, runs=args.runs)
         if args.show:
@@ -513,7 +612,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
             print(f"# {sweep.n_runs} runs = {sweep.runs} samples x {sweep.n_cells} grid "
                   f"cells x {sweep.n_pairs} pair members")
             return EXIT_OK
-        out = Path(args.out) if args.out else Path("sweeps") / sweep.name
+        out = Path(args.out) if args.out is not None else Path("sweeps") / sweep.name
         res = run_sweep(sweep, out, dask=args.dask, workers=args.workers,
                         keep_runs=args.keep_runs, max_retries=args.max_retries,
                         retry_failed=args.retry_failed, progress=sys.stderr.isatty(),
@@ -523,9 +622,12 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     except OSError as exc:          # e.g. an --out that cannot be created or written
         where = f"{exc.filename}: " if exc.filename else ""
         raise _BadInput(f"{where}{exc.strerror or exc}", prog) from None
-    except KeyboardInterrupt:
-        print(f"{prog}: interrupted; rerun the same command to resume", file=sys.stderr)
-        return EXIT_INTERRUPTED
+    except KeyboardInterrupt as exc:
+        from cosim.interrupts import exit_code_of, signal_name
+
+        print(f"{prog}: interrupted ({signal_name(exc)}); rerun the same command to resume",
+              file=sys.stderr)
+        return exit_code_of(exc)
     print(res.message)
     print(f"results: {res.out_dir / 'results.parquet'}")
     if not args.no_report:
@@ -533,9 +635,36 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     return EXIT_OK if res.success else EXIT_FAILED
 
 
+def _mavlink_url_attached(argv: list[str]) -> list[str]:
+    """``--mavlink [URL]``: the next word is its URL only when it reads ``MODE:...`` (every
+    MAVLink URL does); else the default URL is attached, so ``cosim run --mavlink survey``
+    keeps ``survey`` as the scenario instead of taking it as the URL."""
+    out: list[str] = []
+    i = 0
+    while i < len(argv):
+        a = argv[i]
+        if a == "--":
+            out.extend(argv[i:])
+            break
+        if a == "--mavlink":
+            nxt = argv[i + 1] if i + 1 < len(argv) else ""
+            if re.match(r"^[A-Za-z]+:", nxt):
+                out.append(f"--mavlink={nxt}")
+                i += 2
+                continue
+            a = f"--mavlink={DEFAULT_MAVLINK_URL}"
+        out.append(a)
+        i += 1
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    argv = _mavlink_url_attached(list(sys.argv[1:] if argv is None else argv))
+    args, extra = parser.parse_known_args(argv)
+    if extra:   # reported by the subcommand's parser, with its usage (exits 2)
+        parser.subcommands.get(args.command, parser).error(
+            f"unrecognized arguments: {' '.join(extra)}")
     if args.command is None:
         parser.print_help(sys.stderr)
         return EXIT_BAD_INPUT
@@ -543,14 +672,17 @@ def main(argv: list[str] | None = None) -> int:
                 "validate": _cmd_validate, "replay": _cmd_replay, "view": _cmd_view,
                 "report": _cmd_report, "sweep": _cmd_sweep}
     handler = handlers[args.command]
+    from cosim.interrupts import ending_signals, exit_code_of, signal_name
+
     try:
-        return _quiet_on_broken_pipe(lambda: handler(args))
+        with ending_signals():   # SIGTERM and SIGHUP end a run as Ctrl-C does
+            return _quiet_on_broken_pipe(lambda: handler(args))
     except _BadInput as exc:
         _err(str(exc), exc.prog)
         return EXIT_BAD_INPUT
-    except KeyboardInterrupt:
-        _err("interrupted")
-        return EXIT_INTERRUPTED
+    except KeyboardInterrupt as exc:
+        _err(f"interrupted ({signal_name(exc)})")
+        return exit_code_of(exc)
 
 
 def _quiet_on_broken_pipe(call) -> int:

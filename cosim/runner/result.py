@@ -11,7 +11,8 @@ __all__ = ["EXIT_BAD_INPUT", "EXIT_CODE_OF", "EXIT_FAILED", "EXIT_INTERRUPTED", 
 
 from cosim.exitcodes import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK
 
-#: RunResult.exit_code (and summary.json's "exit_code") of each status.
+#: RunResult.exit_code (and summary.json's "exit_code") of each status; an interrupted run
+#: has 128 + the signal's number (cosim.interrupts.exit_code_of): 130 is Ctrl-C's.
 EXIT_CODE_OF = {"completed": EXIT_OK, "failed": EXIT_FAILED, "interrupted": EXIT_INTERRUPTED,
                 "error": EXIT_FAILED, "degraded": EXIT_FAILED}
 
@@ -35,11 +36,12 @@ class RunResult:
     Attributes
     ----------
     status : str
-        "completed", "failed" (a flight failure), "interrupted" (Ctrl-C), "error", or
-        "degraded" (flown to the end, but advisor updates failed: the pilot was without
-        fresh advice for ``summary["advice_missing_s"]``).
+        "completed", "failed" (a flight failure), "interrupted" (Ctrl-C, SIGTERM, SIGHUP),
+        "error", or "degraded" (flown to the end, but advisor updates failed: the pilot was
+        without fresh advice for ``summary["advice_missing_s"]``).
     exit_code : int
-        0, 1 (failed, error or degraded), 130 (interrupted).
+        0, 1 (failed, error or degraded), 130 / 143 / 129 (interrupted by SIGINT / SIGTERM /
+        SIGHUP).
     message : str
     summary : dict
         The content of summary.json.
