@@ -8,7 +8,8 @@
 * :mod:`cosim.runner.law`: the formation law with its model built once;
 * :mod:`cosim.runner.publish`: the publication of advice;
 * :mod:`cosim.runner.summary`: the run's statistics and summary.json;
-* :mod:`cosim.runner.result`: :class:`RunResult`, :class:`Progress`, exit codes.
+* :mod:`cosim.runner.result`: :class:`RunResult`, :class:`Progress`, exit codes;
+* :mod:`cosim.runner.rundir`: :func:`load_run`, a run folder read back into a RunResult.
 
 A scenario becomes the run's components in :mod:`cosim.assemble`; the advisor's worker
 (inline, thread, process) is :mod:`cosim.workers`.
@@ -24,6 +25,7 @@ from cosim.runner.result import (
     Progress,
     RunResult,
 )
+from cosim.runner.rundir import load_run
 
 __all__ = [
     "EXIT_BAD_INPUT",
@@ -36,6 +38,7 @@ __all__ = [
     "build",
     "build_mission",
     "feed_forward_of",
+    "load_run",
     "run",
     "scripted_timeline",
 ]

@@ -29,7 +29,7 @@ from __future__ import annotations
 import math
 import pickle
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -75,10 +75,14 @@ class CoSimulation:
     """A built co-simulation; call :meth:`run` once. Build with :func:`build`."""
 
     def __init__(self, sc: Scenario, *, out_dir: Path | None, sinks: Sequence[Any],
-                 realtime: bool, pilot_commands: Sequence[tuple[float, PilotCommand]] | None,
+                 tables: Any, realtime: bool,
+                 pilot_commands: Sequence[tuple[float, PilotCommand]] | None,
                  progress: Callable[[Progress], None] | None):
         from cosim.workers import auto_worker
 
+        #: The run's tables (cosim.sinks.tables.TablesSink), the last sink: RunResult's tables
+        self.tables = tables
+        sinks = [*sinks, tables]
         self.scenario = sc
         self.out_dir = out_dir
         self.realtime = bool(realtime)
@@ -104,7 +108,7 @@ class CoSimulation:
         self.params = comp.params
         self.advisor_params = comp.advisor_params
         self._law = FormationLaw(comp.law_params, self.path, self.n_vehicles)
-        self.sinks = list(sinks)
+        self.sinks = sinks
         self.queue = PilotQueue()
         replay = pilot_commands is not None
         # In a replay the recorded commands are the only pilot: the scenario's timeline and
@@ -345,8 +349,10 @@ class CoSimulation:
                 except Exception as exc:
                     summary.setdefault("sink_errors", []).append(
                         f"{type(s).__name__}: {type(exc).__name__}: {exc}")
+        tables = self.tables
         return RunResult(status=status, exit_code=EXIT_CODE_OF[status], message=message,
-                         summary=summary, out_dir=self.out_dir)
+                         summary=summary, out_dir=self.out_dir, telemetry=tables.telemetry,
+                         advisor=tables.advisor, events=tables.events, scenario=sc)
 
     def _fly(self, worker, advice: AdvicePublisher, stats: Stats,
              wall0: float) -> tuple[str, str, int]:
@@ -512,7 +518,8 @@ class CoSimulation:
         stats.timing["outputs_s"] += time.perf_counter() - o0
 
 
-def build(sc: Scenario, *, out_dir: Path | None = None, sinks: Sequence[Any] | None = None,
+def build(sc: Scenario, *, overrides: Mapping[str, Any] | None = None,
+          out_dir: Path | None = None, sinks: Sequence[Any] | None = None,
           tables: bool = True, plot: bool = True, realtime: bool = False,
           pilot_commands: Sequence[tuple[float, PilotCommand]] | None = None,
           progress: Callable[[Progress], None] | None = None) -> CoSimulation:
@@ -521,13 +528,20 @@ def build(sc: Scenario, *, out_dir: Path | None = None, sinks: Sequence[Any] | N
     Parameters
     ----------
     sc : Scenario
+    overrides : mapping of str to value, optional
+        Scenario keys set on top of ``sc``, as ``cosim run --set`` takes them but with typed
+        values, e.g. ``{"duration": 60.0, "aircraft.0.east_m": 10.0, "fdm": "planar"}``:
+        key paths with 0-based array indices, validated as ``--set`` is
+        (:func:`cosim.scenario.apply_overrides`, then the scenario schema).
     out_dir : Path, optional
-        Run folder; created if missing. None: nothing is written (``tables`` is then off).
+        Run folder; created if missing. None: no file is written (the result still holds
+        the tables).
     sinks : sequence of Sink, optional
         Extra sinks (Rerun, MAVLink); they are called before the tables sink.
     tables : bool
         Write telemetry.parquet, advisor.parquet, events.jsonl, pilot_commands.jsonl,
-        scenario.toml and summary.json into ``out_dir``.
+        scenario.toml and summary.json into ``out_dir``. The result holds the tables either
+        way (:class:`~cosim.runner.result.RunResult`).
     plot : bool
         Also write summary.png (needs ``tables``).
     realtime : bool
@@ -540,16 +554,39 @@ def build(sc: Scenario, *, out_dir: Path | None = None, sinks: Sequence[Any] | N
     Raises
     ------
     ValueError
-        Bad input (rates that do not divide the FDM rate, unknown models, bad mission path).
+        Bad input (rates that do not divide the FDM rate, unknown models, bad mission path,
+        an override the schema refuses: :class:`cosim.scenario.ScenarioError`, one line
+        naming the key).
     """
-    all_sinks = list(sinks or [])
-    if out_dir is not None and tables:
-        from cosim.sinks.tables import TablesSink
+    from cosim.sinks.tables import TablesSink
 
-        all_sinks.append(TablesSink(Path(out_dir), rate_hz=sc.rates.output_hz, plot=plot))
+    if overrides:
+        sc = _overridden(sc, overrides)
+    write = out_dir is not None and tables
+    table_sink = TablesSink(Path(out_dir) if write else None, rate_hz=sc.rates.output_hz,
+                            plot=plot)
     return CoSimulation(sc, out_dir=Path(out_dir) if out_dir is not None else None,
-                        sinks=all_sinks, realtime=realtime, pilot_commands=pilot_commands,
-                        progress=progress)
+                        sinks=list(sinks or []), tables=table_sink, realtime=realtime,
+                        pilot_commands=pilot_commands, progress=progress)
+
+
+def _overridden(sc: Scenario, overrides: Mapping[str, Any]) -> Scenario:
+    """``sc`` with typed ``overrides``: written as the ``--set`` strings a sweep file's typed
+    values become (cosim.sweep.spec), applied and validated by the scenario module."""
+    import tomllib
+
+    from cosim.scenario import ScenarioError, apply_overrides, dump_toml, parse_scenario
+    from cosim.sweep.spec import SweepError, _override_strings
+
+    if not isinstance(overrides, Mapping):
+        raise ScenarioError(f"overrides: expected a mapping of key paths to values, got "
+                            f"{type(overrides).__name__}")
+    try:
+        strings = _override_strings(overrides.items())
+    except SweepError as exc:
+        raise ScenarioError(f"overrides: {exc}") from None
+    data = apply_overrides(tomllib.loads(dump_toml(sc)), strings)
+    return parse_scenario(data, where=f"{sc.name} (with overrides {' '.join(strings)})")
 
 
 def run(scenario: Scenario, **kwargs: Any) -> RunResult:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -30,7 +30,13 @@ class Progress:
 
 @dataclass(frozen=True)
 class RunResult:
-    """How a run ended (SciPy-like: ``success``, ``status``, ``message``) and its summary.
+    """How a run ended (SciPy-like: ``success``, ``status``, ``message``), its summary and
+    its tables.
+
+    The same object whether the run wrote a folder or not; :func:`cosim.load_run` reads a run
+    folder back into one. The tables are pyarrow tables (``.to_pandas()``, ``polars.from_arrow``;
+    the numeric columns convert without copies), typed by the schemas of
+    :mod:`cosim.sinks.tables`, where their columns are listed.
 
     Attributes
     ----------
@@ -42,6 +48,17 @@ class RunResult:
     summary : dict
         The content of summary.json.
     out_dir : Path or None
+    telemetry : pyarrow.Table or None
+        One row per output tick and vehicle (telemetry.parquet).
+    advisor : pyarrow.Table or None
+        One row per published advisor update (advisor.parquet).
+    events : pyarrow.Table or None
+        One row per logged event (events.jsonl).
+    scenario : cosim.scenario.Scenario or None
+        The resolved scenario that was flown (scenario.toml).
+
+    A table is None only when it could not be built (the run folder's summary.json then
+    lists the reason under ``output_errors``).
     """
 
     status: str
@@ -49,6 +66,10 @@ class RunResult:
     message: str
     summary: dict[str, Any]
     out_dir: Path | None
+    telemetry: Any = field(default=None, repr=False)
+    advisor: Any = field(default=None, repr=False)
+    events: Any = field(default=None, repr=False)
+    scenario: Any = field(default=None, repr=False)
 
     @property
     def success(self) -> bool:

@@ -1,21 +1,31 @@
-"""The run folder's tables: telemetry.parquet, advisor.parquet, events.jsonl, summary.json.
+"""The run's tables: telemetry, advisor updates and events, in memory and in the run folder.
 
-:class:`TablesSink` implements the :class:`cosim.sinks.Sink` protocol. Events and pilot commands
-are appended line by line (flushed, so they survive any ending); the Parquet tables are written
-at :meth:`~TablesSink.close` to a temporary name and renamed, so a table is either complete or
-absent. summary.png follows, and summary.json is written last: a folder with summary.json is a
-finished run (whatever its status), one without it is not.
+:class:`TablesSink` implements the :class:`cosim.sinks.Sink` protocol. It builds the run's
+three tables as pyarrow tables (the runner hands them to :class:`cosim.runner.RunResult`);
+with a run folder it also writes them there: telemetry.parquet, advisor.parquet,
+events.jsonl, pilot_commands.jsonl, scenario.toml and summary.json. Events and pilot commands
+are appended line by line (flushed, so they survive any ending); the Parquet tables are
+written at :meth:`~TablesSink.close` to a temporary name and renamed, so a table is either
+complete or absent. summary.png follows, and summary.json is written last: a folder with
+summary.json is a finished run (whatever its status), one without it is not.
+
+One schema: :func:`telemetry_schema`, :func:`advisor_schema` and :func:`events_schema` type the
+tables in memory and in the files, and :func:`read_tables` reads a run folder back into
+tables equal to those the run held in memory.
 
 Columns
 -------
-telemetry.parquet, one row per output tick and vehicle:
+telemetry, one row per output tick and vehicle:
     t_s, id, role, leader, pilot_flown, east_m, north_m, up_m, lat_deg, lon_deg, alt_m, ve_mps,
     vn_mps, vu_mps, groundspeed_mps, airspeed_mps, heading_rad, roll_rad, pitch_rad,
     cmd_heading_rad, cmd_airspeed_mps, cmd_altitude_m, cost_m2, path_east_m, path_north_m
-advisor.parquet, one row per published advisor update:
+advisor, one row per published advisor update:
     t_s (publication time), t_snapshot_s (state the update saw), leader, pilot_flown, phase,
     best (0 = stay), switch_in_s, switch_now, stay_cost, iterations, compute_time_s, and per
     vehicle ``merit_<id>`` and ``tau_<id>`` (absolute switching time, s; NaN for the leader)
+events, one row per logged event (events.jsonl holds one JSON object per event):
+    t_s, kind, vehicle (null when none), message, data (the event's data as JSON text, null
+    when it has none)
 """
 
 from __future__ import annotations
@@ -26,7 +36,8 @@ import os
 from pathlib import Path
 from typing import Any
 
-__all__ = ["TablesSink", "read_pilot_commands"]
+__all__ = ["TablesSink", "advisor_schema", "events_schema", "events_table",
+           "read_pilot_commands", "read_tables", "tables_identical", "telemetry_schema"]
 
 _TELEMETRY_FIELDS = (
     "east_m", "north_m", "up_m", "lat_deg", "lon_deg", "alt_m", "ve_mps", "vn_mps", "vu_mps",
@@ -41,6 +52,95 @@ _ADVICE_ATTRS = (("t", math.nan), ("leader", 0), ("pilot_flown", False), ("phase
                  ("best", None), ("switch_in", None), ("switch_now", False),
                  ("stay_cost", math.nan), ("iterations", 0), ("compute_time", math.nan),
                  ("merits", None), ("tau", None))
+
+
+#: Columns that are not float64, and their pyarrow types (by name: pyarrow is imported on use).
+_TYPES = {"id": "int32", "leader": "int32", "best": "int32", "phase": "int8",
+          "iterations": "int32", "role": "string", "pilot_flown": "bool_",
+          "switch_now": "bool_", "kind": "string", "vehicle": "int32", "message": "string",
+          "data": "string"}
+_ADVISOR_COLUMNS = ("t_s", "t_snapshot_s", "leader", "pilot_flown", "phase", "best",
+                    "switch_in_s", "switch_now", "stay_cost", "iterations", "compute_time_s")
+_EVENT_COLUMNS = ("t_s", "kind", "vehicle", "message", "data")
+
+
+def _schema(names):
+    import pyarrow as pa
+
+    return pa.schema([(n, getattr(pa, _TYPES.get(n, "float64"))()) for n in names])
+
+
+def telemetry_schema():
+    """The telemetry table's pyarrow schema (in memory and telemetry.parquet)."""
+    return _schema(_TELEMETRY_COLUMNS)
+
+
+def advisor_schema(vehicle_ids):
+    """The advisor table's pyarrow schema for a run of ``vehicle_ids`` (in memory and
+    advisor.parquet): the fixed columns, then ``merit_<id>``, ``tau_<id>`` per vehicle."""
+    per_vehicle = [f"{c}_{int(v)}" for v in vehicle_ids for c in ("merit", "tau")]
+    return _schema((*_ADVISOR_COLUMNS, *per_vehicle))
+
+
+def events_schema():
+    """The events table's pyarrow schema (events.jsonl read back by :func:`events_table`)."""
+    return _schema(_EVENT_COLUMNS)
+
+
+def events_table(lines, where: str = "events"):
+    """The events table of events.jsonl's lines (JSON objects ``{"t", "kind", "vehicle",
+    "message"[, "data"]}``); blank lines are skipped.
+
+    Raises
+    ------
+    ValueError
+        A line that is not such an object (names ``where`` and the line).
+    """
+    import pyarrow as pa
+
+    cols: dict[str, list] = {c: [] for c in _EVENT_COLUMNS}
+    for i, line in enumerate(lines, 1):
+        if not line.strip():
+            continue
+        try:
+            rec = json.loads(line)
+            cols["t_s"].append(float(rec["t"]))
+            cols["kind"].append(str(rec["kind"]))
+            v = rec.get("vehicle")
+            cols["vehicle"].append(None if v is None else int(v))
+            cols["message"].append(str(rec.get("message", "")))
+            data = rec.get("data")
+            cols["data"].append(None if data is None else json.dumps(data))
+        except (ValueError, KeyError, TypeError) as exc:
+            raise ValueError(f"{where}:{i}: bad event record: {exc}") from None
+    return pa.Table.from_pydict(cols, schema=events_schema())
+
+
+def read_tables(run_dir: Path):
+    """A run folder's (telemetry, advisor, events) tables, as the run held them in memory.
+
+    Raises
+    ------
+    ValueError
+        A table file is missing or unreadable (names the file).
+    """
+    import pyarrow.parquet as pq
+
+    run_dir = Path(run_dir)
+    out = []
+    for name in ("telemetry.parquet", "advisor.parquet"):
+        f = run_dir / name
+        if not f.is_file():
+            raise ValueError(f"{f}: missing (not a finished cosim run folder?)")
+        try:
+            out.append(pq.read_table(f))
+        except Exception as exc:
+            raise ValueError(f"{f}: unreadable: {type(exc).__name__}: {exc}") from None
+    f = run_dir / "events.jsonl"
+    if not f.is_file():
+        raise ValueError(f"{f}: missing (not a finished cosim run folder?)")
+    out.append(events_table(f.read_text(encoding="utf-8").splitlines(), where=str(f)))
+    return tuple(out)
 
 
 def _json_default(o: Any) -> Any:
@@ -83,35 +183,47 @@ def _per_vehicle(value: Any, vid: int) -> float:
 
 
 class TablesSink:
-    """Writes a run's tables into ``out_dir``.
+    """Builds a run's tables; with ``out_dir``, also writes them into the run folder.
 
     Parameters
     ----------
-    out_dir : Path
-        The run folder (created if missing).
+    out_dir : Path or None
+        The run folder (created if missing); None: the tables are only kept in memory.
     rate_hz : float
         Telemetry rate, Hz (must divide the FDM rate; the runner checks).
     plot : bool
-        Write summary.png (cosim.report) before summary.json.
+        Write summary.png (cosim.report) before summary.json (with ``out_dir``).
+
+    Attributes
+    ----------
+    telemetry, advisor, events : pyarrow.Table or None
+        The run's tables (:func:`telemetry_schema`, :func:`advisor_schema`,
+        :func:`events_schema`), set by :meth:`close`; None before, or when they could not be
+        built (the summary's ``output_errors`` says why).
     """
 
-    def __init__(self, out_dir: Path, rate_hz: float = 10.0, plot: bool = True):
+    def __init__(self, out_dir: Path | None, rate_hz: float = 10.0, plot: bool = True):
         if not (isinstance(rate_hz, int | float) and rate_hz > 0):
             raise ValueError(f"TablesSink: rate_hz must be > 0, got {rate_hz!r}")
-        self.out_dir = Path(out_dir)
+        self.out_dir = Path(out_dir) if out_dir is not None else None
         self.rate_hz = float(rate_hz)
         self.plot = bool(plot)
         self._log = None   # the runner's TelemetryLog at rate_hz (on_log)
         self._adv: list[tuple] = []
         self._ids: tuple[int, ...] = ()
+        self._event_lines: list[str] = []
         self._events = None
         self._commands = None
         self._info = None
+        self.telemetry = self.advisor = self.events = None
 
     # -- Sink protocol -----------------------------------------------------------------------
     def start(self, run: Any, pilot_queue: Any) -> None:
         self._info = run
         self._ids = tuple(run.vehicle_ids)
+        self._log = None
+        if self.out_dir is None:
+            return
         self.out_dir.mkdir(parents=True, exist_ok=True)
         for stale in ("summary.json", "summary.png"):
             (self.out_dir / stale).unlink(missing_ok=True)
@@ -123,7 +235,6 @@ class TablesSink:
         self._events = open(self.out_dir / "events.jsonl", "w", encoding="utf-8")
         self._commands = open(self.out_dir / "pilot_commands.jsonl", "w",
                               encoding="utf-8")
-        self._log = None
 
     #: The telemetry comes from the runner's TelemetryLog (cosim.sinks.Sink.telemetry_log):
     #: the table is built at close, and no Snapshot is built for it at every output tick.
@@ -132,12 +243,13 @@ class TablesSink:
     def on_log(self, log: Any) -> None:
         self._log = log
 
-    def _telemetry_columns(self) -> dict[str, Any]:
+    def _telemetry_table(self):
         import numpy as np
+        import pyarrow as pa
 
         log = self._log
         if log is None:   # not run by the runner: no ticks
-            return {c: [] for c in _TELEMETRY_COLUMNS}
+            return telemetry_schema().empty_table()
         n_veh = len(log.vehicle_ids)
 
         def per_tick(name):
@@ -155,7 +267,7 @@ class TablesSink:
         cols["cost_m2"] = per_tick("cost")
         cols["path_east_m"] = per_tick("path_east_m")
         cols["path_north_m"] = per_tick("path_north_m")
-        return cols
+        return pa.Table.from_pydict(cols, schema=telemetry_schema())
 
     def on_advice(self, t: float, suggestion: Any) -> None:
         # The suggestion's values are kept and the row is built at close, as the telemetry's
@@ -173,8 +285,11 @@ class TablesSink:
                     pass   # not a sequence: NaN at close (_per_vehicle)
         self._adv.append((t, *vals))
 
-    def _advisor_columns(self) -> dict[str, list]:
-        rows = []
+    def _advisor_table(self):
+        import pyarrow as pa
+
+        schema = advisor_schema(self._ids)
+        cols: dict[str, list] = {name: [] for name in schema.names}
         for (t, t_snap, leader, pilot_flown, phase, best, switch_in, switch_now, stay_cost,
              iterations, compute_time, merits, tau) in self._adv:
             row: dict[str, Any] = {
@@ -193,19 +308,18 @@ class TablesSink:
             for vid in self._ids:
                 row[f"merit_{vid}"] = _per_vehicle(merits, vid)
                 row[f"tau_{vid}"] = _per_vehicle(tau, vid)
-            rows.append(row)
-        keys = list(rows[0]) if rows else [
-            "t_s", "t_snapshot_s", "leader", "pilot_flown", "phase", "best", "switch_in_s",
-            "switch_now", "stay_cost", "iterations", "compute_time_s"]
-        return {k: [r[k] for r in rows] for k in keys}
+            for k, v in row.items():
+                cols[k].append(v)
+        return pa.Table.from_pydict(cols, schema=schema)
 
     def on_event(self, event: Any) -> None:
-        if self._events is None:
-            return
         rec = {"t": event.t, "kind": event.kind, "vehicle": event.vehicle,
                "message": event.message, **({"data": event.data} if event.data else {})}
-        self._events.write(json.dumps(_finite_or_none(rec), default=_json_default) + "\n")
-        self._events.flush()
+        line = json.dumps(_finite_or_none(rec), default=_json_default)
+        self._event_lines.append(line)
+        if self._events is not None:
+            self._events.write(line + "\n")
+            self._events.flush()
         if event.kind == "pilot" and "command" in event.data and self._commands is not None:
             cmd = {"t": event.t, "tick": event.data.get("tick"), **event.data["command"]}
             self._commands.write(json.dumps(_finite_or_none(cmd), default=_json_default) + "\n")
@@ -218,8 +332,20 @@ class TablesSink:
                 fh.close()
         self._events = self._commands = None
         try:
-            self._write_parquet("telemetry.parquet", self._telemetry_columns())
-            self._write_parquet("advisor.parquet", self._advisor_columns())
+            # the events table is built from the lines events.jsonl holds, as load_run
+            # builds it from the file: one table either way
+            self.events = events_table(self._event_lines)
+            self.telemetry = self._telemetry_table()
+            self.advisor = self._advisor_table()
+        except Exception as exc:
+            errors.append(f"tables: {type(exc).__name__}: {exc}")
+        if self.out_dir is None:
+            return
+        try:
+            for name, table in (("telemetry.parquet", self.telemetry),
+                                ("advisor.parquet", self.advisor)):
+                if table is not None:
+                    self._write_parquet(name, table)
         except Exception as exc:
             errors.append(f"tables: {type(exc).__name__}: {exc}")
         if self.plot:
@@ -237,15 +363,9 @@ class TablesSink:
         os.replace(tmp, self.out_dir / "summary.json")
 
     # -----------------------------------------------------------------------------------------
-    def _write_parquet(self, name: str, cols: dict[str, list]) -> None:
-        import pyarrow as pa
+    def _write_parquet(self, name: str, table: Any) -> None:
         import pyarrow.parquet as pq
 
-        types = {"id": pa.int32(), "leader": pa.int32(), "best": pa.int32(),
-                 "phase": pa.int8(), "iterations": pa.int32(), "role": pa.string(),
-                 "pilot_flown": pa.bool_(), "switch_now": pa.bool_()}
-        arrays = {k: pa.array(v, type=types.get(k, pa.float64())) for k, v in cols.items()}
-        table = pa.table(arrays)
         tmp = self.out_dir / (name + ".tmp")
         pq.write_table(table, tmp)
         os.replace(tmp, self.out_dir / name)
