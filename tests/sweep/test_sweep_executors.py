@@ -54,8 +54,9 @@ def test_table_shape(reference):
     report = (reference / "report.md").read_text()
     assert "| `cost_integral_m2s` | firm | 4 |" in report
     assert "| 50.0 | gentle | 2 / 2 |" in report  # the per-grid-cell table
-    for png in ("benefit.png", "distributions.png", "failures.png"):
+    for png in ("benefit.png", "parameters.png", "distributions.png"):
         assert (reference / "plots" / png).stat().st_size > 5000
+    assert not (reference / "plots" / "failures.png").exists()   # every run finished ok
 
 
 def test_dask_local_cluster_same_table_despite_a_killed_worker(tmp_path, reference):
