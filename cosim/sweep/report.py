@@ -288,15 +288,21 @@ def parameter_figure(table, sweep: Sweep, metric: str):
     paired = bool(sweep.pairs)
     res = paired_differences(table, sweep, metric) if paired else {}
     res = {k: r for k, r in res.items() if len(r["diff"])}
-    rows = 2 if res else 1
-    fig, axes = plt.subplots(rows, len(keys), figsize=(4.2 * len(keys) + 0.6, 3.4 * rows),
+    # at most 3 parameters side by side; each with its paired differences below it
+    per_key = 2 if res else 1
+    cols = min(3, len(keys))
+    rows = per_key * math.ceil(len(keys) / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.4 * cols + 0.6, 3.2 * rows),
                              squeeze=False, layout="constrained")
+    for j in range(len(keys), cols * (rows // per_key)):   # no empty axes
+        for r in range(per_key):
+            axes[per_key * (j // cols) + r][j % cols].remove()
     groups = [lab for lab, _ in sweep.pairs] or [""]
     unit = _unit(metric)
     ylab = metric + (f", {unit}" if unit else "")
     first = sweep.pairs[0][0] if paired else ""
     for j, key in enumerate(keys):
-        ax = axes[0][j]
+        ax = axes[per_key * (j // cols)][j % cols]
         x_all, cats = _positions([d[key][i] for i in ok])
         for g_i, g in enumerate(groups):
             sel = [n for n, i in enumerate(ok) if not paired or d["pair"][i] == g]
@@ -311,8 +317,9 @@ def parameter_figure(table, sweep: Sweep, metric: str):
             _whole(ax)
         if paired and j == 0:
             ax.legend(fontsize=8)
+        ax.set_title(key, fontsize=9)
         if res:
-            ax = axes[1][j]
+            ax = axes[per_key * (j // cols) + 1][j % cols]
             # a pair's parameter value: that of its treatment row (the pair shares it)
             at = {(d["sample"][i], d["cell"][i]): d[key][i] for i in range(len(d["status"]))
                   if d["pair"][i] == first}
@@ -325,6 +332,7 @@ def parameter_figure(table, sweep: Sweep, metric: str):
             ax.axhline(0.0, color="k", lw=0.8)
             ax.set_xlabel(key)
             ax.set_ylabel(f"paired difference, {unit}" if unit else "paired difference")
+            ax.set_title(f"{key}: other - {first}", fontsize=9)
             if _is_count(table, metric):
                 _whole(ax)
             if j == 0:

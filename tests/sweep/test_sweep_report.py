@@ -118,7 +118,9 @@ def test_the_outcome_is_drawn_against_every_varied_parameter(small):
     fig = parameter_figure(table, sweep, "cost_integral_m2s")
     try:
         keys = list(sweep.varied_keys)
-        top, bottom = fig.axes[:len(keys)], fig.axes[len(keys):]
+        top = [ax for ax in fig.axes if ax.get_title() in keys]
+        bottom = [ax for ax in fig.axes if ax.get_title().endswith(": other - gentle")]
+        assert len(fig.axes) == 2 * len(keys)            # no empty axes
         assert [ax.get_xlabel() for ax in top] == keys == [ax.get_xlabel() for ax in bottom]
         d = table.to_pydict()
         for ax, key in zip(top, keys):
