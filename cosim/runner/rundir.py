@@ -41,8 +41,8 @@ def load_run(run_dir: str | Path) -> RunResult:
         exit_code = EXIT_CODE_OF[status]
     except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError) as exc:
         raise ValueError(f"{f}: not a cosim run summary: {type(exc).__name__}: {exc}") from None
-    telemetry, advisor, events = read_tables(run_dir)
     scenario = load_scenario(run_dir / "scenario.toml")
+    telemetry, advisor, events = read_tables(run_dir, range(1, scenario.n_vehicles + 1))
     return RunResult(status=status, exit_code=int(summary.get("exit_code", exit_code)),
                      message=str(summary.get("message", "")), summary=summary,
                      out_dir=run_dir, telemetry=telemetry, advisor=advisor, events=events,

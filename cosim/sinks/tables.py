@@ -116,26 +116,35 @@ def events_table(lines, where: str = "events"):
     return pa.Table.from_pydict(cols, schema=events_schema())
 
 
-def read_tables(run_dir: Path):
-    """A run folder's (telemetry, advisor, events) tables, as the run held them in memory.
+def read_tables(run_dir: Path, vehicle_ids):
+    """A run folder's (telemetry, advisor, events) tables, as the run of ``vehicle_ids`` held
+    them in memory.
 
     Raises
     ------
     ValueError
-        A table file is missing or unreadable (names the file).
+        A table file is missing, unreadable or not of this schema (names the file).
     """
     import pyarrow.parquet as pq
 
     run_dir = Path(run_dir)
     out = []
-    for name in ("telemetry.parquet", "advisor.parquet"):
+    for name, schema in (("telemetry.parquet", telemetry_schema()),
+                         ("advisor.parquet", advisor_schema(vehicle_ids))):
         f = run_dir / name
         if not f.is_file():
             raise ValueError(f"{f}: missing (not a finished cosim run folder?)")
         try:
-            out.append(pq.read_table(f))
+            table = pq.read_table(f)
         except Exception as exc:
             raise ValueError(f"{f}: unreadable: {type(exc).__name__}: {exc}") from None
+        if not table.schema.equals(schema):
+            got = {fl.name: str(fl.type) for fl in table.schema}
+            want = {fl.name: str(fl.type) for fl in schema}
+            diff = sorted(set(got.items()) ^ set(want.items()))
+            raise ValueError(f"{f}: not the table this cosim writes (written by another "
+                             f"version?): columns differ: {diff[:4]}")
+        out.append(table)
     f = run_dir / "events.jsonl"
     if not f.is_file():
         raise ValueError(f"{f}: missing (not a finished cosim run folder?)")

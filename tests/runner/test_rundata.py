@@ -120,8 +120,31 @@ def test_load_run_refuses_a_folder_that_is_not_a_finished_run(tmp_path):
     with pytest.raises(ValueError, match="not a cosim run summary"):
         cosim.load_run(tmp_path)
     (tmp_path / "summary.json").write_text('{"status": "completed"}', encoding="utf-8")
-    with pytest.raises(ValueError, match=r"telemetry\.parquet: missing"):
+    with pytest.raises(ValueError, match=r"scenario\.toml: no such scenario file"):
         cosim.load_run(tmp_path)
+
+
+def test_load_run_refuses_tables_of_another_schema(flown, tmp_path):
+    import shutil
+
+    import pyarrow as pa
+
+    _, _, out = flown
+    run = tmp_path / "run"
+    shutil.copytree(out, run)
+    (run / "telemetry.parquet").unlink()
+    with pytest.raises(ValueError, match=r"telemetry\.parquet: missing"):
+        cosim.load_run(run)
+    tel = pq.read_table(out / "telemetry.parquet")
+    pq.write_table(tel.set_column(1, "id", tel["id"].cast(pa.int64())),
+                   run / "telemetry.parquet")
+    with pytest.raises(ValueError, match=r"telemetry\.parquet: not the table this cosim "
+                                         r"writes .*'id', 'int64'"):
+        cosim.load_run(run)
+    (run / "events.jsonl").write_text('{"t": 0.0}\n', encoding="utf-8")
+    shutil.copy(out / "telemetry.parquet", run / "telemetry.parquet")
+    with pytest.raises(ValueError, match=r"events\.jsonl:1: bad event record"):
+        cosim.load_run(run)
 
 
 def test_typed_overrides_are_the_set_strings_of_the_cli():
