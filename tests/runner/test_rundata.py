@@ -193,4 +193,8 @@ def test_the_python_example_in_the_docs_runs(tmp_path, monkeypatch):
     # what the docs say it printed
     shown = re.search(r"It printed.*?```text\n(.*?)```", DOCS.read_text(encoding="utf-8"),
                       flags=re.S).group(1).splitlines()
-    assert printed == shown
+    # the same lines; the cost to 9 digits (its last bits may differ on another platform)
+    assert printed[1:] == shown[1:]
+    head, cost = printed[0].rsplit(" ", 1)
+    shown_head, shown_cost = shown[0].rsplit(" ", 1)
+    assert head == shown_head and float(cost) == pytest.approx(float(shown_cost), rel=1e-9)
