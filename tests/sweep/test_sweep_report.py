@@ -221,3 +221,20 @@ def test_failures_are_drawn_when_there_are_some(tmp_path):
     ok = _synthetic(6, np.full(6, 10.0), np.zeros(6, dtype=int))
     write_report(ok, sweep, tmp_path)
     assert not (tmp_path / "plots" / "failures.png").exists()   # the stale one is gone
+
+
+def test_the_conclusion_of_identical_pairs_and_of_an_unpaired_sweep():
+    import dataclasses
+
+    sweep = load_sweep(SMALL)
+    same = _synthetic(5, np.zeros(5), np.zeros(5, dtype=int))
+    assert headline(same, sweep, "cost_integral_m2s") == [
+        "`gentle` and `firm` gave the same `cost_integral_m2s` in all 5 pairs."]
+    unpaired = dataclasses.replace(sweep, pairs=())
+    cost = np.array(same["cost_integral_m2s"].to_pylist())
+    half = stats.t.ppf(0.975, len(cost) - 1) * cost.std(ddof=1) / np.sqrt(len(cost))
+    (sentence,) = headline(same, unpaired, "cost_integral_m2s")
+    assert sentence.startswith(f"Over the 10 runs that finished ok, `cost_integral_m2s` "
+                               f"averaged {_fmt(cost.mean())} m² s (95 % CI "
+                               f"[{_fmt(cost.mean() - half)}, {_fmt(cost.mean() + half)}] m² s)")
+    assert paired_figure(same, unpaired) is None
