@@ -350,6 +350,8 @@ class CoSimulation:
                     summary.setdefault("sink_errors", []).append(
                         f"{type(s).__name__}: {type(exc).__name__}: {exc}")
         tables = self.tables
+        if tables.errors:   # as summary.json has them
+            summary["output_errors"] = list(tables.errors)
         return RunResult(status=status, exit_code=EXIT_CODE_OF[status], message=message,
                          summary=summary, out_dir=self.out_dir, telemetry=tables.telemetry,
                          advisor=tables.advisor, events=tables.events, scenario=sc)

@@ -225,6 +225,8 @@ class TablesSink:
         self._commands = None
         self._info = None
         self.telemetry = self.advisor = self.events = None
+        #: What could not be built or written at close (summary.json's ``output_errors``).
+        self.errors: list[str] = []
 
     # -- Sink protocol -----------------------------------------------------------------------
     def start(self, run: Any, pilot_queue: Any) -> None:
@@ -348,6 +350,7 @@ class TablesSink:
             self.advisor = self._advisor_table()
         except Exception as exc:
             errors.append(f"tables: {type(exc).__name__}: {exc}")
+        self.errors = errors
         if self.out_dir is None:
             return
         try:

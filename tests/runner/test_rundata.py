@@ -198,3 +198,21 @@ def test_the_python_example_in_the_docs_runs(tmp_path, monkeypatch):
     head, cost = printed[0].rsplit(" ", 1)
     shown_head, shown_cost = shown[0].rsplit(" ", 1)
     assert head == shown_head and float(cost) == pytest.approx(float(shown_cost), rel=1e-9)
+
+
+def test_a_table_that_cannot_be_built_is_none_and_said_in_the_summary(tmp_path, monkeypatch):
+    from cosim.sinks.tables import TablesSink
+
+    def broken(self):
+        raise RuntimeError("no room")
+
+    monkeypatch.setattr(TablesSink, "_advisor_table", broken)
+    sc = load_scenario("fig4-leader-switch")
+    for out in (None, tmp_path / "run"):
+        r = cosim.run(sc, overrides={"fdm": "planar", "duration": 5.0}, out_dir=out,
+                      plot=False)
+        assert r.success and r.advisor is None and r.telemetry.num_rows == 51 * 3
+        assert r.summary["output_errors"] == ["tables: RuntimeError: no room"]
+    written = json.loads((tmp_path / "run" / "summary.json").read_text(encoding="utf-8"))
+    assert written["output_errors"] == r.summary["output_errors"]
+    assert not (tmp_path / "run" / "advisor.parquet").exists()
