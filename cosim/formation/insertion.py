@@ -9,9 +9,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from cosim.formation.law import _follower_sum
+from cosim.formation.law import _follower_sum, _sat_command
 from cosim.formation.layout import _FF, _K, _KC, _KP, _N, _PVE, _PVN, _VMAX
-from cosim.formation.saturation import _sat_factor
 from cosim.formation.table import _path_at
 
 
@@ -37,20 +36,9 @@ def _insertion_impl(cur, data, T, X, LAM, out, sat):
             uy = kc * ay
             raw[i, 0] = ux
             raw[i, 1] = uy
-            if sat:
-                g, _ = _sat_factor(ux, uy, vmax)
-                ux *= g
-                uy *= g
-            fol[i, 0] = ux
-            fol[i, 1] = uy
-            ux = kp * (px - x[2 * i])
-            uy = kp * (py - x[2 * i + 1])
-            if sat:
-                g, _ = _sat_factor(ux, uy, vmax)
-                ux *= g
-                uy *= g
-            lead[i, 0] = ux
-            lead[i, 1] = uy
+            fol[i, 0], fol[i, 1], _, _, _ = _sat_command(ux, uy, vmax, sat)
+            lead[i, 0], lead[i, 1], _, _, _ = _sat_command(kp * (px - x[2 * i]),
+                                                           kp * (py - x[2 * i + 1]), vmax, sat)
         if cur < n:
             ce = lead[leader, 0]
             cn = lead[leader, 1]
@@ -86,12 +74,7 @@ def _insertion_impl(cur, data, T, X, LAM, out, sat):
 @njit(cache=True, nogil=True, inline="always")
 def _ff_follower(raw, i, lve, lvn, sat, vmax):
     """Follower i's velocity given c times its leader's, as :func:`_rhs_impl` forms it."""
-    ux = raw[i, 0] + lve
-    uy = raw[i, 1] + lvn
-    if sat:
-        g, _ = _sat_factor(ux, uy, vmax)
-        ux *= g
-        uy *= g
+    ux, uy, _, _, _ = _sat_command(raw[i, 0] + lve, raw[i, 1] + lvn, vmax, sat)
     return ux, uy
 
 

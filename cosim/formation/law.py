@@ -37,6 +37,26 @@ def _follower_sum(x, i, n, k):
 
 
 @njit(cache=True, nogil=True, inline="always")
+def _sat_command(ux, uy, vmax, sat):
+    """The velocity of a commanded u: (sat(u), and S = d sat/du as s00, s01, s11, symmetric);
+    (u, the identity) without the saturation. Every saturated command of the law, leader's
+    and followers', goes through here."""
+    if sat:
+        g, h = _sat_factor(ux, uy, vmax)
+        return ux * g, uy * g, g + h * ux * ux, h * ux * uy, g + h * uy * uy
+    return ux, uy, 1.0, 0.0, 1.0
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _leader_command(x, la, t, data, sat):
+    """The autonomous leader's velocity sat(k_p (p(t) - x_l)) and its S (:func:`_sat_command`);
+    ``la`` = 2 (leader's index)."""
+    px, py, _, _ = _path_at(data, t)
+    kp = data[_KP]
+    return _sat_command(kp * (px - x[la]), kp * (py - x[la + 1]), data[_VMAX], sat)
+
+
+@njit(cache=True, nogil=True, inline="always")
 def _rhs_impl(mode, x, t, data, out, sat):
     n = int(data[_N])
     leader = mode if mode < n else mode - n
@@ -71,16 +91,7 @@ def _rhs_impl(mode, x, t, data, out, sat):
                 out[2 * i], out[2 * i + 1] = _follower_sum(x, i, n, k)
     a = 2 * leader
     if mode < n:
-        px, py, _, _ = _path_at(data, t)
-        kp = data[_KP]
-        ux = kp * (px - x[a])
-        uy = kp * (py - x[a + 1])
-        if sat:
-            g, _ = _sat_factor(ux, uy, vmax)
-            ux *= g
-            uy *= g
-        out[a] = ux
-        out[a + 1] = uy
+        out[a], out[a + 1], _, _, _ = _leader_command(x, a, t, data, sat)
     else:
         out[a] = data[_PVE]
         out[a + 1] = data[_PVN]
@@ -94,12 +105,7 @@ def _rhs_impl(mode, x, t, data, out, sat):
         if ff != 0.0:  # skipped at c = 0: the paper's model, bit for bit
             ux += lve
             uy += lvn
-        if sat:
-            g, _ = _sat_factor(ux, uy, vmax)
-            ux *= g
-            uy *= g
-        out[2 * i] = ux
-        out[2 * i + 1] = uy
+        out[2 * i], out[2 * i + 1], _, _, _ = _sat_command(ux, uy, vmax, sat)
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -118,19 +124,7 @@ def _jac_impl(mode, x, t, data, out, sat):
     lvn = 0.0
     if mode < n:
         kp = data[_KP]
-        s00 = 1.0
-        s01 = 0.0
-        s11 = 1.0
-        px, py, _, _ = _path_at(data, t)
-        ux = kp * (px - x[la])
-        uy = kp * (py - x[la + 1])
-        if sat:
-            g, h = _sat_factor(ux, uy, vmax)
-            s00 = g + h * ux * ux
-            s01 = h * ux * uy
-            s11 = g + h * uy * uy
-            ux *= g
-            uy *= g
+        ux, uy, s00, s01, s11 = _leader_command(x, la, t, data, sat)
         lve = ff * ux
         lvn = ff * uy
         out[la, la] = -kp * s00
@@ -196,10 +190,7 @@ def _jac_impl(mode, x, t, data, out, sat):
             if ff != 0.0:
                 ux += lve
                 uy += lvn
-            g, h = _sat_factor(ux, uy, vmax)
-            s00 = g + h * ux * ux
-            s01 = h * ux * uy
-            s11 = g + h * uy * uy
+            _, _, s00, s01, s11 = _sat_command(ux, uy, vmax, sat)
             for q in range(2 * n):
                 r0 = out[a, q]
                 r1 = out[a + 1, q]
@@ -224,16 +215,7 @@ def _vjp_impl(mode, x, t, data, v, out, sat):
     lvn = 0.0
     kp = data[_KP]
     if mode < n:
-        px, py, _, _ = _path_at(data, t)
-        ux = kp * (px - x[la])
-        uy = kp * (py - x[la + 1])
-        if sat:
-            g, h = _sat_factor(ux, uy, vmax)
-            s00 = g + h * ux * ux
-            s01 = h * ux * uy
-            s11 = g + h * uy * uy
-            ux *= g
-            uy *= g
+        ux, uy, s00, s01, s11 = _leader_command(x, la, t, data, sat)
         lve = ff * ux
         lvn = ff * uy
     else:
@@ -272,10 +254,7 @@ def _vjp_impl(mode, x, t, data, v, out, sat):
             if ff != 0.0:
                 ux += lve
                 uy += lvn
-            g, h = _sat_factor(ux, uy, vmax)
-            f00 = g + h * ux * ux
-            f01 = h * ux * uy
-            f11 = g + h * uy * uy
+            _, _, f00, f01, f11 = _sat_command(ux, uy, vmax, sat)
             ue = f00 * v[a] + f01 * v[a + 1]
             un = f01 * v[a] + f11 * v[a + 1]
         else:
