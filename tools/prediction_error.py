@@ -1,0 +1,197 @@
+"""How well the advisor's model predicts the JSBSim fleet: open-loop error and stay-cost ratio.
+
+Flies held-out flights of the built-in ``advice-ignored`` scenario on JSBSim (advisor off: the
+pilot ignores the advice, so the flight is the same) for every wind speed x turbulence
+condition, the wind's direction drawn per flight, then, from each flight's telemetry.parquet,
+for every window without a leader change or manual flight, started every ``--every`` s:
+
+(a) the open-loop prediction of the advisor's model (cosim.assemble's advisor_params) over
+    ``--horizon`` s from the logged state (positions, leader): the RMS over the window's
+    output ticks and vehicles of the planar position error, m;
+(b) the stay cost then flown over ``--window`` s (the telemetry's L, trapezoids at the output
+    rate) divided by the model's predicted stay cost over that window (eq. (11), the
+    advisor's own objective, on its RK4 grid ``advisor.step_s``).
+
+Prints one row per condition: the windows counted, the pooled RMS of (a) with its 50th/90th
+percentile over windows, and the 10th/50th/90th percentiles of (b).
+
+    python tools/prediction_error.py                   # 3 flights of 150 s per condition
+    python tools/prediction_error.py --runs 5 --out /tmp/pe   # keep the flights; a second
+                                                       # call with the same --out reads them
+
+Flights are deterministic (scenario seed = ``--seed`` + run index, the same for every
+condition; wind direction from that seed), so the numbers are reproducible.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+SCENARIO = "advice-ignored"
+TURBULENCE = ("none", "light", "moderate")
+
+
+def wind_of(speed: float, seed: int) -> tuple[float, float]:
+    """(east, north) m/s: ``speed`` towards a direction drawn from ``seed``."""
+    th = np.random.default_rng([seed, 19]).uniform(0.0, 2.0 * math.pi)
+    return speed * math.sin(th), speed * math.cos(th)
+
+
+def overrides(speed: float, turbulence: str, seed: int, duration: float) -> list[str]:
+    we, wn = wind_of(speed, seed)
+    return [f"duration={duration:g}", f"seed={seed}", f"wind.east_mps={we!r}",
+            f"wind.north_mps={wn!r}", f"wind.turbulence={turbulence}", "advisor.enabled=false",
+            "fdm=jsbsim"]
+
+
+def fly(run_dir: Path, over: list[str]) -> Path:
+    """The flight's telemetry.parquet, flown into ``run_dir`` unless it is there already."""
+    from cosim.runner import build
+    from cosim.scenario import load_scenario
+
+    tel = run_dir / "telemetry.parquet"
+    if not tel.exists():
+        run_dir.mkdir(parents=True, exist_ok=True)
+        result = build(load_scenario(SCENARIO, over), out_dir=run_dir, plot=False).run()
+        if result.status not in ("ok", "completed"):
+            print(f"  {run_dir.name}: {result.status}", file=sys.stderr)
+    return tel
+
+
+def read(tel: Path):
+    """(t (T,), leader (T,), pilot_flown (T,), cost (T,), x (T, 2N)), vehicles by id."""
+    import pyarrow.parquet as pq
+
+    tb = pq.read_table(tel).to_pydict()
+    ids = np.array(tb["id"])
+    n = int(ids.max())
+    t = np.array(tb["t_s"]).reshape(-1, n)[:, 0]
+    leader = np.array(tb["leader"]).reshape(-1, n)[:, 0]
+    flown = np.array(tb["pilot_flown"]).reshape(-1, n)[:, 0]
+    cost = np.array(tb["cost_m2"]).reshape(-1, n)[:, 0]
+    e = np.array(tb["east_m"]).reshape(-1, n)
+    nn = np.array(tb["north_m"]).reshape(-1, n)
+    x = np.stack([e, nn], axis=2).reshape(len(t), 2 * n)
+    return t, leader, flown, cost, x
+
+
+def windows(t, leader, flown, span: float, every: float):
+    """Start rows i0 of windows [t[i0], t[i0] + span] with one leader, never pilot-flown, and
+    the rows up to its end, i1 (inclusive)."""
+    dt = float(np.median(np.diff(t)))
+    k = round(span / dt)
+    step = max(1, round(every / dt))
+    out = []
+    for i0 in range(0, len(t) - k, step):
+        i1 = i0 + k
+        seg_l = leader[i0:i1 + 1]
+        if np.all(seg_l == seg_l[0]) and not np.any(flown[i0:i1 + 1]):
+            out.append((i0, i1))
+    return out
+
+
+def measure(tel: Path, sc, horizon: float, window: float, every: float):
+    """Per-window RMS position errors (m) and flown / predicted stay-cost ratios."""
+    from cosim.assemble import assemble
+    from cosim.formation import FormationModel
+
+    comp = assemble(sc)
+    t, leader, flown, cost, x = read(tel)
+    n = x.shape[1] // 2
+    model = FormationModel(comp.advisor_params, comp.path, n)
+    system = model.system()
+    h = float(sc.advisor.step_s)
+    dt = float(np.median(np.diff(t)))
+    stride = round(h / dt) if h >= dt else 1
+    rms, ratio = [], []
+    for i0, i1 in windows(t, leader, flown, horizon, every):
+        mode = model.mode(int(leader[i0]))
+        ev = system.evaluate([mode], [], x[i0], float(t[i0]), float(t[i1]), h, order=0)
+        # telemetry rows at the model's nodes (the output period divides the RK4 step)
+        rows = i0 + stride * np.arange(1, ev.times.size)
+        d = ev.states[1:].reshape(-1, n, 2) - x[rows].reshape(-1, n, 2)
+        rms.append(math.sqrt(float(np.mean(np.sum(d * d, axis=2)))))
+    for i0, i1 in windows(t, leader, flown, window, every):
+        mode = model.mode(int(leader[i0]))
+        ev = system.evaluate([mode], [], x[i0], float(t[i0]), float(t[i1]), h, order=0)
+        c = cost[i0:i1 + 1]
+        flown_cost = float(np.sum(0.5 * (c[1:] + c[:-1]) * np.diff(t[i0:i1 + 1])))
+        ratio.append(flown_cost / ev.cost)
+    return rms, ratio
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--winds", default="0,4,8", help="wind speeds, m/s (comma-separated)")
+    ap.add_argument("--turbulence", default=",".join(TURBULENCE),
+                    help="turbulence levels (comma-separated)")
+    ap.add_argument("--runs", type=int, default=3, help="flights per condition")
+    ap.add_argument("--duration", type=float, default=150.0, help="flight length, s")
+    ap.add_argument("--seed", type=int, default=100, help="first flight's scenario seed")
+    ap.add_argument("--horizon", type=float, default=10.0, help="(a)'s horizon, s")
+    ap.add_argument("--window", type=float, default=30.0, help="(b)'s window, s")
+    ap.add_argument("--every", type=float, default=1.0, help="window starts, s apart")
+    ap.add_argument("--out", type=Path, default=None,
+                    help="keep the flights here (read back when present)")
+    args = ap.parse_args(argv)
+    from cosim.scenario import ScenarioError, load_scenario
+
+    try:
+        winds = [float(v) for v in args.winds.split(",")]
+    except ValueError:
+        print(f"prediction_error: --winds {args.winds!r} is not a list of numbers",
+              file=sys.stderr)
+        return 2
+    turbs = args.turbulence.split(",")
+    bad = [v for v in turbs if v not in (*TURBULENCE, "severe")]
+    if bad or args.runs < 1 or args.duration <= args.window or min(winds) < 0:
+        print("prediction_error: need turbulence in none/light/moderate/severe, --runs >= 1, "
+              "--duration > --window and wind speeds >= 0", file=sys.stderr)
+        return 2
+    tmp = None
+    if args.out is None:
+        tmp = tempfile.TemporaryDirectory(prefix="cosim-prediction-")
+        out = Path(tmp.name)
+    else:
+        out = args.out
+    print(f"{SCENARIO} on JSBSim, {args.runs} x {args.duration:g} s per condition, seeds "
+          f"{args.seed}..{args.seed + args.runs - 1}; (a) {args.horizon:g} s open loop, "
+          f"(b) {args.window:g} s stay cost, windows every {args.every:g} s")
+    print(f"{'wind m/s':>8} {'turb':>8} {'windows':>8} {'RMS m':>7} {'p50':>6} {'p90':>6} "
+          f"{'ratio p10':>9} {'p50':>6} {'p90':>6}")
+    try:
+        for speed in winds:
+            for turb in turbs:
+                rms, ratio = [], []
+                for r in range(args.runs):
+                    seed = args.seed + r
+                    over = overrides(speed, turb, seed, args.duration)
+                    try:
+                        sc = load_scenario(SCENARIO, over)
+                    except ScenarioError as exc:
+                        print(f"prediction_error: {exc}", file=sys.stderr)
+                        return 2
+                    tel = fly(out / f"w{speed:g}-{turb}-s{seed}", over)
+                    a, b = measure(tel, sc, args.horizon, args.window, args.every)
+                    rms += a
+                    ratio += b
+                ra = np.array(rms)
+                rb = np.array(ratio)
+                print(f"{speed:8g} {turb:>8} {ra.size:8d} {math.sqrt(np.mean(ra ** 2)):7.2f} "
+                      f"{np.percentile(ra, 50):6.2f} {np.percentile(ra, 90):6.2f} "
+                      f"{np.percentile(rb, 10):9.3f} {np.percentile(rb, 50):6.3f} "
+                      f"{np.percentile(rb, 90):6.3f}", flush=True)
+    finally:
+        if tmp is not None:
+            tmp.cleanup()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
