@@ -176,6 +176,8 @@ def assemble(sc: Scenario, *, predictions: bool = False) -> Components:
     advisor_params = replace(params, feed_forward=c_advisor)
     if guidance and c_advisor > 0.0 and params.speed_limit is None:
         advisor_params = replace(advisor_params, speed_limit=min(g.v_max for g in guidance))
+    if sc.advisor.model == "paper":   # the baseline: the paper's law, whatever is flown
+        advisor_params = FormationParams(k=params.k, k_p=params.k_p, k_c=params.k_c)
     cfg = None
     if sc.advisor.enabled:
         from cosim.advisor import AdvisorConfig

@@ -178,6 +178,10 @@ class AdvisorSection(_Section):
         "'switch now' only when merit > this fraction of the cost of staying"))
     hysteresis: float = Field(0.5, ge=0.0, le=1.0, description=(
         "an active 'switch now' holds until merit < hysteresis * merit_threshold * stay cost"))
+    model: Literal["fleet", "paper"] = Field("fleet", description=(
+        "the advisor's prediction model: 'fleet', the law the vehicles are commanded with "
+        "(feed-forward, speed limit); 'paper', the paper's law alone (no feed-forward or "
+        "saturation), a baseline for campaigns"))
     switch_cost_m2s: float = Field(0.0, ge=0.0, le=1e9, description=(
         "price of one leader change in the advisor's cost, m^2 s: a candidate must save more "
         "than its changes cost (0 = the paper's cost; docs/advisor.md)"))

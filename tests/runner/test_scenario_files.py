@@ -205,3 +205,14 @@ def test_docs_reference_is_in_step_with_the_schema():
         "end=\"\")'` between the markers")
     for name in Scenario.model_fields:
         assert f"`{name}`" in embedded
+
+
+def test_the_paper_law_advisor_baseline_predicts_with_the_papers_model():
+    from cosim.assemble import assemble
+    from cosim.formation import FormationParams
+
+    fleet = assemble(load_scenario("advice-followed"))
+    assert fleet.advisor_params.feed_forward > 0 and fleet.advisor_params.speed_limit
+    paper = assemble(load_scenario("advice-followed", ['advisor.model="paper"']))
+    assert paper.advisor_params == FormationParams(k=60.0, k_p=0.5, k_c=0.03)
+    assert paper.params == fleet.params          # the vehicles fly the same law
