@@ -58,7 +58,7 @@ def summary_figure(run_dir: str | Path) -> Any:
         sub += f"   run {d.status}"
     fig.suptitle(f"cosim run {d.name}   {sub}", fontsize=12)
 
-    canvas.draw()                    # the constrained layout, once
+    fig.draw_without_rendering()     # the constrained layout, once, nothing rasterised
     fig.set_layout_engine("none")    # frozen: labels placed now stay where they are placed
     renderer = canvas.get_renderer()
     for ax, items, markers, tracks in labels:

@@ -105,10 +105,14 @@ def test_each_vehicle_has_one_colour_of_its_own(which, request):
     assert bars <= {_hex(c) for c in ROLE_COLOURS.values()}
 
 
-def test_palette_is_distinct_and_away_from_the_roles():
+def test_palette_is_distinct_away_from_the_roles_and_rerun_s():
     cols = [_hex(vehicle_colour(v)) for v in range(1, len(VEHICLE_COLOURS) + 1)]
     assert len(set(cols)) == len(cols)
     assert not set(cols) & {_hex(c) for c in ROLE_COLOURS.values()}
+    from cosim.sinks.rerun import vehicle_color  # a vehicle has one colour in both
+
+    assert cols == [_hex(np.array(vehicle_color(v)) / 255.0)
+                    for v in range(1, len(VEHICLE_COLOURS) + 1)]
 
 
 @pytest.mark.parametrize("which", ["planar_fig", "jsbsim_fig"])
