@@ -178,7 +178,10 @@ def read_run(run_dir: str | Path) -> RunData:
     status = None
     summary_file = run_dir / "summary.json"
     if summary_file.is_file():   # drawn again later (cosim report): say how the run ended
-        status = json.loads(summary_file.read_text(encoding="utf-8")).get("status")
+        try:
+            status = json.loads(summary_file.read_text(encoding="utf-8")).get("status")
+        except (json.JSONDecodeError, AttributeError) as exc:
+            raise ValueError(f"{summary_file}: not a JSON object: {exc}") from None
 
     return RunData(
         name=sc.name if sc is not None else run_dir.name, vids=vids,

@@ -241,3 +241,20 @@ def test_cosim_report_redraws_with_the_status(planar_run, capsys, tmp_path):
     from cosim.report import summary_png
 
     assert summary_png(planar_run, out) == out and out.stat().st_size > 0
+
+
+@pytest.mark.parametrize(("name", "text"), [
+    ("events.jsonl", '{"t": 0.0}\nnot json\n'),
+    ("summary.json", "[1, 2"),
+    ("scenario.toml", "name = 'x'\nduration = -1\n"),
+    ("advisor.parquet", "not parquet"),
+])
+def test_report_on_a_broken_file_is_one_line_exit_2(name, text, planar_run, capsys, tmp_path):
+    import shutil
+
+    broken = tmp_path / "run"
+    shutil.copytree(planar_run, broken)
+    (broken / name).write_text(text)
+    code, _, err = cli(capsys, "report", broken)
+    assert code == 2 and name in err and len(err.strip().splitlines()) == 1, err
+
