@@ -258,3 +258,20 @@ def test_report_on_a_broken_file_is_one_line_exit_2(name, text, planar_run, caps
     code, _, err = cli(capsys, "report", broken)
     assert code == 2 and name in err and len(err.strip().splitlines()) == 1, err
 
+
+def test_several_models_each_get_their_envelope_named(jsbsim_run):
+    from dataclasses import replace
+
+    from cosim.report.data import read_run
+    from cosim.report.flight_page import draw_flight_page
+
+    d = read_run(jsbsim_run)
+    slow = replace(d.envelopes[1], model="slowbird", v_min_mps=15.0, v_max_mps=20.0)
+    d = replace(d, envelopes={1: d.envelopes[1], 2: slow, 3: slow})
+    fig = Figure(figsize=(10, 6), layout="constrained")
+    draw_flight_page(fig, d)
+    air = next(ax for ax in fig.get_axes() if ax.get_gid() == "flight-airspeed")
+    flat = {float(ln.get_ydata()[0]) for ln in air.get_lines() if len(ln.get_ydata()) == 2}
+    assert {15.0, 20.0, d.envelopes[1].v_min_mps, d.envelopes[1].v_max_mps} <= flat
+    assert sorted(t.get_text() for t in air.texts) == ["aerosonde", "slowbird"]
+    assert "aerosonde, slowbird" in fig.get_suptitle()
