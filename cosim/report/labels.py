@@ -21,7 +21,7 @@ _ANGLES_DEG = (45, 135, -45, -135, 0, 180, 90, -90, 22, 158, -22, -158, 68, 112,
 _GAP_PX = 2.0     # clearance kept between two labels
 _CAREFUL_RINGS = 4   # a spot off the tracks is looked for this close; farther, a label may
                      # cover a track rather than stray from its anchor
-_NEAR_PX = 300.0     # beyond the careful rings, a label reaches at most this far, px
+_NEAR_PX = 300.0     # how far a label's box reaches past its offset (its size), px, at most
 
 
 def text_box(text: Any, renderer: Any) -> Any:
