@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 import shlex
 from pathlib import Path
@@ -282,3 +283,35 @@ def test_progress_shows_runs_done_failures_and_eta(capsys):
     quiet.advance(failed=True)
     quiet.close()
     assert capsys.readouterr().err == ""
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["advice-jsbsim-calm", "advice-jsbsim-wind"])
+def test_the_advice_campaigns_fly_their_four_members(name):
+    """A small version of the campaign (its first draw, 60 s): the four members fly, the
+    greedy rule and the followed advice change the leader with their own sources, and the
+    paper-law member's advisor predicts with the paper's model."""
+    from cosim.assemble import assemble
+    from cosim.formation import FormationParams
+    from cosim.runner import build
+
+    sw = load_sweep(name)
+    assert [lab for lab, _ in sw.pairs] == ["followed", "ignored", "greedy", "paper"]
+    assert sw.runs >= 40
+    specs = [s for s in plan_runs(sw) if s.sample == 0]
+    got = {}
+    for spec in specs:
+        sc = load_scenario(spec.base, [*spec.overrides, "duration=60"])
+        sim = build(sc)
+        got[spec.pair] = (sc, sim.run())
+        assert got[spec.pair][1].status == "completed", got[spec.pair][1].message
+    paper_sc = got["paper"][0]
+    assert assemble(paper_sc).advisor_params == FormationParams(
+        k=paper_sc.formation.k, k_p=paper_sc.formation.k_p, k_c=paper_sc.formation.k_c)
+    assert got["greedy"][0].advisor.enabled is False
+    sources = {pair: {json.loads(e["data"])["source"] for e in res.events.to_pylist()
+                      if e["kind"] == "leader_change"}
+               for pair, (_, res) in got.items()}
+    assert sources["ignored"] <= {"script"} and sources["paper"] <= {"script", "advice"}
+    assert sources["greedy"] <= {"script", "greedy"} and sources["followed"] <= {"script",
+                                                                                 "advice"}
