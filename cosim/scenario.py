@@ -27,12 +27,24 @@ import typing
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, model_validator
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    ValidationError,
+    model_validator,
+)
 
 from cosim import geo
 from cosim.resources import aircraft_dir, mission_paths_dir, scenarios_dir
 
 __all__ = [
+    "ADVISOR_MAX_VEHICLES",
+    "ENU_MAX_M",
+    "MAX_VEHICLES",
+    "START_MARGIN_M",
     "AdviceFollowing",
     "AdvisorSection",
     "AircraftSpec",
@@ -49,6 +61,7 @@ __all__ = [
     "builtin_scenarios",
     "dump_toml",
     "load_scenario",
+    "mission_area",
     "parse_scenario",
     "resolve_scenario_source",
     "resolved",
@@ -72,7 +85,29 @@ def _auto_is_unset(v: Any) -> Any:
     return None if v == "auto" else v
 
 
-Point = Annotated[tuple[float, float], BeforeValidator(_tuple)]
+#: Every ENU coordinate (waypoints, areas of interest, start positions) lies within this of the
+#: origin, m: the terrain is flat and the frame a tangent plane about the origin (200 km out,
+#: the earth's surface is 3.1 km below that plane).
+ENU_MAX_M = 200_000.0
+#: A start position lies within the mission's area (the box around the path's waypoints and
+#: the areas of interest) grown on every side by this, m, or by the box's longer side when
+#: that is longer: a team joins its path from nearby (the law's speed, and the steps the
+#: truth and the advisor take, grow with the distance from the path).
+START_MARGIN_M = 10_000.0
+#: The largest team the advisor serves: its update grows about as N^4 (measured worst
+#: updates in docs/scenarios.md); without the advisor a team has up to MAX_VEHICLES.
+ADVISOR_MAX_VEHICLES = 20
+#: The largest team (formation law, truth and sinks grow as N^2).
+MAX_VEHICLES = 64
+
+def _within_enu(p: tuple[float, float]) -> tuple[float, float]:
+    if max(abs(p[0]), abs(p[1])) > ENU_MAX_M:
+        raise ValueError(f"[{p[0]:g}, {p[1]:g}] m is more than {ENU_MAX_M:g} m from the origin "
+                         f"(east and north each within +-{ENU_MAX_M:g} m)")
+    return p
+
+
+Point = Annotated[tuple[float, float], BeforeValidator(_tuple), AfterValidator(_within_enu)]
 _CFG = ConfigDict(extra="forbid", strict=True, frozen=True, allow_inf_nan=False)  # NaN never flies
 
 
@@ -98,8 +133,9 @@ class MissionSection(_Section):
         "name of a file in mission_paths/ (without .toml) or a path to a mission TOML file "
         "(relative to the scenario file)"))
     waypoints: Annotated[tuple[Point, ...], BeforeValidator(_tuple)] | None = Field(
-        None, description="inline ENU waypoints [[east_m, north_m], ...] instead of `path`")
-    speed_mps: float | None = Field(None, gt=0.0, le=100.0, description=(
+        None, description="inline ENU waypoints [[east_m, north_m], ...] instead of `path` (each "
+                         "within +-200 km of the origin)")
+    speed_mps: float | None = Field(None, ge=1.0, le=100.0, description=(
         "path ground speed, m/s (required with `waypoints`; overrides the file's speed)"))
     turn_radius_m: float | None = Field(None, ge=0.0, le=100000.0, description=(
         "fillet radius at every corner, m (inline `waypoints`: default 0 = sharp corners; "
@@ -123,9 +159,9 @@ class MissionSection(_Section):
 class FormationSection(_Section):
     """Leader-follower law of the paper (§IV-A)."""
 
-    k: float = Field(60.0, gt=0.0, le=10000.0, description="formation spacing k, m")
-    k_p: float = Field(0.5, gt=0.0, le=100.0, description="leader path gain k_p, 1/s")
-    k_c: float = Field(0.03, gt=0.0, le=100.0,
+    k: float = Field(60.0, ge=1.0, le=10000.0, description="formation spacing k, m")
+    k_p: float = Field(0.5, ge=1e-3, le=10.0, description="leader path gain k_p, 1/s")
+    k_c: float = Field(0.03, ge=1e-5, le=1.0,
                        description="follower spacing gain k_c, 1/(m s)")
     initial_leader: int = Field(1, ge=1, description="vehicle id that leads at t = 0")
     speed_limit_mps: Annotated[float | None, BeforeValidator(_auto_is_unset)] = Field(
@@ -147,26 +183,30 @@ class AircraftSpec(_Section):
     id: int = Field(ge=1, description="vehicle id, 1..N (MAVLink system id)")
     model: str = Field("aerosonde", min_length=1, description=(
         "aircraft model, a folder in aircraft/ (`cosim list`)"))
-    east_m: float = Field(description="start position east, m (ENU)")
-    north_m: float = Field(description="start position north, m (ENU)")
+    east_m: float = Field(ge=-ENU_MAX_M, le=ENU_MAX_M, description=(
+        "start position east, m (ENU; within the mission's area plus a margin, "
+        "docs/scenarios.md)"))
+    north_m: float = Field(ge=-ENU_MAX_M, le=ENU_MAX_M, description=(
+        "start position north, m (ENU; within the mission's area plus a margin)"))
     altitude_m: float = Field(gt=10.0, le=8000.0, description=(
         "the vehicle's altitude layer, ENU up, m (vehicles fly at separated layers)"))
     heading_deg: float = Field(0.0, ge=-360.0, le=360.0,
                                description="start true heading, deg clockwise from north")
-    airspeed_mps: float = Field(22.0, gt=0.0, le=100.0, description="start true airspeed, m/s")
+    airspeed_mps: float = Field(22.0, ge=1.0, le=100.0, description="start true airspeed, m/s")
 
 
 class AdvisorSection(_Section):
     """The leader-selection advisor (receding-horizon switching-time optimiser)."""
 
     enabled: bool = Field(True, description="run the advisor at all")
-    window_s: float = Field(30.0, gt=0.0, le=600.0, description=(
+    window_s: float = Field(30.0, ge=1.0, le=600.0, description=(
         "phase-1 horizon T - t_reset after every pilot action, s; phase 2 then slides what "
         "remains of it (paper: T_s = T - t_0)"))
-    min_window_s: float | None = Field(None, gt=0.0, le=600.0, description=(
+    min_window_s: float | None = Field(None, ge=0.5, le=600.0, description=(
         "floor of the phase-2 sliding window, s (default: window_s / 2)"))
-    step_s: float = Field(0.05, gt=0.0, le=5.0, description="integration step of predictions, s")
-    far_step_s: float | None = Field(None, gt=0.0, le=5.0, description=(
+    step_s: float = Field(0.05, ge=0.005, le=5.0,
+                          description="integration step of predictions, s")
+    far_step_s: float | None = Field(None, ge=0.005, le=5.0, description=(
         "integration step of predictions beyond the first near_s of each window, s (>= step_s; "
         "default: step_s throughout): coarser where the predicted formation is smooth "
         "(docs/advisor.md)"))
@@ -210,11 +250,11 @@ class WindSection(_Section):
 class RatesSection(_Section):
     """Component rates; each must divide the FDM rate."""
 
-    fdm_hz: float = Field(120.0, gt=0.0, le=2000.0, description="FDM (JSBSim) step rate, Hz")
-    guidance_hz: float = Field(20.0, gt=0.0, le=2000.0,
+    fdm_hz: float = Field(120.0, ge=1.0, le=2000.0, description="FDM (JSBSim) step rate, Hz")
+    guidance_hz: float = Field(20.0, ge=1.0, le=2000.0,
                                description="formation law + guidance rate, Hz")
-    advisor_hz: float = Field(10.0, gt=0.0, le=2000.0, description="advisor update rate, Hz")
-    output_hz: float = Field(10.0, gt=0.0, le=2000.0,
+    advisor_hz: float = Field(10.0, ge=0.01, le=2000.0, description="advisor update rate, Hz")
+    output_hz: float = Field(10.0, ge=0.01, le=2000.0,
                              description="telemetry / sink output rate, Hz")
 
     @model_validator(mode="after")
@@ -291,7 +331,8 @@ class AreaOfInterest(_Section):
 
     name: str = Field("area of interest", min_length=1, description="label")
     vertices: Annotated[tuple[Point, ...], BeforeValidator(_tuple)] = Field(
-        description="ENU polygon [[east_m, north_m], ...], at least 3 vertices")
+        description="ENU polygon [[east_m, north_m], ...], at least 3 vertices (each "
+                    "within +-200 km of the origin)")
 
     @model_validator(mode="after")
     def _three(self) -> AreaOfInterest:
@@ -329,6 +370,12 @@ class Scenario(_Section):
         n = len(ids)
         if n < 2:
             raise ValueError("aircraft: a team needs at least 2 vehicles")
+        if n > MAX_VEHICLES:
+            raise ValueError(f"aircraft: {n} vehicles; a team has at most {MAX_VEHICLES}")
+        if self.advisor.enabled and n > ADVISOR_MAX_VEHICLES:
+            raise ValueError(f"aircraft: {n} vehicles; the advisor serves at most "
+                             f"{ADVISOR_MAX_VEHICLES} (set advisor.enabled = false to fly "
+                             f"a larger team without it)")
         if sorted(ids) != list(range(1, n + 1)):
             raise ValueError(f"aircraft: ids must be 1..{n}, each once (got {ids})")
         if self.formation.initial_leader > n:
@@ -448,6 +495,8 @@ def _parse_value(text: str) -> Any:
         return tomllib.loads(f"v = {text}")["v"]
     except tomllib.TOMLDecodeError:
         return text  # bare words such as fdm=planar
+    except RecursionError:
+        raise ScenarioError(f"--set value {text[:20]!r}...: nested too deeply") from None
 
 
 def apply_overrides(data: dict[str, Any], overrides: list[str] | tuple[str, ...]) -> dict:
@@ -501,8 +550,49 @@ def parse_scenario(data: dict[str, Any], where: str = "<scenario>") -> Scenario:
         sc = Scenario.model_validate(data)
     except ValidationError as err:
         raise ScenarioError(_one_line(where, err)) from None
+    except RecursionError:
+        raise ScenarioError(f"{where}: nested too deeply") from None
     _check_resources(sc, where)
+    _check_extent(sc, where)
     return sc
+
+
+def mission_area(sc: Scenario, path: Any) -> tuple[float, float, float, float, float]:
+    """(east_lo, east_hi, north_lo, north_hi, margin) m: the box around ``path``'s waypoints
+    and the areas of interest, and how far outside it a start position may be
+    (:data:`START_MARGIN_M`, or the box's longer side when that is longer)."""
+    pts = [tuple(map(float, p)) for p in path.waypoints]
+    pts += [p for ar in sc.areas_of_interest for p in ar.vertices]
+    es, ns = [p[0] for p in pts], [p[1] for p in pts]
+    e_lo, e_hi, n_lo, n_hi = min(es), max(es), min(ns), max(ns)
+    return e_lo, e_hi, n_lo, n_hi, max(START_MARGIN_M, e_hi - e_lo, n_hi - n_lo)
+
+
+def _check_extent(sc: Scenario, where: str) -> None:
+    """A mission file's waypoints within ENU_MAX_M; every start position within the mission's
+    area plus its margin (:func:`mission_area`)."""
+    from cosim.assemble import build_mission
+
+    try:
+        path = build_mission(sc)
+    except ValueError:
+        return   # a path that cannot be built is reported where it is built (assemble)
+    except RecursionError:
+        raise ScenarioError(f"{where}: mission.path: not valid TOML: nested too "
+                            f"deeply") from None
+    for j, (e, n) in enumerate(path.waypoints):
+        if max(abs(e), abs(n)) > ENU_MAX_M:
+            raise ScenarioError(f"{where}: mission.path: waypoint {j} ({e:g}, {n:g}) m is "
+                                f"more than {ENU_MAX_M:g} m from the origin")
+    e_lo, e_hi, n_lo, n_hi, margin = mission_area(sc, path)
+    for i, a in enumerate(sc.aircraft):
+        for key, v, lo, hi in (("east_m", a.east_m, e_lo, e_hi),
+                               ("north_m", a.north_m, n_lo, n_hi)):
+            if not lo - margin <= v <= hi + margin:
+                raise ScenarioError(
+                    f"{where}: aircraft.{i}.{key} = {v:g} must be within the mission's area "
+                    f"plus a {margin:g} m margin: [{lo - margin:g}, {hi + margin:g}] m "
+                    f"(the path's waypoints and the areas of interest span [{lo:g}, {hi:g}])")
 
 
 def _check_resources(sc: Scenario, where: str) -> None:
@@ -579,6 +669,8 @@ def load_scenario(source: str | Path, overrides: list[str] | tuple[str, ...] = (
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{where}: not valid TOML: {exc}") from None
+    except RecursionError:
+        raise ScenarioError(f"{where}: not valid TOML: nested too deeply") from None
     _absolutise_mission(data, path.parent)
     if overrides:
         data = apply_overrides(data, overrides)

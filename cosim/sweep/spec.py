@@ -212,6 +212,8 @@ def load_sweep(source: str | Path, runs: int | None = None) -> Sweep:
         raise SweepError(f"{where}: cannot read: {exc}") from None
     except tomllib.TOMLDecodeError as exc:
         raise SweepError(f"{where}: not valid TOML: {exc}") from None
+    except RecursionError:
+        raise SweepError(f"{where}: not valid TOML: nested too deeply") from None
     if runs is not None:
         data["runs"] = runs
     try:

@@ -205,3 +205,57 @@ def test_docs_reference_is_in_step_with_the_schema():
         "end=\"\")'` between the markers")
     for name in Scenario.model_fields:
         assert f"`{name}`" in embedded
+
+
+# -- bounds ---------------------------------------------------------------------------------------
+
+def _fig4_planar(*extra):
+    return load_scenario("fig4-leader-switch", ["fdm=planar", *extra])
+
+
+def test_start_positions_within_the_mission_area_plus_a_margin():
+    from cosim.scenario import START_MARGIN_M
+
+    # fig4's path runs east from 0 to 6000 m: the margin is START_MARGIN_M
+    assert START_MARGIN_M == 10_000.0
+    _fig4_planar("aircraft.0.east_m=-9999", "aircraft.1.north_m=10000")
+    with pytest.raises(ScenarioError, match=r"aircraft\.1\.north_m = 10001 must be within"):
+        _fig4_planar("aircraft.1.north_m=10001")
+    # a longer path grows the margin to its own extent
+    wp = "mission.waypoints=[[0.0, 0.0], [30000.0, 0.0]]"
+    _fig4_planar(wp, "aircraft.0.east_m=-29000")
+    with pytest.raises(ScenarioError, match=r"a 30000 m margin: \[-30000, 60000\]"):
+        _fig4_planar(wp, "aircraft.0.east_m=-31000")
+    # an area of interest is part of the mission's area
+    aoi = "areas_of_interest=[{vertices=[[0.0, 20000.0], [500.0, 20000.0], [0.0, 20500.0]]}]"
+    _fig4_planar(aoi, "aircraft.2.north_m=25000")
+
+
+def test_team_size_the_advisor_serves():
+    from cosim.scenario import ADVISOR_MAX_VEHICLES, MAX_VEHICLES
+
+    def team(n, *extra):
+        ac = ", ".join(f"{{id = {i + 1}, east_m = {-30.0 * i}, north_m = 0.0, altitude_m = "
+                       f"{100.0 + 10 * i}}}" for i in range(n))
+        return _fig4_planar(f"aircraft=[{ac}]", "pilot.actions=[]", *extra)
+
+    assert team(ADVISOR_MAX_VEHICLES).n_vehicles == ADVISOR_MAX_VEHICLES
+    with pytest.raises(ScenarioError, match="the advisor serves at most"):
+        team(ADVISOR_MAX_VEHICLES + 1)
+    assert team(MAX_VEHICLES, "advisor.enabled=false").n_vehicles == MAX_VEHICLES
+    with pytest.raises(ScenarioError, match=f"a team has at most {MAX_VEHICLES}"):
+        team(MAX_VEHICLES + 1, "advisor.enabled=false")
+
+
+@pytest.mark.parametrize("override, key", [
+    ("formation.k_p=1e-300", "formation.k_p"), ("formation.k_c=1e-300", "formation.k_c"),
+    ("formation.k_c=1e300", "formation.k_c"), ("rates.output_hz=1e-300", "rates.output_hz"),
+    ("advisor.window_s=1e-300", "advisor.window_s"), ("mission.speed_mps=1e-300",
+                                                      "mission.speed_mps"),
+    ("aircraft.0.airspeed_mps=1e-300", "aircraft.0.airspeed_mps"),
+    ("mission.waypoints=[[0.0, 0.0], [1e308, 0.0]]", "mission.waypoints.1"),
+])
+def test_numbers_have_physical_ranges(override, key):
+    with pytest.raises(ScenarioError, match=key.replace(".", r"\.")) as info:
+        _fig4_planar(override)
+    assert "\n" not in str(info.value)

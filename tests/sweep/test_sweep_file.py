@@ -52,7 +52,7 @@ BAD = {
                        'low = 3.0\nhigh = 2.0\n', "vary.formation.k", "must be > low"),
     "out of range for the scenario": (
         'runs = 2\nseed = 1\n[vary."formation.k"]\nvalues = [60.0, -5.0]\n',
-        "vary.formation.k: formation.k", "greater than 0"),
+        "vary.formation.k: formation.k", "greater than or equal to 1"),
     "draws out of range": (
         'runs = 20\nseed = 1\n[vary."formation.k_c"]\ndist = "normal"\nmean = 0.0\n'
         'std = 1.0\n', "run ", "formation.k_c"),
