@@ -94,7 +94,7 @@ ENU_MAX_M = 200_000.0
 #: that is longer: a team joins its path from nearby (the law's speed, and the steps the
 #: truth and the advisor take, grow with the distance from the path).
 START_MARGIN_M = 10_000.0
-#: The largest team the advisor serves: its update grows about as N^4 (measured worst
+#: The largest team the advisor serves: its update grows about as N^3 (measured worst
 #: updates in docs/scenarios.md); without the advisor a team has up to MAX_VEHICLES.
 ADVISOR_MAX_VEHICLES = 20
 #: The largest team (formation law, truth and sinks grow as N^2).
