@@ -65,9 +65,11 @@ def test_sigint_mid_flight(tmp_path, capsys):
     assert r["status"] == "completed" and r["duration_flown_s"] == s["duration_flown_s"]
 
 
-def test_sigint_to_the_process_group_with_the_advisor_in_a_process(tmp_path):
-    # A terminal's Ctrl-C goes to every process of the group: the advisor's child ignores
-    # it (no traceback from it), the run ends "interrupted" and the child with it.
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGHUP])
+def test_a_signal_to_the_process_group_with_the_advisor_in_a_process(tmp_path, sig):
+    # A terminal's Ctrl-C (or its hang-up, or systemd's SIGTERM to the whole unit) goes to
+    # every process of the group: the advisor's child ignores SIGINT and dies quietly of the
+    # others (no traceback from it), the run ends "interrupted" and the child with it.
     out = tmp_path / "run"
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     proc = subprocess.Popen(
@@ -77,16 +79,19 @@ def test_sigint_to_the_process_group_with_the_advisor_in_a_process(tmp_path):
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env, start_new_session=True)
     try:
         _wait_until_flying(out)
-        os.killpg(proc.pid, signal.SIGINT)
+        os.killpg(proc.pid, sig)
         _, err = proc.communicate(timeout=_SAFETY_S)
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
-    assert proc.returncode == 130, err.decode()
+    assert proc.returncode == 128 + sig, err.decode()
     assert "Traceback" not in err.decode()
     s = json.loads((out / "summary.json").read_text())
     assert s["status"] == "interrupted" and s["advisor_updates"] >= 5
-    assert s["advisor_errors"] == 0
+    assert s["signal"] == sig.name
+    # a child killed by SIGTERM / SIGHUP may leave the update it was computing unanswered,
+    # if the simulation was waiting for it when the signal came
+    assert s["advisor_errors"] <= (0 if sig == signal.SIGINT else 1)
     # no process of the group is left
     time.sleep(0.5)
     try:
