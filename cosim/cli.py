@@ -338,6 +338,7 @@ class _ProgressBar:
 
 def _fly(args: argparse.Namespace, sc, out: Path, pilot_commands=None) -> tuple[int, list]:
     """Fly ``sc`` into ``out``; returns the exit code and the sinks (closed)."""
+    from cosim.interrupts import held
     from cosim.runner import build
 
     _check_out(out, args.rrd, args.force)
@@ -358,22 +359,25 @@ def _fly(args: argparse.Namespace, sc, out: Path, pilot_commands=None) -> tuple[
             result = sim.run()
         except ValueError as exc:        # a sink could not start: nothing was flown
             raise _BadInput(str(exc)) from None
-    if result.status == "error" and sim.error is not None:
-        import traceback
+    # reported whole: a signal repeated now is dropped after an interrupted run, and takes
+    # effect after the report otherwise (cosim.interrupts)
+    with held(deliver=result.status != "interrupted"):
+        if result.status == "error" and sim.error is not None:
+            import traceback
 
-        traceback.print_exception(sim.error, file=sys.stderr)
-    s = result.summary
-    if args.realtime and (s.get("max_behind_realtime_s") or 0.0) > 0.25:
-        print(f"cosim: warning: the run could not keep up with real time (up to "
-              f"{s['max_behind_realtime_s']:.2f} s behind; see events.jsonl)", file=sys.stderr)
-    if not args.quiet or result.exit_code:
-        n_sw, n_lc = s["suggestions"], s["leader_changes"]
-        line = (f"{result.status}: {result.message}; cost integral "
-                f"{s['cost_integral_m2s']:.4g} m^2 s, {n_sw} \"switch now\" "
-                f"suggestion{'' if n_sw == 1 else 's'} ({s['suggestions_accepted']} accepted), "
-                f"{n_lc} leader change{'' if n_lc == 1 else 's'}, "
-                f"x{(s['realtime_factor'] or 0):.1f} real time -> {out}")
-        print(line, file=sys.stderr if result.exit_code else sys.stdout)
+            traceback.print_exception(sim.error, file=sys.stderr)
+        s = result.summary
+        if args.realtime and (s.get("max_behind_realtime_s") or 0.0) > 0.25:
+            print(f"cosim: warning: the run could not keep up with real time (up to "
+                  f"{s['max_behind_realtime_s']:.2f} s behind; see events.jsonl)", file=sys.stderr)
+        if not args.quiet or result.exit_code:
+            n_sw, n_lc = s["suggestions"], s["leader_changes"]
+            line = (f"{result.status}: {result.message}; cost integral "
+                    f"{s['cost_integral_m2s']:.4g} m^2 s, {n_sw} \"switch now\" "
+                    f"suggestion{'' if n_sw == 1 else 's'} ({s['suggestions_accepted']} accepted), "
+                    f"{n_lc} leader change{'' if n_lc == 1 else 's'}, "
+                    f"x{(s['realtime_factor'] or 0):.1f} real time -> {out}")
+            print(line, file=sys.stderr if result.exit_code else sys.stdout)
     return result.exit_code, sim.sinks
 
 
