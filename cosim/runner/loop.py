@@ -38,7 +38,7 @@ from typing import Any
 import numpy as np
 
 from cosim.assemble import assemble, rate_ratio
-from cosim.interrupts import exit_code_of, held, signal_name
+from cosim.interrupts import Interrupted, exit_code_of, held, signal_name
 from cosim.pilot import (
     AdviceFollowingPilot,
     ManualHeadingSpeed,
@@ -295,9 +295,12 @@ class CoSimulation:
         interrupt: BaseException | None = None
         worker = self._start_worker(stats)
         wall0 = time.perf_counter()
-        self._start_sinks(worker)
-        advice = AdvicePublisher(self._emit, self.sinks, stats, self.advice_pilot)
+        with held(deliver=False) as early:   # an interrupt now is the run's, at t = 0 (below)
+            self._start_sinks(worker)
+            advice = AdvicePublisher(self._emit, self.sinks, stats, self.advice_pilot)
         try:
+            if early:
+                raise Interrupted(early[0])
             where = {"process": ", advisor in a child process", "thread":
                      ", advisor in a thread", "inline": ""}[self.worker]
             self._emit(0.0, "run", f"start {sc.name}: {self.n_vehicles} UAVs, fdm {sc.fdm}, "

@@ -127,3 +127,18 @@ def test_a_signal_while_a_completed_run_finishes_waits_for_the_folder(tmp_path):
     assert s["status"] == "completed" and s["exit_code"] == 0
     assert (tmp_path / "telemetry.parquet").is_file()
     assert (tmp_path / "advisor.parquet").is_file()
+
+
+def test_a_signal_while_the_sinks_start_ends_the_run_at_t0_with_a_folder(tmp_path):
+    class SignalAtStart(Sink):
+        rate_hz = 10.0
+
+        def start(self, run, queue):
+            _arrive(signal.SIGTERM)
+
+    with ending_signals():
+        res = build(_sc(), out_dir=tmp_path, sinks=[SignalAtStart()], plot=False).run()
+    assert res.status == "interrupted" and res.exit_code == EXIT_TERMINATED
+    s = summary(tmp_path)
+    assert s["status"] == "interrupted" and s["duration_flown_s"] == 0.0
+    assert events(tmp_path)[-1]["data"]["status"] == "interrupted"
