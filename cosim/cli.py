@@ -51,7 +51,8 @@ def _add_run_flags(p: argparse.ArgumentParser, replay: bool = False) -> None:
                    help="pace the simulation to the wall clock (live ground stations, a "
                         "human pilot); reports when it cannot keep up")
     p.add_argument("--quiet", "-q", action="store_true",
-                   help="no progress bar and no result line")
+                   help="no progress bar, and the result line only when the run did not "
+                        "complete")
     p.add_argument("--no-png", action="store_true", help="do not draw summary.png")
     rr = p.add_argument_group("Rerun recording and viewer")
     rr.add_argument("--rrd", metavar="FILE", type=Path,
