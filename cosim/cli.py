@@ -305,11 +305,23 @@ def _sinks(args: argparse.Namespace, out: Path, rate_hz: float,
     return sinks, notes
 
 
+#: Wall seconds before the first tick after which the terminal is told that kernels compile.
+_COMPILE_NOTICE_S = 3.0
+
+
 class _ProgressBar:
-    """A rich progress bar on stderr when it is a terminal; nothing otherwise."""
+    """A rich progress bar on stderr when it is a terminal; nothing otherwise. Unless quiet,
+    a line says so when the flight has not started after _COMPILE_NOTICE_S (the compiled
+    kernels load before the first tick, and a first run compiles them)."""
 
     def __init__(self, enabled: bool, duration: float):
         self.enabled = enabled and sys.stderr.isatty()
+        self._notice = None
+        if enabled:
+            import threading
+
+            self._notice = threading.Timer(_COMPILE_NOTICE_S, self._compiling)
+            self._notice.daemon = True
         self._p = None
         if self.enabled:
             from rich.console import Console
@@ -320,16 +332,30 @@ class _ProgressBar:
                                console=Console(stderr=True), transient=True)
             self._task = self._p.add_task("run", total=duration, info="")
 
+    def _compiling(self) -> None:
+        msg = ("cosim: loading the compiled numba kernels; the first run after an install "
+               "compiles them (a few minutes on 2 cores), later runs load them in seconds")
+        if self._p is not None:
+            self._p.console.print(msg, markup=False, highlight=False)
+        else:
+            print(msg, file=sys.stderr, flush=True)
+
     def __enter__(self):
         if self._p is not None:
             self._p.start()
+        if self._notice is not None:
+            self._notice.start()
         return self
 
     def __exit__(self, *exc):
+        if self._notice is not None:
+            self._notice.cancel()
         if self._p is not None:
             self._p.stop()
 
     def __call__(self, pr) -> None:
+        if self._notice is not None:
+            self._notice.cancel()   # flying: the kernels are loaded
         if self._p is None:
             return
         lead = f"leader {pr.leader}{' (pilot)' if pr.pilot_flown else ''}"
@@ -354,7 +380,7 @@ def _fly(args: argparse.Namespace, sc, out: Path, pilot_commands=None) -> tuple[
     except ValueError as exc:
         raise _BadInput(str(exc)) from None
     bar = _ProgressBar(not args.quiet, sc.duration)
-    sim.progress = bar if bar.enabled else None
+    sim.progress = None if args.quiet else bar
     with bar:
         try:
             result = sim.run()

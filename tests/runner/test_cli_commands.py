@@ -283,3 +283,20 @@ def test_replay_with_nothing_to_compare_stops_before_flying(capsys, tmp_path, da
     assert code == 2 and err.count("\n") == 1 and "Traceback" not in err, err
     assert ("no telemetry.parquet to compare" if damage == "missing" else "unreadable") in err
     assert not any(p.name.startswith("replay-") for p in run.iterdir())   # nothing flown
+
+
+def test_the_terminal_says_when_kernels_are_loading(monkeypatch, capsys):
+    import cosim.cli as cc
+    from cosim.runner import Progress
+
+    monkeypatch.setattr(cc, "_COMPILE_NOTICE_S", 0.0)
+    with cc._ProgressBar(True, 10.0) as bar:
+        bar._notice.join(30.0)            # not flying yet: the notice is due at once
+    assert "first run after an install compiles them" in capsys.readouterr().err
+    monkeypatch.setattr(cc, "_COMPILE_NOTICE_S", 60.0)
+    with cc._ProgressBar(True, 10.0) as bar:
+        bar(Progress(t=0.0, duration=10.0, realtime_factor=1.0, leader=1, pilot_flown=False,
+                     suggestion=""))      # the first tick: loaded, nothing to say
+        bar._notice.join(30.0)
+    assert capsys.readouterr().err == ""
+    assert cc._ProgressBar(False, 10.0)._notice is None   # --quiet says nothing
