@@ -22,13 +22,9 @@ SMALL = HERE / "small.toml"
 
 
 @pytest.fixture(scope="module")
-def reference(tmp_path_factory):
-    """The 8-run sweep flown on the local process pool with two workers."""
-    out = tmp_path_factory.mktemp("ref") / "sweep"
-    res = run_sweep(SMALL, out, workers=2)
-    assert res.success, res.message
-    assert res.counts == {"ok": 8} and res.n_new == 8 and res.n_skipped == 0
-    return out
+def reference(small_sweep):
+    """The 8-run sweep flown on the local process pool with two workers (conftest)."""
+    return small_sweep
 
 
 def journal_indices(out: Path) -> list[int]:

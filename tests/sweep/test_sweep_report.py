@@ -17,7 +17,7 @@ from matplotlib.collections import PathCollection
 from matplotlib.ticker import MaxNLocator
 from scipy import stats
 
-from cosim.sweep import load_sweep, read_table, run_sweep
+from cosim.sweep import load_sweep, read_table
 from cosim.sweep.report import (
     distributions_figure,
     failures_figure,
@@ -32,12 +32,9 @@ SMALL = HERE / "small.toml"
 
 
 @pytest.fixture(scope="module")
-def small(tmp_path_factory):
-    """small.toml flown: 8 real planar runs, 4 pairs (gentle, firm), 3 varied keys."""
-    out = tmp_path_factory.mktemp("report") / "sweep"
-    res = run_sweep(SMALL, out, workers=1)
-    assert res.success, res.message
-    return out, read_table(out), load_sweep(SMALL)
+def small(small_sweep):
+    """small.toml flown (conftest): 8 real planar runs, 4 pairs (gentle, firm), 3 varied keys."""
+    return small_sweep, read_table(small_sweep), load_sweep(SMALL)
 
 
 def _pairs(table, metric: str) -> np.ndarray:
