@@ -21,6 +21,9 @@ tick (tau - t < 1 / rate) and its merit exceeds ``threshold`` x the cost of stay
 withdrawn only when the merit drops below ``hysteresis`` x that level (or the best candidate
 changes), so it does not flicker.
 
+The wind the model flies in (``wind``, the fleet's estimate at the tick: see
+:class:`cosim.formation.FormationParams`) is taken at every update, as the pilot's velocity is.
+
 While the pilot flies the leader (``pilot_velocity`` given), the prediction holds that velocity
 over the window and the candidates are "hand back control to vehicle j at tau_j" for every j,
 the flown vehicle included; see :class:`Suggestion` for how the fields read then.
@@ -422,13 +425,14 @@ class Advisor:
     # -- public ----------------------------------------------------------------------------
 
     def solve(self, t: float, positions: Any, leader: int,
-              pilot_velocity: Any = None) -> Suggestion:
+              pilot_velocity: Any = None, wind: Any = None) -> Suggestion:
         """Full phase-1 solve at fixed ``t`` (cold start): every candidate to convergence.
 
-        Afterwards :meth:`update` continues in phase 2 with T_s = ``window``.
+        Afterwards :meth:`update` continues in phase 2 with T_s = ``window``. ``wind``: as in
+        :meth:`update`.
         """
         t0 = time.perf_counter()
-        x, leader, pilot = self._inputs(t, positions, leader, pilot_velocity)
+        x, leader, pilot = self._inputs(t, positions, leader, pilot_velocity, wind)
         self._h_div = 1
         return self._retrying(lambda: self._solve(t, x, leader, pilot, t0))
 
@@ -457,14 +461,15 @@ class Advisor:
         return self._suggest(t, x, leader, pilot, (t, tf), 1, iters, t0)
 
     def update(self, t: float, positions: Any, leader: int,
-               pilot_velocity: Any = None) -> Suggestion:
+               pilot_velocity: Any = None, wind: Any = None) -> Suggestion:
         """One on-line step (phase 1 or 2) for the tick at ``t``.
 
         A different ``leader`` or a change between autonomous and pilot-flown since the last
-        call (or time going backwards) restarts phase 1.
+        call (or time going backwards) restarts phase 1. ``wind`` (east, north), m/s: the
+        wind the model predicts in over this tick's window (None: ``params.wind``).
         """
         t0 = time.perf_counter()
-        x, leader, pilot = self._inputs(t, positions, leader, pilot_velocity)
+        x, leader, pilot = self._inputs(t, positions, leader, pilot_velocity, wind)
         if self._key != (leader, pilot) or t < self._t_last:
             self._h_div = 1  # a pilot action: forget earlier step reductions
         return self._retrying(lambda: self._update(t, x, leader, pilot, t0))
@@ -645,7 +650,7 @@ class Advisor:
         return True
 
     def _inputs(self, t: Any, positions: Any, leader: Any,
-                pilot_velocity: Any) -> tuple[np.ndarray, int, bool]:
+                pilot_velocity: Any, wind: Any) -> tuple[np.ndarray, int, bool]:
         if isinstance(t, bool) or not isinstance(t, int | float | np.floating | np.integer) \
                 or not math.isfinite(t):
             raise ValueError(f"Advisor: t must be a finite time in s, got {t!r}")
@@ -664,6 +669,7 @@ class Advisor:
         leader = _check_leader(leader, n, "Advisor")
         v = _check_pilot(pilot_velocity, "Advisor")
         self.model.set_pilot_velocity(v)
+        self.model.set_wind(self.params.wind if wind is None else wind)
         return p.ravel().copy(), leader, v is not None
 
     def _current_mode(self, leader: int, pilot: bool) -> int:

@@ -1,6 +1,6 @@
 """Where the advisor's updates run: inline, in a worker thread, or in a child process.
 
-Every worker has one interface: ``submit(t, positions, leader, pilot_velocity)`` returns a
+Every worker has one interface: ``submit(t, positions, leader, pilot_velocity, wind)`` returns a
 ticket whose ``result()`` is the update's Suggestion (or raises the update's exception), in the
 order submitted, at most two uncollected; ``close()`` ends the worker. The runner publishes a
 result one advisor period after its snapshot whichever worker computed it, so runs are
@@ -102,9 +102,10 @@ class InlineWorker:
         self._update = update
 
     def submit(self, t: float, positions: np.ndarray, leader: int,
-               pilot_velocity: np.ndarray | None) -> _Done:
+               pilot_velocity: np.ndarray | None, wind: np.ndarray | None = None) -> _Done:
         try:
-            return _Done(self._update(t, positions, leader, pilot_velocity=pilot_velocity))
+            return _Done(self._update(t, positions, leader, pilot_velocity=pilot_velocity,
+                                      wind=wind))
         except Exception as exc:   # reported at publication, as from the other workers
             return _Done(AdvisorFailure(exc))
 
@@ -156,8 +157,8 @@ class AdvisorThread:
             flags[_ACK] = seq
             self._ack.set()
             try:
-                t, positions, leader, pv = job
-                result = self._update(t, positions, leader, pilot_velocity=pv)
+                t, positions, leader, pv, wind = job
+                result = self._update(t, positions, leader, pilot_velocity=pv, wind=wind)
             except BaseException as exc:   # reported at publication, the thread lives on
                 result = AdvisorFailure(exc)
             self._value = result
@@ -165,9 +166,9 @@ class AdvisorThread:
             self._done.set()
 
     def submit(self, t: float, positions: np.ndarray, leader: int,
-               pilot_velocity: np.ndarray | None) -> Ticket:
+               pilot_velocity: np.ndarray | None, wind: np.ndarray | None = None) -> Ticket:
         """Hand over an update (at most two uncollected); returns its ticket."""
-        job = (t, positions, leader, pilot_velocity)
+        job = (t, positions, leader, pilot_velocity, wind)
         if self._collected == self._seq:
             self._hand_over(job)
             return Ticket(self, self._seq)
@@ -223,7 +224,7 @@ class AdvisorThread:
 # an update to Python waits for the GIL until the simulation blocks, so only the update's
 # compiled parts overlap the FDMs; a child has its own interpreter and runs all of it beside
 # them. The hand-over is the thread's, in shared memory: the request (t, leader, pilot
-# velocity, positions) as float64 and then its flag, the reply pickled into a shared buffer
+# velocity, wind, positions) as float64 and then its flag, the reply pickled into a shared buffer
 # and then its flag; each side polls (_POLL_S) and then sleeps on a pipe, re-checking the
 # flag every _PROCESS_NAP_S, so a wake-up byte lost to a race costs at most that. Requests
 # and replies have two slots each (update seq uses slot seq % 2): the simulation submits the
@@ -242,14 +243,17 @@ _PROCESS_REPLY_BYTES = 1 << 20
 # negative request ends the child), the child / the simulation sleeps on its pipe, the child
 # is ready, the length of the reply in slot 0 and 1 (-1: in the pipe)
 _P_REQ, _P_DONE, _P_CHILD_SLEEPS, _P_MAIN_SLEEPS, _P_READY, _P_LEN = range(6)   # _P_LEN + 2
-_P_HEAD = 5   # request: t, leader, has a pilot velocity, pilot velocity (2), positions (2N)
+_P_HEAD = 8   # request: t, leader, has a pilot velocity, pilot velocity (2), has a wind,
+#               wind (2), positions (2N)
 
 
 @njit(cache=True, nogil=True)
-def _put_request(reqs, slot, t, leader, has_pv, pve, pvn, positions, flags, seq):
+def _put_request(reqs, slot, t, leader, has_pv, pve, pvn, has_wind, we, wn, positions, flags,
+                 seq):
     """Write a request into ``reqs[slot]`` (t, leader, whether a pilot velocity (pve, pvn)
-    follows, the positions (N, 2)), publish it (flags[_P_REQ] = seq, release) and return
-    whether the child sleeps: AdvisorProcess.submit's stores in one call."""
+    follows, whether a wind (we, wn) follows, the positions (N, 2)), publish it
+    (flags[_P_REQ] = seq, release) and return whether the child sleeps:
+    AdvisorProcess.submit's stores in one call."""
     req = reqs[slot]
     req[0] = t
     req[1] = leader
@@ -257,6 +261,10 @@ def _put_request(reqs, slot, t, leader, has_pv, pve, pvn, positions, flags, seq)
     if has_pv:
         req[3] = pve
         req[4] = pvn
+    req[5] = 1.0 if has_wind else 0.0
+    if has_wind:
+        req[6] = we
+        req[7] = wn
     for i in range(positions.shape[0]):
         req[_P_HEAD + 2 * i] = positions[i, 0]
         req[_P_HEAD + 2 * i + 1] = positions[i, 1]
@@ -377,11 +385,12 @@ def _advisor_process(blob, flags_raw, req_raw, reply_raw, wake_rx, wake_tx, data
                 return
             req, reply = reqs[seq % 2], replies[seq % 2]
             pv = req[3:5].copy() if req[2] != 0.0 else None
+            wind = req[6:8].copy() if req[5] != 0.0 else None
             try:
                 if isinstance(advisor, AdvisorFailure):
                     raise advisor.error
                 out = ("ok", advisor.update(float(req[0]), req[_P_HEAD:].reshape(-1, 2).copy(),
-                                            int(req[1]), pilot_velocity=pv))
+                                            int(req[1]), pilot_velocity=pv, wind=wind))
             except BaseException as exc:   # reported at publication, the child lives on
                 out = ("err", exc)
             data = _encode_reply(out, _to_plain)
@@ -408,7 +417,8 @@ class AdvisorProcess:
     Parameters
     ----------
     advisor
-        Picklable, with ``update(t, positions, leader, pilot_velocity=None)``; the child gets
+        Picklable, with ``update(t, positions, leader, pilot_velocity=None, wind=None)``; the
+        child gets
         a copy in its current state, the original is never called.
     n_vehicles : int
     warm : tuple
@@ -443,8 +453,8 @@ class AdvisorProcess:
             args=(blob, flags_raw, req_raw, reply_raw, c_rx, m_tx, d_tx, warm, os.getpid()))
         # The hand-over's kernels load here (on scratch arrays), not in the run; a forked
         # child inherits them loaded.
-        _put_request(np.zeros((1, _P_HEAD + 2 * n_vehicles)), 0, 0.0, 1, True, 0.0, 0.0,
-                     np.zeros((n_vehicles, 2)), np.zeros(8, dtype=np.int64), 0)
+        _put_request(np.zeros((1, _P_HEAD + 2 * n_vehicles)), 0, 0.0, 1, True, 0.0, 0.0, True,
+                     0.0, 0.0, np.zeros((n_vehicles, 2)), np.zeros(8, dtype=np.int64), 0)
         set_then_get(np.zeros(8, dtype=np.int64), 0, 1, 1)
         self._n = n_vehicles
         # The child inherits an ignored SIGINT (CPython then installs no handler of its own),
@@ -484,7 +494,7 @@ class AdvisorProcess:
         self._dead = RuntimeError(f"advisor process gone (exit code {self._proc.exitcode})")
 
     def submit(self, t: float, positions: np.ndarray, leader: int,
-               pilot_velocity: np.ndarray | None) -> Ticket:
+               pilot_velocity: np.ndarray | None, wind: np.ndarray | None = None) -> Ticket:
         """Hand over an update (at most two uncollected: its slot's last one has been
         collected, so the child has read that request and the simulation that reply)."""
         if self._seq - self._collected >= 2:
@@ -496,7 +506,9 @@ class AdvisorProcess:
         pv = pilot_velocity
         if _put_request(self._reqs, seq % 2, t, leader, pv is not None,
                         0.0 if pv is None else pv[0], 0.0 if pv is None else pv[1],
-                        positions, self._flags, seq) and self._dead is None:
+                        wind is not None, 0.0 if wind is None else wind[0],
+                        0.0 if wind is None else wind[1], positions, self._flags,
+                        seq) and self._dead is None:
             self._write_wake()
         return Ticket(self, seq)
 

@@ -183,7 +183,7 @@ class FixedCostAdvisor:
         work(n)
         return time.perf_counter() - t0
 
-    def update(self, t, positions, leader, pilot_velocity=None):
+    def update(self, t, positions, leader, pilot_velocity=None, wind=None):
         from types import SimpleNamespace
 
         t0 = time.perf_counter()

@@ -14,8 +14,12 @@ JSBSim runner commands its followers (cosim.runner), so that the advisor predict
 the aircraft fly.
 
 An optional smooth speed saturation ``speed_limit`` (off by default: the paper's model) maps
-each commanded velocity u of the formation law to u / (1 + (|u| / V)^8)^(1/8): within 1 % of the
-identity below 0.73 V, never faster than V, infinitely differentiable (a polynomial in u at 0).
+each commanded velocity u of the formation law to sat(u) = u / (1 + (|u| / V)^8)^(1/8): within
+1 % of the identity below 0.73 V, never faster than V, infinitely differentiable (a polynomial
+in u at 0). The commands are ground velocities and the limit is the aircraft's airspeed limit,
+so in a wind ``wind`` = w the vehicle flies w + sat(u - w) (the saturation on the air-relative
+velocity; the wind cancels without it). The advisor sets the fleet's wind estimate
+(``wind_estimate``) at every update.
 The pilot's velocity is not saturated. With both, a follower's velocity is
 sat(k_c sum_j ... + c v_l), v_l = sat(k_p (p - x_l)) the leader's (saturated) velocity or the
 pilot's: the saturation bounds the follower's whole command, as the aircraft's airspeed limit
@@ -28,7 +32,7 @@ Mode numbering (the ``mode`` argument of the kernels): ``0 .. N-1`` = vehicle ``
 the numbers.
 
 The kernels follow the compiled-kernel contract of :mod:`cosim.timing`; their ``data`` array is
-``[N, k, k_p, k_c, speed_limit (0 = off), v_pilot_e, v_pilot_n, feed_forward,
+``[N, k, k_p, k_c, speed_limit (0 = off), v_pilot_e, v_pilot_n, feed_forward, wind_e, wind_n,
 <MissionPath.data>, <path table>]`` (layout.py).
 
 Default gains (for 20-25 m/s fixed-wing UAVs; derivation in docs/advisor.md):
@@ -43,7 +47,7 @@ Files, one job each:
 * ``law.py`` (f, df/dx, v df/dx, df/dt, RK4), ``fxx.py`` (lam f_xx[u, v]), ``insertion.py``,
   ``cost.py``: the kernels' implementations, one each;
 * ``saturation.py``: the smooth speed saturation; ``table.py``: the path table on the engine's
-  grid; ``layout.py``: the kernels' data array.
+  grid; ``layout.py``: the kernels' data array; ``wind.py``: the fleet's wind estimate.
 
 The compiled kernels keep their names here (``formation_rhs``, ``formation_rhs_sat``, ...),
 built on first use: importing the package compiles nothing.
@@ -63,6 +67,7 @@ from cosim.formation.model import (
     _check_positions,  # noqa: F401
     formation_velocity,
 )
+from cosim.formation.wind import wind_estimate
 
 __all__ = [
     "FormationModel",
@@ -84,6 +89,7 @@ __all__ = [
     "formation_velocity",
     "formation_vjp",
     "formation_vjp_sat",
+    "wind_estimate",
 ]
 
 def __getattr__(name: str) -> Any:

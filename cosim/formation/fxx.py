@@ -10,7 +10,7 @@ import math
 
 from numba import njit
 
-from cosim.formation.layout import _FF, _K, _KC, _KP, _N, _PVE, _PVN, _VMAX
+from cosim.formation.layout import _FF, _K, _KC, _KP, _N, _PVE, _PVN, _VMAX, _WE, _WN
 from cosim.formation.saturation import _sat_factor, _sat_second
 from cosim.formation.table import _path_at
 
@@ -23,6 +23,9 @@ def _fxx_impl(mode, x, t, data, lam, u, v, sat):
     kc = data[_KC]
     vmax = data[_VMAX]
     ff = data[_FF]
+    # the wind: the saturation acts on the air-relative command u - w (v = w + sat(u - w))
+    we = data[_WE]
+    wn = data[_WN]
     acc = 0.0
     # the leader's velocity v_l and its first and second derivatives along u, v (c times
     # them enter every follower's command; a pilot-flown leader's velocity is constant)
@@ -45,11 +48,13 @@ def _fxx_impl(mode, x, t, data, lam, u, v, sat):
         qe = -kp * v[la]
         qn = -kp * v[la + 1]
         if sat:
-            # f = sat(k_p (p - x_l)): linear inside, so only d2 sat contributes
+            # f = w + sat(k_p (p - x_l) - w): linear inside, so only d2 sat contributes
+            ux -= we
+            uy -= wn
             g, h = _sat_factor(ux, uy, vmax)
             d2e, d2n = _sat_second(ux, uy, g, h, vmax, pe, pn, qe, qn)
-            vle = g * ux
-            vln = g * uy
+            vle = we + g * ux
+            vln = wn + g * uy
             hp = h * (ux * pe + uy * pn)
             hq = h * (ux * qe + uy * qn)
             due = g * pe + hp * ux
@@ -117,9 +122,10 @@ def _fxx_impl(mode, x, t, data, lam, u, v, sat):
             gx += rb * ax + ra * bx + c * rx
             gy += rb * ay + ra * by + c * ry
         if sat and ff != 0.0:
-            # f_i = sat(U), U = k_c w + c v_l: d2 f_i = S(U) d2U + d2 sat[dU_u, dU_v]
-            ux = kc * wx + ff * vle
-            uy = kc * wy + ff * vln
+            # f_i = w + sat(U - w), U = k_c w_i + c v_l: d2 f_i = S d2U + d2 sat[dU_u, dU_v]
+            # at U - w
+            ux = kc * wx + ff * vle - we
+            uy = kc * wy + ff * vln - wn
             g, h = _sat_factor(ux, uy, vmax)
             s00 = g + h * ux * ux
             s01 = h * ux * uy
@@ -130,9 +136,9 @@ def _fxx_impl(mode, x, t, data, lam, u, v, sat):
             hy = kc * gy + ff * d2n
             acc += lam[a] * (s00 * hx + s01 * hy + sx) + lam[a + 1] * (s01 * hx + s11 * hy + sy)
         elif sat:
-            # d2 [k_c sat(k_c w)] = k_c (S(k_c w) k_c d2w + d2 sat[k_c dw_u, k_c dw_v])
-            ux = kc * wx
-            uy = kc * wy
+            # d2 [sat(k_c w_i - w)] = S k_c d2w_i + d2 sat[k_c dw_u, k_c dw_v], at k_c w_i - w
+            ux = kc * wx - we
+            uy = kc * wy - wn
             g, h = _sat_factor(ux, uy, vmax)
             s00 = g + h * ux * ux
             s01 = h * ux * uy

@@ -15,7 +15,7 @@ import math
 import numpy as np
 from numba import njit
 
-from cosim.formation.layout import _FF, _K, _KC, _KP, _N, _PVE, _PVN, _VMAX
+from cosim.formation.layout import _FF, _K, _KC, _KP, _N, _PVE, _PVN, _VMAX, _WE, _WN
 from cosim.formation.saturation import _sat_factor
 from cosim.formation.table import _path_at
 
@@ -37,23 +37,27 @@ def _follower_sum(x, i, n, k):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _sat_command(ux, uy, vmax, sat):
-    """The velocity of a commanded u: (sat(u), and S = d sat/du as s00, s01, s11, symmetric);
-    (u, the identity) without the saturation. Every saturated command of the law, leader's
-    and followers', goes through here."""
+def _sat_command(ux, uy, we, wn, vmax, sat):
+    """The ground velocity flown for a commanded ground velocity u in the wind w:
+    (w + sat(u - w), and S = d sat/du at u - w as s00, s01, s11, symmetric): the speed limit
+    is on the air-relative velocity. (u, the identity) without the saturation, where the wind
+    cancels. Every saturated command of the law, leader's and followers', goes through here."""
     if sat:
-        g, h = _sat_factor(ux, uy, vmax)
-        return ux * g, uy * g, g + h * ux * ux, h * ux * uy, g + h * uy * uy
+        ax = ux - we
+        ay = uy - wn
+        g, h = _sat_factor(ax, ay, vmax)
+        return we + ax * g, wn + ay * g, g + h * ax * ax, h * ax * ay, g + h * ay * ay
     return ux, uy, 1.0, 0.0, 1.0
 
 
 @njit(cache=True, nogil=True, inline="always")
 def _leader_command(x, la, t, data, sat):
-    """The autonomous leader's velocity sat(k_p (p(t) - x_l)) and its S (:func:`_sat_command`);
-    ``la`` = 2 (leader's index)."""
+    """The autonomous leader's velocity w + sat(k_p (p(t) - x_l) - w) and its S
+    (:func:`_sat_command`); ``la`` = 2 (leader's index)."""
     px, py, _, _ = _path_at(data, t)
     kp = data[_KP]
-    return _sat_command(kp * (px - x[la]), kp * (py - x[la + 1]), data[_VMAX], sat)
+    return _sat_command(kp * (px - x[la]), kp * (py - x[la + 1]), data[_WE], data[_WN],
+                        data[_VMAX], sat)
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -64,6 +68,8 @@ def _rhs_impl(mode, x, t, data, out, sat):
     kc = data[_KC]
     vmax = data[_VMAX]
     ff = data[_FF]
+    we = data[_WE]
+    wn = data[_WN]
     # the follower sums sum_j (|r_ij| - k) r_ij into out. From 8 vehicles on, one square root
     # per pair (r_ji = -r_ij), accumulated in memory: each vehicle receives its terms in
     # ascending j, as _follower_sum adds them, and -(w r) is exact, so both branches give the
@@ -105,7 +111,7 @@ def _rhs_impl(mode, x, t, data, out, sat):
         if ff != 0.0:  # skipped at c = 0: the paper's model, bit for bit
             ux += lve
             uy += lvn
-        out[2 * i], out[2 * i + 1], _, _, _ = _sat_command(ux, uy, vmax, sat)
+        out[2 * i], out[2 * i + 1], _, _, _ = _sat_command(ux, uy, we, wn, vmax, sat)
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -116,6 +122,8 @@ def _jac_impl(mode, x, t, data, out, sat):
     kc = data[_KC]
     vmax = data[_VMAX]
     ff = data[_FF]
+    we = data[_WE]
+    wn = data[_WN]
     out[:, :] = 0.0
     # the leader first: its velocity (times c) enters every follower's command, and c times
     # its Jacobian block every follower's rows (a pilot-flown leader's velocity is constant)
@@ -190,7 +198,7 @@ def _jac_impl(mode, x, t, data, out, sat):
             if ff != 0.0:
                 ux += lve
                 uy += lvn
-            _, _, s00, s01, s11 = _sat_command(ux, uy, vmax, sat)
+            _, _, s00, s01, s11 = _sat_command(ux, uy, we, wn, vmax, sat)
             for q in range(2 * n):
                 r0 = out[a, q]
                 r1 = out[a + 1, q]
@@ -206,6 +214,8 @@ def _vjp_impl(mode, x, t, data, v, out, sat):
     kc = data[_KC]
     vmax = data[_VMAX]
     ff = data[_FF]
+    we = data[_WE]
+    wn = data[_WN]
     la = 2 * leader
     # the leader's S_l = d sat/du at its command (the identity unsaturated)
     s00 = 1.0
@@ -254,7 +264,7 @@ def _vjp_impl(mode, x, t, data, v, out, sat):
             if ff != 0.0:
                 ux += lve
                 uy += lvn
-            _, _, f00, f01, f11 = _sat_command(ux, uy, vmax, sat)
+            _, _, f00, f01, f11 = _sat_command(ux, uy, we, wn, vmax, sat)
             ue = f00 * v[a] + f01 * v[a + 1]
             un = f01 * v[a] + f11 * v[a + 1]
         else:
@@ -297,13 +307,13 @@ def _vjp_impl(mode, x, t, data, v, out, sat):
             out[2 * i + 1] -= qn
     if mode < n:
         # the leader's rows -k_p S_l, and c times them in every follower's rows (S_l symmetric)
-        we = v[la]
-        wn = v[la + 1]
+        ve = v[la]
+        vn = v[la + 1]
         if ff != 0.0:
-            we += ff * sue
-            wn += ff * sun
-        out[la] -= kp * (s00 * we + s01 * wn)
-        out[la + 1] -= kp * (s01 * we + s11 * wn)
+            ve += ff * sue
+            vn += ff * sun
+        out[la] -= kp * (s00 * ve + s01 * vn)
+        out[la + 1] -= kp * (s01 * ve + s11 * vn)
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -319,12 +329,17 @@ def _ft_impl(mode, x, t, data, out, sat):
     dy = kp * vy
     ux = kp * (px - x[a])
     uy = kp * (py - x[a + 1])
+    we = data[_WE]
+    wn = data[_WN]
     if sat:
-        g, h = _sat_factor(ux, uy, data[_VMAX])
-        proj = h * (ux * dx + uy * dy)
-        dx, dy = g * dx + proj * ux, g * dy + proj * uy
-        ux *= g
-        uy *= g
+        # v_l = w + sat(u - w): d/dt through S at the air-relative command u - w
+        ax = ux - we
+        ay = uy - wn
+        g, h = _sat_factor(ax, ay, data[_VMAX])
+        proj = h * (ax * dx + ay * dy)
+        dx, dy = g * dx + proj * ax, g * dy + proj * ay
+        ux = we + ax * g
+        uy = wn + ay * g
     out[a] = dx
     out[a + 1] = dy
     ff = data[_FF]
@@ -342,8 +357,8 @@ def _ft_impl(mode, x, t, data, out, sat):
             continue
         if sat:
             ax, ay = _follower_sum(x, i, n, k)
-            wx = kc * ax + lve
-            wy = kc * ay + lvn
+            wx = kc * ax + lve - we
+            wy = kc * ay + lvn - wn
             g, h = _sat_factor(wx, wy, data[_VMAX])
             proj = h * (wx * fe + wy * fn)
             out[2 * i] = g * fe + proj * wx

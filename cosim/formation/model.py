@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from cosim.formation.kernels import FormationKernels, kernel_set
-from cosim.formation.layout import _PVE, _PVN, _TB_CAP, _TB_HEAD
+from cosim.formation.layout import _PVE, _PVN, _TB_CAP, _TB_HEAD, _WE, _WN
 from cosim.mission import MissionPath
 from cosim.timing.system import _check_step, grid_args
 
@@ -38,6 +38,12 @@ class FormationParams:
     feed_forward : float
         Leader feed-forward c in [0, 1]: every follower's velocity gets c times the leader's
         velocity added (0 = the paper's model).
+    wind : (float, float)
+        Wind (east, north), m/s, with the speed limit: the law's commands are ground
+        velocities u, flown as w + sat(u - w), the limit on the air-relative velocity as on
+        the aircraft. Without the limit the wind cancels (the paper's model).
+        :meth:`FormationModel.set_wind` changes it in a built model (the advisor sets the
+        fleet's estimate at every update).
     """
 
     k: float = 60.0
@@ -45,6 +51,7 @@ class FormationParams:
     k_c: float = 0.03
     speed_limit: float | None = None
     feed_forward: float = 0.0
+    wind: tuple[float, float] = (0.0, 0.0)
 
     def __post_init__(self) -> None:
         for name in ("k", "k_p", "k_c"):
@@ -62,6 +69,7 @@ class FormationParams:
         if isinstance(v, bool) or not isinstance(v, int | float) or not 0.0 <= v <= 1.0:
             raise ValueError(f"FormationParams: feed_forward must be a number in [0, 1], "
                              f"got {v!r}")
+        object.__setattr__(self, "wind", _check_wind(self.wind, "FormationParams: wind"))
 
 
 
@@ -82,6 +90,16 @@ def _check_leader(leader: Any, n: int, where: str) -> int:
             not 1 <= leader <= n:
         raise ValueError(f"{where}: leader must be a vehicle id in 1..{n}, got {leader!r}")
     return int(leader)
+
+
+def _check_wind(wind: Any, where: str) -> tuple[float, float]:
+    try:
+        we, wn = (float(w) for w in wind)
+    except (TypeError, ValueError):
+        raise ValueError(f"{where} must be a pair (east, north) of m/s, got {wind!r}") from None
+    if not (math.isfinite(we) and math.isfinite(wn)):
+        raise ValueError(f"{where} must be finite, got {wind!r}")
+    return we, wn
 
 
 def _check_pilot(pilot_velocity: Any, where: str) -> np.ndarray | None:
@@ -108,9 +126,9 @@ class FormationModel:
 
     Attributes
     ----------
-    data : (8 + len(path.data) + 7 + 5 path_table,) float64
-        The kernels' data array; :meth:`set_pilot_velocity` and :meth:`tabulate_path` change
-        it in place.
+    data : (10 + len(path.data) + 7 + 5 path_table,) float64
+        The kernels' data array; :meth:`set_pilot_velocity`, :meth:`set_wind` and
+        :meth:`tabulate_path` change it in place.
     n_states : int
         2N.
     n_modes : int
@@ -141,7 +159,8 @@ class FormationModel:
             raise ValueError(f"FormationModel: path_table must be an integer >= 0, got "
                              f"{path_table!r}")
         head = np.array([self.n_vehicles, params.k, params.k_p, params.k_c,
-                         params.speed_limit or 0.0, 0.0, 0.0, float(params.feed_forward)])
+                         params.speed_limit or 0.0, 0.0, 0.0, float(params.feed_forward),
+                         *params.wind])
         table = np.zeros(_TB_HEAD + 5 * path_table)
         table[_TB_CAP] = path_table
         self.data = np.concatenate([head, path.data, table])
@@ -195,6 +214,11 @@ class FormationModel:
             d[_PVE] = d[_PVN] = 0.0
         else:
             d[_PVE:_PVN + 1] = v
+
+    def set_wind(self, wind: Any) -> None:
+        """Set the wind (east, north), m/s, that the saturated law flies in (see
+        :class:`FormationParams`); no effect on the paper's model, where it cancels."""
+        self.data[_WE], self.data[_WN] = _check_wind(wind, "FormationModel.set_wind: wind")
 
     # plain callables (tests and the generic engine path) ----------------------------------
 

@@ -11,7 +11,8 @@ guidance tick, in this order:
    formation law (the pilot's velocity for a pilot-flown leader) -> guidance -> autopilot
    setpoints (the truth backend's tick, cosim.runner.truth); failures are checked;
 2. at advisor rate: a new advisor update starts on a snapshot (positions, leader, pilot
-   velocity) at ``t`` (cosim.workers: inline, in a thread or in a child process);
+   velocity, the fleet's wind estimate) at ``t`` (cosim.workers: inline, in a thread or in a
+   child process);
 3. at each sink's rate: sinks get a :class:`~cosim.sinks.Snapshot`, or a row of their
    :class:`~cosim.sinks.TelemetryLog` (``telemetry_log``);
 4. the truth steps to the next guidance tick;
@@ -406,7 +407,8 @@ class CoSimulation:
                 if worker is not None and tick < self.n_ticks and not terminated:
                     w0 = time.perf_counter()
                     # pv: the pilot's velocity at t, as the guidance tick took it (a copy)
-                    started = (worker.submit(t, self.truth.positions(), self.leader, pv), t,
+                    started = (worker.submit(t, self.truth.positions(), self.leader, pv,
+                                             self.truth.wind_estimate()), t,
                                self.leader, self.pilot_flown)
                     stats.timing["advisor_main_thread_s"] += time.perf_counter() - w0
                 advice.advance(started)

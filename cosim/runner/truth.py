@@ -40,6 +40,9 @@ _new_tuple = tuple.__new__
 #: The C library's hypot (numpy's is; so is numba's math.hypot, which the compiled code uses):
 #: the ground speed of a sample is then the telemetry log's, bit for bit.
 _hypot = np.hypot
+#: The columns of the guidance's state array that the wind estimate reads.
+_ST_VE, _ST_VN, _ST_HDG, _ST_TAS = (ST_FIELDS.index(f) for f in (
+    "ve_mps", "vn_mps", "heading_rad", "airspeed_mps"))
 
 class Truth(Protocol):
     """What the loop asks of a truth backend, once per guidance tick (in this order)."""
@@ -49,6 +52,10 @@ class Truth(Protocol):
 
     def positions(self) -> np.ndarray:
         """Planar positions (N, 2) m as of the last tick (a copy)."""
+
+    def wind_estimate(self) -> np.ndarray:
+        """The fleet's wind estimate (2,) m/s as of the last tick
+        (cosim.formation.wind_estimate): what the advisor's model flies in."""
 
     def warm(self, law: FormationLaw, leader: int) -> None:
         """Load the compiled kernels of a tick (nothing of the flight changes)."""
@@ -112,6 +119,9 @@ class PlanarTruth:
 
     def refresh(self, sample: bool = True) -> None:
         pass   # the planar model's state is always at hand
+
+    def wind_estimate(self) -> np.ndarray:
+        return np.zeros(2)   # the planar model flies in no wind
 
     def warm(self, law: FormationLaw, leader: int) -> None:
         _cost_and_spacing(self.positions(), 0.0, 0.0, self._k)
@@ -232,6 +242,14 @@ class JsbsimTruth:
     def positions(self) -> np.ndarray:
         """Planar positions (N, 2) m as of the last :meth:`tick` (a copy)."""
         return self._st[:, :2].copy()
+
+    def wind_estimate(self) -> np.ndarray:
+        """The fleet's wind estimate (2,) m/s as of the last :meth:`tick`: the mean over the
+        vehicles of ground velocity - air velocity along the heading."""
+        from cosim.formation import wind_estimate
+
+        st = self._st
+        return wind_estimate(st[:, _ST_VE], st[:, _ST_VN], st[:, _ST_HDG], st[:, _ST_TAS])
 
     def law_positions(self) -> np.ndarray:
         """Where the last :meth:`tick` evaluated the formation law, (2N,) m: the positions

@@ -28,10 +28,11 @@ def _random_state(rng, n):
 @pytest.mark.parametrize("n", [2, 3, 5])
 @pytest.mark.parametrize("speed_limit", [None, 25.0])
 @pytest.mark.parametrize("feed_forward", [0.0, 0.6])
-def test_jacobian_matches_central_differences(n, speed_limit, feed_forward):
+@pytest.mark.parametrize("wind", [(0.0, 0.0), (7.0, -5.0)])
+def test_jacobian_matches_central_differences(n, speed_limit, feed_forward, wind):
     rng = np.random.default_rng(n)
-    model = FormationModel(FormationParams(speed_limit=speed_limit, feed_forward=feed_forward),
-                           PATH, n)
+    model = FormationModel(FormationParams(speed_limit=speed_limit, feed_forward=feed_forward,
+                                           wind=wind), PATH, n)
     model.set_pilot_velocity([5.0, -18.0])
     h = 1e-5
     for mode in range(model.n_modes):
@@ -49,10 +50,11 @@ def test_jacobian_matches_central_differences(n, speed_limit, feed_forward):
 @pytest.mark.parametrize("n", [2, 3, 6])
 @pytest.mark.parametrize("speed_limit", [None, 25.0])
 @pytest.mark.parametrize("feed_forward", [0.0, 0.6])
-def test_vector_jacobian_product_is_v_times_the_jacobian(n, speed_limit, feed_forward):
+@pytest.mark.parametrize("wind", [(0.0, 0.0), (7.0, -5.0)])
+def test_vector_jacobian_product_is_v_times_the_jacobian(n, speed_limit, feed_forward, wind):
     rng = np.random.default_rng(n + 11)
-    model = FormationModel(FormationParams(speed_limit=speed_limit, feed_forward=feed_forward),
-                           PATH, n)
+    model = FormationModel(FormationParams(speed_limit=speed_limit, feed_forward=feed_forward,
+                                           wind=wind), PATH, n)
     model.set_pilot_velocity([5.0, -18.0])
     for mode in range(model.n_modes):
         for spread in (80.0, 15.0):
@@ -68,15 +70,16 @@ def test_vector_jacobian_product_is_v_times_the_jacobian(n, speed_limit, feed_fo
 @pytest.mark.parametrize("speed_limit", [None, 25.0])
 @pytest.mark.parametrize("spread", [80.0, 15.0])
 @pytest.mark.parametrize("feed_forward", [0.0, 0.6])
-def test_second_derivative_matches_central_differences(speed_limit, spread, feed_forward):
+@pytest.mark.parametrize("wind", [(0.0, 0.0), (7.0, -5.0)])
+def test_second_derivative_matches_central_differences(speed_limit, spread, feed_forward, wind):
     """lam . f_xx[u, v] against central differences of the analytic Jacobian, every mode.
 
     spread 80 m: most commands saturated (25 m/s); 15 m: in the knee and below it.
     """
     rng = np.random.default_rng(7)
     n = 4
-    model = FormationModel(FormationParams(speed_limit=speed_limit, feed_forward=feed_forward),
-                           PATH, n)
+    model = FormationModel(FormationParams(speed_limit=speed_limit, feed_forward=feed_forward,
+                                           wind=wind), PATH, n)
     model.set_pilot_velocity([5.0, -18.0])
     fxx = model.kernels()["fxx"]
     assert fxx is (formation_fxx if speed_limit is None else formation_fxx_sat)
@@ -96,12 +99,13 @@ def test_second_derivative_matches_central_differences(speed_limit, spread, feed
 
 
 @pytest.mark.parametrize("feed_forward", [0.0, 0.6])
-def test_time_derivative(feed_forward):
+@pytest.mark.parametrize("wind", [(0.0, 0.0), (7.0, -5.0)])
+def test_time_derivative(feed_forward, wind):
     rng = np.random.default_rng(7)
     n = 4
     for speed_limit in (None, 25.0):
         model = FormationModel(FormationParams(speed_limit=speed_limit,
-                                               feed_forward=feed_forward), PATH, n)
+                                               feed_forward=feed_forward, wind=wind), PATH, n)
         out = np.empty(2 * n)
         for mode in range(model.n_modes):
             x = _random_state(rng, n)
@@ -268,6 +272,8 @@ def test_pilot_mode_and_fleet_agree_with_velocity_function():
     (dict(feed_forward=-0.1), "feed_forward must be"),
     (dict(feed_forward=1.5), "feed_forward must be"),
     (dict(feed_forward=float("nan")), "feed_forward must be"),
+    (dict(wind=(1.0,)), "wind must be a pair"), (dict(wind="ab"), "wind must be a pair"),
+    (dict(wind=(0.0, float("inf"))), "wind must be finite"),
 ])
 def test_bad_params(kwargs, pattern):
     with pytest.raises(ValueError, match=pattern):
@@ -302,12 +308,13 @@ def test_far_spread_start_stays_finite():
 
 @pytest.mark.parametrize("speed_limit", [None, 25.0])
 @pytest.mark.parametrize("feed_forward", [0.0, 0.6])
-def test_fused_insertion_gradients_equal_the_engines(speed_limit, feed_forward):
+@pytest.mark.parametrize("wind", [(0.0, 0.0), (7.0, -5.0)])
+def test_fused_insertion_gradients_equal_the_engines(speed_limit, feed_forward, wind):
     """FormationModel.insertion_gradients (all N modes in one pass) = the engine's, per mode."""
     rng = np.random.default_rng(11)
     n = 4
-    model = FormationModel(FormationParams(speed_limit=speed_limit, feed_forward=feed_forward),
-                           PATH, n)
+    model = FormationModel(FormationParams(speed_limit=speed_limit, feed_forward=feed_forward,
+                                           wind=wind), PATH, n)
     model.set_pilot_velocity([4.0, -9.0])
     system = model.system()
     for cur in range(model.n_modes):

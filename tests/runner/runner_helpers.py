@@ -72,7 +72,7 @@ class FakeAdvisor:
         self.calls = []
         FakeAdvisor.instances.append(self)
 
-    def update(self, t, positions, leader, pilot_velocity=None):
+    def update(self, t, positions, leader, pilot_velocity=None, wind=None):
         self.calls.append((t, positions.copy(), leader, pilot_velocity))
         n = positions.shape[0]
         tgt = FakeAdvisor.target
@@ -91,7 +91,7 @@ class FlakyAdvisor(FakeAdvisor):
     """A :class:`FakeAdvisor` whose updates on the states at 5.0, 5.1 and 5.2 s raise (a
     module-level class: an advisor in a child process is pickled by reference)."""
 
-    def update(self, t, positions, leader, pilot_velocity=None):
+    def update(self, t, positions, leader, pilot_velocity=None, wind=None):
         if 5.0 <= t < 5.25:
             raise ValueError("non-finite state during integration")
         return super().update(t, positions, leader, pilot_velocity)
@@ -104,7 +104,7 @@ class SlowAdvisor(FakeAdvisor):
     delay_s = 2e-3
     slow_from = math.inf
 
-    def update(self, t, positions, leader, pilot_velocity=None):
+    def update(self, t, positions, leader, pilot_velocity=None, wind=None):
         import time
 
         time.sleep(0.02 if t >= self.slow_from else self.delay_s)
@@ -113,31 +113,32 @@ class SlowAdvisor(FakeAdvisor):
 
 class StampAdvisor:
     """An advisor of ``delay_s`` (20 ms) per update that answers (t, leader, pilot velocity
-    or None, sum of the positions, time.perf_counter() at its start)."""
+    or None, sum of the positions, time.perf_counter() at its start, wind or None)."""
 
     delay_s = 0.02
 
-    def update(self, t, positions, leader, pilot_velocity=None):
+    def update(self, t, positions, leader, pilot_velocity=None, wind=None):
         import time
 
         start = time.perf_counter()
         time.sleep(self.delay_s)
         pv = None if pilot_velocity is None else [float(v) for v in pilot_velocity]
-        return t, leader, pv, float(positions.sum()), start
+        w = None if wind is None else [float(v) for v in wind]
+        return t, leader, pv, float(positions.sum()), start, w
 
 
 class BigReplyAdvisor:
     """An advisor whose answer pickles to more than the child's reply slot (2 MB of bytes,
     which then go through a pipe)."""
 
-    def update(self, t, positions, leader, pilot_velocity=None):
+    def update(self, t, positions, leader, pilot_velocity=None, wind=None):
         return t, bytes(range(256)) * 8192
 
 
 class DyingAdvisor(FakeAdvisor):
     """A :class:`FakeAdvisor` whose process exits (as on a crash) at its update at 3 s."""
 
-    def update(self, t, positions, leader, pilot_velocity=None):
+    def update(self, t, positions, leader, pilot_velocity=None, wind=None):
         import os
 
         if t >= 3.0:

@@ -301,7 +301,7 @@ def test_cost_and_spacing_against_numpy():
 def test_a_failing_advisor_update_is_logged_and_the_flight_goes_on(tmp_path, monkeypatch,
                                                                    threaded):
     class Flaky(FakeAdvisor):
-        def update(self, t, positions, leader, pilot_velocity=None):
+        def update(self, t, positions, leader, pilot_velocity=None, wind=None):
             if 5.0 <= t < 5.25:
                 raise ValueError("non-finite state during integration")
             return super().update(t, positions, leader, pilot_velocity)

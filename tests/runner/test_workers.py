@@ -134,7 +134,7 @@ def test_updates_run_in_order_with_polls_and_with_events_only(monkeypatch, poll_
         monkeypatch.setattr(cw, "_POLL_S", {k: poll_s for k in cw._POLL_S})
     calls = []
 
-    def update(t, positions, leader, pilot_velocity=None):
+    def update(t, positions, leader, pilot_velocity=None, wind=None):
         calls.append((t, leader, pilot_velocity))
         if t % 3 == 0:
             time.sleep(2e-3)   # longer than every poll: the Event hand-over
@@ -158,7 +158,7 @@ def test_updates_run_in_order_with_polls_and_with_events_only(monkeypatch, poll_
 
 @pytest.mark.parametrize("kind", ["inline", "thread"])
 def test_a_failing_update_raises_from_its_ticket_and_the_worker_goes_on(kind):
-    def update(t, positions, leader, pilot_velocity=None):
+    def update(t, positions, leader, pilot_velocity=None, wind=None):
         if t == 1.0:
             raise ValueError("boom")
         if t == 2.0 and kind == "thread":
@@ -185,7 +185,7 @@ def test_a_failing_update_raises_from_its_ticket_and_the_worker_goes_on(kind):
 def test_close_waits_for_the_update_in_flight():
     done = []
 
-    def update(t, positions, leader, pilot_velocity=None):
+    def update(t, positions, leader, pilot_velocity=None, wind=None):
         time.sleep(0.05)
         done.append(t)
         return t
@@ -209,7 +209,7 @@ def test_two_updates_in_flight_answer_in_order(kind):
         w.wait_ready()
     try:
         a = w.submit(1.0, np.zeros((2, 2)), 1, None)
-        b = w.submit(2.0, np.ones((2, 2)), 2, np.array([3.0, 4.0]))
+        b = w.submit(2.0, np.ones((2, 2)), 2, np.array([3.0, 4.0]), np.array([-1.5, 2.5]))
         with pytest.raises(RuntimeError, match="more than two"):
             w.submit(3.0, np.zeros((2, 2)), 1, None)
         with pytest.raises(RuntimeError, match="out of turn"):
@@ -223,6 +223,7 @@ def test_two_updates_in_flight_answer_in_order(kind):
         w.close()
     assert ra[:4] == (1.0, 1, None, 0.0)
     assert rb[:4] == (2.0, 2, [3.0, 4.0], 4.0)
+    assert ra[5] is None and rb[5] == [-1.5, 2.5]   # the wind estimate travels too
     assert rc[:2] == (4.0, 3)
     if kind == "process":
         assert rb[4] < t_collect          # went on without waiting for the collection
@@ -262,7 +263,7 @@ def test_the_child_ends_when_the_simulation_is_killed(tmp_path):
         "import os, signal, numpy as np\n"
         "import cosim.workers as cw\n"
         "class A:\n"
-        "    def update(self, t, positions, leader, pilot_velocity=None):\n"
+        "    def update(self, t, positions, leader, pilot_velocity=None, wind=None):\n"
         "        return t\n"
         "w = cw.AdvisorProcess(A(), 2, (0.0, np.zeros((2, 2)), 1))\n"
         "w.wait_ready()\n"
@@ -297,7 +298,7 @@ def _fig4(*extra: str):
 @pytest.mark.parametrize("poll_s", [None, 0.0])
 def test_threaded_runs_with_and_without_polls_equal_inline(tmp_path, monkeypatch, poll_s):
     class Slow(FakeAdvisor):   # answers after a while, so results wait for the worker
-        def update(self, t, positions, leader, pilot_velocity=None):
+        def update(self, t, positions, leader, pilot_velocity=None, wind=None):
             time.sleep(1.5e-3 if round(10 * t) % 4 == 0 else 0.0)
             return super().update(t, positions, leader, pilot_velocity)
 
@@ -332,7 +333,7 @@ class _InterruptAt(Sink):
 
 def test_ctrl_c_while_an_update_is_in_flight_ends_the_worker(tmp_path, monkeypatch):
     class Slow(FakeAdvisor):
-        def update(self, t, positions, leader, pilot_velocity=None):
+        def update(self, t, positions, leader, pilot_velocity=None, wind=None):
             time.sleep(0.02)
             return super().update(t, positions, leader, pilot_velocity)
 
