@@ -5,9 +5,10 @@ pilot ignores the advice, so the flight is the same) for every wind speed x turb
 condition, the wind's direction drawn per flight, then, from each flight's telemetry.parquet,
 for every window without a leader change or manual flight, started every ``--every`` s:
 
-(a) the open-loop prediction of the advisor's model (cosim.assemble's advisor_params) over
-    ``--horizon`` s from the logged state (positions, leader): the RMS over the window's
-    output ticks and vehicles of the planar position error, m;
+(a) the open-loop prediction of the advisor's model (cosim.assemble's advisor_params, in the
+    fleet's wind estimate at the window's start, cosim.formation.wind_estimate, as the
+    advisor takes it) over ``--horizon`` s from the logged state (positions, leader): the RMS
+    over the window's output ticks and vehicles of the planar position error, m;
 (b) the stay cost then flown over ``--window`` s (the telemetry's L, trapezoids at the output
     rate) divided by the model's predicted stay cost over that window (eq. (11), the
     advisor's own objective, on its RK4 grid ``advisor.step_s``).
@@ -15,9 +16,10 @@ for every window without a leader change or manual flight, started every ``--eve
 Prints one row per condition: the windows counted, the pooled RMS of (a) with its 50th/90th
 percentile over windows, and the 10th/50th/90th percentiles of (b).
 
-    python tools/prediction_error.py                   # 3 flights of 150 s per condition
+    python tools/prediction_error.py                   # 8 flights of 150 s per condition
     python tools/prediction_error.py --runs 5 --out /tmp/pe   # keep the flights; a second
                                                        # call with the same --out reads them
+    python tools/prediction_error.py --calm            # the model without the wind estimate
 
 Flights are deterministic (scenario seed = ``--seed`` + run index, the same for every
 condition; wind direction from that seed), so the numbers are reproducible.
@@ -65,8 +67,11 @@ def fly(run_dir: Path, over: list[str]) -> Path:
 
 
 def read(tel: Path):
-    """(t (T,), leader (T,), pilot_flown (T,), cost (T,), x (T, 2N)), vehicles by id."""
+    """(t (T,), leader (T,), pilot_flown (T,), cost (T,), x (T, 2N), wind (T, 2)), vehicles
+    by id; wind: the fleet's estimate at each row."""
     import pyarrow.parquet as pq
+
+    from cosim.formation import wind_estimate
 
     tb = pq.read_table(tel).to_pydict()
     ids = np.array(tb["id"])
@@ -78,7 +83,10 @@ def read(tel: Path):
     e = np.array(tb["east_m"]).reshape(-1, n)
     nn = np.array(tb["north_m"]).reshape(-1, n)
     x = np.stack([e, nn], axis=2).reshape(len(t), 2 * n)
-    return t, leader, flown, cost, x
+    cols = [np.array(tb[c]).reshape(-1, n) for c in ("ve_mps", "vn_mps", "heading_rad",
+                                                      "airspeed_mps")]
+    wind = np.array([wind_estimate(*(c[i] for c in cols)) for i in range(len(t))])
+    return t, leader, flown, cost, x, wind
 
 
 def windows(t, leader, flown, span: float, every: float):
@@ -96,15 +104,23 @@ def windows(t, leader, flown, span: float, every: float):
     return out
 
 
-def measure(tel: Path, sc, horizon: float, window: float, every: float):
-    """Per-window RMS position errors (m) and flown / predicted stay-cost ratios."""
+def measure(tel: Path, sc, horizon: float, window: float, every: float, calm: bool,
+            speed_limit: float | None = None):
+    """Per-window RMS position errors (m) and flown / predicted stay-cost ratios; ``calm``:
+    the model without the wind estimate; ``speed_limit``: the model's V instead of the
+    advisor's."""
+    from dataclasses import replace
+
     from cosim.assemble import assemble
     from cosim.formation import FormationModel
 
     comp = assemble(sc)
-    t, leader, flown, cost, x = read(tel)
+    t, leader, flown, cost, x, wind = read(tel)
     n = x.shape[1] // 2
-    model = FormationModel(comp.advisor_params, comp.path, n)
+    params = comp.advisor_params
+    if speed_limit is not None:
+        params = replace(params, speed_limit=speed_limit)
+    model = FormationModel(params, comp.path, n)
     system = model.system()
     h = float(sc.advisor.step_s)
     dt = float(np.median(np.diff(t)))
@@ -112,6 +128,7 @@ def measure(tel: Path, sc, horizon: float, window: float, every: float):
     rms, ratio = [], []
     for i0, i1 in windows(t, leader, flown, horizon, every):
         mode = model.mode(int(leader[i0]))
+        model.set_wind((0.0, 0.0) if calm else wind[i0])
         ev = system.evaluate([mode], [], x[i0], float(t[i0]), float(t[i1]), h, order=0)
         # telemetry rows at the model's nodes (the output period divides the RK4 step)
         rows = i0 + stride * np.arange(1, ev.times.size)
@@ -119,6 +136,7 @@ def measure(tel: Path, sc, horizon: float, window: float, every: float):
         rms.append(math.sqrt(float(np.mean(np.sum(d * d, axis=2)))))
     for i0, i1 in windows(t, leader, flown, window, every):
         mode = model.mode(int(leader[i0]))
+        model.set_wind((0.0, 0.0) if calm else wind[i0])
         ev = system.evaluate([mode], [], x[i0], float(t[i0]), float(t[i1]), h, order=0)
         c = cost[i0:i1 + 1]
         flown_cost = float(np.sum(0.5 * (c[1:] + c[:-1]) * np.diff(t[i0:i1 + 1])))
@@ -131,12 +149,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--winds", default="0,4,8", help="wind speeds, m/s (comma-separated)")
     ap.add_argument("--turbulence", default=",".join(TURBULENCE),
                     help="turbulence levels (comma-separated)")
-    ap.add_argument("--runs", type=int, default=3, help="flights per condition")
+    ap.add_argument("--runs", type=int, default=8, help="flights per condition")
     ap.add_argument("--duration", type=float, default=150.0, help="flight length, s")
     ap.add_argument("--seed", type=int, default=100, help="first flight's scenario seed")
     ap.add_argument("--horizon", type=float, default=10.0, help="(a)'s horizon, s")
     ap.add_argument("--window", type=float, default=30.0, help="(b)'s window, s")
     ap.add_argument("--every", type=float, default=1.0, help="window starts, s apart")
+    ap.add_argument("--calm", action="store_true",
+                    help="predict without the fleet's wind estimate (the model before it)")
+    ap.add_argument("--speed-limit", type=float, default=None,
+                    help="the model's speed limit V, m/s, instead of the advisor's")
     ap.add_argument("--out", type=Path, default=None,
                     help="keep the flights here (read back when present)")
     args = ap.parse_args(argv)
@@ -150,9 +172,10 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     turbs = args.turbulence.split(",")
     bad = [v for v in turbs if v not in (*TURBULENCE, "severe")]
-    if bad or args.runs < 1 or args.duration <= args.window or min(winds) < 0:
+    if bad or args.runs < 1 or args.duration <= args.window or min(winds) < 0 or (
+            args.speed_limit is not None and not args.speed_limit > 0):
         print("prediction_error: need turbulence in none/light/moderate/severe, --runs >= 1, "
-              "--duration > --window and wind speeds >= 0", file=sys.stderr)
+              "--duration > --window, wind speeds >= 0 and --speed-limit > 0", file=sys.stderr)
         return 2
     tmp = None
     if args.out is None:
@@ -162,7 +185,9 @@ def main(argv: list[str] | None = None) -> int:
         out = args.out
     print(f"{SCENARIO} on JSBSim, {args.runs} x {args.duration:g} s per condition, seeds "
           f"{args.seed}..{args.seed + args.runs - 1}; (a) {args.horizon:g} s open loop, "
-          f"(b) {args.window:g} s stay cost, windows every {args.every:g} s")
+          f"(b) {args.window:g} s stay cost, windows every {args.every:g} s; model "
+          f"{'without' if args.calm else 'in'} the fleet's wind estimate"
+          + ("" if args.speed_limit is None else f", V = {args.speed_limit:g} m/s"))
     print(f"{'wind m/s':>8} {'turb':>8} {'windows':>8} {'RMS m':>7} {'p50':>6} {'p90':>6} "
           f"{'ratio p10':>9} {'p50':>6} {'p90':>6}")
     try:
@@ -178,7 +203,8 @@ def main(argv: list[str] | None = None) -> int:
                         print(f"prediction_error: {exc}", file=sys.stderr)
                         return 2
                     tel = fly(out / f"w{speed:g}-{turb}-s{seed}", over)
-                    a, b = measure(tel, sc, args.horizon, args.window, args.every)
+                    a, b = measure(tel, sc, args.horizon, args.window, args.every,
+                                   args.calm, args.speed_limit)
                     rms += a
                     ratio += b
                 ra = np.array(rms)
