@@ -20,6 +20,8 @@ percentile over windows, and the 10th/50th/90th percentiles of (b).
     python tools/prediction_error.py --runs 5 --out /tmp/pe   # keep the flights; a second
                                                        # call with the same --out reads them
     python tools/prediction_error.py --calm            # the model without the wind estimate
+    python tools/prediction_error.py --winds 8 --turbulence none --runs 2 --every 5 --verbose
+                                                       # every window's (b), by flight
 
 Flights are deterministic (scenario seed = ``--seed`` + run index, the same for every
 condition; wind direction from that seed), so the numbers are reproducible.
@@ -105,10 +107,10 @@ def windows(t, leader, flown, span: float, every: float):
 
 
 def measure(tel: Path, sc, horizon: float, window: float, every: float, calm: bool,
-            speed_limit: float | None = None):
+            speed_limit: float | None = None, verbose: bool = False):
     """Per-window RMS position errors (m) and flown / predicted stay-cost ratios; ``calm``:
     the model without the wind estimate; ``speed_limit``: the model's V instead of the
-    advisor's."""
+    advisor's; ``verbose``: print every window of (b)."""
     from dataclasses import replace
 
     from cosim.assemble import assemble
@@ -141,6 +143,10 @@ def measure(tel: Path, sc, horizon: float, window: float, every: float, calm: bo
         c = cost[i0:i1 + 1]
         flown_cost = float(np.sum(0.5 * (c[1:] + c[:-1]) * np.diff(t[i0:i1 + 1])))
         ratio.append(flown_cost / ev.cost)
+        if verbose:
+            print(f"  {tel.parent.name} t0 {t[i0]:6.1f} s leader {int(leader[i0])} wind "
+                  f"estimate ({wind[i0, 0]:+.3f}, {wind[i0, 1]:+.3f}) m/s flown "
+                  f"{flown_cost:10.4g} predicted {ev.cost:10.4g} ratio {ratio[-1]:.3f}")
     return rms, ratio
 
 
@@ -159,6 +165,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="predict without the fleet's wind estimate (the model before it)")
     ap.add_argument("--speed-limit", type=float, default=None,
                     help="the model's speed limit V, m/s, instead of the advisor's")
+    ap.add_argument("--verbose", action="store_true", help="print every window of (b)")
     ap.add_argument("--out", type=Path, default=None,
                     help="keep the flights here (read back when present)")
     args = ap.parse_args(argv)
@@ -204,7 +211,7 @@ def main(argv: list[str] | None = None) -> int:
                         return 2
                     tel = fly(out / f"w{speed:g}-{turb}-s{seed}", over)
                     a, b = measure(tel, sc, args.horizon, args.window, args.every,
-                                   args.calm, args.speed_limit)
+                                   args.calm, args.speed_limit, args.verbose)
                     rms += a
                     ratio += b
                 ra = np.array(rms)
