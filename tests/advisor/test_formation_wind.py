@@ -126,3 +126,34 @@ def test_the_advisor_predicts_in_the_wind_it_is_given():
     assert costs[(8.0, 0.0)] < costs[(0.0, 0.0)] < costs[(-8.0, 0.0)]
     with pytest.raises(ValueError, match="wind must be a pair"):
         Advisor(params, path, cfg).update(0.0, pos, 1, wind=[1.0, 2.0, 3.0])
+
+
+def test_the_runner_hands_the_advisor_the_fleets_wind_estimate(monkeypatch):
+    """On JSBSim in a steady wind the advisor's updates get the fleet's estimate, close to the
+    scenario's wind (the guidance's estimate neglects the sideslip); on the planar truth zero."""
+    import cosim.advisor
+    from cosim.runner import build
+    from cosim.scenario import load_scenario
+
+    got: dict[str, list] = {"jsbsim": [], "planar": []}
+
+    class Recording(cosim.advisor.Advisor):
+        fdm = "jsbsim"
+
+        def update(self, t, positions, leader, pilot_velocity=None, wind=None):
+            if wind is not None:   # None: the warm-up updates before the flight
+                got[Recording.fdm].append(np.array(wind))
+            return super().update(t, positions, leader, pilot_velocity, wind)
+
+    monkeypatch.setattr(cosim.advisor, "Advisor", Recording)
+    for fdm, wind in (("jsbsim", ["wind.east_mps=5.0", "wind.north_mps=-3.0"]),
+                      ("planar", [])):
+        Recording.fdm = fdm
+        sc = load_scenario("advice-ignored", ["duration=30", f"fdm={fdm}",
+                                              "advisor.threaded=false", *wind])
+        assert build(sc, plot=False).run().status == "completed"
+    w = np.array(got["jsbsim"])
+    assert len(w) > 200
+    # the sideslip it neglects biases it by a few tenths (median (5.03, -2.81) here)
+    np.testing.assert_allclose(np.median(w, axis=0), [5.0, -3.0], atol=0.4)
+    assert np.all(np.array(got["planar"]) == 0.0) and len(got["planar"]) > 200
