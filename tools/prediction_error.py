@@ -20,6 +20,8 @@ percentile over windows, and the 10th/50th/90th percentiles of (b).
     python tools/prediction_error.py --runs 5 --out /tmp/pe   # keep the flights; a second
                                                        # call with the same --out reads them
     python tools/prediction_error.py --calm            # the model without the wind estimate
+    python tools/prediction_error.py --min-airspeed 19 # what-if: the model plus a minimum
+                                                       # airspeed (see _predict_min_airspeed)
     python tools/prediction_error.py --winds 8 --turbulence none --runs 2 --every 5 --verbose
                                                        # every window's (b), by flight
 
@@ -69,8 +71,8 @@ def fly(run_dir: Path, over: list[str]) -> Path:
 
 
 def read(tel: Path):
-    """(t (T,), leader (T,), pilot_flown (T,), cost (T,), x (T, 2N), wind (T, 2)), vehicles
-    by id; wind: the fleet's estimate at each row."""
+    """(t (T,), leader (T,), pilot_flown (T,), cost (T,), x (T, 2N), wind (T, 2), heading
+    (T, N)), vehicles by id; wind: the fleet's estimate at each row."""
     import pyarrow.parquet as pq
 
     from cosim.formation import wind_estimate
@@ -88,7 +90,7 @@ def read(tel: Path):
     cols = [np.array(tb[c]).reshape(-1, n) for c in ("ve_mps", "vn_mps", "heading_rad",
                                                       "airspeed_mps")]
     wind = np.array([wind_estimate(*(c[i] for c in cols)) for i in range(len(t))])
-    return t, leader, flown, cost, x, wind
+    return t, leader, flown, cost, x, wind, cols[2]
 
 
 def windows(t, leader, flown, span: float, every: float):
@@ -106,18 +108,54 @@ def windows(t, leader, flown, span: float, every: float):
     return out
 
 
+def _predict_min_airspeed(model, mode: int, x0, t0: float, h: float, nsteps: int, wind,
+                          heading0, v_min: float, path):
+    """What-if, not the advisor's model: RK4 at ``h`` of the model's f with every vehicle's
+    air-relative velocity f - w raised to ``v_min`` where slower (the aircraft cannot fly
+    slower; below 1 m/s, where f - w has no direction, along its heading at the window's
+    start, as the guidance holds one). Returns the states at the nodes (nsteps + 1, 2N) and
+    the stay cost (trapezoids of L at the nodes), m^2 s."""
+    hold = np.stack([np.sin(heading0), np.cos(heading0)], axis=1) * v_min
+
+    def f(x, t):
+        a = model.f(mode, x, t).reshape(-1, 2) - wind
+        s = np.hypot(a[:, 0], a[:, 1])
+        slow = s < v_min
+        a[slow] *= (v_min / np.maximum(s[slow], 1e-300))[:, None]
+        a[s < 1.0] = hold[s < 1.0]
+        return (a + wind).ravel()
+
+    xs = np.empty((nsteps + 1, x0.size))
+    xs[0] = x = np.array(x0, dtype=np.float64)
+    t = t0
+    for k in range(nsteps):
+        k1 = f(x, t)
+        k2 = f(x + 0.5 * h * k1, t + 0.5 * h)
+        k3 = f(x + 0.5 * h * k2, t + 0.5 * h)
+        k4 = f(x + h * k3, t + h)
+        x = x + h * (k1 + 2.0 * k2 + 2.0 * k3 + k4) / 6.0
+        t = t0 + (k + 1) * h
+        xs[k + 1] = x
+    times = t0 + h * np.arange(nsteps + 1)
+    c = xs.reshape(nsteps + 1, -1, 2).mean(axis=1) - path.position(times)
+    lv = 0.5 * np.sum(c * c, axis=1)
+    return xs, float(np.sum(0.5 * (lv[1:] + lv[:-1])) * h)
+
+
 def measure(tel: Path, sc, horizon: float, window: float, every: float, calm: bool,
-            speed_limit: float | None = None, verbose: bool = False):
+            speed_limit: float | None = None, verbose: bool = False,
+            min_airspeed: float | None = None):
     """Per-window RMS position errors (m) and flown / predicted stay-cost ratios; ``calm``:
     the model without the wind estimate; ``speed_limit``: the model's V instead of the
-    advisor's; ``verbose``: print every window of (b)."""
+    advisor's; ``verbose``: print every window of (b); ``min_airspeed``: the what-if model
+    of :func:`_predict_min_airspeed` instead of the advisor's."""
     from dataclasses import replace
 
     from cosim.assemble import assemble
     from cosim.formation import FormationModel
 
     comp = assemble(sc)
-    t, leader, flown, cost, x, wind = read(tel)
+    t, leader, flown, cost, x, wind, heading = read(tel)
     n = x.shape[1] // 2
     params = comp.advisor_params
     if speed_limit is not None:
@@ -130,23 +168,37 @@ def measure(tel: Path, sc, horizon: float, window: float, every: float, calm: bo
     rms, ratio = [], []
     for i0, i1 in windows(t, leader, flown, horizon, every):
         mode = model.mode(int(leader[i0]))
-        model.set_wind((0.0, 0.0) if calm else wind[i0])
-        ev = system.evaluate([mode], [], x[i0], float(t[i0]), float(t[i1]), h, order=0)
+        w = np.zeros(2) if calm else wind[i0]
+        model.set_wind(w)
+        if min_airspeed is None:
+            states = system.evaluate([mode], [], x[i0], float(t[i0]), float(t[i1]), h,
+                                     order=0).states
+        else:
+            states = _predict_min_airspeed(model, mode, x[i0], float(t[i0]), h,
+                                           (i1 - i0) // stride, w, heading[i0], min_airspeed,
+                                           comp.path)[0]
         # telemetry rows at the model's nodes (the output period divides the RK4 step)
-        rows = i0 + stride * np.arange(1, ev.times.size)
-        d = ev.states[1:].reshape(-1, n, 2) - x[rows].reshape(-1, n, 2)
+        rows = i0 + stride * np.arange(1, states.shape[0])
+        d = states[1:].reshape(-1, n, 2) - x[rows].reshape(-1, n, 2)
         rms.append(math.sqrt(float(np.mean(np.sum(d * d, axis=2)))))
     for i0, i1 in windows(t, leader, flown, window, every):
         mode = model.mode(int(leader[i0]))
-        model.set_wind((0.0, 0.0) if calm else wind[i0])
-        ev = system.evaluate([mode], [], x[i0], float(t[i0]), float(t[i1]), h, order=0)
+        w = np.zeros(2) if calm else wind[i0]
+        model.set_wind(w)
+        if min_airspeed is None:
+            predicted = system.evaluate([mode], [], x[i0], float(t[i0]), float(t[i1]), h,
+                                        order=0).cost
+        else:
+            predicted = _predict_min_airspeed(model, mode, x[i0], float(t[i0]), h,
+                                              (i1 - i0) // stride, w, heading[i0],
+                                              min_airspeed, comp.path)[1]
         c = cost[i0:i1 + 1]
         flown_cost = float(np.sum(0.5 * (c[1:] + c[:-1]) * np.diff(t[i0:i1 + 1])))
-        ratio.append(flown_cost / ev.cost)
+        ratio.append(flown_cost / predicted)
         if verbose:
             print(f"  {tel.parent.name} t0 {t[i0]:6.1f} s leader {int(leader[i0])} wind "
                   f"estimate ({wind[i0, 0]:+.3f}, {wind[i0, 1]:+.3f}) m/s flown "
-                  f"{flown_cost:10.4g} predicted {ev.cost:10.4g} ratio {ratio[-1]:.3f}")
+                  f"{flown_cost:10.4g} predicted {predicted:10.4g} ratio {ratio[-1]:.3f}")
     return rms, ratio
 
 
@@ -166,6 +218,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--speed-limit", type=float, default=None,
                     help="the model's speed limit V, m/s, instead of the advisor's")
     ap.add_argument("--verbose", action="store_true", help="print every window of (b)")
+    ap.add_argument("--min-airspeed", type=float, default=None, metavar="V",
+                    help="what-if: the model plus a minimum airspeed V, m/s (slow: Python)")
     ap.add_argument("--out", type=Path, default=None,
                     help="keep the flights here (read back when present)")
     args = ap.parse_args(argv)
@@ -179,10 +233,11 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     turbs = args.turbulence.split(",")
     bad = [v for v in turbs if v not in (*TURBULENCE, "severe")]
-    if bad or args.runs < 1 or args.duration <= args.window or min(winds) < 0 or (
-            args.speed_limit is not None and not args.speed_limit > 0):
+    if bad or args.runs < 1 or args.duration <= args.window or min(winds) < 0 or any(
+            v is not None and not v > 0 for v in (args.speed_limit, args.min_airspeed)):
         print("prediction_error: need turbulence in none/light/moderate/severe, --runs >= 1, "
-              "--duration > --window, wind speeds >= 0 and --speed-limit > 0", file=sys.stderr)
+              "--duration > --window, wind speeds >= 0, --speed-limit and --min-airspeed > 0",
+              file=sys.stderr)
         return 2
     tmp = None
     if args.out is None:
@@ -194,7 +249,9 @@ def main(argv: list[str] | None = None) -> int:
           f"{args.seed}..{args.seed + args.runs - 1}; (a) {args.horizon:g} s open loop, "
           f"(b) {args.window:g} s stay cost, windows every {args.every:g} s; model "
           f"{'without' if args.calm else 'in'} the fleet's wind estimate"
-          + ("" if args.speed_limit is None else f", V = {args.speed_limit:g} m/s"))
+          + ("" if args.speed_limit is None else f", V = {args.speed_limit:g} m/s")
+          + ("" if args.min_airspeed is None else
+             f", what-if minimum airspeed {args.min_airspeed:g} m/s"))
     print(f"{'wind m/s':>8} {'turb':>8} {'windows':>8} {'RMS m':>7} {'p50':>6} {'p90':>6} "
           f"{'ratio p10':>9} {'p50':>6} {'p90':>6}")
     try:
@@ -211,7 +268,8 @@ def main(argv: list[str] | None = None) -> int:
                         return 2
                     tel = fly(out / f"w{speed:g}-{turb}-s{seed}", over)
                     a, b = measure(tel, sc, args.horizon, args.window, args.every,
-                                   args.calm, args.speed_limit, args.verbose)
+                                   args.calm, args.speed_limit, args.verbose,
+                                   args.min_airspeed)
                     rms += a
                     ratio += b
                 ra = np.array(rms)
