@@ -5,9 +5,10 @@ pilot ignores the advice, so the flight is the same) for every wind speed x turb
 condition, the wind's direction drawn per flight, then, from each flight's telemetry.parquet,
 for every window without a leader change or manual flight, started every ``--every`` s:
 
-(a) the open-loop prediction of the advisor's model (cosim.assemble's advisor_params) over
-    ``--horizon`` s from the logged state (positions, leader): the RMS over the window's
-    output ticks and vehicles of the planar position error, m;
+(a) the open-loop prediction of the advisor's model (cosim.assemble's advisor_params, in the
+    fleet's wind estimate at the window's start, cosim.formation.wind_estimate, as the
+    advisor takes it) over ``--horizon`` s from the logged state (positions, leader): the RMS
+    over the window's output ticks and vehicles of the planar position error, m;
 (b) the stay cost then flown over ``--window`` s (the telemetry's L, trapezoids at the output
     rate) divided by the model's predicted stay cost over that window (eq. (11), the
     advisor's own objective, on its RK4 grid ``advisor.step_s``).
@@ -15,9 +16,14 @@ for every window without a leader change or manual flight, started every ``--eve
 Prints one row per condition: the windows counted, the pooled RMS of (a) with its 50th/90th
 percentile over windows, and the 10th/50th/90th percentiles of (b).
 
-    python tools/prediction_error.py                   # 3 flights of 150 s per condition
+    python tools/prediction_error.py                   # 8 flights of 150 s per condition
     python tools/prediction_error.py --runs 5 --out /tmp/pe   # keep the flights; a second
                                                        # call with the same --out reads them
+    python tools/prediction_error.py --calm            # the model without the wind estimate
+    python tools/prediction_error.py --min-airspeed 19 # what-if: the model plus a minimum
+                                                       # airspeed (see _predict_min_airspeed)
+    python tools/prediction_error.py --winds 8 --turbulence none --runs 2 --every 5 --verbose
+                                                       # every window's (b), by flight
 
 Flights are deterministic (scenario seed = ``--seed`` + run index, the same for every
 condition; wind direction from that seed), so the numbers are reproducible.
@@ -65,8 +71,11 @@ def fly(run_dir: Path, over: list[str]) -> Path:
 
 
 def read(tel: Path):
-    """(t (T,), leader (T,), pilot_flown (T,), cost (T,), x (T, 2N)), vehicles by id."""
+    """(t (T,), leader (T,), pilot_flown (T,), cost (T,), x (T, 2N), wind (T, 2), heading
+    (T, N)), vehicles by id; wind: the fleet's estimate at each row."""
     import pyarrow.parquet as pq
+
+    from cosim.formation import wind_estimate
 
     tb = pq.read_table(tel).to_pydict()
     ids = np.array(tb["id"])
@@ -78,7 +87,10 @@ def read(tel: Path):
     e = np.array(tb["east_m"]).reshape(-1, n)
     nn = np.array(tb["north_m"]).reshape(-1, n)
     x = np.stack([e, nn], axis=2).reshape(len(t), 2 * n)
-    return t, leader, flown, cost, x
+    cols = [np.array(tb[c]).reshape(-1, n) for c in ("ve_mps", "vn_mps", "heading_rad",
+                                                      "airspeed_mps")]
+    wind = np.array([wind_estimate(*(c[i] for c in cols)) for i in range(len(t))])
+    return t, leader, flown, cost, x, wind, cols[2]
 
 
 def windows(t, leader, flown, span: float, every: float):
@@ -96,15 +108,59 @@ def windows(t, leader, flown, span: float, every: float):
     return out
 
 
-def measure(tel: Path, sc, horizon: float, window: float, every: float):
-    """Per-window RMS position errors (m) and flown / predicted stay-cost ratios."""
+def _predict_min_airspeed(model, mode: int, x0, t0: float, h: float, nsteps: int, wind,
+                          heading0, v_min: float, path):
+    """What-if, not the advisor's model: RK4 at ``h`` of the model's f with every vehicle's
+    air-relative velocity f - w raised to ``v_min`` where slower (the aircraft cannot fly
+    slower; below 1 m/s, where f - w has no direction, along its heading at the window's
+    start, as the guidance holds one). Returns the states at the nodes (nsteps + 1, 2N) and
+    the stay cost (trapezoids of L at the nodes), m^2 s."""
+    hold = np.stack([np.sin(heading0), np.cos(heading0)], axis=1) * v_min
+
+    def f(x, t):
+        a = model.f(mode, x, t).reshape(-1, 2) - wind
+        s = np.hypot(a[:, 0], a[:, 1])
+        slow = s < v_min
+        a[slow] *= (v_min / np.maximum(s[slow], 1e-300))[:, None]
+        a[s < 1.0] = hold[s < 1.0]
+        return (a + wind).ravel()
+
+    xs = np.empty((nsteps + 1, x0.size))
+    xs[0] = x = np.array(x0, dtype=np.float64)
+    t = t0
+    for k in range(nsteps):
+        k1 = f(x, t)
+        k2 = f(x + 0.5 * h * k1, t + 0.5 * h)
+        k3 = f(x + 0.5 * h * k2, t + 0.5 * h)
+        k4 = f(x + h * k3, t + h)
+        x = x + h * (k1 + 2.0 * k2 + 2.0 * k3 + k4) / 6.0
+        t = t0 + (k + 1) * h
+        xs[k + 1] = x
+    times = t0 + h * np.arange(nsteps + 1)
+    c = xs.reshape(nsteps + 1, -1, 2).mean(axis=1) - path.position(times)
+    lv = 0.5 * np.sum(c * c, axis=1)
+    return xs, float(np.sum(0.5 * (lv[1:] + lv[:-1])) * h)
+
+
+def measure(tel: Path, sc, horizon: float, window: float, every: float, calm: bool,
+            speed_limit: float | None = None, verbose: bool = False,
+            min_airspeed: float | None = None):
+    """Per-window RMS position errors (m) and flown / predicted stay-cost ratios; ``calm``:
+    the model without the wind estimate; ``speed_limit``: the model's V instead of the
+    advisor's; ``verbose``: print every window of (b); ``min_airspeed``: the what-if model
+    of :func:`_predict_min_airspeed` instead of the advisor's."""
+    from dataclasses import replace
+
     from cosim.assemble import assemble
     from cosim.formation import FormationModel
 
     comp = assemble(sc)
-    t, leader, flown, cost, x = read(tel)
+    t, leader, flown, cost, x, wind, heading = read(tel)
     n = x.shape[1] // 2
-    model = FormationModel(comp.advisor_params, comp.path, n)
+    params = comp.advisor_params
+    if speed_limit is not None:
+        params = replace(params, speed_limit=speed_limit)
+    model = FormationModel(params, comp.path, n)
     system = model.system()
     h = float(sc.advisor.step_s)
     dt = float(np.median(np.diff(t)))
@@ -112,17 +168,37 @@ def measure(tel: Path, sc, horizon: float, window: float, every: float):
     rms, ratio = [], []
     for i0, i1 in windows(t, leader, flown, horizon, every):
         mode = model.mode(int(leader[i0]))
-        ev = system.evaluate([mode], [], x[i0], float(t[i0]), float(t[i1]), h, order=0)
+        w = np.zeros(2) if calm else wind[i0]
+        model.set_wind(w)
+        if min_airspeed is None:
+            states = system.evaluate([mode], [], x[i0], float(t[i0]), float(t[i1]), h,
+                                     order=0).states
+        else:
+            states = _predict_min_airspeed(model, mode, x[i0], float(t[i0]), h,
+                                           (i1 - i0) // stride, w, heading[i0], min_airspeed,
+                                           comp.path)[0]
         # telemetry rows at the model's nodes (the output period divides the RK4 step)
-        rows = i0 + stride * np.arange(1, ev.times.size)
-        d = ev.states[1:].reshape(-1, n, 2) - x[rows].reshape(-1, n, 2)
+        rows = i0 + stride * np.arange(1, states.shape[0])
+        d = states[1:].reshape(-1, n, 2) - x[rows].reshape(-1, n, 2)
         rms.append(math.sqrt(float(np.mean(np.sum(d * d, axis=2)))))
     for i0, i1 in windows(t, leader, flown, window, every):
         mode = model.mode(int(leader[i0]))
-        ev = system.evaluate([mode], [], x[i0], float(t[i0]), float(t[i1]), h, order=0)
+        w = np.zeros(2) if calm else wind[i0]
+        model.set_wind(w)
+        if min_airspeed is None:
+            predicted = system.evaluate([mode], [], x[i0], float(t[i0]), float(t[i1]), h,
+                                        order=0).cost
+        else:
+            predicted = _predict_min_airspeed(model, mode, x[i0], float(t[i0]), h,
+                                              (i1 - i0) // stride, w, heading[i0],
+                                              min_airspeed, comp.path)[1]
         c = cost[i0:i1 + 1]
         flown_cost = float(np.sum(0.5 * (c[1:] + c[:-1]) * np.diff(t[i0:i1 + 1])))
-        ratio.append(flown_cost / ev.cost)
+        ratio.append(flown_cost / predicted)
+        if verbose:
+            print(f"  {tel.parent.name} t0 {t[i0]:6.1f} s leader {int(leader[i0])} wind "
+                  f"estimate ({wind[i0, 0]:+.3f}, {wind[i0, 1]:+.3f}) m/s flown "
+                  f"{flown_cost:10.4g} predicted {predicted:10.4g} ratio {ratio[-1]:.3f}")
     return rms, ratio
 
 
@@ -131,12 +207,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--winds", default="0,4,8", help="wind speeds, m/s (comma-separated)")
     ap.add_argument("--turbulence", default=",".join(TURBULENCE),
                     help="turbulence levels (comma-separated)")
-    ap.add_argument("--runs", type=int, default=3, help="flights per condition")
+    ap.add_argument("--runs", type=int, default=8, help="flights per condition")
     ap.add_argument("--duration", type=float, default=150.0, help="flight length, s")
     ap.add_argument("--seed", type=int, default=100, help="first flight's scenario seed")
     ap.add_argument("--horizon", type=float, default=10.0, help="(a)'s horizon, s")
     ap.add_argument("--window", type=float, default=30.0, help="(b)'s window, s")
     ap.add_argument("--every", type=float, default=1.0, help="window starts, s apart")
+    ap.add_argument("--calm", action="store_true",
+                    help="predict without the fleet's wind estimate (the model before it)")
+    ap.add_argument("--speed-limit", type=float, default=None,
+                    help="the model's speed limit V, m/s, instead of the advisor's")
+    ap.add_argument("--verbose", action="store_true", help="print every window of (b)")
+    ap.add_argument("--min-airspeed", type=float, default=None, metavar="V",
+                    help="what-if: the model plus a minimum airspeed V, m/s (slow: Python)")
     ap.add_argument("--out", type=Path, default=None,
                     help="keep the flights here (read back when present)")
     args = ap.parse_args(argv)
@@ -150,9 +233,11 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     turbs = args.turbulence.split(",")
     bad = [v for v in turbs if v not in (*TURBULENCE, "severe")]
-    if bad or args.runs < 1 or args.duration <= args.window or min(winds) < 0:
+    if bad or args.runs < 1 or args.duration <= args.window or min(winds) < 0 or any(
+            v is not None and not v > 0 for v in (args.speed_limit, args.min_airspeed)):
         print("prediction_error: need turbulence in none/light/moderate/severe, --runs >= 1, "
-              "--duration > --window and wind speeds >= 0", file=sys.stderr)
+              "--duration > --window, wind speeds >= 0, --speed-limit and --min-airspeed > 0",
+              file=sys.stderr)
         return 2
     tmp = None
     if args.out is None:
@@ -162,7 +247,11 @@ def main(argv: list[str] | None = None) -> int:
         out = args.out
     print(f"{SCENARIO} on JSBSim, {args.runs} x {args.duration:g} s per condition, seeds "
           f"{args.seed}..{args.seed + args.runs - 1}; (a) {args.horizon:g} s open loop, "
-          f"(b) {args.window:g} s stay cost, windows every {args.every:g} s")
+          f"(b) {args.window:g} s stay cost, windows every {args.every:g} s; model "
+          f"{'without' if args.calm else 'in'} the fleet's wind estimate"
+          + ("" if args.speed_limit is None else f", V = {args.speed_limit:g} m/s")
+          + ("" if args.min_airspeed is None else
+             f", what-if minimum airspeed {args.min_airspeed:g} m/s"))
     print(f"{'wind m/s':>8} {'turb':>8} {'windows':>8} {'RMS m':>7} {'p50':>6} {'p90':>6} "
           f"{'ratio p10':>9} {'p50':>6} {'p90':>6}")
     try:
@@ -178,7 +267,9 @@ def main(argv: list[str] | None = None) -> int:
                         print(f"prediction_error: {exc}", file=sys.stderr)
                         return 2
                     tel = fly(out / f"w{speed:g}-{turb}-s{seed}", over)
-                    a, b = measure(tel, sc, args.horizon, args.window, args.every)
+                    a, b = measure(tel, sc, args.horizon, args.window, args.every,
+                                   args.calm, args.speed_limit, args.verbose,
+                                   args.min_airspeed)
                     rms += a
                     ratio += b
                 ra = np.array(rms)
