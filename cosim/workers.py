@@ -599,12 +599,13 @@ class FallbackWorker:
         self.lost_at: float | None = None
 
     def submit(self, t: float, positions: np.ndarray, leader: int,
-               pilot_velocity: np.ndarray | None) -> Any:
+               pilot_velocity: np.ndarray | None, wind: np.ndarray | None = None) -> Any:
         if self._inline is not None:
             # run at collection, so that an update submitted while a ticket of the process
             # was still out runs after it: results (and the advisor's clock) keep their order
-            return _Late(self._inline, (t, positions, leader, pilot_velocity))
-        return _Guarded(self, self._primary.submit(t, positions, leader, pilot_velocity), t)
+            return _Late(self._inline, (t, positions, leader, pilot_velocity, wind))
+        return _Guarded(self, self._primary.submit(t, positions, leader, pilot_velocity, wind),
+                        t)
 
     def _lost(self, t: float) -> None:
         if self._inline is None:

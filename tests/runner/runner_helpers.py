@@ -163,10 +163,10 @@ class HangingAdvisor(FakeAdvisor):
         super().__init__(params, path, config)
         self.home = os.getpid()
 
-    def update(self, t, positions, leader, pilot_velocity=None):
+    def update(self, t, positions, leader, pilot_velocity=None, wind=None):
         import os
         import signal
 
         if t >= 3.0 and os.getpid() != self.home:
             os.kill(os.getpid(), signal.SIGSTOP)
-        return super().update(t, positions, leader, pilot_velocity)
+        return super().update(t, positions, leader, pilot_velocity, wind)
