@@ -10,7 +10,7 @@ import numpy as np
 
 from cosim.timing import _engine
 
-__all__ = ["Evaluation", "Mode", "SwitchedSystem"]
+__all__ = ["RK4_STABLE", "Evaluation", "Mode", "SwitchedSystem", "stable_stride"]
 
 
 @dataclass(frozen=True)
@@ -805,6 +805,28 @@ def grid_args(step) -> tuple[float, int, float]:
         # capped: a span beyond any horizon is all fine steps (and round() stays an int64)
         return h, min(round(near / h), 2**52), far
     return step, 0, step
+
+#: h |lambda| up to which RK4 counts as stable here: its stability interval on the negative
+#: real axis ends at 2.785; the margin is for bounds of |lambda| that are not tight.
+RK4_STABLE = 2.5
+
+
+def stable_stride(stride: int, step, stiffness: float) -> int:
+    """A coarse costate's stride (``evaluate(coarse=...)``, ``coarse_costate``) that is stable.
+
+    The coarse costate takes RK4 steps of ``stride`` grid steps; on ``step``'s grid (a number
+    or ``(step, near, far_step)``) where the model's eigenvalues are bounded by ``stiffness``
+    (1/s), the largest even stride <= ``stride`` whose longest costate step H keeps
+    H * stiffness <= RK4_STABLE; 0 (the exact sweep, as stable as the forward pass) when even two
+    grid steps would not. ``stride`` 0 stays 0.
+    """
+    h, _, far = grid_args(_check_step(step))
+    longest = max(h, far)
+    if stride * longest * stiffness <= RK4_STABLE:
+        return stride
+    s = int(RK4_STABLE / (longest * stiffness)) // 2 * 2
+    return s if s >= 2 else 0
+
 
 _NO_PREFIX_T = np.zeros(1)
 _NO_AMODE = np.zeros(1, dtype=np.int64)

@@ -171,3 +171,51 @@ def test_coarse_must_be_0_or_at_least_2():
     for bad in (1, -2, 2.0, True):
         with pytest.raises(ValueError, match="coarse must be 0 or an integer >= 2"):
             system.evaluate([0, 1], [3.0], P.formation_x0(3), 0.0, 10.0, 0.05, coarse=bad)
+
+
+def test_stable_stride_keeps_the_costate_steps_within_rk4s_bound():
+    """The largest even stride whose longest costate step H keeps H r <= 2.5, else 0."""
+    from cosim.timing.system import RK4_STABLE, stable_stride
+
+    assert RK4_STABLE == 2.5
+    assert stable_stride(4, 0.05, 5.8) == 4            # 0.2 s x 5.8 = 1.16
+    assert stable_stride(4, 0.05, 20.0) == 2           # 0.2 s x 20 = 4; 0.1 s x 20 = 2
+    assert stable_stride(8, 0.05, 12.0) == 4           # 0.4 x 12 = 4.8; 0.2 x 12 = 2.4
+    assert stable_stride(4, (0.1, 5.0, 0.3), 4.0) == 2   # the far step binds: 0.6 x 4 = 2.4
+    assert stable_stride(4, (0.1, 5.0, 0.3), 5.4) == 0   # 0.6 x 5.4 > 2.5: the exact sweep
+    assert stable_stride(0, 0.05, 100.0) == 0
+    assert stable_stride(4, 0.05, 0.0) == 4
+    with pytest.raises(ValueError, match="step must be > 0"):
+        stable_stride(4, 0.0, 1.0)
+
+
+def _gershgorin(system_data, ev):
+    """max over the trajectory's nodes of the Jacobian's largest absolute row sum."""
+    jac = P.formation_kernels()["jac"]
+    n = ev.states.shape[1]
+    out = np.empty((n, n))
+    r = 0.0
+    for k in range(ev.modes.size):
+        jac(int(ev.modes[k]), ev.states[k].copy(), float(ev.times[k]), system_data, out)
+        r = max(r, float(np.abs(out).sum(axis=1).max()))
+    return r
+
+
+@pytest.mark.parametrize(("kc", "step"), [(0.5, 0.01), (1.0, 0.02)])
+def test_a_stable_stride_keeps_the_coarse_costate_accurate(kc, step):
+    """A stiff formation (consensus gain 0.5-1, |lambda| up to ~80 1/s): 8 grid steps per
+    costate step are beyond RK4's bound, and at the unit gain the costate grows without
+    bound; stable_stride's choice (the exact sweep when it is 0) stays within 1e-4."""
+    from cosim.timing.system import stable_stride
+
+    data = P.formation_data(kc=kc, spacing=8.0)
+    system = P.formation(3, data=data)
+    ev = system.evaluate([1], [], P.formation_x0(3), 0.0, 20.0, step, order=1)
+    r = _gershgorin(data, ev)
+    assert 8 * step * r > 2.5
+    if kc == 1.0:
+        assert _rel_err(ev, 8)[1] > 1e3
+    s = stable_stride(8, step, r)
+    assert s < 8
+    if s:
+        assert _rel_err(ev, s)[1] < 1e-4
