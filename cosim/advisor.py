@@ -43,11 +43,12 @@ from cosim.formation import (
     _check_positions,
 )
 from cosim.mission import MissionPath
-from cosim.timing.system import _new_frozen, grid_args
+from cosim.timing.system import RK4_STABLE, _new_frozen, grid_args, stable_stride
 
 __all__ = ["Advisor", "AdvisorConfig", "Prediction", "Suggestion"]
 
-#: Grid steps per RK4 step of the coarse costate behind the insertion-gradient seeds.
+#: Grid steps per RK4 step of the coarse costate behind the insertion-gradient seeds (fewer
+#: where the law is stiff: Advisor._choose_step).
 _COARSE_STRIDE = 4
 #: Newton steps take the coarse costate's derivatives (AdvisorConfig.costate_step) once the
 #: candidate's last step was below this, s.
@@ -408,11 +409,13 @@ class Advisor:
         self._h_end = config.step
         self._near_span = math.inf
         self._h_div = 1  # step divisor after a blown-up prediction, until the next pilot action
-        # grid steps per RK4 step of the Newton steps' coarse costate (0: exact), a count fixed
-        # by the configured step: where the step is split (stiff law) the costate's shrinks too
+        # grid steps per RK4 step of the Newton steps' coarse costate (0: exact) at the
+        # configured step, and this tick's (fewer where the law is stiff), and the seeds'
         cs = config.costate_step
         k = 0 if cs is None else int(cs / config.step * (1 + 1e-9)) // 2 * 2
-        self._stride = k if k >= 2 else 0
+        self._stride_cfg = k if k >= 2 else 0
+        self._stride = self._stride_cfg
+        self._seed_stride = _COARSE_STRIDE
         self._now: tuple[int, bool] | None = None  # (best, switch_now) of the last tick
         # (evaluation, node times, insertion gradients there)
         self._ins: tuple[Any, np.ndarray, np.ndarray] | None = None
@@ -478,7 +481,7 @@ class Advisor:
             except ValueError as exc:
                 if "non-finite" not in str(exc) or attempt == 2:
                     raise
-                self._h_div *= 2
+                self._h_div *= 2  # halves the tick's step whatever the stiffness split
                 self._phase = 0  # the failed tick may have moved some candidates: restart
         raise AssertionError("unreachable")
 
@@ -486,25 +489,36 @@ class Advisor:
         """RK4 step of this tick: the configured one, split when the law is stiff here.
 
         Gershgorin's bound r >= |lambda| of the current mode's Jacobian; RK4 is stable for
-        h |lambda| < 2.78 on the real axis, so the step is split until h r <= 2.5.
+        h |lambda| < 2.78 on the real axis, so the step is split until h r <= 2.5
+        (RK4_STABLE), then divided by ``_h_div`` after blown-up predictions. The coarse
+        costates, which step over several grid steps, take as many as keep their steps within
+        the same bound (else, and after a blown-up prediction, the exact sweep).
         """
         assert self.model is not None
         c = self.config
         r = self.model.stiffness(self._current_mode(leader, pilot), x, t)
-        split = max(1, math.ceil(r * c.step / 2.5))
-        div = max(split, self._h_div)
+        split = max(1, math.ceil(r * c.step / RK4_STABLE))
+        div = split * self._h_div
         self._h = c.step / div
         self._grid = self._h_end = self._h
         self._near_span = math.inf   # the fine part of this tick's grid, s
         if c.far_step is not None and c.far_step > c.step:
             # beyond `near` the coarser step, as far as RK4 is stable there
             far = c.far_step / div
-            if r * far > 2.5:
-                far = max(2.5 / r, self._h)
+            if r * far > RK4_STABLE:
+                far = max(RK4_STABLE / r, self._h)
             if far > self._h:
                 self._grid = (self._h, c.near, far)
                 self._h_end = far
                 self._near_span = grid_args(self._grid)[1] * self._h
+        if self._h_div == 1:
+            self._stride = stable_stride(self._stride_cfg, self._h, r)
+            self._seed_stride = stable_stride(_COARSE_STRIDE, self._h, r)
+        else:
+            # a prediction blew up although r bounded the law at x: it is stiffer further on
+            # (e.g. a saturated law that settles into its steep part); the exact costate is
+            # as stable as the forward pass
+            self._stride = self._seed_stride = 0
         # every evaluation of this tick starts at t on this grid
         self.model.tabulate_path(t, t + c.window, self._grid)
 
@@ -710,12 +724,18 @@ class Advisor:
 
         The costate is ``ev.coarse_costate(_COARSE_STRIDE)``: RK4 of the costate equation over
         4 grid steps (0.2 s at the default step), within about 1e-5 (relative) of the exact
-        discrete sweep's values at a fifth of its cost. It only places seeds and decides
-        re-seeding; the Newton steps use the exact derivatives.
+        discrete sweep's values at a fifth of its cost; over fewer grid steps where the law is
+        stiff, and the exact sweep where even two would not be stable (``_seed_stride``). It
+        only places seeds and decides re-seeding; the Newton steps use the exact derivatives.
         """
         assert self.model is not None
         if self._ins is None or self._ins[0] is not ev:
-            idx, lam = ev.coarse_costate(_COARSE_STRIDE)
+            if self._seed_stride:
+                idx, lam = ev.coarse_costate(self._seed_stride)
+            else:
+                lam = self._system.evaluate(ev.sequence, [], ev.x0, ev.t0, ev.tf, ev.step,
+                                            order=1).costate
+                idx = np.arange(ev.times.size)
             times = ev.times[idx]
             self._ins = (ev, times, self.model.insertion_gradients(ev.sequence[0], times,
                                                                    ev.states[idx], lam))
