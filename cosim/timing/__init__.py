@@ -57,16 +57,10 @@ non-finite numbers) and non-finite state/cost/costate during integration (the me
 time) raise ValueError. Non-convergence is reported in the result, not raised.
 """
 
-from cosim.timing.optimize import (
-    NewtonStep,
-    OptimizeResult,
-    RecedingHorizonTracker,
-    TrackerUpdate,
-    newton_direction,
-    newton_step,
-    optimize,
-)
+from cosim.timing.direction import newton_direction
+from cosim.timing.optimize import NewtonStep, OptimizeResult, newton_step, optimize
 from cosim.timing.system import Evaluation, Mode, SwitchedSystem
+from cosim.timing.tracker import RecedingHorizonTracker, TrackerUpdate
 
 __all__ = [
     "Evaluation",

@@ -1,193 +1,22 @@
-"""Switched systems, their evaluation (cost, gradient, Hessian) and the evaluation record."""
+"""Switched systems and their evaluation (cost, gradient, Hessian).
+
+The records it returns live in cosim.timing.evaluation, the step argument's rules in
+cosim.timing.grid (both re-exported here).
+"""
 
 from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
 
 import numpy as np
 
 from cosim.timing import _engine
+from cosim.timing.adapters import python_kernels
+from cosim.timing.evaluation import Evaluation, Mode, _new_frozen
+from cosim.timing.grid import RK4_STABLE, _check_step, grid_args, stable_stride
 
-__all__ = ["RK4_STABLE", "Evaluation", "Mode", "SwitchedSystem", "stable_stride"]
-
-
-@dataclass(frozen=True)
-class Mode:
-    """One mode of a switched system, dx/dt = f(x, t).
-
-    Parameters
-    ----------
-    f : callable
-        ``f(x, t) -> (n,)``, the vector field.
-    dfdx : callable
-        ``dfdx(x, t) -> (n, n)``, its Jacobian.
-    fxx : callable, optional
-        ``fxx(x, t, lam, u, v) -> float``, the contraction ``lam . f_xx[u, v]`` (all (n,)).
-        Without it the engine takes a central difference of ``dfdx``.
-    ft : callable, optional
-        ``ft(x, t) -> (n,)``, the partial derivative in t. Without it: a central difference of f.
-    vjp : callable, optional
-        ``vjp(x, t, v) -> (n,)``, the vector-Jacobian product ``v . dfdx(x, t)``; the costate
-        sweep uses it instead of forming Jacobians (when every mode gives one).
-    """
-
-    f: Callable
-    dfdx: Callable
-    fxx: Callable | None = None
-    ft: Callable | None = None
-    vjp: Callable | None = None
-
-    def __post_init__(self):
-        for name in ("f", "dfdx"):
-            if not callable(getattr(self, name)):
-                raise ValueError(f"Mode.{name} must be callable")
-        for name in ("fxx", "ft", "vjp"):
-            v = getattr(self, name)
-            if v is not None and not callable(v):
-                raise ValueError(f"Mode.{name} must be callable or None")
-
-
-@dataclass(frozen=True, eq=False)
-class Evaluation:
-    """Cost and derivatives of one switching-time vector (returned by ``SwitchedSystem.evaluate``).
-
-    Attributes
-    ----------
-    cost : float
-        J(tau), the integral of L over [t0, tf].
-    gradient : ndarray (M,) or None
-        dJ/dtau (None when not requested).
-    hessian : ndarray (M, M) or None
-        d2J/dtau2 (None when not requested).
-    times : ndarray (K+1,)
-        Grid nodes, s; every switching time is a node.
-    states : ndarray (K+1, n)
-        x at the nodes.
-    costate : ndarray (K+1, n) or None
-        lam at the nodes (with the exact gradient; None with ``coarse`` derivatives).
-    modes : ndarray (K,) of int
-        Mode active on each grid step.
-    sequence, tau, x0, t0, tf, step
-        The inputs (``step`` a float or ``(step, near, far_step)``).
-    """
-
-    cost: float
-    gradient: np.ndarray | None
-    hessian: np.ndarray | None
-    times: np.ndarray
-    states: np.ndarray
-    _costate: np.ndarray | None = field(repr=False)
-    modes: np.ndarray
-    sequence: tuple[int, ...]
-    tau: np.ndarray
-    x0: np.ndarray
-    t0: float
-    tf: float
-    step: float | tuple[float, float, float]
-    _system: SwitchedSystem = field(repr=False)
-    # (j_lo, data): the costate sweep stopped at node j_lo (the first switching time); the rows
-    # before it are computed on first access, with the model data as it was at evaluation.
-    _head: tuple | None = field(default=None, repr=False)
-    # Running cost at the nodes (K+1,) and the model data's bytes at evaluation, for a
-    # single-mode evaluation: what a later evaluation needs to share its forward prefix.
-    _running: np.ndarray | None = field(default=None, repr=False)
-    _data: bytes | None = field(default=None, repr=False)
-
-    @property
-    def costate(self) -> np.ndarray | None:
-        """lam at the nodes, (K+1, n) (None without the exact gradient)."""
-        if self._head is not None:
-            j_lo, data = self._head
-            lam = self._costate
-            eng = self._system._engine(self.states.shape[1])
-            args = (data, self.times, self.modes, j_lo, self.states, lam)
-            if self._system._compiled:  # numba code does not consult numpy's error state
-                status, t_bad = eng.costate_head(*args)
-            else:
-                with np.errstate(all="ignore"):
-                    status, t_bad = eng.costate_head(*args)
-            if status:
-                raise ValueError(f"non-finite costate during integration at t = {t_bad:.9g} s")
-            object.__setattr__(self, "_head", None)
-        return self._costate
-
-    def coarse_costate(self, stride: int = 4) -> tuple[np.ndarray, np.ndarray]:
-        """The costate at about every ``stride``-th node, without the exact sweep.
-
-        RK4 of the costate equation (paper eq. 5) backwards over ``stride`` grid steps at a
-        time, on this trajectory's nodes: about half a Jacobian per grid step instead of the
-        four of ``order >= 1``, error O((stride * step)^4) against :attr:`costate` (which is
-        the exact derivative of the computed cost). For first-order tests such as where an
-        insertion gradient is negative, not for Newton steps. A single-mode evaluation, any
-        order.
-
-        Returns
-        -------
-        (idx, lam) : (k,) int node indices, ascending from 0 to K; (k, n) lam there.
-        """
-        if self._data is None:
-            raise ValueError("coarse_costate needs a single-mode evaluation")
-        if isinstance(stride, bool) or not isinstance(stride, int) or stride < 2:
-            raise ValueError(f"coarse_costate: stride must be an integer >= 2, got {stride!r}")
-        K = self.times.shape[0] - 1
-        n = self.states.shape[1]
-        idx = np.empty(K + 1, dtype=np.int64)
-        lam = np.empty((K + 1, n))
-        data = np.frombuffer(self._data, dtype=np.float64).copy()
-        eng = self._system._engine(n)
-        args = (data, self.times, self.modes, K, self.states, stride, idx, lam, 0, _NO_AN,
-                _NO_AN[0], _NO_AMODE, False)
-        if self._system._compiled:  # numba code does not consult numpy's error state
-            cnt, status, t_bad = eng.costate_coarse(*args)
-        else:
-            with np.errstate(all="ignore"):
-                cnt, status, t_bad = eng.costate_coarse(*args)
-        if status:
-            raise ValueError(f"non-finite costate during integration at t = {t_bad:.9g} s")
-        return idx[:cnt][::-1].copy(), lam[:cnt][::-1].copy()
-
-    def insertion_gradient(self, mode: int) -> np.ndarray:
-        """Mode-insertion gradient d(s) = lam(s) (f_mode - f_c)(x(s), s) at the grid nodes.
-
-        Negative values mark times where inserting ``mode`` for a short while into the running
-        mode c lowers the cost. Needs the costate (evaluate with ``order >= 1``).
-
-        Returns
-        -------
-        ndarray (K+1,), at ``self.times``.
-        """
-        if self.costate is None:
-            raise ValueError("insertion_gradient needs the costate: evaluate with order >= 1")
-        return self._system._insertion(self, mode)
-
-    def best_insertion(self, mode: int) -> tuple[float, float]:
-        """(s, d(s)) at the minimum of the insertion gradient of ``mode`` over the horizon."""
-        d = self.insertion_gradient(mode)
-        k = int(np.argmin(d))
-        return float(self.times[k]), float(d[k])
-
-
-def _new_frozen(cls, fields: dict):
-    """``cls(**fields)`` for a frozen dataclass without ``__post_init__``, built without its
-    generated ``__init__``, which sets each field through ``object.__setattr__`` (2.6 us for
-    Evaluation's 17 fields against 0.5 us; the on-line loop builds three records per update).
-    For this package's own records, whose values are checked already: ``fields`` names every
-    field, defaults included (tests compare the result with ``cls(**fields)``)."""
-    obj = object.__new__(cls)
-    obj.__dict__.update(fields)
-    return obj
-
-
-def _as_vector_fn(fn, n, what):
-    def call(x, t, *args):
-        v = np.asarray(fn(x, t, *args), dtype=float)
-        if v.shape != (n,):
-            raise ValueError(f"{what} returned shape {v.shape}, expected ({n},)")
-        return v
-
-    return call
+__all__ = ["RK4_STABLE", "Evaluation", "Mode", "SwitchedSystem", "grid_args", "stable_stride"]
 
 
 class SwitchedSystem:
@@ -339,86 +168,9 @@ class SwitchedSystem:
             if self._compiled:
                 self._bound = _engine.bind_compiled(self._kernels)
             else:
-                self._bound = _engine.bind_python(self._adapters(n))
+                self._bound = _engine.bind_python(python_kernels(self.modes, self._py, n))
             self._bound_n = n
         return self._bound
-
-    def _adapters(self, n: int) -> dict:
-        modes = self.modes
-        L, Lx, Lxx = self._py
-        fs = [_as_vector_fn(m.f, n, f"mode {i} f") for i, m in enumerate(modes)]
-
-        def rhs(mode, x, t, data, out):
-            out[:] = fs[mode](x, t)
-
-        def jac(mode, x, t, data, out):
-            v = np.asarray(modes[mode].dfdx(x, t), dtype=float)
-            if v.shape != (n, n):
-                raise ValueError(f"mode {mode} dfdx returned shape {v.shape}, expected ({n}, {n})")
-            out[:, :] = v
-
-        def cost(x, t, data):
-            return float(L(x, t))
-
-        lx = _as_vector_fn(Lx, n, "cost_grad")
-
-        def cost_grad(x, t, data, out):
-            out[:] = lx(x, t)
-
-        if Lxx is not None:
-
-            def cost_hess(x, t, data, out):
-                v = np.asarray(Lxx(x, t), dtype=float)
-                if v.shape != (n, n):
-                    raise ValueError(f"cost_hess returned shape {v.shape}, expected ({n}, {n})")
-                out[:, :] = v
-
-        else:
-
-            def cost_hess(x, t, data, out):
-                # Central difference of L_x, symmetrised.
-                scale = _engine.FD_REL * max(1.0, float(np.max(np.abs(x))))
-                for k in range(n):
-                    xp = np.array(x, dtype=float)
-                    xp[k] += scale
-                    gp = lx(xp, t)
-                    xp[k] -= 2 * scale
-                    gm = lx(xp, t)
-                    out[:, k] = (gp - gm) / (2 * scale)
-                out[:, :] = 0.5 * (out + out.T)
-
-        has_fxx = all(m.fxx is not None for m in modes)
-        has_ft = all(m.ft is not None for m in modes)
-        has_vjp = all(m.vjp is not None for m in modes)
-        vjps = [_as_vector_fn(m.vjp, n, f"mode {i} vjp") if m.vjp else None
-                for i, m in enumerate(modes)]
-
-        def vjp(mode, x, t, data, v, out):
-            out[:] = vjps[mode](x, t, v)
-
-        def fxx(mode, x, t, data, lam, u, v):
-            return float(modes[mode].fxx(x, t, lam, u, v))
-
-        ftv = [
-            _as_vector_fn(m.ft, n, f"mode {i} ft") if m.ft else None for i, m in enumerate(modes)
-        ]
-
-        def ft(mode, x, t, data, out):
-            out[:] = ftv[mode](x, t)
-
-        return {
-            "rhs": rhs,
-            "jac": jac,
-            "cost": cost,
-            "cost_grad": cost_grad,
-            "cost_hess": cost_hess,
-            "fxx": fxx,
-            "ft": ft,
-            "vjp": vjp,
-            "HAS_FXX": has_fxx,
-            "HAS_FT": has_ft,
-            "HAS_VJP": has_vjp,
-        }
 
     # -- validation ------------------------------------------------------------------------
 
@@ -775,62 +527,7 @@ _MAX_STORED_JACOBIAN_ENTRIES = 4_000_000  # 32 MB of float64
 _FAST_REALS = frozenset({float, int, np.float64})  # t0, tf, step types check's fast path takes
 
 
-def _check_step(step) -> float | tuple[float, float, float]:
-    """A step argument, validated: a number > 0, or (step, near, far_step)."""
-    def num(v, what, zero_ok=False):
-        if not isinstance(v, (int, float, np.integer, np.floating)) or isinstance(v, bool) \
-                or not math.isfinite(v):
-            raise ValueError(f"{what} must be a finite number, got {v!r}")
-        if not (v >= 0 if zero_ok else v > 0):
-            raise ValueError(f"{what} must be {'>= 0' if zero_ok else '> 0'}, got {float(v)}")
-        return float(v)
-
-    if isinstance(step, tuple | list):
-        if len(step) != 3:
-            raise ValueError(f"step must be a number or (step, near, far_step), got {step!r}")
-        h, near, far = (num(step[0], "step"), num(step[1], "step's near span", True),
-                        num(step[2], "far_step"))
-        if far < h:   # the grid's buffers are sized for steps of at least h
-            raise ValueError(f"far_step must be >= step ({h}), got {far}")
-        return h, near, far
-    return num(step, "step")
-
-
-def grid_args(step) -> tuple[float, int, float]:
-    """(step, k1, far) of the engine's grid for a validated step argument: a number h is
-    (h, 0, h), one step throughout; (h, near, far_step) is h up to round(near / h) steps
-    from t0, far_step beyond."""
-    if type(step) is tuple:
-        h, near, far = step
-        # capped: a span beyond any horizon is all fine steps (and round() stays an int64)
-        return h, min(round(near / h), 2**52), far
-    return step, 0, step
-
-#: h |lambda| up to which RK4 counts as stable here: its stability interval on the negative
-#: real axis ends at 2.785; the margin is for bounds of |lambda| that are not tight.
-RK4_STABLE = 2.5
-
-
-def stable_stride(stride: int, step, stiffness: float) -> int:
-    """A coarse costate's stride (``evaluate(coarse=...)``, ``coarse_costate``) that is stable.
-
-    The coarse costate takes RK4 steps of ``stride`` grid steps; on ``step``'s grid (a number
-    or ``(step, near, far_step)``) where the model's eigenvalues are bounded by ``stiffness``
-    (1/s), the largest even stride <= ``stride`` whose longest costate step H keeps
-    H * stiffness <= RK4_STABLE; 0 (the exact sweep, as stable as the forward pass) when even two
-    grid steps would not. ``stride`` 0 stays 0.
-    """
-    h, _, far = grid_args(_check_step(step))
-    longest = max(h, far)
-    if stride * longest * stiffness <= RK4_STABLE:
-        return stride
-    s = int(RK4_STABLE / (longest * stiffness)) // 2 * 2
-    return s if s >= 2 else 0
-
-
 _NO_PREFIX_T = np.zeros(1)
-_NO_AMODE = np.zeros(1, dtype=np.int64)
-_NO_AN = np.zeros((1, 1, 1))  # typed stand-ins: coarse_costate keeps no Jacobians
 _NO_PREFIX_X: dict = {}
 
 
