@@ -55,8 +55,11 @@ def stable_stride(stride: int, step, stiffness: float) -> int:
     H * stiffness <= RK4_STABLE; 0 (the exact sweep, as stable as the forward pass) when even two
     grid steps would not. ``stride`` 0 stays 0.
     """
-    h, _, far = grid_args(_check_step(step))
-    longest = max(h, far)
+    if type(step) is float and 0.0 < step < math.inf:  # the on-line case: no tuple to check
+        longest = step
+    else:
+        h, _, far = grid_args(_check_step(step))
+        longest = max(h, far)
     if stride * longest * stiffness <= RK4_STABLE:
         return stride
     s = int(RK4_STABLE / (longest * stiffness)) // 2 * 2
