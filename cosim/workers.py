@@ -327,7 +327,7 @@ def warm_advisor(advisor: Any, t: float, positions: np.ndarray, leader: int) -> 
 def _encode_reply(out: tuple, to_plain: Callable[[Any], tuple | None]) -> bytes:
     """The child's reply ``("ok", suggestion)`` or ``("err", exception)`` as bytes: b"M" and
     marshal's format of the suggestion's wire form ``to_plain(suggestion)``
-    (cosim.advisor._to_plain) when it has one, else b"P" and a pickle."""
+    (cosim.advice._to_plain) when it has one, else b"P" and a pickle."""
     kind, value = out
     if kind == "ok":
         try:
@@ -345,7 +345,7 @@ def _encode_reply(out: tuple, to_plain: Callable[[Any], tuple | None]) -> bytes:
 
 def _decode_reply(data, from_plain: Callable[[tuple], Any]) -> tuple:
     """``(kind, value)`` from _encode_reply's bytes (or a buffer holding them);
-    ``from_plain`` is cosim.advisor._from_plain."""
+    ``from_plain`` is cosim.advice._from_plain."""
     mv = memoryview(data)
     if mv[0] == 77:   # b"M"
         return "ok", from_plain(marshal.loads(mv[1:]))
@@ -359,7 +359,7 @@ def _advisor_process(blob, flags_raw, req_raw, reply_raw, wake_rx, wake_tx, data
     import os
     import signal
 
-    from cosim.advisor import _to_plain
+    from cosim.advice import _to_plain
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)   # Ctrl-C is the simulation's to handle
     flags = np.frombuffer(flags_raw, dtype=np.int64)
@@ -439,7 +439,7 @@ class AdvisorProcess:
         import multiprocessing
         import signal
 
-        from cosim.advisor import _from_plain
+        from cosim.advice import _from_plain
 
         self._rebuild = _from_plain
         try:

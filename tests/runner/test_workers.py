@@ -36,7 +36,7 @@ def _advisor_threads() -> list[threading.Thread]:
 
 
 def test_replies_travel_as_marshal_or_pickle_and_come_back_equal():
-    from cosim.advisor import Prediction, Suggestion, _from_plain, _to_plain
+    from cosim.advice import Prediction, Suggestion, _from_plain, _to_plain
 
     def reply(**kw):
         base = dict(t=1.5, leader=2, pilot_flown=False, best=3, switch_in=0.25,
