@@ -12,7 +12,7 @@ from cosim.formation.layout import _N
 from cosim.formation.table import _path_at
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(nogil=True, inline="always")
 def _centroid_error(x, t, data):
     n = int(data[_N])
     cx = 0.0

@@ -15,7 +15,7 @@ from cosim.formation.saturation import _sat_factor, _sat_second
 from cosim.formation.table import _path_at
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(nogil=True, inline="always")
 def _fxx_impl(mode, x, t, data, lam, u, v, sat):
     n = int(data[_N])
     leader = mode if mode < n else mode - n

@@ -14,7 +14,7 @@ from cosim.formation.layout import _FF, _K, _KC, _KP, _N, _PVE, _PVN, _VMAX, _WE
 from cosim.formation.table import _path_at
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(nogil=True, inline="always")
 def _insertion_impl(cur, data, T, X, LAM, out, sat):
     n = int(data[_N])
     leader = cur if cur < n else cur - n
@@ -73,14 +73,14 @@ def _insertion_impl(cur, data, T, X, LAM, out, sat):
                 out[q, j] = tj0 + tj1 + tl0 + tl1
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(nogil=True, inline="always")
 def _ff_follower(raw, i, lve, lvn, sat, vmax, we, wn):
     """Follower i's velocity given c times its leader's, as :func:`_rhs_impl` forms it."""
     ux, uy, _, _, _ = _sat_command(raw[i, 0] + lve, raw[i, 1] + lvn, we, wn, vmax, sat)
     return ux, uy
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(nogil=True, inline="always")
 def _insertion_ff_node(q, leader, autonomous, ce, cn, raw, lead, LAM, out, n, ff, sat, vmax,
                        we, wn):
     """Row q of the insertion gradients with the leader feed-forward: every follower's row

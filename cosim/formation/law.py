@@ -20,7 +20,7 @@ from cosim.formation.saturation import _sat_factor
 from cosim.formation.table import _path_at
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(nogil=True, inline="always")
 def _follower_sum(x, i, n, k):
     xi = x[2 * i]
     yi = x[2 * i + 1]
@@ -36,7 +36,7 @@ def _follower_sum(x, i, n, k):
     return ax, ay
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(nogil=True, inline="always")
 def _sat_command(ux, uy, we, wn, vmax, sat):
     """The ground velocity flown for a commanded ground velocity u in the wind w:
     (w + sat(u - w), and S = d sat/du at u - w as s00, s01, s11, symmetric): the speed limit
@@ -50,7 +50,7 @@ def _sat_command(ux, uy, we, wn, vmax, sat):
     return ux, uy, 1.0, 0.0, 1.0
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(nogil=True, inline="always")
 def _leader_command(x, la, t, data, sat):
     """The autonomous leader's velocity w + sat(k_p (p(t) - x_l) - w) and its S
     (:func:`_sat_command`); ``la`` = 2 (leader's index)."""
@@ -60,7 +60,7 @@ def _leader_command(x, la, t, data, sat):
                         data[_VMAX], sat)
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(nogil=True, inline="always")
 def _rhs_impl(mode, x, t, data, out, sat):
     n = int(data[_N])
     leader = mode if mode < n else mode - n
@@ -114,7 +114,7 @@ def _rhs_impl(mode, x, t, data, out, sat):
         out[2 * i], out[2 * i + 1], _, _, _ = _sat_command(ux, uy, we, wn, vmax, sat)
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(nogil=True, inline="always")
 def _jac_impl(mode, x, t, data, out, sat):
     n = int(data[_N])
     leader = mode if mode < n else mode - n
@@ -206,7 +206,7 @@ def _jac_impl(mode, x, t, data, out, sat):
                 out[a + 1, q] = s01 * r0 + s11 * r1
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(nogil=True, inline="always")
 def _vjp_impl(mode, x, t, data, v, out, sat):
     n = int(data[_N])
     leader = mode if mode < n else mode - n
@@ -316,7 +316,7 @@ def _vjp_impl(mode, x, t, data, v, out, sat):
         out[la + 1] -= kp * (s01 * ve + s11 * vn)
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(nogil=True, inline="always")
 def _ft_impl(mode, x, t, data, out, sat):
     n = int(data[_N])
     out[:] = 0.0
@@ -368,7 +368,7 @@ def _ft_impl(mode, x, t, data, out, sat):
             out[2 * i + 1] = fn
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(nogil=True, inline="always")
 def _rk4_impl(mode, x, t, h, nsteps, data, k1, k2, k3, k4, tmp, sat):
     m = x.shape[0]
     for _ in range(nsteps):

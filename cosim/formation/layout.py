@@ -1,5 +1,10 @@
 """Layout of the formation kernels' ``data`` array (FormationModel.data), in one place.
 
+numba compiles these slots into every function that reads them, and its cache checks only
+the file a function is defined in: so the helpers that read them are not cached on their own
+(``njit`` without ``cache=True``: they are inlined into the kernels, which
+cosim.formation.kernels compiles under a digest that includes this file).
+
 ``[N, k, k_p, k_c, speed_limit (0 = off), v_pilot_e, v_pilot_n, feed_forward, wind_e, wind_n,
 <MissionPath.data>, <path table>]`` (the path table: :mod:`cosim.formation.table`).
 """

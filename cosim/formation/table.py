@@ -18,13 +18,13 @@ from cosim.mission import _HEADER, _ROW, path_state
 from cosim.timing import _engine
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(nogil=True, inline="always")
 def _table_at(data):
     """Index of the path table in the kernels' data array (right after the path)."""
     return _OFF + _HEADER + _ROW * int(data[_OFF])
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(nogil=True, inline="always")
 def _table_index(data, tb, t):
     """The table slot of time t: 2 k for the grid's node k, 2 k - 1 for the midpoint of the
     step ending there (an index; whether the slot holds t is the caller's test)."""
@@ -33,7 +33,7 @@ def _table_index(data, tb, t):
     return int(data[tb + 6]) + int((t - data[tb + 4]) * data[tb + 5] + 0.5)
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(nogil=True, inline="always")
 def _path_at(data, t):
     """path_state(data, _OFF, t), from the grid's table when t is one of its times exactly
     (the same numbers: the table holds path_state's), else computed."""
@@ -47,7 +47,7 @@ def _path_at(data, t):
     return path_state(data, _OFF, t)
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(nogil=True, inline="always")
 def _table_put(data, tb, cap, t):
     """Enter p(t) at its slot (_table_index) when that slot is free and in the table; returns
     the index, or -1."""
@@ -62,8 +62,8 @@ def _table_put(data, tb, cap, t):
 
 # The engine's walk of its grid (templates it compiles into its own kernels), compiled here
 # for the table's fill.
-_base_steps = njit(cache=True, nogil=True, inline="always")(_engine._base_steps)
-_base_node = njit(cache=True, nogil=True, inline="always")(_engine._base_node)
+_base_steps = njit(nogil=True, inline="always")(_engine._base_steps)
+_base_node = njit(nogil=True, inline="always")(_engine._base_node)
 
 
 def _tabulate(data, t0, tf, step, k1, far):
