@@ -246,8 +246,9 @@ class Advisor:
                 self._h_end = far
                 self._near_span = grid_args(self._grid)[1] * self._h
         if self._h_div == 1:
-            self._stride = stable_stride(self._stride_cfg, self._h, r)
-            self._seed_stride = stable_stride(_COARSE_STRIDE, self._h, r)
+            # on the whole grid: beyond `near` a stride of far steps must be stable too
+            self._stride = stable_stride(self._stride_cfg, self._grid, r)
+            self._seed_stride = stable_stride(_COARSE_STRIDE, self._grid, r)
         else:
             # a prediction blew up although r bounded the law at x: it is stiffer further on
             # (e.g. a saturated law that settles into its steep part); the exact costate is
