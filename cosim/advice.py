@@ -83,6 +83,11 @@ class AdvisorConfig:
         formation by aircraft that cannot turn on the spot). A candidate then pays only when
         it saves more than its changes cost, and a two-switch sequence only when its second
         change pays for itself. 0: the paper's cost.
+    max_wind : float or None
+        The advisor gives advice only in a wind estimate up to this, m/s (> 0): in a stronger
+        one it says "no advice" (:attr:`Suggestion.withheld`; no best vehicle, no "switch
+        now"), where campaigns show that its advice, followed, costs more than it saves
+        (README). None: advice in any wind.
     """
 
     window: float = 30.0
@@ -101,6 +106,7 @@ class AdvisorConfig:
     far_step: float | None = None
     near: float = 5.0
     switch_cost: float = 0.0
+    max_wind: float | None = None
 
     def __post_init__(self) -> None:
         def num(name: str, lo: float, hi: float = math.inf, lo_open: bool = True) -> None:
@@ -140,6 +146,8 @@ class AdvisorConfig:
                                  f"{self.far_step!r}")
         num("near", 0.0, lo_open=False)
         num("switch_cost", 0.0, lo_open=False)
+        if self.max_wind is not None:
+            num("max_wind", 0.0)
 
 
 @dataclass(frozen=True)
@@ -208,6 +216,10 @@ class Suggestion:
         Leader ids of the best sequence found for each candidate, e.g. (1, 3) or (1, 3, 1).
     converged : bool
         Every candidate's last step was below ``tol``.
+    withheld : str or None
+        Why the advisor gives no advice at this tick ("no advice: wind 6.1 m/s above 4 m/s",
+        ``AdvisorConfig.max_wind``): then ``best`` is None and ``switch_now`` False while the
+        merits are still computed; None when it advises.
     step : float
         RK4 step of this tick's predictions, s: ``config.step``, or a fraction of it where the
         follower law is stiff (vehicles far apart) or a prediction blew up (with
@@ -232,6 +244,7 @@ class Suggestion:
     sequences: dict[int, tuple[int, ...]] = field(default_factory=dict)
     converged: bool = False
     step: float = 0.0
+    withheld: str | None = None
 
     def __reduce__(self):
         # Pickled as its field values, rebuilt without the generated __init__: the runner's

@@ -153,6 +153,7 @@ class Advisor:
         self._ins: tuple[Any, np.ndarray, np.ndarray] | None = None
         self._end: tuple[Any, np.ndarray] | None = None  # (ev, curvature at tf per mode)
         self._picks: dict[tuple[int, int], np.ndarray] = {}  # prediction node indices
+        self._wind = (0.0, 0.0)  # the wind of this tick's model (east, north), m/s
 
     # -- public ----------------------------------------------------------------------------
 
@@ -413,7 +414,9 @@ class Advisor:
         leader = _check_leader(leader, n, "Advisor")
         v = _check_pilot(pilot_velocity, "Advisor")
         self.model.set_pilot_velocity(v)
-        self.model.set_wind(self.params.wind if wind is None else wind)
+        w = self.params.wind if wind is None else wind
+        self.model.set_wind(w)   # validates it
+        self._wind = (float(w[0]), float(w[1]))
         return p.ravel().copy(), leader, v is not None
 
     def _current_mode(self, leader: int, pilot: bool) -> int:
@@ -569,6 +572,13 @@ class Advisor:
         if best is not None and prev in taus and prev != best and \
                 merits[prev] >= 0.95 * merits[best] and merits[prev] > tiny:
             best = prev
+        withheld = None
+        if c.max_wind is not None and best is not None:
+            we, wn = self._wind
+            w = math.hypot(we, wn)
+            if w > c.max_wind:
+                withheld = f"no advice: wind {w:.1f} m/s above {c.max_wind:g} m/s"
+                best = None
         switch_in = None if best is None else max(0.0, taus[best] - t)
         now = False
         if best is not None and not pilot and best_by_target[best].step_norm <= c.tol:
@@ -586,7 +596,7 @@ class Advisor:
             "stay_cost": float(stay_cost), "candidate_costs": costs, "phase": phase,
             "iterations": iterations, "compute_time": time.perf_counter() - t_start,
             "predictions": preds, "window": (lo, hi), "sequences": seqs,
-            "converged": converged, "step": self._h,
+            "converged": converged, "step": self._h, "withheld": withheld,
         })
 
     def _predictions(self, stay: Any, best_by_target: dict[int, _Seq],

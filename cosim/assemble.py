@@ -188,7 +188,7 @@ def assemble(sc: Scenario, *, predictions: bool = False) -> Components:
                                 threshold=a.merit_threshold, hysteresis=a.hysteresis,
                                 max_switches=a.switches, min_window=a.min_window_s,
                                 far_step=a.far_step_s, near=a.near_s,
-                                switch_cost=a.switch_cost_m2s,
+                                switch_cost=a.switch_cost_m2s, max_wind=a.max_wind_mps,
                                 prediction_step=AdvisorConfig.prediction_step if predictions
                                 else None)
         except ValueError as exc:

@@ -222,6 +222,9 @@ class AdvisorSection(_Section):
         "the advisor's prediction model: 'fleet', the law the vehicles are commanded with "
         "(feed-forward, speed limit); 'paper', the paper's law alone (no feed-forward or "
         "saturation), a baseline for campaigns"))
+    max_wind_mps: float | None = Field(None, gt=0.0, le=40.0, description=(
+        "advice only in a wind estimate up to this, m/s; in a stronger one the advisor says "
+        "'no advice' (unset: advice in any wind; docs/advisor.md)"))
     switch_cost_m2s: float = Field(0.0, ge=0.0, le=1e9, description=(
         "price of one leader change in the advisor's cost, m^2 s: a candidate must save more "
         "than its changes cost (0 = the paper's cost; docs/advisor.md)"))

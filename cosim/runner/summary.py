@@ -57,7 +57,7 @@ def suggestion_text(s: Any) -> str:
         return ""
     best = getattr(s, "best", None)
     if best is None:
-        return "stay"
+        return getattr(s, "withheld", None) or "stay"
     if getattr(s, "switch_now", False):
         return f"switch to {best} now"
     return f"switch to {best} in {num(getattr(s, 'switch_in', None)):.1f} s"

@@ -251,3 +251,25 @@ def test_a_second_change_must_pay_for_itself():
     assert dear.sequences[3] == (2, 3)
     assert dear.candidate_costs[3] == pytest.approx(one.candidate_costs[3] + 2.0 * gain,
                                                     rel=1e-9)
+
+
+def test_above_its_wind_limit_the_advisor_says_no_advice():
+    """max_wind: in a stronger wind estimate the advisor withholds (no best, no "switch now",
+    a reason), with the merits it computed all the same; in a lighter one it advises as
+    without the limit, bit for bit."""
+    params = FormationParams(speed_limit=30.0, feed_forward=0.6)
+    fleet = _settled_fleet(params)
+
+    def solve(max_wind, wind):
+        cfg = AdvisorConfig(window=30.0, step=0.05, rate=10.0, max_wind=max_wind)
+        return Advisor(params, STRAIGHT, cfg).solve(fleet.t, fleet.positions, 2, wind=wind)
+
+    free = solve(None, (3.0, -4.0))          # 5 m/s
+    assert free.best is not None and free.withheld is None
+    held = solve(4.0, (3.0, -4.0))
+    assert held.best is None and not held.switch_now and held.switch_in is None
+    assert held.withheld == "no advice: wind 5.0 m/s above 4 m/s"
+    assert held.merits == free.merits and held.tau == free.tau
+    light = solve(6.0, (3.0, -4.0))
+    assert (light.best, light.switch_now, light.merits, light.withheld) == (
+        free.best, free.switch_now, free.merits, None)
