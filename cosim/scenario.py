@@ -85,6 +85,11 @@ def _auto_is_unset(v: Any) -> Any:
     return None if v == "auto" else v
 
 
+def _off_is_unset(v: Any) -> Any:
+    # "off" spells out the unset wind limit of the advice in a resolved scenario (dump_toml)
+    return None if v == "off" else v
+
+
 #: Every ENU coordinate (waypoints, areas of interest, start positions) lies within this of the
 #: origin, m: the terrain is flat and the frame a tangent plane about the origin (200 km out,
 #: the earth's surface is 3.1 km below that plane).
@@ -222,9 +227,11 @@ class AdvisorSection(_Section):
         "the advisor's prediction model: 'fleet', the law the vehicles are commanded with "
         "(feed-forward, speed limit); 'paper', the paper's law alone (no feed-forward or "
         "saturation), a baseline for campaigns"))
-    max_wind_mps: float | None = Field(None, gt=0.0, le=40.0, description=(
-        "advice only in a wind estimate up to this, m/s; in a stronger one the advisor says "
-        "'no advice' (unset: advice in any wind; docs/advisor.md)"))
+    max_wind_mps: Annotated[float | None, BeforeValidator(_off_is_unset)] = Field(
+        None, gt=0.0, le=40.0, description=(
+            "advice only in a wind estimate up to this, m/s; in a stronger one the advisor "
+            "says 'no advice' (unset, or \"off\" as a resolved scenario writes it: advice in "
+            "any wind; docs/advisor.md)"))
     switch_cost_m2s: float = Field(0.0, ge=0.0, le=1e9, description=(
         "price of one leader change in the advisor's cost, m^2 s: a candidate must save more "
         "than its changes cost (0 = the paper's cost; docs/advisor.md)"))
@@ -739,8 +746,8 @@ def _dump_table(d: dict[str, Any], prefix: str, lines: list[str]) -> None:
 def resolved(sc: Scenario) -> dict[str, Any]:
     """``sc`` as a dict with the defaults that depend on other keys worked out: the leader
     feed-forward (by fdm), the advisor's sliding-window floor (window_s / 2) and far step
-    (step_s); an unset speed limit is written "auto". It validates to a scenario that flies
-    the same as ``sc``."""
+    (step_s); an unset speed limit is written "auto", an unset wind limit of the advice
+    "off". It validates to a scenario that flies the same as ``sc``."""
     from cosim.assemble import feed_forward_of
 
     data = sc.model_dump(mode="python")
@@ -749,6 +756,8 @@ def resolved(sc: Scenario) -> dict[str, Any]:
         f["feed_forward"] = feed_forward_of(sc)[0]
     if f["speed_limit_mps"] is None:
         f["speed_limit_mps"] = "auto"
+    if a["max_wind_mps"] is None:
+        a["max_wind_mps"] = "off"
     if a["min_window_s"] is None:
         a["min_window_s"] = 0.5 * a["window_s"]
     if a["far_step_s"] is None:
