@@ -111,6 +111,7 @@ class PlanarTruth:
         self._layers = [a.altitude_m for a in sorted(sc.aircraft, key=lambda a: a.id)]
         self._origin = (sc.origin.lat_deg, sc.origin.lon_deg, sc.origin.alt_m)
         self._k = float(sc.formation.k)
+        self._next: tuple | None = None   # (leader, pilot velocity) of the next step_fdm
 
     lead_s = 0.0   # the planar model has no lag to compensate
 
@@ -128,18 +129,24 @@ class PlanarTruth:
 
     def tick(self, t: float, law: FormationLaw, leader: int, pilot_velocity,
              pe: float, pn: float, guiding: bool = True) -> tuple[float, float, float]:
-        """As JsbsimTruth.tick: the cost and spacing error at ``t``, then, when ``guiding``,
-        one guidance period of the planar model under its own formation law (``law`` is
-        not used)."""
-        before = self.positions()
-        out = _cost_and_spacing(before, pe, pn, self._k)
-        if guiding:
-            self._fleet.step(self._dt, leader, pilot_velocity=pilot_velocity)
-            self._vel = (self.positions() - before) / self._dt
+        """As JsbsimTruth.tick: the cost and spacing error at ``t``; when ``guiding``, the
+        leader and pilot velocity that :meth:`step_fdm` flies the next guidance period with,
+        under the planar model's own formation law (``law`` is not used). The state stays at
+        ``t`` until then, so the outputs and the advisor's snapshot of this tick see it."""
+        out = _cost_and_spacing(self.positions(), pe, pn, self._k)
+        self._next = (leader, pilot_velocity) if guiding else None
         return out
 
     def step_fdm(self, n: int) -> None:
-        pass  # the planar model advances in tick()
+        """One guidance period of the planar model (whatever ``n``: it steps at the guidance
+        rate), as the last :meth:`tick` set it."""
+        if self._next is None:
+            return
+        leader, pilot_velocity = self._next
+        self._next = None
+        before = self.positions()
+        self._fleet.step(self._dt, leader, pilot_velocity=pilot_velocity)
+        self._vel = (self.positions() - before) / self._dt
 
     def failures(self) -> list:
         return []
