@@ -25,10 +25,14 @@ What a viewer sees (entity paths, all on the ``sim_time`` timeline in simulated 
 
 Roles are coloured as in the paper (leader red, follower green, pilot-flown blue, suggested
 leader black, drawn as an outline so the role colour stays visible); plots use one fixed
-colour per vehicle. High-rate data (poses, series, trails, predictions, suggested-leader
-marks) is buffered and sent with ``send_columns`` once per minute of simulated time, every
-half second of wall time when a viewer is attached, and on close; rare data (role colours,
-events) is logged as it happens. docs/rerun.md describes the views and the measured cost.
+colour per vehicle. Everything is sent with ``send_columns`` (static data once, at the
+start). Per-tick data (poses, series, trails, predictions, suggested-leader marks) is
+buffered and converted once per minute of simulated time; a recording then joins each
+entity's rows, role changes and events included, into one chunk sent when it reaches
+_CHUNK_BYTES or at close, so its chunks depend on the simulation only and a replay writes the
+same file (``rerun rrd compare``). With a viewer attached, data is sent every half second of
+wall time instead, and the advisor's compute time (wall clock) is plotted too.
+docs/rerun.md describes the views and the measured cost.
 """
 
 from __future__ import annotations
@@ -83,6 +87,8 @@ _FLUSH_S = 60.0         # simulated seconds of samples per send_columns batch: e
                         # chunk with ~1.4 kB of schema and a fixed cost per call, so fewer,
                         # longer chunks keep files small and logging cheap
 _LIVE_FLUSH_WALL_S = 0.5  # with a viewer attached, also flush this often in wall time
+_CHUNK_BYTES = 1 << 20  # a recording's entity sends its rows when they reach this size (half
+                        # the 2 MiB chunk target of `rerun rrd optimize`), else at close
 # Sizes below keep a recording near 10 kB per simulated second for 3 vehicles (docs/rerun.md).
 _TRAIL_HZ = 2.0         # trail rows per simulated second (each row is a whole trail)
 _TRAIL_S = 40.0         # trail length, s, one point per second plus the newest sample
@@ -216,8 +222,8 @@ def build_blueprint(run: RunInfo, *, follow: bool = False) -> rrb.Blueprint:
 
     One time-series view per quantity; advice plots show a trailing minute (their quantities
     look a window ahead), flight plots two minutes, the cost plot the whole run so far.
-    ``follow`` keeps the time cursor at the newest data (live viewing); otherwise a recording
-    opens at its start.
+    ``follow`` keeps the time cursor at the newest data (live viewing) and adds the advisor's
+    compute time to its plot; otherwise a recording opens at its start.
     """
     short = min(60.0, run.duration_s) if run.duration_s > 0 else 60.0
     medium = min(120.0, run.duration_s) if run.duration_s > 0 else 120.0
@@ -230,7 +236,8 @@ def build_blueprint(run: RunInfo, *, follow: bool = False) -> rrb.Blueprint:
         plot("cost", "Cost L(t) and predicted J (stay / switch)", None),
         plot("merit", "Merit J_stay - J*_j", short),
         plot("time_to_switch", "Time to switch tau*_j - t (s)", short),
-        plot("advisor", "Advisor compute time (ms), iterations", medium),
+        plot("advisor", "Advisor compute time (ms), iterations" if follow
+             else "Advisor iterations", medium),
         grid_columns=2, name="Advice",
     )
     flight = rrb.Grid(
@@ -335,6 +342,50 @@ class _Rows:
         self.lengths.append(len(items))
 
 
+def _one_row(archetype: Any) -> list[rr.ComponentColumn]:
+    """The components of ``archetype`` as columns of one row (what ``log`` would send)."""
+    return [rr.ComponentColumn(b.component_descriptor(), b, lengths=[len(b.as_arrow_array())])
+            for b in archetype.as_component_batches()]
+
+
+class _Joined:
+    """Arrow arrays of one column joined into one: a time or component column for
+    ``send_columns`` (``name`` a timeline name or a component descriptor)."""
+
+    __slots__ = ("arrays", "name")
+
+    def __init__(self, name: Any, arrays: list[pa.Array]) -> None:
+        self.name, self.arrays = name, arrays
+
+    def timeline_name(self) -> str:
+        return self.name
+
+    def component_descriptor(self) -> Any:
+        return self.name
+
+    def as_arrow_array(self) -> pa.Array:
+        return self.arrays[0] if len(self.arrays) == 1 else pa.concat_arrays(self.arrays)
+
+
+class _Pending:
+    """Rows of one entity not sent yet: its time column and component columns, in pieces."""
+
+    __slots__ = ("cols", "key", "nbytes", "times")
+
+    def __init__(self, key: tuple) -> None:
+        self.key = key
+        self.times: list[pa.Array] = []
+        self.cols: list[list[pa.Array]] = [[] for _ in key]
+        self.nbytes = 0
+
+    def add(self, times: pa.Array, cols: list[pa.Array]) -> None:
+        self.times.append(times)
+        self.nbytes += times.nbytes
+        for acc, a in zip(self.cols, cols):
+            acc.append(a)
+            self.nbytes += a.nbytes
+
+
 class RerunSink:
     """Rerun recording and/or live stream of a run; implements :class:`cosim.sinks.Sink`.
 
@@ -402,6 +453,7 @@ class RerunSink:
         self._ids = tuple(int(v) for v in run.vehicle_ids)
         self._index = {vid: i for i, vid in enumerate(self._ids)}
         self._map = _has_map(run)
+        self._live = self.spawn or self.serve or self.connect_url is not None
         self._init_buffers()
 
         rec = rr.RecordingStream("cosim", make_default=False, make_thread_default=False)
@@ -434,7 +486,8 @@ class RerunSink:
             print(f"Rerun web viewer: {self.web_url}", file=sys.stderr)
 
         rec.send_recording_name(run.name)
-        live = self.spawn or self.serve or self.connect_url is not None
+        rec.flush(timeout_sec=5.0)   # the properties go first, not at a batcher tick
+        live = self._live
         rec.send_blueprint(build_blueprint(run, follow=live), make_active=True,
                            make_default=True)
         self._log_static(run)
@@ -452,11 +505,11 @@ class RerunSink:
         self._ghost_keys: set[str] = set()
         self._last_flush_t = -math.inf
         self._last_flush_wall = -math.inf
-        self._live = self.spawn or self.serve or self.connect_url is not None
         self._last_trail_t = -math.inf
         self._last_point_t = -math.inf
         self._last_roles: tuple = ()
         self._snaps: list[tuple] = []            # (t, ids, Snapshot) since the last flush
+        self._pending: dict[str, _Pending] = {}  # columns not sent yet, by entity (recording)
         self._last_track_t = -math.inf
         self._last_ghost_t = -math.inf
         self._last_t = 0.0
@@ -471,8 +524,7 @@ class RerunSink:
         }
 
     def _log_static(self, run: RunInfo) -> None:
-        rec = self._rec
-        rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        self._static("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP)
         # The mission path at the mean altitude layer, so it runs through the formation.
         layers = [run.altitude_layers_m[v] for v in self._ids if v in run.altitude_layers_m]
         z = float(np.mean(layers)) if layers else 0.0
@@ -481,37 +533,38 @@ class RerunSink:
             n = int(min(4000, max(200, run.duration_s * 2)))
             ts = np.linspace(0.0, run.duration_s, n)
             p = _sample_path(run.path, ts)
-            rec.log("world/mission_path",
-                    rr.LineStrips3D([np.column_stack([p, np.full(n, z)])],
-                                    colors=[PATH_COLOR], radii=_LINE_UI,
-                                    labels=["mission path"], show_labels=False), static=True)
+            self._static("world/mission_path",
+                         rr.LineStrips3D([np.column_stack([p, np.full(n, z)])],
+                                         colors=[PATH_COLOR], radii=_LINE_UI,
+                                         labels=["mission path"], show_labels=False))
             if self._map:
                 lat, lon = enu_to_geodetic(p[:, 0], p[:, 1], run.origin_lat_deg,
                                            run.origin_lon_deg, run.origin_alt_m)
-                rec.log("map/mission_path",
-                        rr.GeoLineStrings(lat_lon=[np.column_stack([lat, lon])],
-                                          colors=[PATH_COLOR], radii=_LINE_UI), static=True)
+                self._static("map/mission_path",
+                             rr.GeoLineStrings(lat_lon=[np.column_stack([lat, lon])],
+                                               colors=[PATH_COLOR], radii=_LINE_UI))
         if run.areas_of_interest:
             polys = [np.asarray(a, dtype=float).reshape(-1, 2) for a in run.areas_of_interest]
             closed = [np.vstack([q, q[:1]]) for q in polys]
-            rec.log("world/areas_of_interest",
-                    rr.LineStrips3D([np.column_stack([q, np.full(len(q), z)]) for q in closed],
-                                    colors=[AOI_COLOR], radii=rr.components.Radius.ui_points(2.5),
-                                    labels=["area of interest"] * len(closed)), static=True)
+            self._static("world/areas_of_interest",
+                         rr.LineStrips3D([np.column_stack([q, np.full(len(q), z)])
+                                          for q in closed],
+                                         colors=[AOI_COLOR],
+                                         radii=rr.components.Radius.ui_points(2.5),
+                                         labels=["area of interest"] * len(closed)))
             if self._map:
                 geo = [np.column_stack(enu_to_geodetic(q[:, 0], q[:, 1], run.origin_lat_deg,
                                                        run.origin_lon_deg, run.origin_alt_m))
                        for q in closed]
-                rec.log("map/areas_of_interest",
-                        rr.GeoLineStrings(lat_lon=geo, colors=[AOI_COLOR],
-                                          radii=rr.components.Radius.ui_points(2.5)),
-                        static=True)
-        rec.log("world/target", rr.Points3D.from_fields(colors=[TARGET_COLOR],
-                                                        radii=rr.components.Radius.ui_points(5.0),
-                                                        labels=["p(t)"]), static=True)
-        rec.log("world/centroid", rr.Points3D.from_fields(colors=[(0, 0, 0, 255)],
-                                                          radii=rr.components.Radius.ui_points(3.0),
-                                                          labels=["C x"]), static=True)
+                self._static("map/areas_of_interest",
+                             rr.GeoLineStrings(lat_lon=geo, colors=[AOI_COLOR],
+                                               radii=rr.components.Radius.ui_points(2.5)))
+        self._static("world/target",
+                     rr.Points3D.from_fields(colors=[TARGET_COLOR], labels=["p(t)"],
+                                             radii=rr.components.Radius.ui_points(5.0)))
+        self._static("world/centroid",
+                     rr.Points3D.from_fields(colors=[(0, 0, 0, 255)], labels=["C x"],
+                                             radii=rr.components.Radius.ui_points(3.0)))
 
         # Bodies are drawn larger than life (span k/2, at least 6 m) so that the formation
         # reads at mission scale; the real airframe would be a few pixels.
@@ -527,44 +580,42 @@ class RerunSink:
                   (0.15 * c, 0.1 * c, 0.1 * c)]        # nose, to read the heading at a glance
         for vid in self._ids:
             base = f"world/uav/{vid}"
-            rec.log(f"{base}/body", rr.Boxes3D.from_fields(centers=centers, half_sizes=halves,
-                                                           fill_mode="solid"), static=True)
+            self._static(f"{base}/body", rr.Boxes3D.from_fields(
+                centers=centers, half_sizes=halves, fill_mode="solid"))
             # Styling only: the mark's geometry is logged while a suggestion stands.
-            rec.log(f"{base}/suggested",
-                    rr.Boxes3D.from_fields(colors=[SUGGESTED_COLOR], fill_mode="majorwireframe",
-                                           radii=rr.components.Radius.ui_points(2.5)),
-                    static=True)
+            self._static(f"{base}/suggested",
+                         rr.Boxes3D.from_fields(colors=[SUGGESTED_COLOR],
+                                                fill_mode="majorwireframe",
+                                                radii=rr.components.Radius.ui_points(2.5)))
             if self._map:
-                rec.log(f"map/uav/{vid}", rr.GeoPoints.from_fields(
-                    radii=rr.components.Radius.ui_points(6.0)), static=True)
+                self._static(f"map/uav/{vid}", rr.GeoPoints.from_fields(
+                    radii=rr.components.Radius.ui_points(6.0)))
             rgb = vehicle_color(vid)
             for q in ("airspeed", "altitude"):
-                rec.log(f"plots/{q}/{vid}", rr.SeriesLines(colors=[rgb], names=[f"UAV {vid}"]),
-                        static=True)
-            rec.log(f"plots/merit/{vid}", rr.SeriesLines(colors=[rgb], names=[f"merit {vid}"]),
-                    static=True)
-            rec.log(f"plots/time_to_switch/{vid}",
-                    rr.SeriesLines(colors=[rgb], names=[f"switch to {vid}"]), static=True)
-            rec.log(f"plots/cost/switch_to_{vid}",
-                    rr.SeriesLines(colors=[rgb], names=[f"J* switch to {vid}"]), static=True)
+                self._static(f"plots/{q}/{vid}",
+                             rr.SeriesLines(colors=[rgb], names=[f"UAV {vid}"]))
+            self._static(f"plots/merit/{vid}",
+                         rr.SeriesLines(colors=[rgb], names=[f"merit {vid}"]))
+            self._static(f"plots/time_to_switch/{vid}",
+                         rr.SeriesLines(colors=[rgb], names=[f"switch to {vid}"]))
+            self._static(f"plots/cost/switch_to_{vid}",
+                         rr.SeriesLines(colors=[rgb], names=[f"J* switch to {vid}"]))
         for i, a in enumerate(self._ids):
             for b in self._ids[i + 1:]:
                 mix = tuple((x + y) // 2 for x, y in zip(vehicle_color(a), vehicle_color(b)))
-                rec.log(f"plots/spacing/{a}-{b}", rr.SeriesLines(colors=[mix],
-                                                                 names=[f"|x{a} - x{b}|"]),
-                        static=True)
-        rec.log("plots/spacing/k", rr.SeriesLines(colors=[NEUTRAL_SERIES], names=["k"],
-                                                  widths=[2.0]), static=True)
-        rec.log("plots/cost/L", rr.SeriesLines(colors=[NEUTRAL_SERIES], names=["L(t)"],
-                                               widths=[2.0]),
-                static=True)
-        rec.log("plots/cost/stay", rr.SeriesLines(colors=[ROLE_COLORS[ROLE_LEADER][:3]],
-                                                  names=["J stay"], widths=[2.0]), static=True)
-        rec.log("plots/advisor/compute_time_ms",
-                rr.SeriesLines(colors=[NEUTRAL_SERIES], names=["compute time (ms)"]),
-                static=True)
-        rec.log("plots/advisor/iterations",
-                rr.SeriesLines(colors=[(120, 120, 120)], names=["iterations"]), static=True)
+                self._static(f"plots/spacing/{a}-{b}", rr.SeriesLines(colors=[mix],
+                                                                      names=[f"|x{a} - x{b}|"]))
+        self._static("plots/spacing/k", rr.SeriesLines(colors=[NEUTRAL_SERIES], names=["k"],
+                                                       widths=[2.0]))
+        self._static("plots/cost/L", rr.SeriesLines(colors=[NEUTRAL_SERIES], names=["L(t)"],
+                                                    widths=[2.0]))
+        self._static("plots/cost/stay", rr.SeriesLines(colors=[ROLE_COLORS[ROLE_LEADER][:3]],
+                                                       names=["J stay"], widths=[2.0]))
+        if self._live:
+            self._static("plots/advisor/compute_time_ms",
+                         rr.SeriesLines(colors=[NEUTRAL_SERIES], names=["compute time (ms)"]))
+        self._static("plots/advisor/iterations",
+                     rr.SeriesLines(colors=[(120, 120, 120)], names=["iterations"]))
 
     # ---------------------------------------------------------------- per tick
     def _append(self, path: str, t: float, v: float) -> None:
@@ -586,9 +637,45 @@ class RerunSink:
             r = self._marks[vid] = _Rows()
         r.add(t, [] if label is None else [label], [])
 
+    def _static(self, path: str, archetype: Any) -> None:
+        """Log ``archetype`` at ``path`` as static data, as one chunk sent now."""
+        self._rec.send_columns(path, indexes=[], columns=_one_row(archetype))
+
+    def _send_row(self, path: str, t: float, archetype: Any) -> None:
+        """``archetype`` at ``path`` as one row at time ``t`` (s), through :meth:`_send`."""
+        self._send(path, [_tcol([t])], columns=_one_row(archetype))
+
+    def _send(self, path: str, indexes: list, columns: Any) -> None:
+        """Send rows of ``path``: at once when live, else batched into its pending chunk.
+
+        A recording's chunks depend on the simulated data only (not on wall-clock timing):
+        each entity's rows are joined into one chunk, sent when it reaches _CHUNK_BYTES or at
+        close, so a run and its replay write the same chunks in the same order.
+        """
+        if self._live:
+            self._rec.send_columns(path, indexes=indexes, columns=columns)
+            return
+        (index,) = indexes
+        cols = list(columns)
+        key = tuple(c.component_descriptor() for c in cols)
+        p = self._pending.get(path)
+        if p is not None and p.key != key:     # other components: a chunk of their own
+            self._send_pending(path)
+            p = None
+        if p is None:
+            p = self._pending[path] = _Pending(key)
+        p.add(index.as_arrow_array(), [c.as_arrow_array() for c in cols])
+        if p.nbytes >= _CHUNK_BYTES:
+            self._send_pending(path)
+
+    def _send_pending(self, path: str) -> None:
+        p = self._pending.pop(path)
+        self._rec.send_columns(path, indexes=[_Joined(TIMELINE, p.times)],
+                               columns=[_Joined(d, a) for d, a in zip(p.key, p.cols)])
+
     def on_tick(self, snapshot: Snapshot) -> None:
         """Buffer ``snapshot`` (converted in bulk at the next flush); log role changes now."""
-        rec = self._require()
+        self._require()
         t = float(snapshot.t)
         self._last_t = t
         vs = snapshot.vehicles
@@ -600,10 +687,9 @@ class RerunSink:
                                      f"vehicle_ids {self._ids}")
         roles = tuple(v.role for v in vs)
         if roles != self._last_roles:
-            rec.set_time(TIMELINE, duration=t)
             for v in vs:
                 if self._roles.get(v.id) != v.role:
-                    self._set_role(v.id, v.role)
+                    self._set_role(v.id, v.role, t)
             self._last_roles = roles
         self._snaps.append((t, ids, snapshot))
         if t >= self._last_point_t + 1.0 - 1e-9:
@@ -622,14 +708,14 @@ class RerunSink:
             self._last_flush_t = t
             self._last_flush_wall = time.monotonic()
 
-    def _set_role(self, vid: int, role: str) -> None:
+    def _set_role(self, vid: int, role: str, t: float) -> None:
         if role not in ROLE_COLORS:
             raise ValueError(f"RerunSink.on_tick: vehicle {vid} has unknown role {role!r}")
         self._roles[vid] = role
-        self._rec.log(f"world/uav/{vid}/body",
-                      rr.Boxes3D.from_fields(colors=[ROLE_COLORS[role]],
-                                             labels=[f"{vid} {role}"] + [""] * 4,
-                                             show_labels=True))
+        self._send_row(f"world/uav/{vid}/body", t,
+                       rr.Boxes3D.from_fields(colors=[ROLE_COLORS[role]],
+                                              labels=[f"{vid} {role}"] + [""] * 4,
+                                              show_labels=True))
 
     def _remember(self, vid: int, t: float, e: float, n: float, u: float,
                   lat: float, lon: float) -> None:
@@ -681,9 +767,8 @@ class RerunSink:
         suggested-leader mark, the advice time series (time to switch = tau - t) and the
         predicted trajectories.
         """
-        rec = self._require()
+        self._require()
         t = float(t)
-        rec.set_time(TIMELINE, duration=t)
         s = suggestion
         best = None if s.best is None else int(s.best)
         # The mark: a row at every update that makes a suggestion, an empty row (no box) at the
@@ -721,7 +806,8 @@ class RerunSink:
         for j, tau in (s.tau or {}).items():
             if tau is not None and math.isfinite(tau) and j != leader:
                 self._append(paths["tts"][j], t, float(tau) - t)
-        self._append("plots/advisor/compute_time_ms", t, 1e3 * float(s.compute_time))
+        if self._live:   # wall-clock time: a replay cannot reproduce it, so live views only
+            self._append("plots/advisor/compute_time_ms", t, 1e3 * float(s.compute_time))
         self._append("plots/advisor/iterations", t, float(s.iterations))
         preds = getattr(s, "predictions", None) or {}
         if (preds or self._ghost_keys) and t >= self._last_ghost_t + 1.0 / _GHOST_HZ - 1e-9:
@@ -777,12 +863,12 @@ class RerunSink:
     # ---------------------------------------------------------------- events
 
     def on_event(self, event: Event) -> None:
-        """Log ``event`` to the text log at once (events are rare)."""
-        rec = self._require()
-        rec.set_time(TIMELINE, duration=float(event.t))
+        """Add ``event`` to the text log (sent at once when live, else batched)."""
+        self._require()
         who = f"[UAV {event.vehicle}] " if event.vehicle is not None else ""
         level = _EVENT_LEVELS.get(event.kind, rr.TextLogLevel.INFO)
-        rec.log("events", rr.TextLog(f"{event.kind}: {who}{event.message}", level=level))
+        self._send_row("events", float(event.t),
+                       rr.TextLog(f"{event.kind}: {who}{event.message}", level=level))
         self._last_event_kind = event.kind
 
     # ---------------------------------------------------------------- flush/close
@@ -796,14 +882,20 @@ class RerunSink:
         with held():
             self._flush_now()
 
+    def _flush_final(self) -> None:
+        """:meth:`_flush`, then send every entity's pending chunk (in first-sent order)."""
+        with held():
+            self._flush_now()
+            for path in list(self._pending):
+                self._send_pending(path)
+
     def _flush_now(self) -> None:
-        rec = self._rec
         snaps, self._snaps = self._snaps, []
         series, self._series = self._series, {}
         for path, s in series.items():
             if s.t:
-                rec.send_columns(path, indexes=[_tcol(s.t)],
-                                 columns=rr.Scalars.columns(scalars=s.v))
+                self._send(path, [_tcol(s.t)],
+                           columns=rr.Scalars.columns(scalars=s.v))
         rows, self._rows = self._rows, {}
         for path, r in rows.items():
             if not r.t:
@@ -811,8 +903,8 @@ class RerunSink:
             if path not in self._styled:     # static styling, once per entity
                 self._styled.add(path)
                 radii = _GHOST_UI if path.startswith("world/advice/ghost") else _LINE_UI
-                rec.log(path, (rr.GeoLineStrings if path.startswith("map/") else
-                               rr.LineStrips3D).from_fields(radii=radii), static=True)
+                self._static(path, (rr.GeoLineStrings if path.startswith("map/") else
+                                    rr.LineStrips3D).from_fields(radii=radii))
             idx = [_tcol(r.t)]
             colors = np.asarray(r.colors, dtype=np.uint8).reshape(-1, 4)
             if path.startswith("map/"):
@@ -821,16 +913,15 @@ class RerunSink:
             else:
                 cols = rr.LineStrips3D.columns(strips=_strips_array(r.items, False),
                                                colors=colors)
-            rec.send_columns(path, indexes=idx, columns=cols.partition(r.lengths))
+            self._send(path, idx, columns=cols.partition(r.lengths))
         marks, self._marks = self._marks, {}
         half = (0.85 * self._span / 2, 1.15 * self._span / 2, 0.35 * self._span / 2)
         for vid, r in marks.items():
             n = len(r.items)
             cols = rr.Boxes3D.columns(half_sizes=[half] * n, centers=[(0.0, 0.0, 0.0)] * n,
                                       labels=r.items, show_labels=[True] * n)
-            rec.send_columns(f"world/uav/{vid}/suggested",
-                             indexes=[_tcol(r.t)],
-                             columns=cols.partition(r.lengths))
+            self._send(f"world/uav/{vid}/suggested", [_tcol(r.t)],
+                       columns=cols.partition(r.lengths))
         if snaps:
             self._flush_snapshots(snaps)
 
@@ -839,7 +930,6 @@ class RerunSink:
 
     def _flush_snapshots(self, snaps: list[tuple]) -> None:
         """Per-tick data of ``snaps`` as (T, N, ...) arrays, sent one column batch per entity."""
-        rec = self._rec
         n_t, n_v = len(snaps), len(self._ids)
         times = np.array([s[0] for s in snaps])
         if all(s[1] == self._ids for s in snaps):
@@ -863,41 +953,40 @@ class RerunSink:
             if not ok.any():
                 continue
             tv = [_tcol(times[ok])]
-            rec.send_columns(f"world/uav/{vid}", indexes=tv, columns=rr.Transform3D.columns(
+            self._send(f"world/uav/{vid}", tv, columns=rr.Transform3D.columns(
                 translation=a[ok, k, 0:3], quaternion=quats[ok, k]))
-            rec.send_columns(f"plots/airspeed/{vid}", indexes=tv,
-                             columns=rr.Scalars.columns(scalars=a[ok, k, 8]))
-            rec.send_columns(f"plots/altitude/{vid}", indexes=tv,
-                             columns=rr.Scalars.columns(scalars=a[ok, k, 9]))
+            self._send(f"plots/airspeed/{vid}", tv,
+                       columns=rr.Scalars.columns(scalars=a[ok, k, 8]))
+            self._send(f"plots/altitude/{vid}", tv,
+                       columns=rr.Scalars.columns(scalars=a[ok, k, 9]))
             if self._map:
                 geo_ok = ok & np.isfinite(a[:, k, 3]) & np.isfinite(a[:, k, 4])
                 if geo_ok.any():
                     colors = np.array([palette[roles[r][k]] for r in np.flatnonzero(geo_ok)])
-                    rec.send_columns(f"map/uav/{vid}", indexes=[_tcol(times[geo_ok])],
-                                     columns=rr.GeoPoints.columns(positions=a[geo_ok, k, 3:5],
-                                                                  colors=colors))
+                    self._send(f"map/uav/{vid}", [_tcol(times[geo_ok])],
+                               columns=rr.GeoPoints.columns(positions=a[geo_ok, k, 3:5],
+                                                            colors=colors))
         tcol = [_tcol(times)]
         for i in range(n_v):
             for j in range(i + 1, n_v):
                 d = np.hypot(a[:, i, 0] - a[:, j, 0], a[:, i, 1] - a[:, j, 1])
                 ok = np.isfinite(d)
                 if ok.any():
-                    rec.send_columns(f"plots/spacing/{self._ids[i]}-{self._ids[j]}",
-                                     indexes=[_tcol(times[ok])],
-                                     columns=rr.Scalars.columns(scalars=d[ok]))
-        rec.send_columns("plots/spacing/k", indexes=tcol,
-                         columns=rr.Scalars.columns(scalars=np.full(n_t, self._run.spacing_m)))
-        rec.send_columns("plots/cost/L", indexes=tcol, columns=rr.Scalars.columns(
+                    self._send(f"plots/spacing/{self._ids[i]}-{self._ids[j]}",
+                               [_tcol(times[ok])], columns=rr.Scalars.columns(scalars=d[ok]))
+        self._send("plots/spacing/k", tcol,
+                   columns=rr.Scalars.columns(scalars=np.full(n_t, self._run.spacing_m)))
+        self._send("plots/cost/L", tcol, columns=rr.Scalars.columns(
             scalars=np.array([s[2].cost for s in snaps], dtype=float)))
         target = np.array([(s[2].path_east_m, s[2].path_north_m, self._path_z) for s in snaps])
-        rec.send_columns("world/target", indexes=tcol,
-                         columns=rr.Points3D.columns(positions=target))
+        self._send("world/target", tcol,
+                   columns=rr.Points3D.columns(positions=target))
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)   # an all-NaN row stays NaN
             cen = np.nanmean(a[:, :, 0:3], axis=1)
         ok = np.all(np.isfinite(cen), axis=1)
-        rec.send_columns("world/centroid", indexes=[_tcol(times[ok])],
-                         columns=rr.Points3D.columns(positions=cen[ok]))
+        self._send("world/centroid", [_tcol(times[ok])],
+                   columns=rr.Points3D.columns(positions=cen[ok]))
 
     def close(self, summary: dict[str, Any]) -> None:
         """Flush every buffer, log how the run ended and finish the file; never raises.
@@ -912,12 +1001,12 @@ class RerunSink:
         rec = self._rec
         try:
             try:
-                self._flush()
                 if self._last_event_kind != "run":   # the runner did not log the end itself
                     status = (summary or {}).get("status")
-                    rec.set_time(TIMELINE, duration=self._last_t)
-                    rec.log("events", rr.TextLog(f"run: ended ({status})" if status else
-                                                 "run: ended", level=rr.TextLogLevel.INFO))
+                    self._send_row("events", self._last_t,
+                                   rr.TextLog(f"run: ended ({status})" if status else
+                                              "run: ended", level=rr.TextLogLevel.INFO))
+                self._flush_final()
             finally:
                 self._rec = None
                 rec.flush(timeout_sec=5.0)

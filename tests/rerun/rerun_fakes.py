@@ -143,11 +143,30 @@ def fly(sink, run: RunInfo, script: Script | None = None, rate_hz: float = 10.0,
     return sent
 
 
-def rrd_verify(path: Path) -> subprocess.CompletedProcess:
+def rerun_rrd(*args: str | Path) -> subprocess.CompletedProcess:
+    """``rerun rrd ARGS...`` with the rerun CLI next to this Python (the SDK's own version)."""
     exe = Path(sys.executable).with_name("rerun")
     cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "rerun"]
-    return subprocess.run([*cmd, "rrd", "verify", str(path)], capture_output=True, text=True,
-                          timeout=120)
+    return subprocess.run([*cmd, "rrd", *map(str, args)], capture_output=True, text=True,
+                          timeout=300)
+
+
+def rrd_verify(path: Path) -> subprocess.CompletedProcess:
+    return rerun_rrd("verify", path)
+
+
+def optimization_check(path: Path) -> tuple[int, int, str]:
+    """(lower bound, effective) temporal chunk counts from ``rerun rrd stats`` of ``path``,
+    and its whole output (where Rerun warns about an unoptimized recording)."""
+    import re
+
+    res = rerun_rrd("stats", path)
+    assert res.returncode == 0, res.stderr[-3000:]
+    out = res.stdout + res.stderr
+    low = re.search(r"theoretical lower bound:\s*([\d\s]+?) chunks", out)
+    eff = re.search(r"effective:\s*([\d\s]+?) chunks", out)
+    assert low and eff, out[-3000:]
+    return int(re.sub(r"\s", "", low[1])), int(re.sub(r"\s", "", eff[1])), out
 
 
 def read_chunks(path: Path) -> dict[str, list]:

@@ -47,7 +47,7 @@ def test_entity_paths_and_blueprint(recorded):
     path, _, chunks = recorded
     expected = ["/world", "/world/mission_path", "/world/target", "/world/centroid",
                 "/world/areas_of_interest", "/events", "/map/mission_path",
-                "/plots/cost/L", "/plots/cost/stay", "/plots/advisor/compute_time_ms",
+                "/plots/cost/L", "/plots/cost/stay", "/plots/advisor/iterations",
                 "/plots/spacing/k", "/world/advice/path_window",
                 "/world/advice/ghost/stay", "/world/advice/centroid/stay"]
     for vid in (1, 2, 3):
@@ -58,6 +58,8 @@ def test_entity_paths_and_blueprint(recorded):
     expected += ["/plots/spacing/1-2", "/plots/spacing/1-3", "/plots/spacing/2-3"]
     missing = [e for e in expected if e not in chunks]
     assert not missing, missing
+    # Wall-clock compute time is plotted live only: a replay could not reproduce it.
+    assert "/plots/advisor/compute_time_ms" not in chunks
     from rerun.chunk import RrdReader
 
     assert RrdReader(str(path)).blueprints(), "the blueprint is stored with the recording"

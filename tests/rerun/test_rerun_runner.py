@@ -8,7 +8,7 @@ import sys
 
 import numpy as np
 import pytest
-from rerun_fakes import read_chunks, rrd_verify
+from rerun_fakes import optimization_check, read_chunks, rerun_rrd, rrd_verify
 
 from cosim.sinks.rerun import ROLE_COLORS
 
@@ -88,6 +88,22 @@ def test_survey_recording_matches_tables(run_dir):
 
     n = len(_times(chunks, "/world/advice/ghost/stay", "LineStrips3D:strips"))
     assert n >= 0.9 * _GHOST_HZ * summary["duration_flown_s"], n
+
+
+def test_recording_is_optimal(run_dir):
+    low, eff, out = optimization_check(run_dir / "recording.rrd")
+    assert "unoptimized" not in out, out[-2000:]
+    assert eff == low, out[-2000:]
+
+
+def test_replay_writes_an_equal_recording(run_dir, tmp_path):
+    rep = tmp_path / "replay"
+    res = subprocess.run([sys.executable, "-m", "cosim", "replay", str(run_dir), "--out",
+                          str(rep), "--quiet", "--no-png"],
+                         capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr[-3000:]
+    cmp = rerun_rrd("compare", run_dir / "recording.rrd", rep / "recording.rrd")
+    assert cmp.returncode == 0, (cmp.stdout + cmp.stderr)[-3000:]
 
 
 def test_ctrl_c_during_cosim_run_leaves_verifying_recording(tmp_path):
