@@ -28,10 +28,11 @@ leader black, drawn as an outline so the role colour stays visible); plots use o
 colour per vehicle. Everything is sent with ``send_columns`` (static data once, at the
 start). Per-tick data (poses, series, trails, predictions, suggested-leader marks) is
 buffered and converted once per minute of simulated time; a recording then joins each
-entity's rows, role changes and events included, into one chunk sent when it reaches
-_CHUNK_BYTES or at close, so its chunks depend on the simulation only and a replay writes the
-same file (``rerun rrd compare``). With a viewer attached, data is sent every half second of
-wall time instead, and the advisor's compute time (wall clock) is plotted too.
+entity's rows, role changes and events included, into chunks of at most _CHUNK_BYTES sent at
+close (one per entity unless it holds more), so its chunks depend on the simulation only and
+a replay writes the same file (``rerun rrd compare``). With a viewer attached, data is sent
+every half second of wall time instead, and the advisor's compute time (wall clock) is
+plotted too.
 docs/rerun.md describes the views and the measured cost.
 """
 
@@ -87,8 +88,8 @@ _FLUSH_S = 60.0         # simulated seconds of samples per send_columns batch: e
                         # chunk with ~1.4 kB of schema and a fixed cost per call, so fewer,
                         # longer chunks keep files small and logging cheap
 _LIVE_FLUSH_WALL_S = 0.5  # with a viewer attached, also flush this often in wall time
-_CHUNK_BYTES = 1 << 20  # a recording's entity sends its rows when they reach this size (half
-                        # the 2 MiB chunk target of `rerun rrd optimize`), else at close
+_CHUNK_BYTES = 2 << 20  # a recording's chunks stay below this size (the chunk target of
+                        # `rerun rrd optimize` and of `rerun rrd stats`'s optimization check)
 # Sizes below keep a recording near 10 kB per simulated second for 3 vehicles (docs/rerun.md).
 _TRAIL_HZ = 2.0         # trail rows per simulated second (each row is a whole trail)
 _TRAIL_S = 40.0         # trail length, s, one point per second plus the newest sample
@@ -649,8 +650,9 @@ class RerunSink:
         """Send rows of ``path``: at once when live, else batched into its pending chunk.
 
         A recording's chunks depend on the simulated data only (not on wall-clock timing):
-        each entity's rows are joined into one chunk, sent when it reaches _CHUNK_BYTES or at
-        close, so a run and its replay write the same chunks in the same order.
+        each entity's rows are joined into one chunk, sent at close or when the next rows would
+        take it past _CHUNK_BYTES, so a run and its replay write the same chunks in the same
+        order.
         """
         if self._live:
             self._rec.send_columns(path, indexes=indexes, columns=columns)
@@ -658,15 +660,15 @@ class RerunSink:
         (index,) = indexes
         cols = list(columns)
         key = tuple(c.component_descriptor() for c in cols)
+        times, arrays = index.as_arrow_array(), [c.as_arrow_array() for c in cols]
+        size = times.nbytes + sum(a.nbytes for a in arrays)
         p = self._pending.get(path)
-        if p is not None and p.key != key:     # other components: a chunk of their own
-            self._send_pending(path)
+        if p is not None and (p.key != key or p.nbytes + size > _CHUNK_BYTES):
+            self._send_pending(path)      # other components, or full: a chunk of their own
             p = None
         if p is None:
             p = self._pending[path] = _Pending(key)
-        p.add(index.as_arrow_array(), [c.as_arrow_array() for c in cols])
-        if p.nbytes >= _CHUNK_BYTES:
-            self._send_pending(path)
+        p.add(times, arrays)
 
     def _send_pending(self, path: str) -> None:
         p = self._pending.pop(path)
