@@ -676,7 +676,8 @@ class RerunSink:
                                columns=[_Joined(d, a) for d, a in zip(p.key, p.cols)])
 
     def on_tick(self, snapshot: Snapshot) -> None:
-        """Buffer ``snapshot`` (converted in bulk at the next flush); log role changes now."""
+        """Buffer ``snapshot`` (converted in bulk at the next flush); role changes go to
+        :meth:`_send` now."""
         self._require()
         t = float(snapshot.t)
         self._last_t = t
