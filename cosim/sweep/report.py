@@ -242,12 +242,16 @@ def paired_figure(table, sweep: Sweep):
                                                         [r["hi"] - r["mean"]]],
                             fmt="D", color="k", ms=5, capsize=4, zorder=4)
         ax.axhline(0.0, color="k", lw=0.8)
-        ax.set_xticks(range(len(res)), [f"{lab} - {first}" for lab in res])
+        # one comparison: "ignored - followed"; more: the other members' names (the title
+        # says what is subtracted), which stay apart on the axis; each with its test's p
+        ax.set_xticks(range(len(res)), [
+            f"{lab} - {first}" if len(res) == 1 else lab for lab in res])
+        ax.set_xticklabels([f"{t.get_text()}\np = {r['p']:.2g}"
+                            for t, r in zip(ax.get_xticklabels(), res.values(), strict=True)])
         ax.set_xlim(-0.6, len(res) - 0.4)
         unit = _unit(m)
         ax.set_ylabel(f"{m}" + (f", {unit}" if unit else ""))
-        ps = ", ".join(f"p = {r['p']:.3g}" for r in res.values())
-        ax.set_title(f"{m}\n(Wilcoxon {ps})", fontsize=9)
+        ax.set_title(f"{m}\n(p: Wilcoxon signed-rank test)", fontsize=9)
         if _is_count(table, m):
             _whole(ax)
             lo, hi = ax.get_ylim()

@@ -105,7 +105,8 @@ def test_the_paired_plot_shows_every_pair(small):
             assert len({round(x, 9) for x in pts[:, 0]}) == len(diff)   # none hides another
             medians = [ln for ln in ax.lines if ln.get_linewidth() == 2]
             assert medians and medians[0].get_ydata()[0] == pytest.approx(np.median(diff))
-            assert f"p = {stats.wilcoxon(diff).pvalue:.3g}" in ax.get_title()
+            assert [t.get_text() for t in ax.get_xticklabels()] == [
+                f"firm - gentle\np = {stats.wilcoxon(diff).pvalue:.2g}"]
     finally:
         plt.close(fig)
 
