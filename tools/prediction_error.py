@@ -166,32 +166,26 @@ def measure(tel: Path, sc, horizon: float, window: float, every: float, calm: bo
     dt = float(np.median(np.diff(t)))
     stride = round(h / dt) if h >= dt else 1
     rms, ratio = [], []
-    for i0, i1 in windows(t, leader, flown, horizon, every):
+
+    def predict(i0: int, i1: int):
+        """(states, stay cost) of the model's open-loop prediction from row i0 to row i1."""
         mode = model.mode(int(leader[i0]))
         w = np.zeros(2) if calm else wind[i0]
         model.set_wind(w)
         if min_airspeed is None:
-            states = system.evaluate([mode], [], x[i0], float(t[i0]), float(t[i1]), h,
-                                     order=0).states
-        else:
-            states = _predict_min_airspeed(model, mode, x[i0], float(t[i0]), h,
-                                           (i1 - i0) // stride, w, heading[i0], min_airspeed,
-                                           comp.path)[0]
+            ev = system.evaluate([mode], [], x[i0], float(t[i0]), float(t[i1]), h, order=0)
+            return ev.states, ev.cost
+        return _predict_min_airspeed(model, mode, x[i0], float(t[i0]), h, (i1 - i0) // stride,
+                                     w, heading[i0], min_airspeed, comp.path)
+
+    for i0, i1 in windows(t, leader, flown, horizon, every):
+        states, _ = predict(i0, i1)
         # telemetry rows at the model's nodes (the output period divides the RK4 step)
         rows = i0 + stride * np.arange(1, states.shape[0])
         d = states[1:].reshape(-1, n, 2) - x[rows].reshape(-1, n, 2)
         rms.append(math.sqrt(float(np.mean(np.sum(d * d, axis=2)))))
     for i0, i1 in windows(t, leader, flown, window, every):
-        mode = model.mode(int(leader[i0]))
-        w = np.zeros(2) if calm else wind[i0]
-        model.set_wind(w)
-        if min_airspeed is None:
-            predicted = system.evaluate([mode], [], x[i0], float(t[i0]), float(t[i1]), h,
-                                        order=0).cost
-        else:
-            predicted = _predict_min_airspeed(model, mode, x[i0], float(t[i0]), h,
-                                              (i1 - i0) // stride, w, heading[i0],
-                                              min_airspeed, comp.path)[1]
+        _, predicted = predict(i0, i1)
         c = cost[i0:i1 + 1]
         flown_cost = float(np.sum(0.5 * (c[1:] + c[:-1]) * np.diff(t[i0:i1 + 1])))
         ratio.append(flown_cost / predicted)
