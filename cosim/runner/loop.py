@@ -76,6 +76,10 @@ _PATH_BLOCK = 256
 #: time: a child silent that long is taken for hung, killed, and the advisor goes on in the
 #: simulation's thread (an update takes milliseconds; the wait bounds a freeze).
 ADVISOR_DEADLINE_S = {False: 10.0, True: 1.0}
+#: Stick input (velocity or heading-speed commands) from one source with gaps up to this, s,
+#: is one span: one event at its first sample, one at its last (pilot_commands.jsonl keeps
+#: every sample).
+STICK_SPAN_GAP_S = 1.0
 
 _new_tuple = tuple.__new__
 
@@ -127,6 +131,7 @@ class CoSimulation:
         self.leader = sc.formation.initial_leader
         self.pilot_flown = False
         self.pilot_velocity = np.zeros(2)
+        self._stick: dict | None = None   # the span of stick input going on (_apply)
         self.info = RunInfo(
             name=sc.name, out_dir=out_dir, vehicle_ids=tuple(range(1, self.n_vehicles + 1)),
             origin_lat_deg=sc.origin.lat_deg, origin_lon_deg=sc.origin.lon_deg,
@@ -210,9 +215,33 @@ class CoSimulation:
                 applied, note = False, "the pilot is not flying the leader"
             else:
                 self.pilot_flown = False
+        for s in self.sinks:   # every command, for pilot_commands.jsonl and replays
+            on_command = getattr(s, "on_command", None)
+            if on_command is not None:
+                on_command(t, tick, rec)
+        stick = applied and isinstance(cmd, ManualVelocity | ManualHeadingSpeed)
+        span = self._stick
+        if stick and span is not None and span["source"] == cmd.source and \
+                t - span["t1"] <= STICK_SPAN_GAP_S:
+            span["t1"], span["n"] = t, span["n"] + 1    # a sample inside a span: no event
+            return
+        self._end_stick_span(t)
+        if stick:
+            self._stick = {"source": cmd.source, "t0": t, "t1": t, "n": 1,
+                           "vehicle": self.leader}
         msg = f"{type(cmd).__name__} from {cmd.source}" + ("" if applied else f" ignored: {note}")
         self._emit(t, "pilot", msg, vehicle=self.leader, tick=tick, applied=applied,
                    command=rec)
+
+    def _end_stick_span(self, t: float) -> None:
+        """The event, at ``t`` when the span is known to have ended, of a span of stick input
+        (its first sample had its own), when it held more than one sample."""
+        span, self._stick = self._stick, None
+        if span is not None and span["n"] > 1:
+            self._emit(t, "pilot", f"stick input from {span['source']}: "
+                       f"{span['n']} samples over {span['t1'] - span['t0']:.1f} s",
+                       vehicle=span["vehicle"], applied=True,
+                       stick_span={k: span[k] for k in ("source", "t0", "t1", "n")})
 
     # -- the advisor's worker ----------------------------------------------------------------
     def _start_worker(self, stats: Stats):
@@ -361,6 +390,10 @@ class CoSimulation:
                 interrupt: BaseException | None) -> dict[str, Any]:
         """Stop the advisor, write the summary and close every sink; returns the summary."""
         sc = self.scenario
+        try:
+            self._end_stick_span(self._t)
+        except Exception:
+            pass
         if advice.has_due and status != "error":
             # ended between taking the result due at t and publishing it after the
             # physics: it was due before the ending, as in a run that goes on
@@ -427,6 +460,8 @@ class CoSimulation:
             leader_before, manual_before = self.leader, self.pilot_flown
             for cmd in self.queue.drain():
                 self._apply(t, tick, cmd, stats)
+            if self._stick is not None and t - self._stick["t1"] > STICK_SPAN_GAP_S:
+                self._end_stick_span(t)   # the stick has been still: the span is over
             if (self.leader, self.pilot_flown) != (leader_before, manual_before):
                 advice.pilot_acted()
             j = tick // self.n_guid - path_j0

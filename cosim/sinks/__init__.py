@@ -232,5 +232,11 @@ class Sink(Protocol):
     def on_event(self, event: Event) -> None:
         """Called for every logged event, in time order."""
 
+    def on_command(self, t: float, tick: int, record: dict[str, Any]) -> None:
+        """Optional: called for every pilot command the runner took from its queue, applied
+        or refused, at the simulation time and tick it took effect; ``record`` is
+        cosim.pilot.command_to_dict's (what pilot_commands.jsonl holds, so a replay flies it
+        again). Stick input arrives here sample by sample, while the events have it as spans."""
+
     def close(self, summary: dict[str, Any]) -> None:
         """Called once at the end of the run (normal, failed or interrupted); must not raise."""

@@ -335,8 +335,10 @@ class TablesSink:
         if self._events is not None:
             self._events.write(line + "\n")
             self._events.flush()
-        if event.kind == "pilot" and "command" in event.data and self._commands is not None:
-            cmd = {"t": event.t, "tick": event.data.get("tick"), **event.data["command"]}
+
+    def on_command(self, t: float, tick: int, record: dict[str, Any]) -> None:
+        if self._commands is not None:
+            cmd = {"t": t, "tick": tick, **record}
             self._commands.write(json.dumps(_finite_or_none(cmd), default=_json_default) + "\n")
             self._commands.flush()
 

@@ -115,7 +115,12 @@ def test_realtime_run_flown_from_a_ground_station(tmp_path):
     pilot_ev = [e for e in ev if e["kind"] == "pilot" and "mavlink:255" in e["message"]]
     kinds = [e["message"].split(" ")[0] for e in pilot_ev if e["data"].get("applied")]
     assert kinds[0] == "SelectLeader" and kinds[1] == "TakeManual" and kinds[-1] == "Release"
-    assert 10 <= kinds.count("ManualVelocity") <= 20
+    # stick input is a span: the first sample's event, then one for the span
+    assert kinds.count("ManualVelocity") == 1
+    spans = [e["data"]["stick_span"] for e in pilot_ev if "stick_span" in e["data"]]
+    assert len(spans) == 1 and 10 <= spans[0]["n"] <= 20
+    cmds = [json.loads(x) for x in (tmp_path / "pilot_commands.jsonl").read_text().splitlines()]
+    assert sum(c["command"] == "ManualVelocity" for c in cmds) == spans[0]["n"]
     # positions the ground station saw are the run's telemetry
     tel = pq.read_table(tmp_path / "telemetry.parquet").to_pydict()
     rows = {(round(t * 1000), i): (la, lo) for t, i, la, lo in

@@ -412,3 +412,27 @@ def test_the_greedy_baseline_pilot_flies_without_the_advisor(tmp_path):
         d = {tel["id"][i]: math.hypot(tel["east_m"][i] - tel["path_east_m"][i],
                                       tel["north_m"][i] - tel["path_north_m"][i]) for i in rows}
         assert min(d, key=d.get) == e["vehicle"]
+
+
+def test_stick_input_is_a_span_in_the_events_and_every_sample_in_the_commands(tmp_path,
+                                                                             capsys):
+    # 30 velocity samples at 10 Hz while the pilot flies the leader: one event when the
+    # stick starts moving, one for the span; pilot_commands.jsonl keeps all 30 and the
+    # replay flies the run again
+    stick = ", ".join(f'{{t = {5.0 + 0.1 * i:.1f}, action = "velocity", east_mps = 20.0, '
+                      f'north_mps = {0.2 * i:.1f}}}' for i in range(30))
+    sc = _fig4("duration=12", "advisor.enabled=false",
+               f'pilot.actions=[{{t = 5.0, action = "take_manual"}}, {stick}, '
+               f'{{t = 10.0, action = "release"}}]')
+    run(sc, out_dir=tmp_path / "a", plot=False)
+    ev = [e for e in events(tmp_path / "a") if e["kind"] == "pilot"]
+    assert [e["message"].split(" from ")[0] for e in ev] == [
+        "TakeManual", "ManualVelocity", "stick input", "Release"]
+    span = ev[2]["data"]["stick_span"]
+    assert (span["n"], span["t0"], span["source"]) == (30, 5.0, "script")
+    # said at the first guidance tick more than STICK_SPAN_GAP_S after the last sample
+    assert span["t1"] == pytest.approx(7.9) and ev[2]["t"] == pytest.approx(8.95)
+    lines = (tmp_path / "a" / "pilot_commands.jsonl").read_text().splitlines()
+    assert len(lines) == 32
+    code, _, err = cli(capsys, "replay", tmp_path / "a", "--out", tmp_path / "b")
+    assert code == 0, err
