@@ -1,5 +1,8 @@
 """Leader-selection advisor: which vehicle should lead, and when (paper §III-B, §IV).
 
+Why one long file: it is one algorithm (the receding-horizon tracking of every candidate
+sequence and the suggestion made from it); its records live in cosim.advice.
+
 For current leader c and every other vehicle j, the advisor optimises the switching time of the
 leader sequence (c, j) over a receding window (optionally (c, j, k) up to ``max_switches``),
 with the cost (11) on the planar formation model. The merit of j is the cost saved over the

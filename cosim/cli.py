@@ -1,6 +1,9 @@
 """The `cosim` command. Thin: it parses arguments, loads a scenario (or a sweep file) and calls
 the runner (or the sweep).
 
+Why one long file: it is the command line alone (every subcommand's flags, help and
+one-line errors), kept together so that the flags and their help read as one interface.
+
 Exit codes (:mod:`cosim.exitcodes`): 0 the run completed, 1 the flight failed (crash, stall)
 or the run hit an error, 2 bad input (scenario, overrides, flags), 130 interrupted by Ctrl-C,
 141 stdout's reader went away.

@@ -1,5 +1,9 @@
 """Where the advisor's updates run: inline, in a worker thread, or in a child process.
 
+Why one long file: the three workers and the fallback share one interface and one hand-over
+protocol (sequence numbers, tickets, at most two uncollected), which reads best beside each
+other.
+
 Every worker has one interface: ``submit(t, positions, leader, pilot_velocity, wind)`` returns a
 ticket whose ``result()`` is the update's Suggestion (or raises the update's exception), in the
 order submitted, at most two uncollected; ``close()`` ends the worker. The runner publishes a

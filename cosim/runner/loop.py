@@ -1,5 +1,9 @@
 """The co-simulation's clock and tick order.
 
+Why one long file: the tick order is one sequence (pilot commands, guidance, advisor
+hand-over, outputs, physics, publication) and the run's start and finishing steps that
+bracket it; split, its order would no longer be read in one place.
+
 :func:`build` turns a :class:`~cosim.scenario.Scenario` into a :class:`CoSimulation`; its
 :meth:`~CoSimulation.run` flies it and returns a :class:`~cosim.runner.result.RunResult`. The
 runner owns an integer tick count, ``t = tick / fdm_hz``; every other rate divides the FDM
