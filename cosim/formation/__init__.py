@@ -20,6 +20,11 @@ in u at 0). The commands are ground velocities and the limit is the aircraft's a
 so in a wind ``wind`` = w the vehicle flies w + sat(u - w) (the saturation on the air-relative
 velocity; the wind cancels without it). The advisor sets the fleet's wind estimate
 (``wind_estimate``) at every update.
+An optional minimum airspeed ``min_airspeed`` = V_min (with the speed limit only; off by
+default) raises every saturated command's air-relative speed to about V_min first, by the
+same family's smooth lower bound (saturation.py): the aircraft cannot fly slower, and a
+leader on p(t), commanded to stop, flies on. A command of no direction is flown slowly
+(the bound goes through 0, with slope 4 there).
 The pilot's velocity is not saturated. With both, a follower's velocity is
 sat(k_c sum_j ... + c v_l), v_l = sat(k_p (p - x_l)) the leader's (saturated) velocity or the
 pilot's: the saturation bounds the follower's whole command, as the aircraft's airspeed limit
@@ -33,7 +38,7 @@ the numbers.
 
 The kernels follow the compiled-kernel contract of :mod:`cosim.timing`; their ``data`` array is
 ``[N, k, k_p, k_c, speed_limit (0 = off), v_pilot_e, v_pilot_n, feed_forward, wind_e, wind_n,
-<MissionPath.data>, <path table>]`` (layout.py).
+min_airspeed (0 = off), <MissionPath.data>, <path table>]`` (layout.py).
 
 Default gains (for 20-25 m/s fixed-wing UAVs; derivation in docs/advisor.md):
 k = 60 m, k_p = 0.5 1/s, k_c = 0.03 1/(m s).

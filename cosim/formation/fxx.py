@@ -10,7 +10,7 @@ import math
 
 from numba import njit
 
-from cosim.formation.layout import _FF, _K, _KC, _KP, _N, _PVE, _PVN, _VMAX, _WE, _WN
+from cosim.formation.layout import _FF, _K, _KC, _KP, _N, _PVE, _PVN, _VMAX, _VMIN, _WE, _WN
 from cosim.formation.saturation import _sat_factor, _sat_second
 from cosim.formation.table import _path_at
 
@@ -22,6 +22,7 @@ def _fxx_impl(mode, x, t, data, lam, u, v, sat):
     k = data[_K]
     kc = data[_KC]
     vmax = data[_VMAX]
+    vmin = data[_VMIN]
     ff = data[_FF]
     # the wind: the saturation acts on the air-relative command u - w (v = w + sat(u - w))
     we = data[_WE]
@@ -51,8 +52,8 @@ def _fxx_impl(mode, x, t, data, lam, u, v, sat):
             # f = w + sat(k_p (p - x_l) - w): linear inside, so only d2 sat contributes
             ux -= we
             uy -= wn
-            g, h = _sat_factor(ux, uy, vmax)
-            d2e, d2n = _sat_second(ux, uy, g, h, vmax, pe, pn, qe, qn)
+            g, h = _sat_factor(ux, uy, vmax, vmin)
+            d2e, d2n = _sat_second(ux, uy, g, h, vmax, vmin, pe, pn, qe, qn)
             vle = we + g * ux
             vln = wn + g * uy
             hp = h * (ux * pe + uy * pn)
@@ -126,11 +127,11 @@ def _fxx_impl(mode, x, t, data, lam, u, v, sat):
             # at U - w
             ux = kc * wx + ff * vle - we
             uy = kc * wy + ff * vln - wn
-            g, h = _sat_factor(ux, uy, vmax)
+            g, h = _sat_factor(ux, uy, vmax, vmin)
             s00 = g + h * ux * ux
             s01 = h * ux * uy
             s11 = g + h * uy * uy
-            sx, sy = _sat_second(ux, uy, g, h, vmax, kc * dux + ff * due, kc * duy + ff * dun,
+            sx, sy = _sat_second(ux, uy, g, h, vmax, vmin, kc * dux + ff * due, kc * duy + ff * dun,
                                  kc * dvx + ff * dve, kc * dvy + ff * dvn)
             hx = kc * gx + ff * d2e
             hy = kc * gy + ff * d2n
@@ -139,11 +140,11 @@ def _fxx_impl(mode, x, t, data, lam, u, v, sat):
             # d2 [sat(k_c w_i - w)] = S k_c d2w_i + d2 sat[k_c dw_u, k_c dw_v], at k_c w_i - w
             ux = kc * wx - we
             uy = kc * wy - wn
-            g, h = _sat_factor(ux, uy, vmax)
+            g, h = _sat_factor(ux, uy, vmax, vmin)
             s00 = g + h * ux * ux
             s01 = h * ux * uy
             s11 = g + h * uy * uy
-            sx, sy = _sat_second(ux, uy, g, h, vmax, kc * dux, kc * duy, kc * dvx, kc * dvy)
+            sx, sy = _sat_second(ux, uy, g, h, vmax, vmin, kc * dux, kc * duy, kc * dvx, kc * dvy)
             acc += lam[a] * (kc * (s00 * gx + s01 * gy) + sx) \
                 + lam[a + 1] * (kc * (s01 * gx + s11 * gy) + sy)
         else:  # the leader's law is linear: c v_l adds nothing here

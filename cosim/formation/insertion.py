@@ -10,7 +10,7 @@ import numpy as np
 from numba import njit
 
 from cosim.formation.law import _follower_sum, _sat_command
-from cosim.formation.layout import _FF, _K, _KC, _KP, _N, _PVE, _PVN, _VMAX, _WE, _WN
+from cosim.formation.layout import _FF, _K, _KC, _KP, _N, _PVE, _PVN, _VMAX, _VMIN, _WE, _WN
 from cosim.formation.table import _path_at
 
 
@@ -22,6 +22,7 @@ def _insertion_impl(cur, data, T, X, LAM, out, sat):
     kc = data[_KC]
     kp = data[_KP]
     vmax = data[_VMAX]
+    vmin = data[_VMIN]
     ff = data[_FF]
     we = data[_WE]
     wn = data[_WN]
@@ -38,9 +39,9 @@ def _insertion_impl(cur, data, T, X, LAM, out, sat):
             uy = kc * ay
             raw[i, 0] = ux
             raw[i, 1] = uy
-            fol[i, 0], fol[i, 1], _, _, _ = _sat_command(ux, uy, we, wn, vmax, sat)
+            fol[i, 0], fol[i, 1], _, _, _ = _sat_command(ux, uy, we, wn, vmax, vmin, sat)
             lead[i, 0], lead[i, 1], _, _, _ = _sat_command(
-                kp * (px - x[2 * i]), kp * (py - x[2 * i + 1]), we, wn, vmax, sat)
+                kp * (px - x[2 * i]), kp * (py - x[2 * i + 1]), we, wn, vmax, vmin, sat)
         if cur < n:
             ce = lead[leader, 0]
             cn = lead[leader, 1]
@@ -50,7 +51,7 @@ def _insertion_impl(cur, data, T, X, LAM, out, sat):
         a = 2 * leader
         if ff != 0.0:
             _insertion_ff_node(q, leader, cur < n, ce, cn, raw, lead, LAM, out, n, ff, sat,
-                               vmax, we, wn)
+                               vmax, vmin, we, wn)
             continue
         for j in range(n):
             if j == leader:
@@ -74,15 +75,15 @@ def _insertion_impl(cur, data, T, X, LAM, out, sat):
 
 
 @njit(nogil=True, inline="always")
-def _ff_follower(raw, i, lve, lvn, sat, vmax, we, wn):
+def _ff_follower(raw, i, lve, lvn, sat, vmax, vmin, we, wn):
     """Follower i's velocity given c times its leader's, as :func:`_rhs_impl` forms it."""
-    ux, uy, _, _, _ = _sat_command(raw[i, 0] + lve, raw[i, 1] + lvn, we, wn, vmax, sat)
+    ux, uy, _, _, _ = _sat_command(raw[i, 0] + lve, raw[i, 1] + lvn, we, wn, vmax, vmin, sat)
     return ux, uy
 
 
 @njit(nogil=True, inline="always")
 def _insertion_ff_node(q, leader, autonomous, ce, cn, raw, lead, LAM, out, n, ff, sat, vmax,
-                       we, wn):
+                       vmin, we, wn):
     """Row q of the insertion gradients with the leader feed-forward: every follower's row
     changes with the leader's velocity, so sum all rows (in row order, with the rhs kernel's
     operations, so that the result is the engine's bit for bit)."""
@@ -96,12 +97,13 @@ def _insertion_ff_node(q, leader, autonomous, ce, cn, raw, lead, LAM, out, n, ff
                 fje = lead[j, 0]
                 fjn = lead[j, 1]
             else:
-                fje, fjn = _ff_follower(raw, i, ff * lead[j, 0], ff * lead[j, 1], sat, vmax, we, wn)
+                fje, fjn = _ff_follower(raw, i, ff * lead[j, 0], ff * lead[j, 1], sat, vmax, vmin,
+                                        we, wn)
             if i == leader:  # leads (or is flown) in the running mode
                 fce = ce
                 fcn = cn
             else:
-                fce, fcn = _ff_follower(raw, i, ff * ce, ff * cn, sat, vmax, we, wn)
+                fce, fcn = _ff_follower(raw, i, ff * ce, ff * cn, sat, vmax, vmin, we, wn)
             s += LAM[q, 2 * i] * (fje - fce)
             s += LAM[q, 2 * i + 1] * (fjn - fcn)
         out[q, j] = s

@@ -15,7 +15,7 @@ import math
 import numpy as np
 from numba import njit
 
-from cosim.formation.layout import _FF, _K, _KC, _KP, _N, _PVE, _PVN, _VMAX, _WE, _WN
+from cosim.formation.layout import _FF, _K, _KC, _KP, _N, _PVE, _PVN, _VMAX, _VMIN, _WE, _WN
 from cosim.formation.saturation import _sat_factor
 from cosim.formation.table import _path_at
 
@@ -37,7 +37,7 @@ def _follower_sum(x, i, n, k):
 
 
 @njit(nogil=True, inline="always")
-def _sat_command(ux, uy, we, wn, vmax, sat):
+def _sat_command(ux, uy, we, wn, vmax, vmin, sat):
     """The ground velocity flown for a commanded ground velocity u in the wind w:
     (w + sat(u - w), and S = d sat/du at u - w as s00, s01, s11, symmetric): the speed limit
     is on the air-relative velocity. (u, the identity) without the saturation, where the wind
@@ -45,7 +45,7 @@ def _sat_command(ux, uy, we, wn, vmax, sat):
     if sat:
         ax = ux - we
         ay = uy - wn
-        g, h = _sat_factor(ax, ay, vmax)
+        g, h = _sat_factor(ax, ay, vmax, vmin)
         return we + ax * g, wn + ay * g, g + h * ax * ax, h * ax * ay, g + h * ay * ay
     return ux, uy, 1.0, 0.0, 1.0
 
@@ -57,7 +57,7 @@ def _leader_command(x, la, t, data, sat):
     px, py, _, _ = _path_at(data, t)
     kp = data[_KP]
     return _sat_command(kp * (px - x[la]), kp * (py - x[la + 1]), data[_WE], data[_WN],
-                        data[_VMAX], sat)
+                        data[_VMAX], data[_VMIN], sat)
 
 
 @njit(nogil=True, inline="always")
@@ -67,6 +67,7 @@ def _rhs_impl(mode, x, t, data, out, sat):
     k = data[_K]
     kc = data[_KC]
     vmax = data[_VMAX]
+    vmin = data[_VMIN]
     ff = data[_FF]
     we = data[_WE]
     wn = data[_WN]
@@ -111,7 +112,7 @@ def _rhs_impl(mode, x, t, data, out, sat):
         if ff != 0.0:  # skipped at c = 0: the paper's model, bit for bit
             ux += lve
             uy += lvn
-        out[2 * i], out[2 * i + 1], _, _, _ = _sat_command(ux, uy, we, wn, vmax, sat)
+        out[2 * i], out[2 * i + 1], _, _, _ = _sat_command(ux, uy, we, wn, vmax, vmin, sat)
 
 
 @njit(nogil=True, inline="always")
@@ -121,6 +122,7 @@ def _jac_impl(mode, x, t, data, out, sat):
     k = data[_K]
     kc = data[_KC]
     vmax = data[_VMAX]
+    vmin = data[_VMIN]
     ff = data[_FF]
     we = data[_WE]
     wn = data[_WN]
@@ -198,7 +200,7 @@ def _jac_impl(mode, x, t, data, out, sat):
             if ff != 0.0:
                 ux += lve
                 uy += lvn
-            _, _, s00, s01, s11 = _sat_command(ux, uy, we, wn, vmax, sat)
+            _, _, s00, s01, s11 = _sat_command(ux, uy, we, wn, vmax, vmin, sat)
             for q in range(2 * n):
                 r0 = out[a, q]
                 r1 = out[a + 1, q]
@@ -213,6 +215,7 @@ def _vjp_impl(mode, x, t, data, v, out, sat):
     k = data[_K]
     kc = data[_KC]
     vmax = data[_VMAX]
+    vmin = data[_VMIN]
     ff = data[_FF]
     we = data[_WE]
     wn = data[_WN]
@@ -264,7 +267,7 @@ def _vjp_impl(mode, x, t, data, v, out, sat):
             if ff != 0.0:
                 ux += lve
                 uy += lvn
-            _, _, f00, f01, f11 = _sat_command(ux, uy, we, wn, vmax, sat)
+            _, _, f00, f01, f11 = _sat_command(ux, uy, we, wn, vmax, vmin, sat)
             ue = f00 * v[a] + f01 * v[a + 1]
             un = f01 * v[a] + f11 * v[a + 1]
         else:
@@ -335,7 +338,7 @@ def _ft_impl(mode, x, t, data, out, sat):
         # v_l = w + sat(u - w): d/dt through S at the air-relative command u - w
         ax = ux - we
         ay = uy - wn
-        g, h = _sat_factor(ax, ay, data[_VMAX])
+        g, h = _sat_factor(ax, ay, data[_VMAX], data[_VMIN])
         proj = h * (ax * dx + ay * dy)
         dx, dy = g * dx + proj * ax, g * dy + proj * ay
         ux = we + ax * g
@@ -359,7 +362,7 @@ def _ft_impl(mode, x, t, data, out, sat):
             ax, ay = _follower_sum(x, i, n, k)
             wx = kc * ax + lve - we
             wy = kc * ay + lvn - wn
-            g, h = _sat_factor(wx, wy, data[_VMAX])
+            g, h = _sat_factor(wx, wy, data[_VMAX], data[_VMIN])
             proj = h * (wx * fe + wy * fn)
             out[2 * i] = g * fe + proj * wx
             out[2 * i + 1] = g * fn + proj * wy

@@ -6,14 +6,15 @@ the file a function is defined in: so the helpers that read them are not cached 
 cosim.formation.kernels compiles under a digest that includes this file).
 
 ``[N, k, k_p, k_c, speed_limit (0 = off), v_pilot_e, v_pilot_n, feed_forward, wind_e, wind_n,
-<MissionPath.data>, <path table>]`` (the path table: :mod:`cosim.formation.table`).
+min_airspeed (0 = off), <MissionPath.data>, <path table>]`` (the path table:
+:mod:`cosim.formation.table`).
 """
 
 from __future__ import annotations
 
 # slots of the model's parameters
-_N, _K, _KP, _KC, _VMAX, _PVE, _PVN, _FF, _WE, _WN = range(10)
-_OFF = 10  # the path data starts here
+_N, _K, _KP, _KC, _VMAX, _PVE, _PVN, _FF, _WE, _WN, _VMIN = range(11)
+_OFF = 11  # the path data starts here
 
 # The path table, after the path: [count, t0, 2 / step, capacity, t1, 2 / far, 2 k1, then
 # capacity times, then capacity rows (east, north, east rate, north rate)]; count 0: no table.

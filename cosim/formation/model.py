@@ -35,6 +35,11 @@ class FormationParams:
         Follower consensus gain, 1/(m s) (> 0).
     speed_limit : float or None
         Smooth saturation speed V, m/s (None = off, the paper's model).
+    min_airspeed : float or None
+        Minimum airspeed V_min, m/s (None = off; needs ``speed_limit``, 0 < V_min <
+        speed_limit): every saturated command's air-relative speed is first raised to about
+        V_min by a smooth lower bound (cosim.formation.saturation), as the aircraft cannot fly
+        slower.
     feed_forward : float
         Leader feed-forward c in [0, 1]: every follower's velocity gets c times the leader's
         velocity added (0 = the paper's model).
@@ -52,6 +57,7 @@ class FormationParams:
     speed_limit: float | None = None
     feed_forward: float = 0.0
     wind: tuple[float, float] = (0.0, 0.0)
+    min_airspeed: float | None = None
 
     def __post_init__(self) -> None:
         for name in ("k", "k_p", "k_c"):
@@ -65,6 +71,14 @@ class FormationParams:
                               or not math.isfinite(v) or v <= 0):
             raise ValueError(f"FormationParams: speed_limit must be None or a number > 0 m/s, "
                              f"got {v!r}")
+        v = self.min_airspeed
+        if v is not None and (isinstance(v, bool) or not isinstance(v, int | float)
+                              or not math.isfinite(v) or v <= 0):
+            raise ValueError(f"FormationParams: min_airspeed must be None or a number > 0 m/s, "
+                             f"got {v!r}")
+        if v is not None and (self.speed_limit is None or v >= self.speed_limit):
+            raise ValueError(f"FormationParams: min_airspeed {v!r} m/s needs a speed_limit above "
+                             f"it, got speed_limit {self.speed_limit!r}")
         v = self.feed_forward
         if isinstance(v, bool) or not isinstance(v, int | float) or not 0.0 <= v <= 1.0:
             raise ValueError(f"FormationParams: feed_forward must be a number in [0, 1], "
@@ -126,7 +140,7 @@ class FormationModel:
 
     Attributes
     ----------
-    data : (10 + len(path.data) + 7 + 5 path_table,) float64
+    data : (11 + len(path.data) + 7 + 5 path_table,) float64
         The kernels' data array; :meth:`set_pilot_velocity`, :meth:`set_wind` and
         :meth:`tabulate_path` change it in place.
     n_states : int
@@ -160,7 +174,7 @@ class FormationModel:
                              f"{path_table!r}")
         head = np.array([self.n_vehicles, params.k, params.k_p, params.k_c,
                          params.speed_limit or 0.0, 0.0, 0.0, float(params.feed_forward),
-                         *params.wind])
+                         *params.wind, params.min_airspeed or 0.0])
         table = np.zeros(_TB_HEAD + 5 * path_table)
         table[_TB_CAP] = path_table
         self.data = np.concatenate([head, path.data, table])

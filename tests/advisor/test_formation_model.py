@@ -21,18 +21,23 @@ PATH = MissionPath.from_waypoints([(0, 0), (3000, 0), (3000, 2000), (0, 2000)], 
                                   turn_radius=200.0)
 
 
+#: (speed_limit, min_airspeed): the paper's model, the saturation, the saturation with a
+#: minimum airspeed (the JSBSim advisor's model)
+LIMITS = [(None, None), (25.0, None), (25.0, 19.0)]
+
+
 def _random_state(rng, n):
     return rng.normal(0.0, 80.0, 2 * n) + np.repeat([[500.0, 100.0]], n, axis=0).ravel()
 
 
 @pytest.mark.parametrize("n", [2, 3, 5])
-@pytest.mark.parametrize("speed_limit", [None, 25.0])
+@pytest.mark.parametrize("speed_limit,min_airspeed", LIMITS)
 @pytest.mark.parametrize("feed_forward", [0.0, 0.6])
 @pytest.mark.parametrize("wind", [(0.0, 0.0), (7.0, -5.0)])
-def test_jacobian_matches_central_differences(n, speed_limit, feed_forward, wind):
+def test_jacobian_matches_central_differences(n, speed_limit, min_airspeed, feed_forward, wind):
     rng = np.random.default_rng(n)
     model = FormationModel(FormationParams(speed_limit=speed_limit, feed_forward=feed_forward,
-                                           wind=wind), PATH, n)
+                                           wind=wind, min_airspeed=min_airspeed), PATH, n)
     model.set_pilot_velocity([5.0, -18.0])
     h = 1e-5
     for mode in range(model.n_modes):
@@ -48,13 +53,14 @@ def test_jacobian_matches_central_differences(n, speed_limit, feed_forward, wind
 
 
 @pytest.mark.parametrize("n", [2, 3, 6])
-@pytest.mark.parametrize("speed_limit", [None, 25.0])
+@pytest.mark.parametrize("speed_limit,min_airspeed", LIMITS)
 @pytest.mark.parametrize("feed_forward", [0.0, 0.6])
 @pytest.mark.parametrize("wind", [(0.0, 0.0), (7.0, -5.0)])
-def test_vector_jacobian_product_is_v_times_the_jacobian(n, speed_limit, feed_forward, wind):
+def test_vector_jacobian_product_is_v_times_the_jacobian(n, speed_limit, min_airspeed,
+                                                         feed_forward, wind):
     rng = np.random.default_rng(n + 11)
     model = FormationModel(FormationParams(speed_limit=speed_limit, feed_forward=feed_forward,
-                                           wind=wind), PATH, n)
+                                           wind=wind, min_airspeed=min_airspeed), PATH, n)
     model.set_pilot_velocity([5.0, -18.0])
     for mode in range(model.n_modes):
         for spread in (80.0, 15.0):
@@ -67,19 +73,21 @@ def test_vector_jacobian_product_is_v_times_the_jacobian(n, speed_limit, feed_fo
                                        atol=1e-12 * np.abs(ref).max())
 
 
-@pytest.mark.parametrize("speed_limit", [None, 25.0])
-@pytest.mark.parametrize("spread", [80.0, 15.0])
+@pytest.mark.parametrize("speed_limit,min_airspeed", LIMITS)
+@pytest.mark.parametrize("spread", [80.0, 15.0, 2.0])
 @pytest.mark.parametrize("feed_forward", [0.0, 0.6])
 @pytest.mark.parametrize("wind", [(0.0, 0.0), (7.0, -5.0)])
-def test_second_derivative_matches_central_differences(speed_limit, spread, feed_forward, wind):
+def test_second_derivative_matches_central_differences(speed_limit, min_airspeed, spread,
+                                                       feed_forward, wind):
     """lam . f_xx[u, v] against central differences of the analytic Jacobian, every mode.
 
-    spread 80 m: most commands saturated (25 m/s); 15 m: in the knee and below it.
+    spread 80 m: most commands saturated (25 m/s); 15 m: in the knee and below it; 2 m
+    (vehicles near p(t)): commands of a few m/s, where the minimum airspeed's lift is steep.
     """
     rng = np.random.default_rng(7)
     n = 4
     model = FormationModel(FormationParams(speed_limit=speed_limit, feed_forward=feed_forward,
-                                           wind=wind), PATH, n)
+                                           wind=wind, min_airspeed=min_airspeed), PATH, n)
     model.set_pilot_velocity([5.0, -18.0])
     fxx = model.kernels()["fxx"]
     assert fxx is (formation_fxx if speed_limit is None else formation_fxx_sat)
@@ -103,8 +111,8 @@ def test_second_derivative_matches_central_differences(speed_limit, spread, feed
 def test_time_derivative(feed_forward, wind):
     rng = np.random.default_rng(7)
     n = 4
-    for speed_limit in (None, 25.0):
-        model = FormationModel(FormationParams(speed_limit=speed_limit,
+    for speed_limit, min_airspeed in LIMITS:
+        model = FormationModel(FormationParams(speed_limit=speed_limit, min_airspeed=min_airspeed,
                                                feed_forward=feed_forward, wind=wind), PATH, n)
         out = np.empty(2 * n)
         for mode in range(model.n_modes):
@@ -179,9 +187,59 @@ def test_saturation_factor_is_the_eighth_root_it_stands_for():
     v_lim = 25.0
     r = np.concatenate([np.linspace(0.0, 1.6 * v_lim, 4001), v_lim * (1.0 + np.array(
         [-1e-15, 0.0, 1e-15]))])
-    g = np.array([_sat_factor(0.6 * r_, 0.8 * r_, v_lim)[0] for r_ in r])
+    g = np.array([_sat_factor(0.6 * r_, 0.8 * r_, v_lim, 0.0)[0] for r_ in r])
     exact = (1.0 + (r / v_lim) ** 8) ** -0.125
     np.testing.assert_allclose(g, exact, rtol=4e-15, atol=0.0)
+
+
+def test_minimum_airspeed_lift_and_its_derivatives():
+    """sat(lift(u)) = G(|u|^2) u: its speed rises monotonically from 0 through about V_min to
+    V; h = 2 G' and h2 = 4 G'' (the kernels' terms) against central differences in q."""
+    from cosim.formation.saturation import _bounded
+
+    v_lim, v_min = 25.5, 19.0
+    r = np.linspace(0.0, 4.0 * v_lim, 2001)
+    speed = np.array([r_ * _bounded(r_ * r_, v_lim, v_min)[0] for r_ in r])
+    assert speed[0] == 0.0 and np.all(np.diff(speed) > 0.0)
+    assert np.all(speed <= v_lim * (1 + 1e-12))
+    assert np.all(speed[r >= 0.5 * v_min] >= 0.85 * v_min)
+    # faster than the command up to V_min, and the upper bound still bounds it beyond
+    assert np.all(speed[(r > 0.0) & (r <= v_min)] > r[(r > 0.0) & (r <= v_min)])
+    assert speed[-1] > 0.999 * v_lim
+    for q in (1e-3, 0.3, 4.0, 50.0, 361.0, 484.0, 650.0, 900.0, 1e4):
+        d = 1e-5 * max(q, 1.0)
+        _, h, h2 = _bounded(q, v_lim, v_min)
+        gp, hp, _ = _bounded(q + d, v_lim, v_min)
+        gm, hm, _ = _bounded(q - d, v_lim, v_min)
+        assert h == pytest.approx((gp - gm) / d, rel=1e-7, abs=1e-13)
+        assert h2 == pytest.approx((hp - hm) / d, rel=1e-6, abs=1e-13)
+
+
+def test_minimum_airspeed_raises_slow_commands_in_the_air():
+    """With V_min the air-relative velocity w + sat(lift(u - w)) - w of a slow command is
+    raised towards V_min along the command, fast ones are left to the saturation; V_min needs
+    a speed limit above it."""
+    wind = (6.0, -2.0)
+    sat = FormationParams(speed_limit=25.5, feed_forward=0.6, wind=wind)
+    low = FormationParams(speed_limit=25.5, feed_forward=0.6, wind=wind, min_airspeed=19.0)
+    # leader 32 m behind p(0) (16 m/s east, 10.2 m/s in the air); followers far off
+    # (saturated)
+    pos = np.array([[-32.0, 0.0], [-900.0, 300.0], [-700.0, -350.0]])
+    a_sat = formation_velocity(pos, 0.0, 1, sat, PATH) - wind
+    a_low = formation_velocity(pos, 0.0, 1, low, PATH) - wind
+    s_sat = np.linalg.norm(a_sat, axis=1)
+    s_low = np.linalg.norm(a_low, axis=1)
+    assert s_sat[0] < 10.5 < 0.85 * 19.0 < s_low[0] <= 25.5
+    # the leader's direction kept (the followers' commands carry its new velocity)
+    assert a_sat[0] @ a_low[0] == pytest.approx(s_sat[0] * s_low[0], rel=1e-12)
+    assert s_sat[1] > 25.0 and s_low[1] == pytest.approx(s_sat[1], rel=1e-3)
+    assert np.all(s_low <= 25.5 * (1 + 1e-12))
+    with pytest.raises(ValueError, match="needs a speed_limit above it"):
+        FormationParams(min_airspeed=19.0)
+    with pytest.raises(ValueError, match="needs a speed_limit above it"):
+        FormationParams(speed_limit=18.0, min_airspeed=19.0)
+    with pytest.raises(ValueError, match="min_airspeed must be None or a number > 0"):
+        FormationParams(speed_limit=25.0, min_airspeed=0.0)
 
 
 def _assert_same_evaluations(plain, table, seq, tau, x0, start, tf, step):
@@ -306,15 +364,16 @@ def test_far_spread_start_stays_finite():
         < 300.0
 
 
-@pytest.mark.parametrize("speed_limit", [None, 25.0])
+@pytest.mark.parametrize("speed_limit,min_airspeed", LIMITS)
 @pytest.mark.parametrize("feed_forward", [0.0, 0.6])
 @pytest.mark.parametrize("wind", [(0.0, 0.0), (7.0, -5.0)])
-def test_fused_insertion_gradients_equal_the_engines(speed_limit, feed_forward, wind):
+def test_fused_insertion_gradients_equal_the_engines(speed_limit, min_airspeed, feed_forward,
+                                                     wind):
     """FormationModel.insertion_gradients (all N modes in one pass) = the engine's, per mode."""
     rng = np.random.default_rng(11)
     n = 4
     model = FormationModel(FormationParams(speed_limit=speed_limit, feed_forward=feed_forward,
-                                           wind=wind), PATH, n)
+                                           wind=wind, min_airspeed=min_airspeed), PATH, n)
     model.set_pilot_velocity([4.0, -9.0])
     system = model.system()
     for cur in range(model.n_modes):
@@ -393,10 +452,11 @@ def test_feed_forward_shrinks_the_followers_lag():
     assert err[0.6] < 0.6 * err[0.0], err
 
 
-@pytest.mark.parametrize("speed_limit", [None, 25.0])
-def test_stiffness_is_the_jacobians_largest_absolute_row_sum(speed_limit):
+@pytest.mark.parametrize("speed_limit,min_airspeed", LIMITS)
+def test_stiffness_is_the_jacobians_largest_absolute_row_sum(speed_limit, min_airspeed):
     rng = np.random.default_rng(3)
-    model = FormationModel(FormationParams(speed_limit=speed_limit), PATH, 4)
+    model = FormationModel(FormationParams(speed_limit=speed_limit, min_airspeed=min_airspeed),
+                           PATH, 4)
     for mode in range(model.n_modes):
         x = _random_state(rng, 4)
         ref = np.max(np.sum(np.abs(model.dfdx(mode, x, 12.0)), axis=1))
