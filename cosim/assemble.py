@@ -31,8 +31,8 @@ from cosim.scenario import (
     mission_file,
 )
 
-__all__ = ["Components", "assemble", "build_mission", "feed_forward_of", "rate_ratio",
-           "scripted_timeline"]
+__all__ = ["Components", "assemble", "build_mission", "feed_forward_of", "min_airspeed_of",
+           "rate_ratio", "scripted_timeline"]
 
 #: Followers' backward commands slower than this are flown as "slow down", m/s (half the
 #: aerosonde's V_min; docs/runner.md, formation section, compares 0, 5, 10 and 15 m/s).
@@ -113,6 +113,69 @@ def rate_ratio(base_hz: float, rate: float, what: str, base: str = "the FDM rate
     return n
 
 
+def _guidance(sc: Scenario) -> tuple:
+    """Each aircraft's cosim.guidance.GuidanceConfig, by id (JSBSim; () on the planar
+    backend)."""
+    if sc.fdm != "jsbsim":
+        return ()
+    from cosim.guidance import GuidanceConfig
+
+    configs = []
+    for i, a in enumerate(sorted(sc.aircraft, key=lambda a: a.id)):
+        try:
+            configs.append(GuidanceConfig(model=a.model, slow_down_speed=SLOW_DOWN_SPEED))
+        except (ValueError, OSError) as exc:
+            raise ValueError(f"aircraft.{i}: {exc}") from None
+    return tuple(configs)
+
+
+def _advisor_params(sc: Scenario, params: Any, guidance: tuple) -> Any:
+    """The advisor's model (cosim.formation.FormationParams) for the truth's law ``params``.
+
+    The truth's law with the advisor's feed-forward; on JSBSim with a feed-forward and
+    without a scenario speed limit, saturated at the slowest aircraft's top airspeed. The
+    paper's law lets a leader far behind p(t) fly arbitrarily fast and the feed-forward
+    carries every follower along, so the unsaturated model favours the laggard as leader;
+    the aircraft cannot go faster than v_max. With a speed limit, the minimum airspeed of
+    ``advisor.min_airspeed_mps``; unset, on JSBSim, the largest of the aircraft's v_min (no
+    aircraft of the team flies slower), where it is below the limit. ``advisor.model =
+    "paper"``: the paper's law alone, whatever is flown.
+    """
+    from cosim.formation import FormationParams
+
+    if sc.advisor.model == "paper":   # the baseline: the paper's law, whatever is flown
+        return FormationParams(k=params.k, k_p=params.k_p, k_c=params.k_c)
+    c_advisor = feed_forward_of(sc)[1]
+    out = replace(params, feed_forward=c_advisor)
+    if guidance and c_advisor > 0.0 and params.speed_limit is None:
+        out = replace(out, speed_limit=min(g.v_max for g in guidance))
+    v_min = sc.advisor.min_airspeed_mps
+    if v_min is None:   # unset: the aircraft's, where the model has a limit above it
+        v_min = max((g.v_min for g in guidance), default=0.0)
+        if out.speed_limit is None or v_min >= out.speed_limit:
+            v_min = 0.0
+    elif v_min > 0.0 and (out.speed_limit is None or v_min >= out.speed_limit):
+        raise ValueError(f"advisor.min_airspeed_mps = {v_min:g} needs a speed limit above it "
+                         f"in the advisor's model (formation.speed_limit_mps, or fdm = jsbsim "
+                         f"with a feed-forward), got {out.speed_limit!r}")
+    return replace(out, min_airspeed=v_min or None)
+
+
+def _truth_params(sc: Scenario) -> Any:
+    """The truth's law (cosim.formation.FormationParams)."""
+    from cosim.formation import FormationParams
+
+    return FormationParams(k=sc.formation.k, k_p=sc.formation.k_p, k_c=sc.formation.k_c,
+                           speed_limit=sc.formation.speed_limit_mps,
+                           feed_forward=feed_forward_of(sc)[0])
+
+
+def min_airspeed_of(sc: Scenario) -> float:
+    """The minimum airspeed of the advisor's model, m/s (0: none): ``advisor.min_airspeed_mps``
+    worked out (:func:`assemble`)."""
+    return float(_advisor_params(sc, _truth_params(sc), _guidance(sc)).min_airspeed or 0.0)
+
+
 @dataclass(frozen=True)
 class Components:
     """What a run is made of (:func:`assemble`)."""
@@ -147,37 +210,14 @@ def assemble(sc: Scenario, *, predictions: bool = False) -> Components:
         A rate that does not divide the FDM rate, a bad mission path or advisor setting, an
         unknown aircraft model; the message names the scenario key.
     """
-    from cosim.formation import FormationParams
-
     fdm_hz = float(sc.rates.fdm_hz)
     n_guid = rate_ratio(fdm_hz, sc.rates.guidance_hz, "rates.guidance_hz")
     n_adv = rate_ratio(fdm_hz, sc.rates.advisor_hz, "rates.advisor_hz")
     n_out = rate_ratio(fdm_hz, sc.rates.output_hz, "rates.output_hz")
     path = build_mission(sc)
-    c_truth, c_advisor = feed_forward_of(sc)
-    params = FormationParams(k=sc.formation.k, k_p=sc.formation.k_p, k_c=sc.formation.k_c,
-                             speed_limit=sc.formation.speed_limit_mps, feed_forward=c_truth)
-    guidance: tuple = ()
-    if sc.fdm == "jsbsim":
-        from cosim.guidance import GuidanceConfig
-
-        configs = []
-        for i, a in enumerate(sorted(sc.aircraft, key=lambda a: a.id)):
-            try:
-                configs.append(GuidanceConfig(model=a.model, slow_down_speed=SLOW_DOWN_SPEED))
-            except (ValueError, OSError) as exc:
-                raise ValueError(f"aircraft.{i}: {exc}") from None
-        guidance = tuple(configs)
-    # The advisor's model: the truth's law with the advisor's feed-forward; on JSBSim with a
-    # feed-forward and without a scenario speed limit, saturated at the slowest aircraft's
-    # top airspeed. The paper's law lets a leader far behind p(t) fly arbitrarily fast and
-    # the feed-forward carries every follower along, so the unsaturated model favours the
-    # laggard as leader; the aircraft cannot go faster than v_max.
-    advisor_params = replace(params, feed_forward=c_advisor)
-    if guidance and c_advisor > 0.0 and params.speed_limit is None:
-        advisor_params = replace(advisor_params, speed_limit=min(g.v_max for g in guidance))
-    if sc.advisor.model == "paper":   # the baseline: the paper's law, whatever is flown
-        advisor_params = FormationParams(k=params.k, k_p=params.k_p, k_c=params.k_c)
+    params = _truth_params(sc)
+    guidance = _guidance(sc)
+    advisor_params = _advisor_params(sc, params, guidance)
     cfg = None
     if sc.advisor.enabled:
         from cosim.advisor import AdvisorConfig

@@ -232,6 +232,13 @@ class AdvisorSection(_Section):
             "advice only in a wind estimate up to this, m/s; in a stronger one the advisor "
             "says 'no advice' (unset, or \"off\" as a resolved scenario writes it: advice in "
             "any wind; docs/advisor.md)"))
+    min_airspeed_mps: Annotated[float | None, BeforeValidator(_auto_is_unset)] = Field(
+        None, ge=0.0, le=100.0, description=(
+            "minimum airspeed in the advisor's model, m/s: every command it predicts is flown "
+            "at least about this fast in the air (0 = none); unset or \"auto\" = with fdm = "
+            "jsbsim and a speed limit in the model, the largest of the aircraft's minimum "
+            "airspeeds (a resolved scenario writes the number); never with advisor.model = "
+            "'paper' (docs/advisor.md)"))
     switch_cost_m2s: float = Field(0.0, ge=0.0, le=1e9, description=(
         "price of one leader change in the advisor's cost, m^2 s: a candidate must save more "
         "than its changes cost (0 = the paper's cost; docs/advisor.md)"))
@@ -745,10 +752,11 @@ def _dump_table(d: dict[str, Any], prefix: str, lines: list[str]) -> None:
 
 def resolved(sc: Scenario) -> dict[str, Any]:
     """``sc`` as a dict with the defaults that depend on other keys worked out: the leader
-    feed-forward (by fdm), the advisor's sliding-window floor (window_s / 2) and far step
-    (step_s); an unset speed limit is written "auto", an unset wind limit of the advice
-    "off". It validates to a scenario that flies the same as ``sc``."""
-    from cosim.assemble import feed_forward_of
+    feed-forward (by fdm), the advisor's minimum airspeed (by the aircraft), its
+    sliding-window floor (window_s / 2) and far step (step_s); an unset speed limit is
+    written "auto", an unset wind limit of the advice "off". It validates to a scenario that
+    flies the same as ``sc``."""
+    from cosim.assemble import feed_forward_of, min_airspeed_of
 
     data = sc.model_dump(mode="python")
     f, a = data["formation"], data["advisor"]
@@ -756,6 +764,8 @@ def resolved(sc: Scenario) -> dict[str, Any]:
         f["feed_forward"] = feed_forward_of(sc)[0]
     if f["speed_limit_mps"] is None:
         f["speed_limit_mps"] = "auto"
+    if a["min_airspeed_mps"] is None:
+        a["min_airspeed_mps"] = min_airspeed_of(sc)
     if a["max_wind_mps"] is None:
         a["max_wind_mps"] = "off"
     if a["min_window_s"] is None:

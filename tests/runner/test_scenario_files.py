@@ -218,6 +218,31 @@ def test_the_paper_law_advisor_baseline_predicts_with_the_papers_model():
     assert paper.params == fleet.params          # the vehicles fly the same law
 
 
+def test_the_advisors_minimum_airspeed_is_the_aircrafts_and_resolved_spells_it_out():
+    from cosim.assemble import assemble
+    from cosim.guidance import GuidanceConfig
+
+    sc = load_scenario("advice-followed")
+    fleet = assemble(sc)
+    v_min = GuidanceConfig(model="aerosonde").v_min
+    assert fleet.advisor_params.min_airspeed == v_min == 19.0
+    assert fleet.params.min_airspeed is None     # the law the vehicles fly is unchanged
+    assert resolved(sc)["advisor"]["min_airspeed_mps"] == v_min
+    assert "min_airspeed_mps = 19.0" in dump_toml(sc)
+    # off: explicitly, on the planar backend (no aircraft), and in the paper-law baseline
+    assert assemble(load_scenario("advice-followed", ["advisor.min_airspeed_mps=0"])
+                    ).advisor_params.min_airspeed is None
+    planar = load_scenario("advice-followed", ["fdm=planar"])
+    assert assemble(planar).advisor_params.min_airspeed is None
+    assert resolved(planar)["advisor"]["min_airspeed_mps"] == 0.0
+    assert assemble(load_scenario("advice-followed", ['advisor.model="paper"'])
+                    ).advisor_params.min_airspeed is None
+    assert assemble(load_scenario("advice-followed", ["advisor.min_airspeed_mps=20.5"])
+                    ).advisor_params.min_airspeed == 20.5
+    with pytest.raises(ValueError, match=r"advisor\.min_airspeed_mps = 19 needs a speed limit"):
+        assemble(load_scenario("advice-followed", ["fdm=planar", "advisor.min_airspeed_mps=19"]))
+
+
 # -- bounds ---------------------------------------------------------------------------------------
 
 def _fig4_planar(*extra):
