@@ -24,7 +24,7 @@ An optional minimum airspeed ``min_airspeed`` = V_min (with the speed limit only
 default) raises every saturated command's air-relative speed to about V_min first, by the
 same family's smooth lower bound (saturation.py): the aircraft cannot fly slower, and a
 leader on p(t), commanded to stop, flies on. A command of no direction is flown slowly
-(the bound goes through 0, with slope 4 there).
+(the bound goes through 0, with slope 10 there).
 The pilot's velocity is not saturated. With both, a follower's velocity is
 sat(k_c sum_j ... + c v_l), v_l = sat(k_p (p - x_l)) the leader's (saturated) velocity or the
 pilot's: the saturation bounds the follower's whole command, as the aircraft's airspeed limit

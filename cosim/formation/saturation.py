@@ -22,9 +22,10 @@ import math
 from numba import njit
 
 _SAT_P = 8.0  # knee sharpness (even, so sat is smooth at 0; _sat_root takes the 8th root)
-#: The minimum airspeed's hole at a command of no direction, in units of V_min (the lift's
-#: slope at 0 is 1 / _LIFT_EPS: 4, not the stiff 19 a hole of 1 m/s would give).
-_LIFT_EPS = 0.25
+#: The minimum airspeed's hole at a command of no direction, in units of V_min: the lift's
+#: slope at 0 is 1 / _LIFT_EPS = 10. 0.1 against 0.25 (slope 4): 2.1 m against 4.1 m RMS of
+#: the 10 s prediction in calm air (tools/prediction_error.py, docs/advisor.md).
+_LIFT_EPS = 0.1
 
 # g(q) = (1 + q)^(-1/8) for q = (r/V)^8 in [0, 1] (|u| <= V: nearly every call), as a
 # polynomial of degree 17 in s = 2 q - 1: the Chebyshev interpolant of g on [0, 1] (400

@@ -202,7 +202,7 @@ def test_minimum_airspeed_lift_and_its_derivatives():
     speed = np.array([r_ * _bounded(r_ * r_, v_lim, v_min)[0] for r_ in r])
     assert speed[0] == 0.0 and np.all(np.diff(speed) > 0.0)
     assert np.all(speed <= v_lim * (1 + 1e-12))
-    assert np.all(speed[r >= 0.5 * v_min] >= 0.85 * v_min)
+    assert np.all(speed[r >= 0.5 * v_min] >= 0.95 * v_min)
     # faster than the command up to V_min, and the upper bound still bounds it beyond
     assert np.all(speed[(r > 0.0) & (r <= v_min)] > r[(r > 0.0) & (r <= v_min)])
     assert speed[-1] > 0.999 * v_lim
