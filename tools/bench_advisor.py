@@ -10,7 +10,8 @@ candidate measured in the same run: the baseline that says what the advisor adds
     python tools/bench_advisor.py                      # window 30 s, step 0.05 s
     python tools/bench_advisor.py --n 3 --window 20    # the issue's target case variants
     python tools/bench_advisor.py --speed-limit 30     # the saturated model
-    python tools/bench_advisor.py --speed-limit 25.5 --feed-forward 0.6   # the JSBSim runner's
+    python tools/bench_advisor.py --speed-limit 25.5 --feed-forward 0.6 --min-airspeed 19
+                                                       # the JSBSim runner's
 
 Analyses quoted in docs/advisor.md (not timings):
 
@@ -59,9 +60,10 @@ def _percentile(a: list[float], q: float) -> float:
 
 def bench(n: int, updates: int, window: float, step: float, active: bool,
           speed_limit: float | None = None, feed_forward: float = 0.0,
-          costate_step: float | None = 0.2) -> dict:
+          costate_step: float | None = 0.2, min_airspeed: float | None = None) -> dict:
     """Time ``updates`` phase-2 updates; ``active``: every candidate's optimum in the window."""
-    params = FormationParams(speed_limit=speed_limit, feed_forward=feed_forward)
+    params = FormationParams(speed_limit=speed_limit, feed_forward=feed_forward,
+                             min_airspeed=min_airspeed)
     # "steady": a long straight path, no switch pays off, every candidate rests at the window
     # end (they share one stay evaluation). "active": the path ends 20 s after the formation
     # settled, so switching to a follower pays off and every candidate takes a Newton step.
@@ -348,6 +350,8 @@ def main(argv: list[str] | None = None) -> None:
                     help="smooth speed saturation V, m/s (default: off, the paper's model)")
     ap.add_argument("--feed-forward", type=float, default=0.0,
                     help="leader feed-forward c in [0, 1] (default 0, the paper's model)")
+    ap.add_argument("--min-airspeed", type=float, default=None,
+                    help="minimum airspeed V_min, m/s, with --speed-limit (default: off)")
     ap.add_argument("--costate-step", type=float, nargs="+", default=[0.2],
                     help="AdvisorConfig.costate_step, s (0 = exact derivatives); several: "
                          "compared in the same run, case by case")
@@ -380,8 +384,10 @@ def main(argv: list[str] | None = None) -> None:
         for active in (False, True):
             for cs in a.costate_step:
                 rows.append(bench(n, m, a.window, a.step, active, a.speed_limit,
-                                  a.feed_forward, cs or None))
+                                  a.feed_forward, cs or None, a.min_airspeed))
     sat = "off" if a.speed_limit is None else f"{a.speed_limit:g} m/s"
+    if a.min_airspeed is not None:
+        sat += f", minimum airspeed {a.min_airspeed:g} m/s"
     print(f"Advisor.update, phase 2, window {a.window:g} s, step {a.step:g} s "
           f"({round(a.window / a.step)} RK4 steps), 1 switch per candidate, saturation {sat}, "
           f"feed-forward {a.feed_forward:g}")
