@@ -228,10 +228,10 @@ class AdvisorSection(_Section):
         "(feed-forward, speed limit); 'paper', the paper's law alone (no feed-forward or "
         "saturation), a baseline for campaigns"))
     max_wind_mps: Annotated[float | None, BeforeValidator(_off_is_unset)] = Field(
-        None, gt=0.0, le=40.0, description=(
+        2.0, gt=0.0, le=40.0, description=(
             "advice only in a wind estimate up to this, m/s; in a stronger one the advisor "
-            "says 'no advice' (unset, or \"off\" as a resolved scenario writes it: advice in "
-            "any wind; docs/advisor.md)"))
+            "says 'no advice', since campaigns in 2-8 m/s found no saving (\"off\": advice in "
+            "any wind; README, docs/advisor.md)"))
     min_airspeed_mps: Annotated[float | None, BeforeValidator(_auto_is_unset)] = Field(
         None, ge=0.0, le=100.0, description=(
             "minimum airspeed in the advisor's model, m/s: every command it predicts is flown "
@@ -239,9 +239,10 @@ class AdvisorSection(_Section):
             "jsbsim and a speed limit in the model, the largest of the aircraft's minimum "
             "airspeeds (a resolved scenario writes the number); never with advisor.model = "
             "'paper' (docs/advisor.md)"))
-    switch_cost_m2s: float = Field(0.0, ge=0.0, le=1e9, description=(
+    switch_cost_m2s: float = Field(3.0e4, ge=0.0, le=1e9, description=(
         "price of one leader change in the advisor's cost, m^2 s: a candidate must save more "
-        "than its changes cost (0 = the paper's cost; docs/advisor.md)"))
+        "than its changes cost (0 = the paper's cost; the default from campaigns on the "
+        "aircraft: README, docs/advisor.md)"))
     threaded: bool | Literal["process", "auto"] = Field("auto", description=(
         "run updates in a child process (\"process\": the whole update beside the FDMs; "
         "milliseconds to start, about 0.7 s where the child must be spawned), a worker thread "
