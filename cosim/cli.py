@@ -29,6 +29,7 @@ from cosim.exitcodes import (
 )
 
 DEFAULT_MAVLINK_URL = "udpout:127.0.0.1:14550"
+STATION_PORT = 8750   # cosim.station.DEFAULT_PORT (not imported: it would load the station)
 
 
 class _BadInput(Exception):
@@ -81,6 +82,15 @@ def _add_run_flags(p: argparse.ArgumentParser, replay: bool = False) -> None:
                          "empty key is refused)")
     mv.add_argument("--gcs-sysid", metavar="N", type=int, default=None,
                     help="system id of the pilot's ground station (default 255)")
+    st = p.add_argument_group("pilot station in a web browser (docs/station.md)")
+    st.add_argument("--station", metavar="[HOST:]PORT", nargs="?", const=str(STATION_PORT),
+                    help=f"serve the pilot station (needs --realtime); it prints its address "
+                         f"with the control token (default 127.0.0.1:{STATION_PORT}; PORT 0: "
+                         f"a free port; the next word is the address only when it reads "
+                         f"[HOST:]PORT)")
+    st.add_argument("--station-hz", metavar="HZ", type=float, default=20.0,
+                    help="the station's display rate, frames per simulated second (divides "
+                         "the guidance rate; default 20)")
 
 
 def _add_scenario_flags(p: argparse.ArgumentParser) -> None:
@@ -305,7 +315,27 @@ def _sinks(args: argparse.Namespace, out: Path, rate_hz: float,
                                        rate_hz=guidance_hz))
         except ValueError as exc:
             raise _BadInput(f"--mavlink: {exc}") from None
+    if getattr(args, "station", None) is not None:
+        sinks.append(_station(args))
     return sinks, notes
+
+
+def _station(args: argparse.Namespace):
+    """The pilot station's sink from ``--station [HOST:]PORT`` and ``--station-hz``."""
+    if not args.realtime:
+        raise _BadInput("--station needs --realtime (a pilot flies in real time)")
+    try:
+        import aiohttp  # noqa: F401  (the station's server)
+
+        from cosim.station import StationSink, parse_address
+    except ImportError as exc:
+        raise _BadInput(f"the pilot station is not available: {exc}") from None
+    try:
+        host, port = parse_address(args.station)
+        return StationSink(host, port, rate_hz=args.station_hz)
+    except ValueError as exc:
+        raise _BadInput(f"--station: {exc}" if not str(exc).startswith("--") else str(exc)
+                        ) from None
 
 
 #: Wall seconds before the first tick after which the terminal is told that kernels compile.
@@ -692,9 +722,24 @@ def _mavlink_url_attached(argv: list[str]) -> list[str]:
     return out
 
 
+def _station_address_attached(argv: list[str]) -> list[str]:
+    """``--station [ADDRESS]``: the next word is its address only when it reads
+    ``[HOST:]PORT``, so ``cosim run --station survey`` keeps ``survey`` as the scenario."""
+    out: list[str] = []
+    for i, a in enumerate(argv):
+        if a == "--":
+            return out + argv[i:]
+        nxt = argv[i + 1] if i + 1 < len(argv) else ""
+        if a == "--station" and not re.match(r"^(\S*:)?\d+$", nxt):
+            a = f"--station={STATION_PORT}"
+        out.append(a)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    argv = _mavlink_url_attached(list(sys.argv[1:] if argv is None else argv))
+    argv = _station_address_attached(
+        _mavlink_url_attached(list(sys.argv[1:] if argv is None else argv)))
     args, extra = parser.parse_known_args(argv)
     if extra:   # reported by the subcommand's parser, with its usage (exits 2)
         parser.subcommands.get(args.command, parser).error(
