@@ -8,7 +8,7 @@ bracket it; split, its order would no longer be read in one place.
 :meth:`~CoSimulation.run` flies it and returns a :class:`~cosim.runner.result.RunResult`. The
 runner owns an integer tick count, ``t = tick / fdm_hz``; every other rate divides the FDM
 rate, and the advisor and sink rates divide the guidance rate. The loop runs once per
-guidance tick, in this order:
+guidance tick (in real time after waiting for the wall clock to reach ``t``), in this order:
 
 1. pilot sources put due commands into the one :class:`~cosim.pilot.PilotQueue`; the queue is
    drained, each command applied, stamped with ``t`` and recorded; planar positions ->
@@ -450,6 +450,10 @@ class CoSimulation:
         while True:
             self._tick = tick
             t = self._t = tick / self.fdm_hz  # exact multiples of the rate print as such
+            if self.realtime:
+                # paced before the tick takes its pilot commands: one that arrives while
+                # the loop waits acts at this tick, within one guidance period
+                last_behind_warn = self._pace(t, wall0, stats, last_behind_warn)
             # 1. pilot commands and guidance
             g0 = time.perf_counter()
             self.script.poll(t, self.queue)
@@ -504,8 +508,6 @@ class CoSimulation:
                 advice.publish(t, self.leader, self.pilot_flown)
                 self._output(t, cost, stats)
                 return status, message, tick
-            if self.realtime:
-                last_behind_warn = self._pace(t, wall0, stats, last_behind_warn)
             if self.progress is not None:
                 wall = time.perf_counter() - wall0
                 if wall - last_progress >= 0.2 or tick >= self.n_ticks:
