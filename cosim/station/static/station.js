@@ -7,6 +7,7 @@
   const COLORS = {0: "#2ca02c", 1: "#d62728", 2: "#1f77b4"};  // follower, leader, pilot-flown
   const ROLE_NAMES = {0: "follower", 1: "leader", 2: "pilot"};
   const TRAIL_S = 20;          // trail length, s of simulation time
+  const TRAIL_DT_S = 0.5;      // s between a trail's points
   const COST_S = 120;          // L(t) plot span, s
   const LINK_LOST_S = 1.5;     // no message for this long: the link is shown lost
   const STICK_PERIOD_MS = 100; // stick samples while this page holds control
@@ -26,7 +27,7 @@
   let view = {cx: 0, cy: 0, scale: 0, follow: true};   // centre (m), px per m
   let drawn = [];              // UAVs as last drawn: {id, x, y, role, color}
   let dirty = true;
-  const stats = {received: 0, drawn: 0, drawMs: 0, fps: 0, _n: 0, _t0: performance.now()};
+  const stats = {received: 0, drawn: 0, drawMs: 0, drawMaxMs: 0, fps: 0, _n: 0, _t0: performance.now()};
 
   // ---- the link -----------------------------------------------------------------------
   function connect() {
@@ -64,10 +65,13 @@
   function onFrame(f) {
     if (frame && f.t < frame.t) { trails.clear(); costs.length = 0; }  // a new run
     frame = f; dirty = true;
+    dispatchEvent(new CustomEvent("stationframe", {detail: f}));   // for tools and tests
     for (const [id, e, n] of f.v) {
       let tr = trails.get(id);
       if (!tr) trails.set(id, tr = []);
-      tr.push([f.t, e, n]);
+      // a point per TRAIL_DT_S (the newest point follows the UAV): 20 trails stay cheap
+      if (tr.length < 2 || f.t - tr[tr.length - 2][0] >= TRAIL_DT_S) tr.push([f.t, e, n]);
+      else tr[tr.length - 1] = [f.t, e, n];
       while (tr.length && tr[0][0] < f.t - TRAIL_S) tr.shift();
     }
     if (f.cost !== null) costs.push([f.t, f.cost]);
@@ -204,7 +208,9 @@
       drawn.push({id, x, y, role: ROLE_NAMES[rl], color: COLORS[rl]});
     }
     scaleBar();
-    stats.drawMs = 0.9 * stats.drawMs + 0.1 * (performance.now() - t0);
+    const ms = performance.now() - t0;
+    stats.drawMs = 0.9 * stats.drawMs + 0.1 * ms;
+    stats.drawMaxMs = Math.max(stats.drawMaxMs, ms);
   }
 
   function grid() {
