@@ -179,9 +179,20 @@
     init.path.forEach(([e, n], i) => { const [x, y] = toScreen(e, n); i ? mctx.lineTo(x, y) : mctx.moveTo(x, y); });
     mctx.strokeStyle = "#999"; mctx.lineWidth = 1; mctx.setLineDash([6, 4]); mctx.stroke();
     mctx.setLineDash([]);
-    const [px, py] = toScreen(frame.p[0], frame.p[1]);   // p(t)
+    let [px, py] = toScreen(frame.p[0], frame.p[1]);   // p(t)
+    const w = map.clientWidth, h = map.clientHeight, M = 14;
+    const off = px < M || py < M || px > w - M || py > h - M;
+    if (off) {   // off the map: on its edge, in its direction, with its distance
+      const cx = w / 2, cy = h / 2, dx = px - cx, dy = py - cy;
+      const k = Math.min((w / 2 - M) / Math.abs(dx || 1e-9), (h / 2 - M) / Math.abs(dy || 1e-9));
+      const dist = Math.hypot(frame.p[0] - view.cx, frame.p[1] - view.cy);
+      px = cx + dx * k; py = cy + dy * k;
+      mctx.fillStyle = "#222"; mctx.font = "12px system-ui, sans-serif";
+      mctx.fillText(`p(t) ${dist.toFixed(0)} m`, Math.min(px + 10, w - 90), Math.max(py - 8, 12));
+    }
     mctx.beginPath(); mctx.arc(px, py, 6, 0, 2 * Math.PI);
-    mctx.fillStyle = "#ff7f0e"; mctx.fill();
+    if (off) { mctx.strokeStyle = "#ff7f0e"; mctx.lineWidth = 3; mctx.stroke(); }
+    else { mctx.fillStyle = "#ff7f0e"; mctx.fill(); }
     const role = new Map(frame.v.map(([id, , , , rl]) => [id, rl]));
     for (const [id, tr] of trails) {           // trails
       if (tr.length < 2) continue;
