@@ -187,16 +187,16 @@ def test_joystick_drag_flies_the_pilot_flown_leader(station):
     p.mouse.up()                                   # released: back to centre
     wait_js(p, "window.station.stick()[0] === 0 && window.station.stick()[1] === 0")
     station.notes["stick"] = (t_east, t_north)
-    p.click("#manual")
-    wait_js(p, "!window.station.state().holds && !window.station.state().frame.pf")
 
 
 def test_the_suggestion_is_marked(station):
+    # while the pilot flies the leader, the advisor names the UAV to hand back to
     p = station.pilot
+    assert frame(p)["pf"]
     # read in the same turn of the page's loop as the condition: one frame, as drawn
     shown = p.wait_for_function("""() => {
         const f = window.station.state().frame, a = f.advice;
-        if (!a || a.best === null || a.best === f.leader) return null;
+        if (!a || a.best === null || a.t < f.t - 1.0) return null;
         const u = window.station.uavs().find((u) => u.id === a.best);
         if (!u || u.t !== f.t) return null;
         return {advice: a, text: document.getElementById('suggestion').textContent,
@@ -207,6 +207,13 @@ def test_the_suggestion_is_marked(station):
     assert ("switch now" in shown["text"]) == a["switch_now"]
     assert close_rgb(shown["ring"], (0, 0, 0), tol=40), shown
     station.notes["advice"] = a
+
+
+def test_release_hands_the_leader_back(station):
+    p = station.pilot
+    p.click("#manual")
+    wait_js(p, "!window.station.state().holds && !window.station.state().frame.pf")
+    wait_js(p, "window.station.uavs().find((u) => u.id === 2).role === 'leader'")
 
 
 # ---- the files ----------------------------------------------------------------------------
