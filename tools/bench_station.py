@@ -4,8 +4,8 @@ Flies real-time planar runs in this process with a :class:`cosim.station.Station
 drives Debian's headless Chromium (Playwright) on another thread:
 
 * latency: the survey's three UAVs; the page clicks a follower every ``--every`` s. Per
-  click: the time from the page's click to the frame that shows the new leader (page
-  clock), and from the command's arrival at the station to the runner applying it (this
+  click: the time from the page's click event to the frame that shows the new leader
+  (page clock), and from the command's arrival at the station to the runner applying it (this
   process's clock). Goal: one guidance period plus 50 ms.
 * frame rate: a team of ``--uavs`` (default 20) on the survey path (the advisor off: this
   measures the page, not the advisor's cost for 20 vehicles); the frames received and drawn
@@ -37,10 +37,13 @@ from cosim.scenario import builtin_scenarios, load_scenario, parse_scenario  # n
 from cosim.station import StationSink  # noqa: E402
 
 VIEWPORT = {"width": 1200, "height": 720}
-#: Page-side recorder: the time of each frame's arrival and its leader.
-RECORD_JS = """() => { window.__frames = [];
+#: Page-side recorder: the time of each frame's arrival and its leader, and of each click
+#: on the map (the event's own time stamp, so Playwright's dispatch is not counted).
+RECORD_JS = """() => { window.__frames = []; window.__clicks = [];
     addEventListener('stationframe', (ev) => window.__frames.push(
-        [performance.now(), ev.detail.leader, ev.detail.t])); }"""
+        [performance.now(), ev.detail.leader, ev.detail.t]));
+    document.getElementById('map').addEventListener('pointerdown',
+        (ev) => window.__clicks.push(ev.timeStamp), {capture: true}); }"""
 
 
 def pct(xs: list[float], q: float) -> float:
@@ -92,8 +95,8 @@ def bench_latency(clicks: int, every: float) -> None:
             time.sleep(every)
             target = (2, 3, 1)[i % 3]
             u = next(u for u in page.evaluate("window.station.uavs()") if u["id"] == target)
-            t_click = page.evaluate("performance.now()")
             page.mouse.click(u["pageX"], u["pageY"])
+            t_click = page.evaluate("window.__clicks[window.__clicks.length - 1]")
             page.wait_for_function(f"window.__frames.some((f) => f[1] === {target} && "
                                    f"f[0] > {t_click})", timeout=30_000)
             t_seen = page.evaluate(f"window.__frames.find((f) => f[1] === {target} && "
