@@ -31,6 +31,9 @@ from station_testkit import (
 pytestmark = pytest.mark.skipif(missing() is not None, reason=str(missing()))
 
 VIEWPORT = {"width": 1200, "height": 720}
+#: A gamepad for the Gamepad API (headless Chromium has none): its axes are window.__pad.
+FAKE_GAMEPAD_JS = """window.__pad = null;
+navigator.getGamepads = () => window.__pad ? [{axes: window.__pad, buttons: []}] : [];"""
 
 
 @dataclass
@@ -82,6 +85,7 @@ def station(tmp_path_factory):
             pages = []
             for url in (run.url, run.watch_url):
                 page = browser.new_page(viewport=VIEWPORT)
+                page.add_init_script(FAKE_GAMEPAD_JS)
                 page.goto(url)
                 wait_js(page, "window.station && window.station.state().frame && "
                               "window.station.uavs().length === 3")
@@ -162,7 +166,7 @@ def test_bad_messages_are_refused_and_the_run_goes_on(station):
     assert station.run.proc.poll() is None
 
 
-def test_joystick_drag_flies_the_pilot_flown_leader(station):
+def test_joystick_drag_keys_and_gamepad_fly_the_pilot_flown_leader(station):
     p = station.pilot
     p.click("#manual")
     wait_js(p, "window.station.state().holds && window.station.state().frame.pf")
@@ -185,7 +189,16 @@ def test_joystick_drag_flies_the_pilot_flown_leader(station):
     t_north = frame(p)["t"]
     wait_js(p, "(t) => window.station.state().frame.t > t + 1.0", t_north)
     p.mouse.up()                                   # released: back to centre
-    wait_js(p, "window.station.stick()[0] === 0 && window.station.stick()[1] === 0")
+    centred = "window.station.stick()[0] === 0 && window.station.stick()[1] === 0"
+    wait_js(p, centred)
+    p.keyboard.down("ArrowDown")                   # the arrow keys: south
+    wait_js(p, heading, math.pi)
+    p.keyboard.up("ArrowDown")
+    wait_js(p, centred)
+    p.evaluate("window.__pad = [-1, 0]")           # a gamepad's stick: west
+    wait_js(p, heading, -math.pi / 2)
+    p.evaluate("window.__pad = null")
+    wait_js(p, centred)
     station.notes["stick"] = (t_east, t_north)
 
 
@@ -251,7 +264,7 @@ def test_the_commanded_heading_follows_the_stick(station, finished):
     sticks = [c for c in _commands(finished) if c["command"] == "ManualVelocity"
               and c["source"] == "station"]
     st = np.array([[c["t"], c["east_mps"], c["north_mps"]] for c in sticks])
-    checked = {"east": 0, "north": 0}
+    checked = {"east-west": 0, "north-south": 0}
     for t, h in zip(lead["t_s"], lead["heading_rad"]):
         i = np.searchsorted(st[:, 0], t + 1e-9) - 1        # the sample in force at t
         j = np.searchsorted(st[:, 0], t - 0.15 + 1e-9) - 1  # ... and 0.15 s before
@@ -260,9 +273,9 @@ def test_the_commanded_heading_follows_the_stick(station, finished):
             continue   # centred, or the stick moved just now
         want = math.atan2(st[i, 1], st[i, 2])
         assert abs(math.remainder(h - want, 2 * math.pi)) < 1e-6, (t, h, want)
-        checked["east" if abs(st[i, 1]) > abs(st[i, 2]) else "north"] += 1
+        checked["east-west" if abs(st[i, 1]) > abs(st[i, 2]) else "north-south"] += 1
     # the page saw each heading held for more than a second (10 rows at 10 Hz)
-    assert checked["east"] >= 5 and checked["north"] >= 5, checked
+    assert checked["east-west"] >= 5 and checked["north-south"] >= 5, checked
     t_east, t_north = station.notes["stick"]
     assert lead["t_s"].min() <= t_east < t_north <= lead["t_s"].max()
 
@@ -280,6 +293,13 @@ def test_the_suggestion_marked_matches_advisor_parquet(station, finished):
     assert abs(row["switch_in_s"] - a["switch_in"]) <= 0.005 + 1e-9
     for vid, m in a["merits"].items():
         assert abs(row[f"merit_{vid}"] - m) <= 0.05 + 1e-6 * abs(m)
+
+
+def test_the_pages_show_the_end(station, finished):
+    for page in (station.pilot, station.watcher):
+        wait_js(page, "window.station.state().ended !== null")
+        assert page.evaluate("window.station.state().ended.status") == "interrupted"
+        wait_js(page, "document.getElementById('link').textContent === 'run ended'")
 
 
 def test_replay_of_the_run_is_identical(finished):
