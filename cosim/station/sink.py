@@ -43,6 +43,8 @@ from cosim.station.protocol import (
 
 log = logging.getLogger("cosim.station")
 
+#: Kinds of refused messages (protocol.Decoded.drop), with their article for the page.
+_ARTICLE = {"malformed": "a", "unknown": "an"}
 #: Station commands whose latency is kept (:attr:`StationSink.latencies`).
 LATENCIES_KEPT = 4096
 
@@ -225,7 +227,7 @@ class StationSink:
             if n & (n - 1) == 0:   # the 1st, 2nd, 4th, ...: a flood must not flood the log
                 log.warning("station: refused a %s message from page %d (%d so far)",
                             d.drop, page, n)
-            return {"type": "error", "message": f"refused a {d.drop} message"}
+            return {"type": "error", "message": f"refused {_ARTICLE[d.drop]} {d.drop} message"}
         if d.error:
             self.stats["refused"] += 1
             return {"type": "error", "message": d.error}

@@ -159,7 +159,7 @@ def test_bad_messages_are_refused_and_the_run_goes_on(station):
             if (m.type === 'error') got.push(m.message);
             if (got.length === 3) { ws.close(); resolve(got); } };
     })""")
-    assert replies == ["refused a malformed message", "refused a unknown message",
+    assert replies == ["refused a malformed message", "refused an unknown message",
                        "refused a malformed message"]
     t0 = frame(p)["t"]
     wait_js(p, "(t0) => window.station.state().frame.t > t0 + 0.5", t0)
