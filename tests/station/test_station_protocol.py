@@ -121,6 +121,13 @@ def test_frame_and_advice():
     assert f["cost"] is None and f["behind"] == 0.0 and f["advice"] is a
 
 
+def test_cli_default_port_is_the_stations():
+    from cosim.cli import STATION_PORT
+    from cosim.station import DEFAULT_PORT
+
+    assert STATION_PORT == DEFAULT_PORT
+
+
 def test_cli_keeps_the_scenario_after_a_bare_station():
     assert _station_address_attached(["run", "--station", "survey"]) == [
         "run", "--station=8750", "survey"]
