@@ -109,6 +109,7 @@ class StationServer:
         loop, th = self._loop, self._thread
         if loop is None or th is None:
             return
+        self._loop = None   # stopped once; pages get no more frames
         try:
             asyncio.run_coroutine_threadsafe(self._shutdown(last), loop).result(
                 START_TIMEOUT_S)
