@@ -213,12 +213,14 @@ def test_the_suggestion_is_marked(station):
         const u = window.station.uavs().find((u) => u.id === a.best);
         if (!u || u.t !== f.t) return null;
         return {advice: a, text: document.getElementById('suggestion').textContent,
-                ring: window.station.pixel(u.x + 15, u.y), leader: f.leader};
+                ring: window.station.pixel(u.x + 15, u.y), leader: f.leader,
+                prompt: !document.getElementById('prompt').hidden};
     }""", timeout=WAIT_MS).json_value()
     a = shown["advice"]
     assert f"UAV {a['best']} should lead" in shown["text"]
     assert ("switch now" in shown["text"]) == a["switch_now"]
     assert close_rgb(shown["ring"], (0, 0, 0), tol=40), shown
+    assert shown["prompt"] == (a["switch_now"] and a["best"] != shown["leader"])
     station.notes["advice"] = a
 
 

@@ -1,5 +1,6 @@
 """The page's link states in headless Chromium, served by a bare StationServer fed made-up
-frames (no simulation): live, behind real time, link lost, run ended."""
+frames (no simulation): live, behind real time, the "switch now" prompt, link lost, run
+ended."""
 
 from __future__ import annotations
 
@@ -13,13 +14,13 @@ from cosim.sinks import ROLE_FOLLOWER, ROLE_LEADER, Snapshot, VehicleSample
 pytestmark = pytest.mark.skipif(missing() is not None, reason=str(missing()))
 
 
-def frame(t: float, behind_s: float) -> dict:
+def frame(t: float, behind_s: float, advice: dict | None = None) -> dict:
     from cosim.station.protocol import frame_message
 
     vs = tuple(VehicleSample(i, ROLE_LEADER if i == 1 else ROLE_FOLLOWER, 30.0 * i, 0.0, 100,
                              0, 0, 0, 20.0, 0, 0, 0, 0, math.pi / 2, 20, 20, math.nan,
                              math.nan, math.nan) for i in (1, 2))
-    return frame_message(Snapshot(t, vs, 1, False, 1.0, 0.0, 0.0), None, None, behind_s)
+    return frame_message(Snapshot(t, vs, 1, False, 1.0, 0.0, 0.0), advice, None, behind_s)
 
 
 def test_live_behind_lost_and_ended():
@@ -43,11 +44,11 @@ def test_live_behind_lost_and_ended():
 
             clock = {"t": 0.0}
 
-            def until(cond, arg=None, behind=0.0):
+            def until(cond, arg=None, behind=0.0, advice=None):
                 # keep the frames coming while waiting (the page counts silence as lost)
                 for _ in range(WAIT_MS // 100):
                     clock["t"] += 0.05
-                    server.publish(frame(clock["t"], behind))
+                    server.publish(frame(clock["t"], behind, advice))
                     try:
                         page.wait_for_function(cond, arg=arg, timeout=100)
                         return
@@ -59,6 +60,13 @@ def test_live_behind_lost_and_ended():
             assert page.locator("#behind").is_hidden()
             until("document.getElementById('behind').textContent === '2.0 s behind real time'"
                   " && !document.getElementById('behind').hidden", behind=2.0)
+            now = {"t": 0.0, "leader": 1, "best": 2, "switch_in": 0.0, "switch_now": True,
+                   "merits": {"1": 0.0, "2": 50.0}}
+            until("!document.getElementById('prompt').hidden && document.getElementById("
+                  "'prompt').textContent.startsWith('Switch now: UAV 2 should lead')",
+                  advice=now)
+            until("document.getElementById('prompt').hidden",
+                  advice={**now, "switch_now": False, "switch_in": 3.0})
             until(link, "live", behind=0.0)
             page.wait_for_function("document.getElementById('behind').hidden",
                                    timeout=WAIT_MS)

@@ -121,6 +121,12 @@
     stickCv.className = mine ? "" : "off";
     $("stickinfo").textContent = mine ? `you fly UAV ${frame.leader}: drag the pad, a gamepad or the arrow keys`
       : other ? "another page flies the leader" : "take control to fly the leader";
+    const prompt = $("prompt");   // the "switch now" prompt over the map
+    prompt.hidden = !(a && a.switch_now && a.best !== null && a.best !== frame.leader);
+    if (!prompt.hidden) {
+      prompt.textContent = `Switch now: UAV ${a.best} should lead` +
+        (init && init.control ? " (Enter accepts)" : "");
+    }
     const behind = $("behind");
     behind.hidden = !(frame.behind > 0.5);
     behind.textContent = `${frame.behind.toFixed(1)} s behind real time`;
@@ -208,6 +214,10 @@
       if (id === best) {
         mctx.beginPath(); mctx.arc(x, y, 15, 0, 2 * Math.PI);
         mctx.strokeStyle = "#000"; mctx.lineWidth = 3; mctx.stroke();
+        const a = frame.advice;
+        mctx.fillStyle = "#000"; mctx.font = "bold 12px system-ui, sans-serif";
+        mctx.fillText(a.switch_now ? "switch now" : `switch in ${a.switch_in.toFixed(1)} s`,
+                      x - 30, y + 30);
       }
       mctx.save(); mctx.translate(x, y); mctx.rotate(hdg || 0);
       mctx.beginPath(); mctx.moveTo(0, -12); mctx.lineTo(8, 9); mctx.lineTo(0, 5); mctx.lineTo(-8, 9);
