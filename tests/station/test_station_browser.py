@@ -21,6 +21,7 @@ from station_testkit import (
     GREEN,
     RED,
     ROLE_RGB,
+    START_TIMEOUT_S,
     WAIT_MS,
     StationRun,
     cosim,
@@ -90,6 +91,10 @@ def station(tmp_path_factory):
                 wait_js(page, "window.station && window.station.state().frame && "
                               "window.station.uavs().length === 3")
                 pages.append(page)
+            # the flight is under way (a fresh copy first compiles the advisor's kernels, the
+            # page meanwhile showing t = 0)
+            pages[0].wait_for_function("window.station.state().frame.t > 1.0",
+                                       timeout=START_TIMEOUT_S * 1000)
             yield Station(run, *pages)
             browser.close()
     finally:
@@ -120,13 +125,29 @@ def test_every_uav_in_its_role_colour(station):
     assert close_rgb(uavs(station.pilot)[2]["pixel"], GREEN)
 
 
+def click_uav(page, vid: int, until: str, attempts: int = 20) -> None:
+    """Click UAV ``vid`` where the page draws it until ``until`` (a JS expression) holds. On a
+    busy machine the UAV may move between reading its place and the click landing; such a
+    click hits nothing and is tried again at the new place."""
+    from playwright.sync_api import TimeoutError as PlaywrightTimeout
+
+    for _ in range(attempts):
+        u = uavs(page)[vid]
+        page.mouse.click(u["pageX"], u["pageY"])
+        try:
+            page.wait_for_function(until, timeout=5_000)
+            return
+        except PlaywrightTimeout:
+            continue
+    wait_js(page, until)
+
+
 def test_a_page_without_the_token_cannot_command(station):
     w = station.watcher
     assert w.evaluate("window.station.state().init.control") is False
     assert w.locator("#manual").is_disabled()
-    u = uavs(w)[3]
-    w.mouse.click(u["pageX"], u["pageY"])
-    wait_message(w, "no control token")
+    click_uav(w, 3, "window.station.state().messages.some("
+                    "(m) => m.text.includes('no control token'))")
     w.evaluate("window.station.send({type: 'take'})")
     w.evaluate("window.station.send({type: 'stick', x: 1, y: 0})")
     wait_js(w, "window.station.state().messages.filter("
@@ -136,9 +157,7 @@ def test_a_page_without_the_token_cannot_command(station):
 
 def test_click_on_uav_2_makes_it_the_leader(station):
     p = station.pilot
-    u = uavs(p)[2]
-    p.mouse.click(u["pageX"], u["pageY"])
-    wait_js(p, "window.station.state().frame.leader === 2")
+    click_uav(p, 2, "window.station.state().frame.leader === 2")
     wait_js(p, "window.station.uavs().find((u) => u.id === 2).role === 'leader'")
     assert close_rgb(uavs(p)[2]["pixel"], RED)
     assert close_rgb(uavs(p)[1]["pixel"], GREEN)
