@@ -366,7 +366,8 @@ class _ProgressBar:
                        info=f"x{pr.realtime_factor:5.1f} real time  {lead}  {pr.suggestion}")
 
 
-def _fly(args: argparse.Namespace, sc, out: Path, pilot_commands=None) -> tuple[int, list]:
+def _fly(args: argparse.Namespace, sc, out: Path, pilot_commands=None,
+         stop_at_s: float | None = None) -> tuple[int, list]:
     """Fly ``sc`` into ``out``; returns the exit code and the sinks (closed)."""
     from cosim.interrupts import held
     from cosim.runner import build
@@ -379,7 +380,7 @@ def _fly(args: argparse.Namespace, sc, out: Path, pilot_commands=None) -> tuple[
     try:
         sim = build(sc, out_dir=out, sinks=sinks, realtime=args.realtime,
                       plot=not args.no_png, pilot_commands=pilot_commands,
-                      progress=None)
+                      progress=None, stop_at_s=stop_at_s)
     except ValueError as exc:
         raise _BadInput(str(exc)) from None
     bar = _ProgressBar(not args.quiet, sc.duration)
@@ -460,9 +461,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     ref = _reference_telemetry(run_dir)    # before flying: a replay needs something to check
     cut = _interrupted_at(run_dir)
     try:
-        # an interrupted run is replayed up to where it stopped, not to its planned end
-        sc = load_scenario(run_dir / "scenario.toml",
-                           [] if cut is None else [f"duration={cut!r}"])
+        sc = load_scenario(run_dir / "scenario.toml")
         commands = read_pilot_commands(run_dir)
     except (ScenarioError, ValueError) as exc:
         raise _BadInput(str(exc)) from None
@@ -470,7 +469,9 @@ def _cmd_replay(args: argparse.Namespace) -> int:
         print(f"replay: {run_dir} was interrupted at t = {cut:g} s; replaying up to there",
               file=sys.stderr)
     out = out or _default_out(run_dir, "replay")
-    code, sinks = _fly(args, sc, out, pilot_commands=commands)
+    # an interrupted run is replayed up to the tick where it stopped, that tick flown as it
+    # was (the scenario's duration unchanged: its last tick would not be guided)
+    code, sinks = _fly(args, sc, out, pilot_commands=commands, stop_at_s=cut)
     try:
         return _compare_replay(run_dir, ref, out, code, interrupted=cut is not None)
     finally:
@@ -486,7 +487,7 @@ def _interrupted_at(run_dir: Path) -> float | None:
         flown = float(s["duration_flown_s"])
     except (OSError, ValueError, KeyError, TypeError):
         return None
-    return flown if s.get("status") == "interrupted" and flown > 0 else None
+    return flown if s.get("status") == "interrupted" else None
 
 
 def _read_telemetry(f: Path):
@@ -507,9 +508,12 @@ def _reference_telemetry(run_dir: Path):
     if not (run_dir / "telemetry.parquet").is_file():
         raise _BadInput(f"{run_dir}: no telemetry.parquet to compare a replay with")
     try:
-        return _read_telemetry(run_dir / "telemetry.parquet")
+        ref = _read_telemetry(run_dir / "telemetry.parquet")
     except ValueError as exc:
         raise _BadInput(str(exc)) from None
+    if ref.num_rows == 0:    # a run interrupted before its first output tick
+        raise _BadInput(f"{run_dir / 'telemetry.parquet'}: no rows to compare a replay with")
+    return ref
 
 
 def _compare_replay(run_dir: Path, ref, out: Path, code: int, interrupted: bool = False) -> int:

@@ -94,7 +94,8 @@ class CoSimulation:
     def __init__(self, sc: Scenario, *, out_dir: Path | None, sinks: Sequence[Any],
                  tables: Any, realtime: bool,
                  pilot_commands: Sequence[tuple[float, PilotCommand]] | None,
-                 progress: Callable[[Progress], None] | None):
+                 progress: Callable[[Progress], None] | None,
+                 stop_at_s: float | None = None):
         from cosim.workers import auto_worker
 
         #: The run's tables (cosim.sinks.tables.TablesSink), the last sink: RunResult's tables
@@ -120,6 +121,10 @@ class CoSimulation:
             for s in sinks})
         self.error: BaseException | None = None  # the exception of an "error" ending
         self.n_ticks = comp.n_ticks
+        #: The tick after whose outputs the flight ends short of its duration (a replay of an
+        #: interrupted run: the interrupt's tick), or None. That tick is guided as it was in
+        #: the recorded run, where the duration's last tick is not (nothing flies after it).
+        self.stop_tick = _stop_tick(stop_at_s, self.fdm_hz, self.n_guid, self.n_ticks)
         self.n_vehicles = sc.n_vehicles
         self.path = comp.path
         self.params = comp.params
@@ -521,6 +526,11 @@ class CoSimulation:
             if tick >= self.n_ticks:
                 advice.publish(t, self.leader, self.pilot_flown)
                 return status, message, tick
+            if tick == self.stop_tick:
+                advice.publish(t, self.leader, self.pilot_flown)
+                if status == "completed":
+                    message = f"flew {t:g} s of {sc.duration:g} s, stopped as asked (stop_at_s)"
+                return status, message, tick
             # 4. physics, up to the next guidance tick; 5. publish (at advisor rate)
             f0 = time.perf_counter()
             self.truth.step_fdm(self.n_guid)
@@ -604,7 +614,8 @@ def build(sc: Scenario, *, overrides: Mapping[str, Any] | None = None,
           out_dir: Path | None = None, sinks: Sequence[Any] | None = None,
           tables: bool = True, plot: bool = True, realtime: bool = False,
           pilot_commands: Sequence[tuple[float, PilotCommand]] | None = None,
-          progress: Callable[[Progress], None] | None = None) -> CoSimulation:
+          progress: Callable[[Progress], None] | None = None,
+          stop_at_s: float | None = None) -> CoSimulation:
     """Build the whole co-simulation from a scenario.
 
     Parameters
@@ -632,6 +643,11 @@ def build(sc: Scenario, *, overrides: Mapping[str, Any] | None = None,
         Replay: these recorded commands replace the scenario's pilot (timeline and advice).
     progress : callable, optional
         Called with a :class:`Progress` a few times per second.
+    stop_at_s : float, optional
+        End the flight after the outputs of the guidance tick at this time (a multiple of
+        the guidance period, within the duration), its status "completed": how a replay
+        ends where its recorded run was interrupted. The tick is flown as in that run (its
+        setpoints commanded), where the duration's last tick, with nothing after it, is not.
 
     Raises
     ------
@@ -649,7 +665,25 @@ def build(sc: Scenario, *, overrides: Mapping[str, Any] | None = None,
                             plot=plot)
     return CoSimulation(sc, out_dir=Path(out_dir) if out_dir is not None else None,
                         sinks=list(sinks or []), tables=table_sink, realtime=realtime,
-                        pilot_commands=pilot_commands, progress=progress)
+                        pilot_commands=pilot_commands, progress=progress,
+                        stop_at_s=stop_at_s)
+
+
+def _stop_tick(stop_at_s: float | None, fdm_hz: float, n_guid: int, n_ticks: int) -> int | None:
+    """The tick of ``build``'s ``stop_at_s`` (None: none); ValueError naming it when it is
+    not a guidance tick within the duration."""
+    if stop_at_s is None:
+        return None
+    try:
+        t = float(stop_at_s)
+    except (TypeError, ValueError):
+        raise ValueError(f"stop_at_s: expected a number of seconds, got {stop_at_s!r}") from None
+    tick = round(t * fdm_hz) if math.isfinite(t) else -1
+    if not 0 <= tick <= n_ticks or tick % n_guid or not math.isclose(tick / fdm_hz, t,
+                                                                     rel_tol=0, abs_tol=1e-9):
+        raise ValueError(f"stop_at_s = {stop_at_s!r}: not a guidance tick of the flight (a "
+                         f"multiple of {n_guid / fdm_hz:g} s from 0 to {n_ticks / fdm_hz:g} s)")
+    return tick
 
 
 def _overridden(sc: Scenario, overrides: Mapping[str, Any]) -> Scenario:

@@ -264,7 +264,7 @@ def test_duration_and_seed_shortcuts(capsys, tmp_path):
     assert code == 2 and "duration" in err and err.count("\n") == 1
 
 
-@pytest.mark.parametrize("damage", ["missing", "truncated", "garbage"])
+@pytest.mark.parametrize("damage", ["missing", "truncated", "garbage", "empty"])
 def test_replay_with_nothing_to_compare_stops_before_flying(capsys, tmp_path, damage):
     run = tmp_path / "r"
     code, _, err = cli(capsys, "run", "fig4-leader-switch", "--fdm", "planar", "--duration",
@@ -277,11 +277,16 @@ def test_replay_with_nothing_to_compare_stops_before_flying(capsys, tmp_path, da
     elif damage == "truncated":
         data = tel.read_bytes()
         tel.write_bytes(data[: len(data) // 2])
-    else:
+    elif damage == "garbage":
         tel.write_bytes(b"not parquet at all")
+    else:     # as a run interrupted before its first output tick leaves it
+        import pyarrow.parquet as pq
+
+        pq.write_table(pq.read_table(tel).slice(0, 0), tel)
     code, _, err = cli(capsys, "replay", run, "--no-rrd", "--no-png")
     assert code == 2 and err.count("\n") == 1 and "Traceback" not in err, err
-    assert ("no telemetry.parquet to compare" if damage == "missing" else "unreadable") in err
+    assert {"missing": "no telemetry.parquet to compare", "empty": "no rows to compare"}.get(
+        damage, "unreadable") in err
     assert not any(p.name.startswith("replay-") for p in run.iterdir())   # nothing flown
 
 
