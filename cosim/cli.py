@@ -253,6 +253,39 @@ def _check_out(out: Path, rrd: Path | None, force: bool) -> None:
             raise _BadInput(f"--out {out}: cannot replace {f}: {exc.strerror}") from None
 
 
+def _where_line(args: argparse.Namespace, out: Path) -> str:
+    """One line: where MAVLink goes and where the Rerun viewer is ("" with neither)."""
+    parts = []
+    for url in getattr(args, "mavlink", None) or []:
+        mode, _, addr = url.partition(":")
+        parts.append(f"MAVLink {url} (sends to a ground station listening at {addr})"
+                     if mode.lower() == "udpout" else
+                     f"MAVLink {url} (listens at {addr}; ground stations send there first)")
+    if args.spawn:
+        parts.append("Rerun viewer: a native window, spawned")
+    if args.connect:
+        parts.append(f"Rerun viewer: streaming to {args.connect}")
+    if args.serve:
+        parts.append("Rerun web viewer: its address printed as it starts")
+    if not parts:
+        return ""
+    rrd = None if args.no_rrd else (args.rrd or out / "recording.rrd")
+    return "cosim: " + "; ".join(parts) + (f"; recording -> {rrd}" if rrd else "")
+
+
+def _check_display() -> None:
+    """``--spawn`` needs a display to open the viewer's window on: without one (no DISPLAY
+    or WAYLAND_DISPLAY on Linux) it is refused before anything starts, instead of a viewer
+    that fails with log lines while the run streams to nobody."""
+    import os
+
+    if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY")
+                                                 or os.environ.get("WAYLAND_DISPLAY")):
+        raise _BadInput("--spawn: no display to open the Rerun viewer on (DISPLAY and "
+                        "WAYLAND_DISPLAY are unset); use --serve for a web viewer, or "
+                        "`cosim view RUN_DIR` later on a machine with a display")
+
+
 def _sinks(args: argparse.Namespace, out: Path, rate_hz: float,
            guidance_hz: float) -> tuple[list, list]:
     """Rerun and MAVLink sinks from the flags; modules are imported only when needed."""
@@ -269,6 +302,8 @@ def _sinks(args: argparse.Namespace, out: Path, rate_hz: float,
                 raise _BadInput(f"Rerun output is not available: {exc}") from None
             notes.append(f"no Rerun recording (cosim.sinks.rerun unavailable: {exc})")
         else:
+            if args.spawn:
+                _check_display()
             rrd = None if args.no_rrd else (args.rrd if args.rrd else out / "recording.rrd")
             if rrd is not None and args.rrd is not None:
                 args.rrd.parent.mkdir(parents=True, exist_ok=True)
@@ -336,12 +371,8 @@ class _ProgressBar:
             self._task = self._p.add_task("run", total=duration, info="")
 
     def _compiling(self) -> None:
-        msg = ("cosim: loading the compiled numba kernels; the first run after an install "
-               "compiles them (a few minutes on 2 cores), later runs load them in seconds")
-        if self._p is not None:
-            self._p.console.print(msg, markup=False, highlight=False)
-        else:
-            print(msg, file=sys.stderr, flush=True)
+        self.say("cosim: loading the compiled numba kernels; the first run after an install "
+                 "compiles them (a few minutes on 2 cores), later runs load them in seconds")
 
     def __enter__(self):
         if self._p is not None:
@@ -361,9 +392,73 @@ class _ProgressBar:
             self._notice.cancel()   # flying: the kernels are loaded
         if self._p is None:
             return
-        lead = f"leader {pr.leader}{' (pilot)' if pr.pilot_flown else ''}"
-        self._p.update(self._task, completed=pr.t,
-                       info=f"x{pr.realtime_factor:5.1f} real time  {lead}  {pr.suggestion}")
+        self._p.update(self._task, completed=pr.t, info=_progress_text(pr))
+
+    def say(self, line: str) -> None:
+        """``line`` on stderr, above the bar when there is one."""
+        if self._p is not None:
+            self._p.console.print(line, markup=False, highlight=False)
+        else:
+            print(line, file=sys.stderr, flush=True)
+
+
+def _progress_text(pr) -> str:
+    """The progress line's text after the bar: real-time factor, ETA, leader, suggestion;
+    the stage once the flight is over ("writing outputs")."""
+    if pr.stage != "flying":
+        return f"{pr.stage}..."
+    lead = f"leader {pr.leader}{' (pilot)' if pr.pilot_flown else ''}"
+    return (f"x{pr.realtime_factor:5.1f} real time  ETA {_eta(pr)}  {lead}  "
+            f"{pr.suggestion}").rstrip()
+
+
+def _eta(pr) -> str:
+    """Wall time left at the run's pace so far, as [h:]mm:ss; "--:--" before it is known."""
+    import math
+
+    rf = pr.realtime_factor
+    if not (math.isfinite(rf) and rf > 0):
+        return "--:--"
+    left = round(max(pr.duration - pr.t, 0.0) / rf)
+    h, rest = divmod(left, 3600)
+    return (f"{h}:" if h else "") + f"{rest // 60:02d}:{rest % 60:02d}"
+
+
+class _TerminalWarnings:
+    """A sink showing the first ``warning`` event of each topic (``data.topic``: advisor,
+    pilot_actions, realtime; else the message) on the terminal as it happens; the rest are
+    in events.jsonl only, so a warning repeated every tick is one line."""
+
+    #: Takes no ticks: a sink that sets ``telemetry_log`` is handed the run's log at its rate
+    #: (the tables' own, at the same rate) instead of a Snapshot per tick, and ignores it.
+    telemetry_log = True
+
+    def __init__(self, rate_hz: float, say):
+        self.rate_hz = float(rate_hz)
+        self._say = say
+        self._seen: set[str] = set()
+
+    def start(self, run, queue) -> None:
+        pass
+
+    def on_log(self, log) -> None:
+        pass
+
+    def on_advice(self, t, suggestion) -> None:
+        pass
+
+    def on_event(self, ev) -> None:
+        if ev.kind != "warning":
+            return
+        topic = str(ev.data.get("topic", ev.message))
+        if topic in self._seen:
+            return
+        self._seen.add(topic)
+        self._say(f"cosim: warning: t = {ev.t:.1f} s: {ev.message} (shown once; every one "
+                  f"is in events.jsonl)")
+
+    def close(self, summary) -> None:
+        pass
 
 
 def _fly(args: argparse.Namespace, sc, out: Path, pilot_commands=None,
@@ -377,13 +472,17 @@ def _fly(args: argparse.Namespace, sc, out: Path, pilot_commands=None,
     if not args.quiet:
         for n in notes:
             print(f"cosim: note: {n}", file=sys.stderr)
+        where = _where_line(args, out)
+        if where:
+            print(where, file=sys.stderr)
+    bar = _ProgressBar(not args.quiet, sc.duration)
+    shown = [] if args.quiet else [_TerminalWarnings(sc.rates.output_hz, bar.say)]
     try:
-        sim = build(sc, out_dir=out, sinks=sinks, realtime=args.realtime,
-                      plot=not args.no_png, pilot_commands=pilot_commands,
-                      progress=None, stop_at_s=stop_at_s)
+        sim = build(sc, out_dir=out, sinks=[*sinks, *shown], realtime=args.realtime,
+                    plot=not args.no_png, pilot_commands=pilot_commands,
+                    progress=None, stop_at_s=stop_at_s)
     except ValueError as exc:
         raise _BadInput(str(exc)) from None
-    bar = _ProgressBar(not args.quiet, sc.duration)
     sim.progress = None if args.quiet else bar
     with bar:
         try:
@@ -398,16 +497,16 @@ def _fly(args: argparse.Namespace, sc, out: Path, pilot_commands=None,
 
             traceback.print_exception(sim.error, file=sys.stderr)
         s = result.summary
-        if args.realtime and (s.get("max_behind_realtime_s") or 0.0) > 0.25:
-            print(f"cosim: warning: the run could not keep up with real time (up to "
-                  f"{s['max_behind_realtime_s']:.2f} s behind; see events.jsonl)", file=sys.stderr)
+        behind = s.get("max_behind_realtime_s") or 0.0
         if not args.quiet or result.exit_code:
             n_sw, n_lc = s["suggestions"], s["leader_changes"]
             line = (f"{result.status}: {result.message}; cost integral "
                     f"{s['cost_integral_m2s']:.4g} m^2 s, {n_sw} \"switch now\" "
                     f"suggestion{'' if n_sw == 1 else 's'} ({s['suggestions_accepted']} accepted), "
                     f"{n_lc} leader change{'' if n_lc == 1 else 's'}, "
-                    f"x{(s['realtime_factor'] or 0):.1f} real time -> {out}")
+                    f"x{(s['realtime_factor'] or 0):.1f} real time"
+                    + (f" (up to {behind:.2f} s behind it)" if args.realtime and behind > 0.25
+                       else "") + f" -> {out}")
             print(line, file=sys.stderr if result.exit_code else sys.stdout)
     return result.exit_code, sim.sinks
 

@@ -354,11 +354,12 @@ class CoSimulation:
                                    f"{where if self.advisor is not None else ''}",
                        fdm=sc.fdm, seed=sc.seed,
                        advisor_worker=self.worker if self.advisor is not None else None)
-            for i, act in enumerate(sc.pilot.actions):
-                if act.t > sc.duration:
-                    self._emit(0.0, "warning", f"pilot.actions.{i} ({act.action} at "
-                               f"{act.t:g} s) is after the end ({sc.duration:g} s): never "
-                               f"happens")
+            late = [f"pilot.actions.{i} ({act.action} at {act.t:g} s)"
+                    for i, act in enumerate(sc.pilot.actions) if act.t > sc.duration]
+            if late:   # one warning for all (a terminal shows the first of each topic)
+                self._emit(0.0, "warning", f"{', '.join(late)} after the end "
+                           f"({sc.duration:g} s): never happen{'s' if len(late) == 1 else ''}",
+                           topic="pilot_actions", actions=len(late))
             status, message, tick = self._fly(worker, advice, stats, wall0)
             if status == "completed" and stats.advisor_errors:
                 # flown, but the pilot was without fresh advice for part of it: not a success
@@ -411,6 +412,15 @@ class CoSimulation:
             except BaseException:
                 pass
         wall = time.perf_counter() - wall0
+        if self.progress is not None:
+            try:   # the files take seconds to write: a display says so
+                self.progress(Progress(
+                    t=self._t, duration=sc.duration, realtime_factor=self._t / wall
+                    if wall > 0 else math.inf, leader=self.leader,
+                    pilot_flown=self.pilot_flown, suggestion=suggestion_text(advice.published),
+                    stage="writing outputs"))
+            except Exception:
+                pass
         if worker is not None:
             # after the flight, as the start is before it
             c0 = time.perf_counter()
@@ -562,7 +572,7 @@ class CoSimulation:
             if t - last_warn >= 10.0:
                 last_warn = t
                 self._emit(t, "warning", f"cannot keep up with real time: {lag:.2f} s behind",
-                           lag_s=lag)
+                           topic="realtime", lag_s=lag)
         return last_warn
 
     def _sink_outputs(self) -> tuple[list, list]:

@@ -91,7 +91,8 @@ class AdvicePublisher:
                 self._failing = [t, 0]
                 self._emit(t, "warning", f"advisor update on the state at {t_snap:g} s "
                            f"failed: {type(exc).__name__}: {exc}; no fresh advice until an "
-                           f"update succeeds", advisor_error=type(exc).__name__)
+                           f"update succeeds", topic="advisor",
+                           advisor_error=type(exc).__name__)
             self._failing[1] += 1
         stats.timing["advisor_main_thread_s"] += time.perf_counter() - w0
         if sug is None:
@@ -101,7 +102,7 @@ class AdvicePublisher:
             self._failing = None
             self._emit(t, "warning", f"advisor back after {n} failed update"
                        f"{'' if n == 1 else 's'} ({t - t0:.1f} s without fresh advice)",
-                       advisor_failures=n)
+                       topic="advisor", advisor_failures=n)
         self.published = sug
         stats.compute.append(num(getattr(sug, "compute_time", None)))
         for s in self._sinks:

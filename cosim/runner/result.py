@@ -27,6 +27,7 @@ class Progress:
     leader: int
     pilot_flown: bool
     suggestion: str          # "switch to 2 in 4.1 s", "switch to 2 now", "stay", ""
+    stage: str = "flying"    # "flying", then "writing outputs" once, when the flight is over
 
 
 @dataclass(frozen=True)
