@@ -157,7 +157,11 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Open RUN_DIR/recording.rrd (or an .rrd file) in the Rerun "
                                    "viewer.")
     p.add_argument("target", metavar="RUN_DIR_OR_RRD", type=Path)
-    p.add_argument("--web", action="store_true", help="use the web viewer")
+    p.add_argument("--web", action="store_true",
+                   help="serve the web viewer (on 127.0.0.1 unless --host)")
+    p.add_argument("--host", metavar="IP", default="127.0.0.1",
+                   help="address the web viewer listens on (default 127.0.0.1, this machine "
+                        "only; 0.0.0.0 opens it to the network)")
 
     p = sub.add_parser("report", help="redraw a run folder's summary.png",
                        description="Redraw summary.png from RUN_DIR's tables.")
@@ -704,7 +708,7 @@ def _cmd_view(args: argparse.Namespace) -> int:
     except ImportError as exc:
         raise _BadInput(f"the Rerun viewer is not available: {exc}") from None
     try:
-        return view(args.target, web=args.web)
+        return view(args.target, web=args.web, host=args.host)
     except ValueError as exc:
         raise _BadInput(str(exc)) from None
 

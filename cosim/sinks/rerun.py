@@ -1041,7 +1041,7 @@ class RerunSink:
         return self._rec
 
 
-def view(path: Path | str, *, web: bool = False) -> int:
+def view(path: Path | str, *, web: bool = False, host: str = "127.0.0.1") -> int:
     """Open a recording in the Rerun viewer and wait until it is closed.
 
     Parameters
@@ -1049,7 +1049,10 @@ def view(path: Path | str, *, web: bool = False) -> int:
     path : Path or str
         A ``.rrd`` file, or a run folder holding ``recording.rrd``.
     web : bool
-        Serve the web viewer on localhost instead of opening the native viewer.
+        Serve the web viewer instead of opening the native viewer.
+    host : str
+        The address the web viewer listens on: this machine only by default (Rerun's own
+        default is every interface).
 
     Returns
     -------
@@ -1064,5 +1067,5 @@ def view(path: Path | str, *, web: bool = False) -> int:
     exe = _rerun_executable()
     cmd = [exe] if exe else [sys.executable, "-m", "rerun"]
     if web:
-        cmd.append("--web-viewer")
+        cmd += ["--web-viewer", "--bind", host]
     return subprocess.call([*cmd, str(p)])

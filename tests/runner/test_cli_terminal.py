@@ -1,10 +1,12 @@
 """What `cosim run` tells the terminal: the progress line's ETA and its last step, where MAVLink
-and the viewer are, each kind of warning once, a viewer that cannot open."""
+and the viewer are, each kind of warning once, a viewer that cannot open; `cosim view --web`
+on loopback unless asked."""
 
 from __future__ import annotations
 
 import math
 
+import pytest
 from runner_helpers import FakeAdvisor, cli, events
 
 import cosim.advisor
@@ -115,3 +117,19 @@ def test_spawn_without_a_display_is_one_line_before_anything_flies(capsys, tmp_p
     assert code == 2 and err.count("\n") == 1 and "Traceback" not in err, err
     assert "--spawn: no display" in err and "--serve" in err
     assert not out.exists()
+
+
+@pytest.mark.parametrize("extra, host", [([], "127.0.0.1"), (["--host", "0.0.0.0"], "0.0.0.0")])
+def test_view_web_listens_on_loopback_unless_asked(capsys, tmp_path, monkeypatch, extra, host):
+    import cosim.sinks.rerun as cr
+
+    calls = []
+    monkeypatch.setattr(cr.subprocess, "call", lambda cmd: calls.append(cmd) or 0)
+    (tmp_path / "recording.rrd").write_bytes(b"")
+    code, _, err = cli(capsys, "view", tmp_path, "--web", *extra)
+    assert code == 0, err
+    (cmd,) = calls
+    assert "--web-viewer" in cmd and cmd[cmd.index("--bind") + 1] == host
+    calls.clear()
+    cli(capsys, "view", tmp_path)                     # the native viewer serves nothing
+    assert "--bind" not in calls[0]
