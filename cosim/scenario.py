@@ -486,10 +486,11 @@ def _fmt_loc(loc: tuple[Any, ...]) -> str:
     return ".".join(parts)
 
 
-def _one_line(where: str, err: ValidationError) -> str:
+def _one_line(where: str, err: ValidationError, data: Any = None) -> str:
     msgs = []
     for e in err.errors(include_url=False):
         loc = _fmt_loc(tuple(e["loc"]))
+        note = _vehicle_note(data, tuple(e["loc"]))
         msg = e["msg"].removeprefix("Value error, ")
         if e["type"] == "union_tag_invalid":
             ctx = e.get("ctx", {})
@@ -509,7 +510,7 @@ def _one_line(where: str, err: ValidationError) -> str:
             if not isinstance(inp, dict | list | tuple):
                 got = f" (got {inp!r})"
         named = not loc or msg.startswith((f"{loc}.", f"{loc} ", f"{loc}:"))
-        msgs.append(f"{msg}{got}" if named else f"{loc}: {msg}{got}")
+        msgs.append(f"{msg}{got}{note}" if named else f"{loc}: {msg}{got}{note}")
     return f"{where}: " + "; ".join(msgs)
 
 
@@ -522,13 +523,52 @@ def _parse_value(text: str) -> Any:
         raise ScenarioError(f"--set value {text[:20]!r}...: nested too deeply") from None
 
 
+def _with_ids(node: list) -> bool:
+    """An array of tables that each have an integer ``id`` (the aircraft)."""
+    return bool(node) and all(isinstance(x, dict) and isinstance(x.get("id"), int)
+                              and not isinstance(x.get("id"), bool) for x in node)
+
+
+def _array_index(node: list, part: str, key: str, here: str) -> int:
+    """The index that path segment ``part`` names in the array ``node``: a 0-based index, or
+    ``uavN`` for the table whose id is N (:func:`apply_overrides`)."""
+    ids = _with_ids(node)
+    if ids and part.startswith("uav") and part[3:].isdigit():
+        vid = int(part[3:])
+        hits = [i for i, x in enumerate(node) if x["id"] == vid]
+        if len(hits) != 1:
+            raise ScenarioError(f"--set {key}: {here}: no single vehicle with id {vid} (ids: "
+                                f"{', '.join(str(x['id']) for x in node)})")
+        return hits[0]
+    if not part.isdigit() or int(part) >= len(node):
+        hint = f"; or uavN for vehicle id N, e.g. {here.rpartition('.')[0]}.uav1" if ids else ""
+        raise ScenarioError(f"--set {key}: {here} is not an index of an array of length "
+                            f"{len(node)} (indices count from 0{hint})")
+    return int(part)
+
+
+def _vehicle_note(data: Any, loc: tuple) -> str:
+    """" (aircraft.1 is vehicle 2)" for a location in the aircraft array whose table has an
+    id; "" otherwise: an index counts from 0, a vehicle id from 1, and a file may list the
+    aircraft in any order."""
+    if len(loc) < 2 or loc[0] != "aircraft" or not isinstance(loc[1], int) or \
+            not isinstance(data, dict):
+        return ""
+    arr = data.get("aircraft")
+    if not isinstance(arr, list) or not 0 <= loc[1] < len(arr) or not _with_ids(arr):
+        return ""
+    return f" (aircraft.{loc[1]} is vehicle {arr[loc[1]]['id']})"
+
+
 def apply_overrides(data: dict[str, Any], overrides: list[str] | tuple[str, ...]) -> dict:
     """Apply ``key.path=value`` overrides to a raw scenario dict (a deep copy is returned).
 
     Values are TOML literals (``duration=60``, ``aircraft.0.model="x"``); anything that does
     not parse as TOML is taken as a string (``fdm=planar``). A numeric path segment indexes an
-    array (0-based, as in error messages). A new key is created where missing, so unknown keys
-    are then caught by validation like any other.
+    array (0-based, as in error messages); in an array of tables with ids (the aircraft),
+    ``uavN`` names the one whose ``id`` is N, the vehicle id users see everywhere else
+    (``aircraft.uav2.east_m`` is vehicle 2's, whatever its place in the file). A new key is
+    created where missing, so unknown keys are then caught by validation like any other.
 
     Raises
     ------
@@ -549,10 +589,7 @@ def apply_overrides(data: dict[str, Any], overrides: list[str] | tuple[str, ...]
             last = depth == len(parts) - 1
             here = ".".join(parts[: depth + 1])
             if isinstance(node, list):
-                if not part.isdigit() or int(part) >= len(node):
-                    raise ScenarioError(f"--set {key}: {here} is not an index of an array of "
-                                        f"length {len(node)}")
-                idx = int(part)
+                idx = _array_index(node, part, key, here)
                 if last:
                     node[idx] = _parse_value(value.strip())
                 else:
@@ -572,7 +609,7 @@ def parse_scenario(data: dict[str, Any], where: str = "<scenario>") -> Scenario:
     try:
         sc = Scenario.model_validate(data)
     except ValidationError as err:
-        raise ScenarioError(_one_line(where, err)) from None
+        raise ScenarioError(_one_line(where, err, data)) from None
     except RecursionError:
         raise ScenarioError(f"{where}: nested too deeply") from None
     _check_resources(sc, where)
@@ -615,7 +652,8 @@ def _check_extent(sc: Scenario, where: str) -> None:
                 raise ScenarioError(
                     f"{where}: aircraft.{i}.{key} = {v:g} must be within the mission's area "
                     f"plus a {margin:g} m margin: [{lo - margin:g}, {hi + margin:g}] m "
-                    f"(the path's waypoints and the areas of interest span [{lo:g}, {hi:g}])")
+                    f"(the path's waypoints and the areas of interest span [{lo:g}, {hi:g}]; "
+                    f"aircraft.{i} is vehicle {a.id})")
 
 
 def _check_resources(sc: Scenario, where: str) -> None:
@@ -628,7 +666,8 @@ def _check_resources(sc: Scenario, where: str) -> None:
             if not (adir / a.model).is_dir():
                 known = sorted(p.name for p in adir.iterdir() if p.is_dir())
                 raise ScenarioError(f"{where}: aircraft.{i}.model: unknown aircraft model "
-                                    f"{a.model!r} (available: {', '.join(known) or 'none'})")
+                                    f"{a.model!r} (available: {', '.join(known) or 'none'}; "
+                                    f"aircraft.{i} is vehicle {a.id})")
     if sc.mission.path is not None and mission_file(sc) is None:
         raise ScenarioError(f"{where}: mission.path: no mission path {sc.mission.path!r} in "
                             f"mission_paths/ and no such file")

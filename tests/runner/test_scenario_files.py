@@ -270,3 +270,54 @@ def test_numbers_have_physical_ranges(override, key):
     with pytest.raises(ScenarioError, match=key.replace(".", r"\.")) as info:
         _fig4_planar(override)
     assert "\n" not in str(info.value)
+
+
+def test_vehicles_are_addressed_by_their_id_or_by_their_place():
+    # aircraft.N counts places from 0 (as error messages and sweep files do); aircraft.uavN
+    # names the vehicle whose id is N, whatever its place in the file
+    raw = tomllib.loads(builtin_scenarios()["fig4-leader-switch"].read_text())
+    raw["aircraft"].reverse()                        # ids 3, 2, 1 in the file
+    out = apply_overrides(raw, ["aircraft.uav1.east_m=-70", "aircraft.0.north_m=5"])
+    assert [a["id"] for a in out["aircraft"]] == [3, 2, 1]
+    assert out["aircraft"][2]["east_m"] == -70 and out["aircraft"][0]["north_m"] == 5
+    sc = load_scenario("fig4-leader-switch", ["aircraft.uav2.east_m=-70"])
+    assert sc.vehicle(2).east_m == -70 and sc.aircraft[1].east_m == -70
+    with pytest.raises(ScenarioError, match=r"aircraft\.uav4: no single vehicle with id 4 "
+                                            r"\(ids: 1, 2, 3\)"):
+        load_scenario("fig4-leader-switch", ["aircraft.uav4.east_m=0"])
+    with pytest.raises(ScenarioError, match=r"aircraft\.3 is not an index of an array of "
+                                            r"length 3 \(indices count from 0; or uavN"):
+        load_scenario("fig4-leader-switch", ["aircraft.3.east_m=0"])
+    # uavN only where the tables have ids: elsewhere it is an ordinary bad index
+    with pytest.raises(ScenarioError, match=r"pilot\.actions\.uav1 is not an index .*from 0\)"):
+        load_scenario("fig4-leader-switch", ["pilot.actions.uav1.t=3"])
+
+
+@pytest.mark.parametrize("override, said", [
+    ("aircraft.1.east_m=nan", "aircraft.1.east_m: Input should be a finite number (got nan) "
+                              "(aircraft.1 is vehicle 2)"),
+    ("aircraft.uav3.east_m=-90000", "aircraft.2 is vehicle 3)"),
+    ("aircraft.uav1.model=nope", "aircraft.0.model: unknown aircraft model 'nope'"),
+])
+def test_errors_about_an_aircraft_name_its_place_and_its_vehicle_id(override, said):
+    with pytest.raises(ScenarioError) as info:
+        load_scenario("fig4-leader-switch", [override])
+    msg = str(info.value)
+    assert said in msg and msg.count("\n") == 0
+    assert "is vehicle" in msg
+
+
+def test_id_addressing_in_sweeps_and_typed_overrides(tmp_path):
+    from cosim.runner import build
+    from cosim.sweep import builtin_sweeps, load_sweep, plan_runs
+
+    sim = build(load_scenario("fig4-leader-switch", ["fdm=planar", "advisor.enabled=false"]),
+                overrides={"aircraft.uav3.north_m": 12.5})
+    assert sim.scenario.vehicle(3).north_m == 12.5
+    for name in ("advice-benefit", "gains-grid"):   # built-in sweeps, positional keys
+        assert load_sweep(builtin_sweeps()[name], runs=1).n_runs >= 1
+    f = tmp_path / "by-id.toml"
+    f.write_text('base = "fig4-leader-switch"\nruns = 1\nseed = 1\n'
+                 '[vary."aircraft.uav2.east_m"]\nvalues = [-70.0, -50.0]\n')
+    sweep = load_sweep(f)
+    assert sweep.n_runs == 2 and len(plan_runs(sweep)) == 2
