@@ -76,6 +76,9 @@ __all__ = ["CoSimulation", "build", "run"]
 
 #: Guidance ticks whose path point p(t) the loop evaluates in one call.
 _PATH_BLOCK = 256
+#: Rows a TelemetryLog holds before its readers take them (TelemetryLog.on_full: the run's
+#: tables write them as one Parquet row group), so its memory is flat in the flight's length.
+LOG_ROWS = 2048
 #: Longest wall-clock wait for the advisor's child to answer, s, in fast time and in real
 #: time: a child silent that long is taken for hung, killed, and the advisor goes on in the
 #: simulation's thread (an update takes milliseconds; the wait bounds a freeze).
@@ -586,7 +589,8 @@ class CoSimulation:
                 log = logs.get(every)
                 if log is None:
                     log = logs[every] = TelemetryLog(s.rate_hz, range(1, self.n_vehicles + 1),
-                                                     capacity=self.n_ticks // every + 1)
+                                                     capacity=min(self.n_ticks // every + 1,
+                                                                  LOG_ROWS))
                 s.on_log(log)
             else:
                 ticks.append((s, every))

@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Any
 
 __all__ = ["EXIT_BAD_INPUT", "EXIT_CODE_OF", "EXIT_FAILED", "EXIT_INTERRUPTED", "EXIT_OK",
-           "Progress", "RunResult"]
+           "Deferred", "Progress", "RunResult"]
 
 from cosim.exitcodes import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK
 
@@ -28,6 +28,17 @@ class Progress:
     pilot_flown: bool
     suggestion: str          # "switch to 2 in 4.1 s", "switch to 2 now", "stay", ""
     stage: str = "flying"    # "flying", then "writing outputs" once, when the flight is over
+
+
+class Deferred:
+    """A table a :class:`RunResult` reads when it is first asked for: ``load()`` reads it
+    from the run folder, where the run streamed it as it flew (cosim.sinks.tables), so the
+    run's memory holds no table it wrote."""
+
+    __slots__ = ("load",)
+
+    def __init__(self, load):
+        self.load = load
 
 
 @dataclass(frozen=True)
@@ -63,7 +74,9 @@ class RunResult:
         The resolved scenario that was flown (scenario.toml).
 
     A table is None only when it could not be built (the run folder's summary.json then
-    lists the reason under ``output_errors``).
+    lists the reason under ``output_errors``). A run with a folder streamed its tables there:
+    each is read from its file when first used (and kept), so a long flight's result holds
+    none in memory until then.
     """
 
     status: str
@@ -75,6 +88,13 @@ class RunResult:
     advisor: Any = field(default=None, repr=False)
     events: Any = field(default=None, repr=False)
     scenario: Any = field(default=None, repr=False)
+
+    def __getattribute__(self, name: str):
+        value = object.__getattribute__(self, name)
+        if type(value) is Deferred:    # a table in the run folder: read it now, once
+            value = value.load()
+            object.__setattr__(self, name, value)
+        return value
 
     @property
     def success(self) -> bool:

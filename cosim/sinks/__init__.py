@@ -80,7 +80,7 @@ class TelemetryLog:
     vehicle_ids : sequence of int
         The run's vehicles, 1..N, in the order of the rows.
     capacity : int
-        Rows to allocate at first (the log grows as needed).
+        Rows to allocate at first (the log grows as needed, unless it has readers: on_full).
     """
 
     def __init__(self, rate_hz: float, vehicle_ids, capacity: int = 1024):
@@ -92,9 +92,18 @@ class TelemetryLog:
         self._ticks = np.empty((cap, len(TICK_FIELDS)))
         self._vehicles = np.empty((cap, len(self.vehicle_ids), len(SAMPLE_FIELDS)))
         self._n = 0
+        self._readers: list = []
 
     def __len__(self) -> int:
         return self._n
+
+    def on_full(self, reader) -> None:
+        """Call ``reader(log)`` each time the log is full, then forget its rows (its length
+        drops to 0, its capacity stays): a reader that streams the rows away (the run's
+        tables, to disk in row groups) keeps the log's memory bounded in the flight's length.
+        A log without readers grows as needed. Ending signals wait until the rows are taken
+        and forgotten (cosim.interrupts.held), so a row is taken once, whatever interrupts."""
+        self._readers.append(reader)
 
     def next_row(self):
         """Room for the next row: ``(i, ticks, vehicles)``, its index and the arrays to write
@@ -103,6 +112,13 @@ class TelemetryLog:
         :meth:`commit`. The arrays are valid until the next call."""
         import numpy as np
 
+        if self._n == self._ticks.shape[0] and self._readers:
+            from cosim.interrupts import held
+
+            with held():
+                for reader in self._readers:
+                    reader(self)
+                self._n = 0
         if self._n == self._ticks.shape[0]:
             grow = self._ticks.shape[0]
             self._ticks = np.concatenate([self._ticks, np.empty_like(self._ticks[:grow])])
@@ -216,8 +232,10 @@ class Sink(Protocol):
     #: Optional (default False): the sink reads the run's output ticks from a
     #: :class:`TelemetryLog` at ``rate_hz``, handed over once by :meth:`on_log` before the
     #: first tick and filled by the runner as the run goes, instead of taking a Snapshot in
-    #: :meth:`on_tick`, which it is then not given. For sinks that use the ticks only at
-    #: the end (the run's tables).
+    #: :meth:`on_tick`, which it is then not given. For sinks that use the ticks in blocks
+    #: (the run's tables): the runner's log is bounded (cosim.runner.loop.LOG_ROWS), so a
+    #: sink that needs every row takes them with :meth:`TelemetryLog.on_full` each time the
+    #: log is full, and the rest at :meth:`close`.
     telemetry_log: bool
 
     def on_tick(self, snapshot: Snapshot) -> None:

@@ -2,12 +2,15 @@
 
 :class:`TablesSink` implements the :class:`cosim.sinks.Sink` protocol. It builds the run's
 three tables as pyarrow tables (the runner hands them to :class:`cosim.runner.RunResult`);
-with a run folder it also writes them there: telemetry.parquet, advisor.parquet,
+with a run folder it writes them there instead: telemetry.parquet, advisor.parquet,
 events.jsonl, pilot_commands.jsonl, scenario.toml and summary.json. Events and pilot commands
-are appended line by line (flushed, so they survive any ending); the Parquet tables are
-written at :meth:`~TablesSink.close` to a temporary name and renamed, so a table is either
-complete or absent. summary.png follows, and summary.json is written last: a folder with
-summary.json is a finished run (whatever its status), one without it is not.
+are appended line by line (flushed, so they survive any ending). The Parquet tables are
+streamed as the run goes, one row group per :data:`ROW_GROUP_ROWS` telemetry ticks (the
+runner's TelemetryLog hands its rows over when full) or advisor updates, into a temporary
+name that :meth:`~TablesSink.close` renames, so the run's memory does not grow with the
+flight and a table is either complete or absent. summary.png follows, and summary.json is
+written last: a folder with summary.json is a finished run (whatever its status), one without
+it is not.
 
 One schema: :func:`telemetry_schema`, :func:`advisor_schema` and :func:`events_schema` type the
 tables in memory and in the files, and :func:`read_tables` reads a run folder back into
@@ -38,6 +41,10 @@ from typing import Any
 
 __all__ = ["TablesSink", "advisor_schema", "events_schema", "events_table",
            "read_pilot_commands", "read_tables", "tables_identical", "telemetry_schema"]
+
+#: Advisor updates kept before they are written as one row group of advisor.parquet (the
+#: telemetry's row groups are the runner's TelemetryLog, cosim.runner.loop.LOG_ROWS ticks).
+ROW_GROUP_ROWS = 2048
 
 _TELEMETRY_FIELDS = (
     "east_m", "north_m", "up_m", "lat_deg", "lon_deg", "alt_m", "ve_mps", "vn_mps", "vu_mps",
@@ -205,10 +212,12 @@ class TablesSink:
 
     Attributes
     ----------
-    telemetry, advisor, events : pyarrow.Table or None
+    telemetry, advisor, events : pyarrow.Table, cosim.runner.result.Deferred or None
         The run's tables (:func:`telemetry_schema`, :func:`advisor_schema`,
-        :func:`events_schema`), set by :meth:`close`; None before, or when they could not be
-        built (the summary's ``output_errors`` says why).
+        :func:`events_schema`), set by :meth:`close`: the tables themselves without a run
+        folder; with one, a Deferred that reads its file (the rows went to disk as the run
+        flew); None before, or when they could not be built or written (the summary's
+        ``output_errors`` says why).
     """
 
     #: Every file the sink writes into the run folder.
@@ -222,9 +231,16 @@ class TablesSink:
         self.rate_hz = float(rate_hz)
         self.plot = bool(plot)
         self._log = None   # the runner's TelemetryLog at rate_hz (on_log)
-        self._adv: list[tuple] = []
+        self._adv: list[tuple] = []   # the advisor rows not yet in a row group
         self._ids: tuple[int, ...] = ()
-        self._event_lines: list[str] = []
+        self._event_lines: list[str] = []   # without a folder (events.jsonl holds them)
+        #: Per Parquet table: the row groups so far (no folder), or the open ParquetWriter
+        #: on its temporary file (a folder); and the tables that failed, with the error.
+        self._groups: dict[str, list] = {n: [] for n in _PARQUET}
+        self._schemas = {"telemetry.parquet": telemetry_schema(),
+                         "advisor.parquet": advisor_schema(())}
+        self._writers: dict[str, Any] = {}
+        self._failed: dict[str, str] = {}
         self._events = None
         self._commands = None
         self._info = None
@@ -237,6 +253,8 @@ class TablesSink:
         self._info = run
         self._ids = tuple(run.vehicle_ids)
         self._log = None
+        self._schemas = {"telemetry.parquet": telemetry_schema(),
+                         "advisor.parquet": advisor_schema(self._ids)}
         if self.out_dir is None:
             return
         self.out_dir.mkdir(parents=True, exist_ok=True)
@@ -252,19 +270,59 @@ class TablesSink:
                               encoding="utf-8")
 
     #: The telemetry comes from the runner's TelemetryLog (cosim.sinks.Sink.telemetry_log):
-    #: the table is built at close, and no Snapshot is built for it at every output tick.
+    #: its rows become a row group each time the log is full (and the rest at close), and no
+    #: Snapshot is built for it at every output tick.
     telemetry_log = True
 
     def on_log(self, log: Any) -> None:
         self._log = log
+        log.on_full(self._take_telemetry)
 
-    def _telemetry_table(self):
+    def _take_telemetry(self, log: Any) -> None:
+        """The log's rows so far, as one row group (the log forgets them after this)."""
+        if len(log):
+            self._put("telemetry.parquet", lambda: self._telemetry_table(log))
+
+    def _put(self, name: str, build) -> None:
+        """Add the table ``build()`` makes to the Parquet table ``name``: in memory, or
+        written to its file as a row group. A failure is recorded once (``output_errors``);
+        the table then takes no more rows, and its file is not written."""
+        if name in self._failed:
+            return
+        try:
+            table = build()
+            if self.out_dir is None:
+                self._groups[name].append(table)
+            else:
+                self._writer(name).write_table(table)
+        except Exception as exc:
+            self._fail(name, exc)
+
+    def _writer(self, name: str):
+        w = self._writers.get(name)
+        if w is None:
+            import pyarrow.parquet as pq
+
+            w = self._writers[name] = pq.ParquetWriter(self.out_dir / (name + ".tmp"),
+                                                       self._schemas[name])
+        return w
+
+    def _fail(self, name: str, exc: BaseException) -> None:
+        self._failed[name] = f"tables: {type(exc).__name__}: {exc}"
+        w = self._writers.pop(name, None)
+        if w is not None:
+            try:
+                w.close()
+            except Exception:
+                pass
+            (self.out_dir / (name + ".tmp")).unlink(missing_ok=True)
+        self._groups[name] = []
+
+    def _telemetry_table(self, log: Any):
+        """The telemetry rows of ``log`` (a TelemetryLog) as a table."""
         import numpy as np
         import pyarrow as pa
 
-        log = self._log
-        if log is None:   # not run by the runner: no ticks
-            return telemetry_schema().empty_table()
         n_veh = len(log.vehicle_ids)
 
         def per_tick(name):
@@ -273,7 +331,7 @@ class TablesSink:
         cols: dict[str, Any] = {
             "t_s": per_tick("t"),
             "id": np.tile(np.array(log.vehicle_ids, dtype=np.int32), len(log)),
-            "role": log.roles().ravel().tolist(),
+            "role": pa.array(log.roles().ravel(), type=pa.string()),
             "leader": per_tick("leader").astype(np.int32),
             "pilot_flown": per_tick("pilot_flown") != 0.0,
         }
@@ -299,6 +357,15 @@ class TablesSink:
                 except TypeError:
                     pass   # not a sequence: NaN at close (_per_vehicle)
         self._adv.append((t, *vals))
+        if len(self._adv) >= ROW_GROUP_ROWS:
+            self._take_advisor()
+
+    def _take_advisor(self) -> None:
+        """The advisor rows so far, as one row group."""
+        try:
+            self._put("advisor.parquet", self._advisor_table)
+        finally:
+            self._adv.clear()
 
     def _advisor_table(self):
         import pyarrow as pa
@@ -331,10 +398,11 @@ class TablesSink:
         rec = {"t": event.t, "kind": event.kind, "vehicle": event.vehicle,
                "message": event.message, **({"data": event.data} if event.data else {})}
         line = json.dumps(_finite_or_none(rec), default=_json_default)
-        self._event_lines.append(line)
         if self._events is not None:
             self._events.write(line + "\n")
             self._events.flush()
+        elif self.out_dir is None:
+            self._event_lines.append(line)
 
     def on_command(self, t: float, tick: int, record: dict[str, Any]) -> None:
         if self._commands is not None:
@@ -343,29 +411,43 @@ class TablesSink:
             self._commands.flush()
 
     def close(self, summary: dict[str, Any]) -> None:
-        errors: list[str] = []
+        from cosim.runner.result import Deferred
+
         for fh in (self._events, self._commands):
             if fh is not None:
                 fh.close()
         self._events = self._commands = None
-        try:
-            # the events table is built from the lines events.jsonl holds, as load_run
-            # builds it from the file: one table either way
-            self.events = events_table(self._event_lines)
-            self.telemetry = self._telemetry_table()
-            self.advisor = self._advisor_table()
-        except Exception as exc:
-            errors.append(f"tables: {type(exc).__name__}: {exc}")
-        self.errors = errors
+        if self._log is not None:
+            self._take_telemetry(self._log)
+        if self._adv:
+            self._take_advisor()
+        done = {}
+        for name in _PARQUET:
+            if name in self._failed:
+                done[name] = None
+            elif self.out_dir is None:
+                done[name] = self._in_memory(name)
+            else:
+                try:   # a table without rows is a file with its schema
+                    self._writer(name).close()
+                    del self._writers[name]
+                    os.replace(self.out_dir / (name + ".tmp"), self.out_dir / name)
+                    done[name] = Deferred(_parquet_reader(self.out_dir / name))
+                except Exception as exc:
+                    self._fail(name, exc)
+                    done[name] = None
+        self.telemetry, self.advisor = done["telemetry.parquet"], done["advisor.parquet"]
+        errors = list(self._failed.values())
         if self.out_dir is None:
+            try:
+                self.events = events_table(self._event_lines)
+            except Exception as exc:
+                errors.append(f"tables: {type(exc).__name__}: {exc}")
+            self.errors = errors
             return
-        try:
-            for name, table in (("telemetry.parquet", self.telemetry),
-                                ("advisor.parquet", self.advisor)):
-                if table is not None:
-                    self._write_parquet(name, table)
-        except Exception as exc:
-            errors.append(f"tables: {type(exc).__name__}: {exc}")
+        # read back from events.jsonl when asked for, as load_run reads it: one table
+        self.events = Deferred(_events_reader(self.out_dir / "events.jsonl"))
+        self.errors = errors
         if self.plot:
             try:
                 from cosim.report import summary_png
@@ -381,12 +463,32 @@ class TablesSink:
         os.replace(tmp, self.out_dir / "summary.json")
 
     # -----------------------------------------------------------------------------------------
-    def _write_parquet(self, name: str, table: Any) -> None:
+    def _in_memory(self, name: str):
+        """The row groups of ``name`` (no folder) as one table."""
+        import pyarrow as pa
+
+        groups, self._groups[name] = self._groups[name], []
+        if not groups:
+            return self._schemas[name].empty_table()
+        return groups[0] if len(groups) == 1 else pa.concat_tables(groups)
+
+
+#: The Parquet tables, in the order they are finished.
+_PARQUET = ("telemetry.parquet", "advisor.parquet")
+
+
+def _parquet_reader(f: Path):
+    def read():
         import pyarrow.parquet as pq
 
-        tmp = self.out_dir / (name + ".tmp")
-        pq.write_table(table, tmp)
-        os.replace(tmp, self.out_dir / name)
+        return pq.read_table(f)
+    return read
+
+
+def _events_reader(f: Path):
+    def read():
+        return events_table(f.read_text(encoding="utf-8").splitlines(), where=str(f))
+    return read
 
 
 def read_pilot_commands(run_dir: Path) -> list[tuple[float, Any]]:

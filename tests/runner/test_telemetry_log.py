@@ -134,3 +134,22 @@ def test_a_run_without_a_guided_tick_logs_the_first_setpoints():
     assert log.log.vehicles("cmd_heading_rad").tolist() == [[math.pi / 2] * 3]   # east
     with pytest.raises(ValueError, match="read-only"):
         log.log.ticks("t")[0] = 1.0
+
+
+def _sample(vid, x):
+    return VehicleSample(vid, "follower", *([float(x)] * len(SAMPLE_FIELDS)))
+
+
+def test_a_full_log_hands_its_rows_to_its_readers_and_forgets_them():
+    log = TelemetryLog(10.0, (1, 2), capacity=3)
+    taken = []
+    log.on_full(lambda lg: taken.append(lg.ticks("t").tolist()))
+    for k in range(8):
+        log.append(Snapshot(k / 10, (_sample(1, k), _sample(2, -k)), 1, False, 0.0, 0.0, 0.0))
+    assert taken == [[0.0, 0.1, 0.2], [0.3, 0.4, 0.5]]   # each row once, in order
+    assert len(log) == 2 and log.ticks("t").tolist() == [0.6, 0.7]
+    assert log.vehicles("east_m").tolist() == [[6.0, -6.0], [7.0, -7.0]]
+    plain = TelemetryLog(10.0, (1,), capacity=2)   # without readers it grows
+    for k in range(5):
+        plain.append(Snapshot(k / 10, (_sample(1, k),), 1, False, 0.0, 0.0, 0.0))
+    assert len(plain) == 5
