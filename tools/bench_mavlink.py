@@ -70,7 +70,8 @@ def bench_receive(reps: int = 3000) -> dict:
     }
     for name, (k, make) in cases.items():
         b = MavlinkBridge(urls=[], signing_key=k, sender_rate_hz=1e9, sender_burst=1e9,
-                          rx_queue_size=reps + 1, max_per_tick=reps + 1)
+                          rx_queue_size=reps + 1, max_per_tick=reps + 1,
+                          max_datagrams_per_tick=reps + 1)
         b.start(make_run(), PilotQueue(maxsize=reps + 1))
         frames = [make(i) for i in range(reps)]
         w0 = time.perf_counter()

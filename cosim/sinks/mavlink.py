@@ -920,9 +920,18 @@ class MavlinkBridge:
     max_replies_per_tick : int
         Replies (parameter lists, acks, ...) sent per tick before the rest of the queue waits
         for the next tick: one PARAM_REQUEST_LIST asks for many replies, so a flood of them
-        must not turn into a long tick.
+        must not turn into a long tick. Counted in datagrams when a reply goes to several
+        peers (an ``udpin`` port sends to every sender heard from).
     sender_rate_hz, sender_burst : float
         Per-sender (host, port) token bucket of datagrams.
+    max_datagrams_per_tick : int
+        Datagrams the receive threads parse (frames, CRC, decode, signature) between two
+        ticks, from all senders together, once the token bucket has let them through.
+        Beyond it a receive thread drops the datagram (counted, ``stats["rx_over_budget"]``;
+        one warning logged) and sleeps until the next tick (at most one tick period of wall
+        time), while the kernel holds or drops what else arrives: a flood from many senders
+        cannot take the interpreter from the simulation's thread for more than this much
+        work per tick.
     tlog : bool
         Write every frame sent and received to ``mavlink.tlog`` in the run folder
         (:attr:`RunInfo.out_dir`; none when the run has no folder): see
@@ -935,6 +944,7 @@ class MavlinkBridge:
                  rx_queue_size: int = 1024, max_per_tick: int = 64,
                  max_replies_per_tick: int = 128,
                  sender_rate_hz: float = 400.0, sender_burst: float = 800.0,
+                 max_datagrams_per_tick: int = 128,
                  tlog: bool = True, wall_clock: Callable[[], float] = time.time):
         if isinstance(urls, str):
             urls = [urls]
@@ -947,9 +957,10 @@ class MavlinkBridge:
             raise ValueError(f"MavlinkBridge: gcs_sysid={gcs_sysid!r} must be an integer 1..255")
         if not (math.isfinite(rate_hz) and 0 < rate_hz <= 1000):
             raise ValueError(f"MavlinkBridge: rate_hz={rate_hz!r} must be in (0, 1000]")
-        if not (rx_queue_size >= 1 and max_per_tick >= 1 and max_replies_per_tick >= 1):
-            raise ValueError("MavlinkBridge: rx_queue_size, max_per_tick and "
-                             "max_replies_per_tick must be >= 1")
+        if not (rx_queue_size >= 1 and max_per_tick >= 1 and max_replies_per_tick >= 1
+                and max_datagrams_per_tick >= 1):
+            raise ValueError("MavlinkBridge: rx_queue_size, max_per_tick, "
+                             "max_replies_per_tick and max_datagrams_per_tick must be >= 1")
         self.rate_hz = float(rate_hz)
         self.gcs_sysid = gcs_sysid
         self.settings = BridgeSettings(manual_timeout_s=manual_timeout_s,
@@ -961,6 +972,12 @@ class MavlinkBridge:
         self._rx: queue.Queue[Inbound] = queue.Queue(maxsize=rx_queue_size)
         self._max_per_tick = max_per_tick
         self._max_replies = max_replies_per_tick
+        # datagrams the receive threads may still parse before the next tick (feed_datagram)
+        self._rx_budget_per_tick = self._rx_budget = int(max_datagrams_per_tick)
+        self._rx_budget_lock = threading.Lock()
+        self._rx_renewed = threading.Event()    # set by each tick (and at close)
+        self._rx_wait_s = min(0.1, 1.0 / self.rate_hz)
+        self._flood_warned = False
         self._decoder = M.MAVLink(None)          # no key: signatures are ours to check
         self._decoder.robust_parsing = True
         self._decode_lock = threading.Lock()
@@ -993,13 +1010,31 @@ class MavlinkBridge:
     def feed_datagram(self, data: bytes, sender: tuple = ("local", 0)) -> None:
         """Receive one datagram (what each transport's thread calls). Thread-safe.
 
-        Rate limit, split into frames, check the CRC, verify the signature (before any
-        timestamp is recorded), drop what the bridge does not handle, queue the rest for the
-        simulation thread. Never blocks: a full queue drops and counts.
+        Rate limit, take one of the tick's datagrams (``max_datagrams_per_tick``), split into
+        frames, check the CRC, verify the signature (before any timestamp is recorded), drop
+        what the bridge does not handle, queue the rest for the simulation thread. A full
+        queue drops and counts; over the tick's budget the datagram is dropped and counted,
+        and the call waits for the next tick (at most one tick period), so a flooded receive
+        thread sleeps instead of competing with the simulation.
         """
         self.stats["rx_datagrams"] += 1
         if not self._limiter.allow(tuple(sender[:2])):
             self.stats["rate_limited"] += 1
+            return
+        with self._rx_budget_lock:
+            over = self._rx_budget <= 0
+            if over:
+                self._rx_renewed.clear()
+            else:
+                self._rx_budget -= 1
+        if over:
+            self.stats["rx_over_budget"] += 1
+            if not self._flood_warned:
+                self._flood_warned = True
+                log.warning("MAVLink: more than %d datagrams between two ticks at the "
+                            "bridge; the excess is dropped (counted as rx_over_budget)",
+                            self._rx_budget_per_tick)
+            self._rx_renewed.wait(self._rx_wait_s)
             return
         frames = split_datagram(data, CRC_EXTRAS)
         if not frames:
@@ -1100,6 +1135,9 @@ class MavlinkBridge:
 
     def on_tick(self, snapshot: Snapshot) -> None:
         """Handle what arrived, run the manual timeout, send the telemetry that is due."""
+        with self._rx_budget_lock:      # the receive threads may parse a tick's worth again
+            self._rx_budget = self._rx_budget_per_tick
+            self._rx_renewed.set()
         t = snapshot.t
         self._snap = snapshot
         self._t = t
@@ -1116,9 +1154,12 @@ class MavlinkBridge:
             self._on_leader_change(snapshot)
         self._last_leader = snapshot.leader
 
-        tx0 = self.stats["tx"]
+        tx0, dg0 = self.stats["tx"], self.stats["tx_datagrams"]
         for _ in range(self._max_per_tick):
-            if self.stats["tx"] - tx0 >= self._max_replies:
+            # replies counted as messages, or as datagrams when each goes to many peers (an
+            # udpin port sends to every sender heard: a flood from many makes many peers)
+            if max(self.stats["tx"] - tx0, self.stats["tx_datagrams"] - dg0) >= \
+                    self._max_replies:
                 break       # the rest waits in the (bounded) queue for the next tick
             try:
                 inb = self._rx.get_nowait()
@@ -1209,6 +1250,9 @@ class MavlinkBridge:
         if self._closed:
             return
         self._closed = True
+        with self._rx_budget_lock:      # a receive thread waiting for a tick goes on
+            self._rx_budget = self._rx_budget_per_tick
+            self._rx_renewed.set()
         try:
             self._close_endpoints()
             self._close_tlog()
@@ -1314,7 +1358,9 @@ class MavlinkBridge:
         data = msg.pack(self._packers[vid])
         for ep in self._endpoints:
             if ep.vehicle is None or ep.vehicle == vid:
+                n0 = ep.sent
                 ep.send(data)
+                self.stats["tx_datagrams"] += ep.sent - n0
         if self._tlog is not None:
             self._tlog.write(self._t, data)
         for fn in self._listeners:

@@ -199,7 +199,7 @@ def test_reply_budget_bounds_work_per_tick(bridge_factory, sent):
     """200 parameter-list requests (8 replies each) are served over several ticks, each tick
     sending at most the budget (plus one message's replies and the due telemetry)."""
     b = bridge_factory(max_replies_per_tick=64, rx_queue_size=1000, max_per_tick=1000,
-                       sender_rate_hz=1e9, sender_burst=1e9)
+                       sender_rate_hz=1e9, sender_burst=1e9, max_datagrams_per_tick=1000)
     req = Gcs(sysid=17).pack(M.MAVLink_param_request_list_message(1, 1))
     for _ in range(200):
         b.feed_datagram(req)

@@ -209,3 +209,72 @@ def test_an_empty_signing_key_is_refused_not_taken_as_no_signing(tmp_path, capsy
     code = main(["run", "fig4-leader-switch", "--fdm", "planar", "--mavlink-key", "",
                  "--out", str(out), "--no-rrd"])
     assert code == 2 and "need --mavlink" in capsys.readouterr().err
+
+
+def test_the_datagrams_parsed_between_two_ticks_are_capped(bridge_factory, pilot_queue,
+                                                           caplog):
+    # A flood from many senders (each within its token bucket) is parsed only up to the
+    # tick's budget; the rest is dropped and counted, with one warning for the whole run.
+    # rate_hz: a datagram over the budget waits for the next tick, at most one tick period
+    b = bridge_factory(max_datagrams_per_tick=10, max_per_tick=1000, rx_queue_size=1000,
+                       rate_hz=1000.0)
+    hb = Gcs(sysid=255).pack(M.MAVLink_heartbeat_message(
+        M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3))
+    with caplog.at_level("WARNING", logger="cosim.sinks.mavlink"):
+        for k in range(1, 4):
+            for s in range(50):
+                b.feed_datagram(hb, sender=(f"10.0.0.{s}", 14550))
+            assert b.stats["rx_frames"] == 10 * k           # parsed: the budget, no more
+            assert b.stats["rx_over_budget"] == 40 * k
+            assert b.stats["rate_limited"] == 0
+            tick(b, 0.05 * k)                               # a tick renews the budget
+    assert len([r for r in caplog.records if "rx_over_budget" in r.getMessage()]) == 1
+    # under the budget nothing is dropped: the pilot's command is parsed and applied
+    b.feed_datagram(Gcs().set_mode(2, MODE_AUTO), sender=("127.0.0.1", 14550))
+    assert b.stats["rx_over_budget"] == 120
+    tick(b, 0.2)
+    assert b.stats["rx_frames"] == 31
+    assert SelectLeader(2, source="mavlink:255") in pilot_queue.drain()
+
+
+def test_a_bad_datagram_budget_is_refused():
+    from cosim.sinks.mavlink import MavlinkBridge
+
+    with pytest.raises(ValueError, match="max_datagrams_per_tick"):
+        MavlinkBridge(urls=[], max_datagrams_per_tick=0)
+
+
+def test_replies_to_many_peers_count_as_datagrams(run_info, pilot_queue):
+    # An udpin port sends to every sender heard from: 8 senders make 8 peers, and each reply
+    # is 8 datagrams. The tick's reply budget counts those, not the messages.
+    from cosim.sinks.mavlink import MavlinkBridge
+
+    b = MavlinkBridge(urls=["udpin:127.0.0.1:0"], max_replies_per_tick=128, tlog=False,
+                      max_per_tick=1000, rx_queue_size=1000, max_datagrams_per_tick=1000)
+    b.start(run_info, pilot_queue)
+    clients = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(8)]
+    try:
+        ep = b.endpoints[0]
+        port = ep.local_address[1]
+        hb = Gcs(sysid=200).pack(M.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3))
+        deadline = time.monotonic() + 60.0      # a safety net: the peers arrive at once
+        while len(ep.peers()) < 8 and time.monotonic() < deadline:
+            for c in clients:
+                c.sendto(hb, ("127.0.0.1", port))
+            time.sleep(0.01)
+        assert len(ep.peers()) == 8
+        req = Gcs(sysid=17).pack(M.MAVLink_param_request_list_message(1, 1))
+        tick(b, 0.0)                            # the heartbeats handled
+        for _ in range(50):
+            b.feed_datagram(req, ("local", 1))
+        values = []
+        b.add_listener(lambda vid, msg, data: values.append(msg.get_type() == "PARAM_VALUE"))
+        d0 = b.stats["tx_datagrams"]
+        tick(b, 0.05)
+        # two requests of 8 replies to 8 peers (128 datagrams) fill the budget: 16 replies
+        assert sum(values) == 16
+        assert b.stats["tx_datagrams"] - d0 <= 128 + 8 * 8 + 8 * 8   # + one tick's telemetry
+    finally:
+        for c in clients:
+            c.close()
+        b.close({})
