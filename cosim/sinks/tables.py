@@ -361,10 +361,12 @@ class TablesSink:
             self._take_advisor()
 
     def _take_advisor(self) -> None:
-        """The advisor rows so far, as one row group."""
-        try:
-            self._put("advisor.parquet", self._advisor_table)
-        finally:
+        """The advisor rows so far, as one row group; ending signals wait until they are
+        taken and forgotten, so none is lost or taken twice (cosim.interrupts.held)."""
+        from cosim.interrupts import held
+
+        with held():
+            self._put("advisor.parquet", self._advisor_table)   # failures: _put's
             self._adv.clear()
 
     def _advisor_table(self):

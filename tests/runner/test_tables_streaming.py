@@ -125,3 +125,27 @@ def test_a_row_group_that_cannot_be_written_is_said_and_leaves_no_file(tmp_path,
     assert not (tmp_path / "telemetry.parquet").exists()
     assert not list(tmp_path.glob("*.tmp"))
     assert (tmp_path / "advisor.parquet").is_file()
+
+
+def test_a_signal_while_a_row_group_is_built_waits_until_it_is_taken(tmp_path, small_groups,
+                                                                     monkeypatch):
+    import os
+
+    from cosim.interrupts import ending_signals
+
+    whole = _fly(tmp_path / "whole")
+    real, calls = tables.TablesSink._advisor_table, []
+
+    def signalled(self):     # SIGTERM arrives while the second row group is built
+        calls.append(len(self._adv))
+        if len(calls) == 2:
+            os.kill(os.getpid(), signal.SIGTERM)
+        return real(self)
+
+    monkeypatch.setattr(tables.TablesSink, "_advisor_table", signalled)
+    with ending_signals():
+        res = _fly(tmp_path / "cut")
+    assert res.status == "interrupted" and calls[:2] == [5, 5]
+    adv = pq.read_table(tmp_path / "cut" / "advisor.parquet")
+    assert adv.num_rows >= 10                       # both groups, none lost or doubled
+    _same(adv, whole.advisor.slice(0, adv.num_rows))
