@@ -20,8 +20,9 @@ percentile over windows, and the 10th/50th/90th percentiles of (b).
     python tools/prediction_error.py --runs 5 --out /tmp/pe   # keep the flights; a second
                                                        # call with the same --out reads them
     python tools/prediction_error.py --calm            # the model without the wind estimate
-    python tools/prediction_error.py --min-airspeed 19 # what-if: the model plus a minimum
-                                                       # airspeed (see _predict_min_airspeed)
+    python tools/prediction_error.py --min-airspeed 0  # the model without its minimum airspeed
+    python tools/prediction_error.py --lead 0.8        # what-if: the model evaluated 0.8 s
+                                                       # ahead, as the guidance (_predict_lead)
     python tools/prediction_error.py --winds 8 --turbulence none --runs 2 --every 5 --verbose
                                                        # every window's (b), by flight
 
@@ -71,8 +72,8 @@ def fly(run_dir: Path, over: list[str]) -> Path:
 
 
 def read(tel: Path):
-    """(t (T,), leader (T,), pilot_flown (T,), cost (T,), x (T, 2N), wind (T, 2), heading
-    (T, N)), vehicles by id; wind: the fleet's estimate at each row."""
+    """(t (T,), leader (T,), pilot_flown (T,), cost (T,), x (T, 2N), wind (T, 2)), vehicles
+    by id; wind: the fleet's estimate at each row."""
     import pyarrow.parquet as pq
 
     from cosim.formation import wind_estimate
@@ -90,7 +91,7 @@ def read(tel: Path):
     cols = [np.array(tb[c]).reshape(-1, n) for c in ("ve_mps", "vn_mps", "heading_rad",
                                                       "airspeed_mps")]
     wind = np.array([wind_estimate(*(c[i] for c in cols)) for i in range(len(t))])
-    return t, leader, flown, cost, x, wind, cols[2]
+    return t, leader, flown, cost, x, wind
 
 
 def windows(t, leader, flown, span: float, every: float):
@@ -108,22 +109,14 @@ def windows(t, leader, flown, span: float, every: float):
     return out
 
 
-def _predict_min_airspeed(model, mode: int, x0, t0: float, h: float, nsteps: int, wind,
-                          heading0, v_min: float, path):
-    """What-if, not the advisor's model: RK4 at ``h`` of the model's f with every vehicle's
-    air-relative velocity f - w raised to ``v_min`` where slower (the aircraft cannot fly
-    slower; below 1 m/s, where f - w has no direction, along its heading at the window's
-    start, as the guidance holds one). Returns the states at the nodes (nsteps + 1, 2N) and
-    the stay cost (trapezoids of L at the nodes), m^2 s."""
-    hold = np.stack([np.sin(heading0), np.cos(heading0)], axis=1) * v_min
-
+def _predict_lead(model, mode: int, x0, t0: float, h: float, nsteps: int, lead: float, path):
+    """What-if, not the advisor's model: RK4 at ``h`` of the model's f evaluated, as the
+    guidance evaluates the law (cosim.guidance, lag compensation), at the positions ``lead``
+    s ahead along the velocities and at time t + ``lead``: f(x + lead f(x, t), t + lead).
+    Returns the states at the nodes (nsteps + 1, 2N) and the stay cost (trapezoids of L at the
+    nodes), m^2 s."""
     def f(x, t):
-        a = model.f(mode, x, t).reshape(-1, 2) - wind
-        s = np.hypot(a[:, 0], a[:, 1])
-        slow = s < v_min
-        a[slow] *= (v_min / np.maximum(s[slow], 1e-300))[:, None]
-        a[s < 1.0] = hold[s < 1.0]
-        return (a + wind).ravel()
+        return model.f(mode, x + lead * model.f(mode, x, t), t + lead)
 
     xs = np.empty((nsteps + 1, x0.size))
     xs[0] = x = np.array(x0, dtype=np.float64)
@@ -144,22 +137,24 @@ def _predict_min_airspeed(model, mode: int, x0, t0: float, h: float, nsteps: int
 
 def measure(tel: Path, sc, horizon: float, window: float, every: float, calm: bool,
             speed_limit: float | None = None, verbose: bool = False,
-            min_airspeed: float | None = None):
+            min_airspeed: float | None = None, lead: float | None = None):
     """Per-window RMS position errors (m) and flown / predicted stay-cost ratios; ``calm``:
-    the model without the wind estimate; ``speed_limit``: the model's V instead of the
-    advisor's; ``verbose``: print every window of (b); ``min_airspeed``: the what-if model
-    of :func:`_predict_min_airspeed` instead of the advisor's."""
+    the model without the wind estimate; ``speed_limit``, ``min_airspeed``: the model's V
+    and V_min (0: none) instead of the advisor's; ``verbose``: print every window of (b);
+    ``lead``: the what-if model of :func:`_predict_lead` instead of the advisor's."""
     from dataclasses import replace
 
     from cosim.assemble import assemble
     from cosim.formation import FormationModel
 
     comp = assemble(sc)
-    t, leader, flown, cost, x, wind, heading = read(tel)
+    t, leader, flown, cost, x, wind = read(tel)
     n = x.shape[1] // 2
     params = comp.advisor_params
     if speed_limit is not None:
         params = replace(params, speed_limit=speed_limit)
+    if min_airspeed is not None:
+        params = replace(params, min_airspeed=min_airspeed or None)
     model = FormationModel(params, comp.path, n)
     system = model.system()
     h = float(sc.advisor.step_s)
@@ -172,11 +167,11 @@ def measure(tel: Path, sc, horizon: float, window: float, every: float, calm: bo
         mode = model.mode(int(leader[i0]))
         w = np.zeros(2) if calm else wind[i0]
         model.set_wind(w)
-        if min_airspeed is None:
+        if lead is None:
             ev = system.evaluate([mode], [], x[i0], float(t[i0]), float(t[i1]), h, order=0)
             return ev.states, ev.cost
-        return _predict_min_airspeed(model, mode, x[i0], float(t[i0]), h, (i1 - i0) // stride,
-                                     w, heading[i0], min_airspeed, comp.path)
+        return _predict_lead(model, mode, x[i0], float(t[i0]), h, (i1 - i0) // stride, lead,
+                             comp.path)
 
     for i0, i1 in windows(t, leader, flown, horizon, every):
         states, _ = predict(i0, i1)
@@ -213,7 +208,11 @@ def main(argv: list[str] | None = None) -> int:
                     help="the model's speed limit V, m/s, instead of the advisor's")
     ap.add_argument("--verbose", action="store_true", help="print every window of (b)")
     ap.add_argument("--min-airspeed", type=float, default=None, metavar="V",
-                    help="what-if: the model plus a minimum airspeed V, m/s (slow: Python)")
+                    help="the model's minimum airspeed V_min, m/s, instead of the advisor's "
+                         "(0: none)")
+    ap.add_argument("--lead", type=float, default=None, metavar="S",
+                    help="what-if: the model evaluated S s ahead, as the guidance's lag "
+                         "compensation does (slow: Python)")
     ap.add_argument("--out", type=Path, default=None,
                     help="keep the flights here (read back when present)")
     args = ap.parse_args(argv)
@@ -228,10 +227,11 @@ def main(argv: list[str] | None = None) -> int:
     turbs = args.turbulence.split(",")
     bad = [v for v in turbs if v not in (*TURBULENCE, "severe")]
     if bad or args.runs < 1 or args.duration <= args.window or min(winds) < 0 or any(
-            v is not None and not v > 0 for v in (args.speed_limit, args.min_airspeed)):
+            v is not None and not v > 0 for v in (args.speed_limit, args.lead)) or (
+            args.min_airspeed is not None and args.min_airspeed < 0):
         print("prediction_error: need turbulence in none/light/moderate/severe, --runs >= 1, "
-              "--duration > --window, wind speeds >= 0, --speed-limit and --min-airspeed > 0",
-              file=sys.stderr)
+              "--duration > --window, wind speeds >= 0, --speed-limit and --lead > 0, "
+              "--min-airspeed >= 0", file=sys.stderr)
         return 2
     tmp = None
     if args.out is None:
@@ -244,8 +244,8 @@ def main(argv: list[str] | None = None) -> int:
           f"(b) {args.window:g} s stay cost, windows every {args.every:g} s; model "
           f"{'without' if args.calm else 'in'} the fleet's wind estimate"
           + ("" if args.speed_limit is None else f", V = {args.speed_limit:g} m/s")
-          + ("" if args.min_airspeed is None else
-             f", what-if minimum airspeed {args.min_airspeed:g} m/s"))
+          + ("" if args.min_airspeed is None else f", V_min = {args.min_airspeed:g} m/s")
+          + ("" if args.lead is None else f", what-if lead {args.lead:g} s"))
     print(f"{'wind m/s':>8} {'turb':>8} {'windows':>8} {'RMS m':>7} {'p50':>6} {'p90':>6} "
           f"{'ratio p10':>9} {'p50':>6} {'p90':>6}")
     try:
@@ -263,7 +263,7 @@ def main(argv: list[str] | None = None) -> int:
                     tel = fly(out / f"w{speed:g}-{turb}-s{seed}", over)
                     a, b = measure(tel, sc, args.horizon, args.window, args.every,
                                    args.calm, args.speed_limit, args.verbose,
-                                   args.min_airspeed)
+                                   args.min_airspeed, args.lead)
                     rms += a
                     ratio += b
                 ra = np.array(rms)
