@@ -80,12 +80,13 @@ def bench(n: int, updates: int, window: float, step: float, active: bool,
         adv.update(fleet.t, fleet.positions, 1)
     times = []
     inside = []
+    restarts = 0   # updates out of phase 2: a blown-up prediction restarted phase 1
     for _ in range(updates):
         fleet.step(0.1, 1)
         t0 = time.perf_counter()
         s = adv.update(fleet.t, fleet.positions, 1)
         times.append(time.perf_counter() - t0)
-        assert s.phase == 2
+        restarts += s.phase != 2
         inside.append(sum(1 for j in s.tau if s.tau[j] < s.window[1] - 1e-9))
     # baseline: one cost+gradient+Hessian evaluation of one candidate on the same window
     model = FormationModel(params, path, n)
@@ -107,6 +108,7 @@ def bench(n: int, updates: int, window: float, step: float, active: bool,
         "median": float(np.median(times)),
         "p99": _percentile(times, 99),
         "eval": float(np.median(base)),
+        "restarts": restarts,
     }
 
 
@@ -392,7 +394,7 @@ def main(argv: list[str] | None = None) -> None:
           f"({round(a.window / a.step)} RK4 steps), 1 switch per candidate, saturation {sat}, "
           f"feed-forward {a.feed_forward:g}")
     print(f"{'N':>3} {'lam dt':>6} {'case':>7} {'cand':>4} {'inside':>6} {'median ms':>10} "
-          f"{'p99 ms':>8} {'x N=3':>6} {'eval ms':>8} {'update/eval':>11}")
+          f"{'p99 ms':>8} {'x N=3':>6} {'eval ms':>8} {'update/eval':>11} {'phase 1':>7}")
     labels = list(dict.fromkeys(r["stride"] for r in rows))
     for case, cs in ((c, s) for c in ("steady", "active") for s in labels):
         sel = [r for r in rows if r["case"] == case and r["stride"] == cs]
@@ -402,14 +404,15 @@ def main(argv: list[str] | None = None) -> None:
                   f"{r['inside']:>6.1f} "
                   f"{r['median'] * 1e3:>10.3f} {r['p99'] * 1e3:>8.3f} "
                   f"{r['median'] / ref['median']:>6.1f} {r['eval'] * 1e3:>8.3f} "
-                  f"{r['median'] / r['eval']:>11.2f}")
+                  f"{r['median'] / r['eval']:>11.2f} {r['restarts']:>7d}")
         if len(sel) >= 2:
             ns = np.array([r["n"] for r in sel], dtype=float)
             ts = np.array([r["median"] for r in sel])
             slope = np.polyfit(np.log(ns), np.log(ts), 1)[0]
             print(f"{case}, costate step {cs}: update time ~ N^{slope:.2f} over N = "
                   f"{int(ns[0])}..{int(ns[-1])}")
-    print("inside = mean number of candidates whose optimum lies inside the window")
+    print("inside = mean number of candidates whose optimum lies inside the window; phase 1 ="
+          " updates out of phase 2 (a blown-up prediction restarted phase 1)")
     if not all(math.isfinite(r["median"]) for r in rows):
         raise SystemExit(1)
 
