@@ -208,15 +208,16 @@ def test_law_sees_the_team_lead_s_ahead():
 
 def test_one_feed_forward_drives_the_aircraft_and_the_advisor():
     """formation.feed_forward: one c for the truth and the advisor; unset = 0.6 on JSBSim
-    (the advisor's model then saturated at the aircraft's top airspeed), 0 (the paper's
-    model) on the planar backend."""
+    (the advisor's model then saturated at the aircraft's top airspeed, and raised to its
+    minimum airspeed), 0 (the paper's model) on the planar backend."""
     from cosim.scenario import ScenarioError
 
     sim = build(load_scenario("survey", ["duration=1"]))
     assert sim.params.feed_forward == _LEADER_FEED_FORWARD == sim.truth.feed_forward_gain
     assert sim.advisor.params == sim.advisor_params
     assert sim.advisor_params == FormationParams(feed_forward=_LEADER_FEED_FORWARD,
-                                                 speed_limit=25.5)  # aerosonde V_max
+                                                 speed_limit=25.5,   # aerosonde V_max
+                                                 min_airspeed=19.0)  # and V_min
     assert sim.truth.v_max == 25.5
     sim = build(load_scenario("survey", ["duration=1", "formation.feed_forward=0.2"]))
     assert sim.truth.feed_forward_gain == sim.advisor_params.feed_forward == 0.2
