@@ -251,6 +251,7 @@ _PROCESS_REPLY_BYTES = 1 << 20
 # negative request ends the child), the child / the simulation sleeps on its pipe, the child
 # is ready, the length of the reply in slot 0 and 1 (-1: in the pipe)
 _P_REQ, _P_DONE, _P_CHILD_SLEEPS, _P_MAIN_SLEEPS, _P_READY, _P_LEN = range(6)   # _P_LEN + 2
+_P_COMPILING = 7   # compilations under way in the child: its deadline waits for them
 _P_HEAD = 8   # request: t, leader, has a pilot velocity, pilot velocity (2), has a wind,
 #               wind (2), positions (2N)
 
@@ -356,6 +357,22 @@ def _decode_reply(data, from_plain: Callable[[tuple], Any]) -> tuple:
     return pickle.loads(mv[1:])
 
 
+def _count_compilations(flags: np.ndarray) -> None:
+    """Keep ``flags[_P_COMPILING]`` at the number of numba compilations under way in this
+    process: a kernel first reached mid-flight (a fresh cache) compiles for seconds to
+    minutes on a busy machine, and the simulation's deadline must not take that for a hang."""
+    from numba.core import event
+
+    class _Compiling(event.Listener):
+        def on_start(self, ev):
+            flags[_P_COMPILING] += 1
+
+        def on_end(self, ev):
+            flags[_P_COMPILING] -= 1
+
+    event.register("numba:compile", _Compiling())
+
+
 def _advisor_process(blob, flags_raw, req_raw, reply_raw, wake_rx, wake_tx, data_tx,
                      warm, parent) -> None:
     """The child: warm up on a throwaway copy of the advisor (loads the compiled kernels),
@@ -369,6 +386,7 @@ def _advisor_process(blob, flags_raw, req_raw, reply_raw, wake_rx, wake_tx, data
     flags = np.frombuffer(flags_raw, dtype=np.int64)
     reqs = np.frombuffer(req_raw, dtype=np.float64).reshape(2, -1)
     replies = np.frombuffer(reply_raw, dtype=np.uint8).reshape(2, -1)
+    _count_compilations(flags)
     try:
         advisor = pickle.loads(blob)
         warm_advisor(pickle.loads(blob), *warm)
@@ -435,7 +453,8 @@ class AdvisorProcess:
     deadline_s : float or None
         Longest wall-clock wait for a reply, s: a child that has not answered by then is
         taken for hung, killed, and the update fails with :class:`AdvisorGone` (None: wait
-        while the child lives).
+        while the child lives). A child compiling numba kernels is slow, not hung: the
+        deadline starts again while it compiles.
     """
 
     def __init__(self, advisor: Any, n_vehicles: int, warm: tuple,
@@ -554,6 +573,9 @@ class AdvisorProcess:
                         break
                 flags[_P_MAIN_SLEEPS] = 0
                 if time.perf_counter() > t_end and flag_get(flags, _P_DONE) < seq:
+                    if flag_get(flags, _P_COMPILING) > 0:   # slow, not hung: compiling
+                        t_end = time.perf_counter() + self._deadline_s
+                        continue
                     self._gone(f"no reply in {self._deadline_s:g} s: killed, exit code")
                     break
         flags[_P_MAIN_SLEEPS] = 0

@@ -153,6 +153,33 @@ class DyingAdvisor(FakeAdvisor):
         return super().update(t, positions, leader, pilot_velocity)
 
 
+class CompilingAdvisor(FakeAdvisor):
+    """A :class:`FakeAdvisor` whose child process, at its update at 3 s, spends ``seconds``
+    inside a numba compile event (as a kernel first reached mid-flight on a fresh cache
+    does), longer than the simulation's deadline; in the process that made it, it does not."""
+
+    seconds = 4.0
+
+    def __init__(self, params, path, config):
+        import os
+
+        super().__init__(params, path, config)
+        self.home = os.getpid()
+        self.slowed = False
+
+    def update(self, t, positions, leader, pilot_velocity=None, wind=None):
+        import os
+        import time
+
+        from numba.core import event
+
+        if t >= 3.0 and os.getpid() != self.home and not self.slowed:
+            self.slowed = True
+            with event.trigger_event("numba:compile", data={"dispatcher": None, "args": ()}):
+                time.sleep(self.seconds)
+        return super().update(t, positions, leader, pilot_velocity, wind)
+
+
 class HangingAdvisor(FakeAdvisor):
     """A :class:`FakeAdvisor` whose child process stops itself (SIGSTOP, as a hung process)
     at its update at 3 s; in the process that made it (the fallback), it lives on."""

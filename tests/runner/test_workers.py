@@ -11,6 +11,7 @@ import pyarrow.parquet as pq
 import pytest
 from runner_helpers import (
     BigReplyAdvisor,
+    CompilingAdvisor,
     DyingAdvisor,
     FakeAdvisor,
     FlakyAdvisor,
@@ -436,6 +437,20 @@ def test_a_lost_advisor_process_falls_back_to_the_simulations_thread(tmp_path, m
     assert "advisor process gone" in s["advisor_first_error"]
     warn = [e for e in events(tmp_path) if e["kind"] == "warning" and "advisor" in e["message"]]
     assert [round(e["t"], 6) for e in warn] == [3.1, 3.3]
+    assert _no_children()
+
+
+def test_a_child_compiling_past_its_deadline_is_waited_for(tmp_path, monkeypatch):
+    # a kernel compiled mid-flight (a fresh cache, a busy machine) is slow, not hung: the
+    # deadline (1 s here) waits for the compile (4 s), and the run completes with every update
+    import cosim.runner.loop as loop
+
+    monkeypatch.setattr(loop, "ADVISOR_DEADLINE_S", {False: 1.0, True: 1.0})
+    monkeypatch.setattr(cosim.advisor, "Advisor", CompilingAdvisor)
+    res = cr.run(_fig4("duration=6", "advisor.threaded=process"), out_dir=tmp_path)
+    assert res.status == "completed" and res.exit_code == 0, res.message
+    s = summary(tmp_path)
+    assert s["advisor_updates"] == 60 and s["advisor_errors"] == 0
     assert _no_children()
 
 
