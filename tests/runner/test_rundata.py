@@ -24,7 +24,9 @@ from cosim.sinks.tables import (
 DOCS = Path(__file__).resolve().parents[2] / "docs" / "python.md"
 #: A short planar flight with advice followed: a scripted selection at 40 s, advisor updates,
 #: leader changes from the advice.
-OVERRIDES = {"fdm": "planar", "duration": 60.0, "rates.advisor_hz": 2.0}
+# the paper's cost (no price on switching): the advice changes the leader within the minute
+OVERRIDES = {"fdm": "planar", "duration": 60.0, "rates.advisor_hz": 2.0,
+             "advisor.switch_cost_m2s": 0.0}
 
 
 @pytest.fixture(scope="module")

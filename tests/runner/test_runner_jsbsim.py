@@ -136,26 +136,23 @@ def test_fig5_with_jsbsim(tmp_path, capsys):
 
 
 @pytest.mark.slow
-def test_advice_followed_costs_less_than_advice_ignored(tmp_path, capsys):
-    """The survey pair: accepting every "switch now" after 2 s saves cost over ignoring it."""
-    _advice_pair_costs_less(tmp_path, capsys, [])
-
-
-def _advice_pair_costs_less(tmp_path, capsys, extra_followed):
-    costs = {}
-    # The ignored advice cannot change that flight, so it flies without the advisor (faster;
-    # the same telemetry: test_advice_nobody_follows_does_not_change_the_flight).
-    for name, extra in (("advice-followed", extra_followed),
-                        ("advice-ignored", ["--set", "advisor.enabled=false"])):
-        code, _, err = cli(capsys, "run", name, *extra, "--out", tmp_path / name, "--no-rrd",
+def test_advice_followed_acts_on_the_advice(tmp_path, capsys):
+    """The survey pair: the advice-following pilot accepts "switch now" after 2 s and the
+    leader changes by advice; the pilot who ignores it never accepts. Whether following pays
+    is the campaigns' question (one seed is an example: docs/runner.md, "The advice pair")."""
+    for name in ("advice-followed", "advice-ignored"):
+        code, _, err = cli(capsys, "run", name, "--out", tmp_path / name, "--no-rrd",
                            "--no-png", "-q")
         assert code == 0, err
-        s = summary(tmp_path / name)
+    followed, ignored = (summary(tmp_path / n) for n in ("advice-followed", "advice-ignored"))
+    for s in (followed, ignored):
         assert s["failures"] == [] and s["advisor_errors"] == 0
-        costs[name] = s["cost_integral_m2s"]
-    s = summary(tmp_path / "advice-followed")
-    assert s["suggestions_accepted"] >= 1
-    assert costs["advice-followed"] < 0.995 * costs["advice-ignored"], costs  # saves >= 0.5 %
+    assert followed["suggestions_accepted"] >= 1 and ignored["suggestions_accepted"] == 0
+    assert followed["acceptance_delay_s"]["mean"] == pytest.approx(2.0, abs=0.051)
+    sources = [e["data"]["source"] for e in events(tmp_path / "advice-followed")
+               if e["kind"] == "leader_change"]
+    assert sources.count("advice") == followed["suggestions_accepted"]
+    assert followed["cost_integral_m2s"] != ignored["cost_integral_m2s"]
 
 
 def test_replay_of_a_jsbsim_run_is_exact(tmp_path, capsys):

@@ -127,7 +127,9 @@ def test_poll_sees_a_flag_set_by_another_thread():
     # the flag is read by an atomic load: a plain load could be hoisted out of the loop
     flags = np.zeros(1, dtype=np.int64)
     threading.Timer(0.01, flags.__setitem__, (0, 1)).start()
-    assert ca.poll(flags, 0, 1, int(5.0 * ca.polls_per_s()), -1, 0)
+    # a safety net of 120 s of polls (a busy machine may hold the timer's thread for long);
+    # the poll returns as soon as it sees the flag
+    assert ca.poll(flags, 0, 1, int(120.0 * ca.polls_per_s()), -1, 0)
 
 
 @pytest.mark.parametrize("poll_s", [None, 0.0])

@@ -287,16 +287,18 @@ def test_progress_shows_runs_done_failures_and_eta(capsys):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["advice-jsbsim-calm", "advice-jsbsim-wind"])
-def test_the_advice_campaigns_fly_their_four_members(name):
-    """A small version of the campaign (its first draw, 60 s): the four members fly, the
-    greedy rule and the followed advice change the leader with their own sources, and the
-    paper-law member's advisor predicts with the paper's model."""
+def test_the_advice_campaigns_fly_their_members(name):
+    """A small version of the campaign (its first draw, 60 s): the five members fly, the
+    greedy rule and the followed advice change the leader with their own sources, the
+    paper member's advisor predicts with the paper's model and cost, and the ablation
+    differs from the default advisor in its one setting."""
     from cosim.assemble import assemble
     from cosim.formation import FormationParams
     from cosim.runner import build
 
     sw = load_sweep(name)
-    assert [lab for lab, _ in sw.pairs] == ["followed", "ignored", "greedy", "paper"]
+    ablation = {"advice-jsbsim-calm": "no-min-airspeed", "advice-jsbsim-wind": "any-wind"}[name]
+    assert [lab for lab, _ in sw.pairs] == ["followed", "ignored", "greedy", "paper", ablation]
     assert sw.runs >= 40
     specs = [s for s in plan_runs(sw) if s.sample == 0]
     got = {}
@@ -308,10 +310,19 @@ def test_the_advice_campaigns_fly_their_four_members(name):
     paper_sc = got["paper"][0]
     assert assemble(paper_sc).advisor_params == FormationParams(
         k=paper_sc.formation.k, k_p=paper_sc.formation.k_p, k_c=paper_sc.formation.k_c)
+    assert paper_sc.advisor.switch_cost_m2s == 0.0 and paper_sc.advisor.max_wind_mps is None
     assert got["greedy"][0].advisor.enabled is False
+    followed_sc, other_sc = got["followed"][0], got[ablation][0]
+    assert followed_sc.advisor.switch_cost_m2s > 0 and followed_sc.advisor.max_wind_mps
+    if ablation == "no-min-airspeed":
+        assert assemble(followed_sc).advisor_params.min_airspeed > 0
+        assert not assemble(other_sc).advisor_params.min_airspeed
+    else:
+        assert other_sc.advisor.max_wind_mps is None
     sources = {pair: {json.loads(e["data"])["source"] for e in res.events.to_pylist()
                       if e["kind"] == "leader_change"}
                for pair, (_, res) in got.items()}
     assert sources["ignored"] <= {"script"} and sources["paper"] <= {"script", "advice"}
     assert sources["greedy"] <= {"script", "greedy"} and sources["followed"] <= {"script",
                                                                                  "advice"}
+    assert sources[ablation] <= {"script", "advice"}
