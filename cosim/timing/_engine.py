@@ -1310,6 +1310,28 @@ def bind_python(kernels: dict) -> Bound:
 _COMPILED: dict = {}
 
 
+def _typed_by_value(dispatcher):
+    """``dispatcher``, compiled for the plain types of its arguments where a compiled caller
+    passes a constant (``_derivs(level, 1, ...)``, ``_hessian(..., False, ...)``).
+
+    Numba types a constant argument as a literal (``Literal[int](1)``) and compiles the callee
+    once more for it: before this, ``_derivs``, ``_hessian`` and ``_costate_coarse`` were each
+    compiled twice, once for the Python caller's ``int64``/``bool`` and once for the literal,
+    a third of the engine's compile time. The arithmetic is the same either way (a branch on
+    the flag stays a branch), so results are bit-identical.
+    """
+    from numba.core import types
+
+    call_template = dispatcher.get_call_template
+
+    def get_call_template(args, kws):
+        return call_template(tuple(types.unliteral(a) for a in args),
+                             {k: types.unliteral(v) for k, v in kws.items()})
+
+    dispatcher.get_call_template = get_call_template
+    return dispatcher
+
+
 def bind_compiled(kernels: dict) -> Bound:
     """Bind the templates to numba kernels and jit them (cache=True). Memoised per kernel set."""
     from numba import njit
@@ -1330,9 +1352,9 @@ def bind_compiled(kernels: dict) -> Bound:
         # Helpers called in the hot loops are inlined at numba-IR level, so that the reference
         # counts of their array arguments can be pruned (each call otherwise pays them).
         opts = {"inline": "always"} if name in _INLINE else {}
-        funcs[name] = njit(cache=True, nogil=True, **opts)(
+        funcs[name] = _typed_by_value(njit(cache=True, nogil=True, **opts)(
             _copy(globals()[name], g, f"{name}_{tag}")
-        )
+        ))
     g.update(funcs)
     bound = Bound(funcs)
     _COMPILED[ident] = bound
