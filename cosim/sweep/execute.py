@@ -39,7 +39,7 @@ from cosim.sweep.spec import (
     plan_runs,
 )
 
-__all__ = ["RunTask", "SweepResult", "fly", "run_sweep"]
+__all__ = ["RunTask", "SweepResult", "fly", "run_sweep", "warm_up"]
 
 
 # ------------------------------------------------------------------------------------------
@@ -139,6 +139,36 @@ def _classify(result: Any) -> tuple[dict[str, Any], dict[str, Any]]:
     return {"status": "error", "failure_kind": kind, "message": message}, summary
 
 
+#: Simulated seconds of the warm-up flight (:func:`warm_up`): long enough for every kernel a
+#: run loads (the runner's warm-up before the clock, the first telemetry rows, the advisor's
+#: first updates), short enough to take seconds once the kernels are cached.
+WARM_UP_S = 1.0
+
+
+def warm_up(task: RunTask) -> None:
+    """Fly ``task``'s scenario for at most :data:`WARM_UP_S` simulated seconds, writing
+    nothing: numba compiles the kernels the sweep's runs load (or loads them, when cached)
+    into its on-disk cache, which every worker then loads from instead of compiling the same
+    kernels at the same time. Runs whose scenario needs other kernels (another backend, say)
+    still compile those on their worker. Any failure is the runs' to report: ignored here."""
+    try:
+        from cosim.runner import run
+        from cosim.scenario import parse_scenario
+
+        raw = tomllib.loads(task.scenario_toml)
+        raw["duration"] = min(float(raw.get("duration", WARM_UP_S)), WARM_UP_S)
+        run(parse_scenario(raw, where=f"run {task.index} (warm-up)"), out_dir=None, plot=False)
+    except Exception:
+        pass
+
+
+def _warm_up_child(warm: Callable[[RunTask], None], task: RunTask) -> None:
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # as _pool_init: the driver ends it
+    warm(task)
+
+
 # ------------------------------------------------------------------------------------------
 # Executors: each yields (index, row) as runs finish
 
@@ -156,7 +186,8 @@ def _lost_row(why: str) -> dict[str, Any]:
 
 
 def _drive_pool(tasks: list[RunTask], task_fn, workers: int, max_retries: int,
-                attempts: Counter) -> Iterator[tuple[int, dict]]:
+                attempts: Counter, warm: Callable[[RunTask], None] | None = None
+                ) -> Iterator[tuple[int, dict]]:
     import multiprocessing as mp
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
     from concurrent.futures.process import BrokenProcessPool
@@ -168,6 +199,16 @@ def _drive_pool(tasks: list[RunTask], task_fn, workers: int, max_retries: int,
         ctx.set_forkserver_preload(["cosim.sweep.execute", "cosim.runner", "cosim.formation"])
     else:
         ctx = mp.get_context("spawn")
+    if warm is not None:
+        # one process compiles the kernels into numba's cache before the pool fans out
+        proc = ctx.Process(target=_warm_up_child, args=(warm, tasks[0]))
+        proc.start()
+        try:
+            proc.join()
+        finally:
+            if proc.is_alive():   # interrupted while it was warming up
+                proc.terminate()
+                proc.join()
     pending = deque(tasks)
     # A dead worker breaks the whole pool and fails every in-flight run with it, so the
     # pool cannot say whose run killed it. Those runs become suspects and are flown again
@@ -231,7 +272,8 @@ def _drive_pool(tasks: list[RunTask], task_fn, workers: int, max_retries: int,
 
 
 def _drive_dask(tasks: list[RunTask], task_fn, address: str, workers: int, max_retries: int,
-                attempts: Counter, tag: str) -> Iterator[tuple[int, dict]]:
+                attempts: Counter, tag: str, warm: Callable[[RunTask], None] | None = None
+                ) -> Iterator[tuple[int, dict]]:
     import logging
 
     import dask
@@ -258,6 +300,12 @@ def _drive_dask(tasks: list[RunTask], task_fn, address: str, workers: int, max_r
             except (OSError, TimeoutError) as exc:
                 raise SweepError(f"--dask {address}: cannot reach the scheduler: "
                                  f"{_one_line_msg(exc)}") from None
+        if warm is not None:
+            # one worker compiles the kernels into numba's cache before the others fly (on
+            # a remote cluster: the cache of that worker's machine)
+            with contextlib.suppress(Exception):
+                client.submit(warm, tasks[0], key=f"cosim-sweep-{tag}-warm-up",
+                              pure=False).result()
         by_key = {}
         futures = []
         for t in tasks:
@@ -358,7 +406,8 @@ def run_sweep(sweep: Sweep | str | Path, out_dir: str | Path, *, dask: str | Non
               workers: int | None = None, keep_runs: bool = False,
               max_retries: int | None = None,
               retry_failed: bool = False, progress: bool = False, report: bool = True,
-              task: Callable[[RunTask], dict] | None = None) -> SweepResult:
+              task: Callable[[RunTask], dict] | None = None,
+              warm: Callable[[RunTask], None] | None = warm_up) -> SweepResult:
     """Fly every run of a sweep that is not yet in ``out_dir``, then write the table.
 
     Parameters
@@ -389,6 +438,11 @@ def run_sweep(sweep: Sweep | str | Path, out_dir: str | Path, *, dask: str | Non
     task : callable or None
         The function that flies one :class:`RunTask` and returns its row (default
         :func:`fly`); it must be importable by the workers.
+    warm : callable or None
+        Run once, on one worker process, with the first run to fly, before the other runs
+        start, when more than one worker will fly (default :func:`warm_up`: numba's cache
+        warmed, so the workers load the kernels instead of each compiling them at once);
+        None: no warm-up. It must be importable by the workers.
 
     Raises
     ------
@@ -431,13 +485,16 @@ def run_sweep(sweep: Sweep | str | Path, out_dir: str | Path, *, dask: str | Non
         n_new = 0
         try:
             if tasks:
+                fan_out = min(workers, len(tasks))
+                # one worker alone compiles as it flies: nothing to share
+                first = warm if fan_out > 1 else None
                 if dask is None:
-                    stream = _drive_pool(tasks, task_fn, min(workers, len(tasks)),
-                                         max_retries, attempts)
+                    stream = _drive_pool(tasks, task_fn, fan_out, max_retries, attempts,
+                                         first)
                 else:
                     tag = plan_digest(sweep, specs)[:10]
-                    stream = _drive_dask(tasks, task_fn, dask, min(workers, len(tasks)),
-                                         max_retries, attempts, tag)
+                    stream = _drive_dask(tasks, task_fn, dask, fan_out, max_retries,
+                                         attempts, tag, first)
                 # closing(): an interrupt here stops the executor at once, not at GC.
                 with contextlib.closing(stream), journal.open("a", encoding="utf-8") as fh:
                     for index, result in stream:

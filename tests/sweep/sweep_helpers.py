@@ -60,3 +60,18 @@ class SlowFly:
 
         time.sleep(self.long_s if task.index == self.long_index else self.delay_s)
         return fly(task)
+
+
+@dataclass(frozen=True)
+class OrderLog:
+    """A run function and a warm-up that append to ``marker_dir/order.log`` as they start:
+    ``run <index>`` (then fly it with :func:`cosim.sweep.fly`) or ``warm <index>`` (then
+    nothing), so a test sees which came first."""
+
+    marker_dir: str
+    warm_up: bool = False
+
+    def __call__(self, task: RunTask):
+        with (Path(self.marker_dir) / "order.log").open("a") as fh:
+            fh.write(f"{'warm' if self.warm_up else 'run'} {task.index}\n")
+        return None if self.warm_up else fly(task)
