@@ -223,7 +223,9 @@ def paired_figure(table, sweep: Sweep):
     if not panels:
         return None
     first = sweep.pairs[0][0]
-    fig, axes = plt.subplots(1, len(panels), figsize=(3.6 * len(panels) + 0.8, 4.2),
+    # wide enough per comparison that the members' names and p values stay apart
+    width = max(3.6, 1.15 * max(len(res) for _, res in panels))
+    fig, axes = plt.subplots(1, len(panels), figsize=(width * len(panels) + 0.8, 4.2),
                              squeeze=False, layout="constrained")
     for ax, (m, res) in zip(axes[0], panels):
         for i, (label, r) in enumerate(res.items()):
@@ -247,7 +249,8 @@ def paired_figure(table, sweep: Sweep):
         ax.set_xticks(range(len(res)), [
             f"{lab} - {first}" if len(res) == 1 else lab for lab in res])
         ax.set_xticklabels([f"{t.get_text()}\np = {r['p']:.2g}"
-                            for t, r in zip(ax.get_xticklabels(), res.values(), strict=True)])
+                            for t, r in zip(ax.get_xticklabels(), res.values(), strict=True)],
+                           fontsize=8)
         ax.set_xlim(-0.6, len(res) - 0.4)
         unit = _unit(m)
         ax.set_ylabel(f"{m}" + (f", {unit}" if unit else ""))
