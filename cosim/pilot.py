@@ -40,6 +40,17 @@ class ManualVelocity:
     source: str = "script"
 
 
+def stick_velocity(east: float, north: float, speed_max_mps: float,
+                   source: str) -> ManualVelocity:
+    """A stick's deflections east and north (each in [-1, 1]) -> the paper's v(t), ENU m/s,
+    its norm at most ``speed_max_mps`` (a diagonal stick is not faster)."""
+    e, n = east * speed_max_mps, north * speed_max_mps
+    norm = math.hypot(e, n)
+    if norm > speed_max_mps:
+        e, n = e * speed_max_mps / norm, n * speed_max_mps / norm
+    return ManualVelocity(east_mps=e, north_mps=n, source=source)
+
+
 @dataclass(frozen=True)
 class ManualHeadingSpeed:
     """Pilot input while flying the leader: true heading (rad, clockwise from north) and speed."""

@@ -46,11 +46,11 @@ from pymavlink.dialects.v20 import ardupilotmega as mav2
 
 import cosim
 from cosim.pilot import (
-    ManualVelocity,
     PilotCommand,
     Release,
     SelectLeader,
     TakeManual,
+    stick_velocity,
 )
 from cosim.sinks import (
     ROLE_FOLLOWER,
@@ -581,16 +581,6 @@ def _mode_change(vid: int, custom: int, view: TeamView, source: str
     return M.MAV_RESULT_UNSUPPORTED, (), None
 
 
-def _stick_velocity(x: float, y: float, view: TeamView, source: str) -> ManualVelocity:
-    """Normalised stick (x forward, y right, each in [-1, 1]) -> ENU velocity, norm <= max."""
-    vmax = view.settings.manual_speed_max_mps
-    e, n = y * vmax, x * vmax
-    norm = math.hypot(e, n)
-    if norm > vmax:
-        e, n = e * vmax / norm, n * vmax / norm
-    return ManualVelocity(east_mps=e, north_mps=n, source=source)
-
-
 def _interval_for(rate_hz: float, start: bool) -> float:
     return math.inf if (not start or rate_hz <= 0) else 1.0 / rate_hz
 
@@ -664,7 +654,9 @@ def decode(inb: Inbound, view: TeamView) -> Decoded:
             return Decoded(drop="unauthorized")
         if target != view.leader or not view.pilot_flown:
             return Decoded(drop="not_pilot_flown")
-        return Decoded(commands=(_stick_velocity(x, y, view, src),), manual_input=True)
+        # MANUAL_CONTROL's x is forward (north), its y right (east)
+        vel = stick_velocity(y, x, view.settings.manual_speed_max_mps, src)
+        return Decoded(commands=(vel,), manual_input=True)
 
     if mid == M.MAVLINK_MSG_ID_PARAM_REQUEST_LIST:
         tg = _targets(msg.target_system, msg.target_component, view)

@@ -26,7 +26,7 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-from cosim.pilot import ManualVelocity, PilotCommand, Release, SelectLeader, TakeManual
+from cosim.pilot import PilotCommand, Release, SelectLeader, TakeManual, stick_velocity
 from cosim.sinks import ROLE_FOLLOWER, ROLE_LEADER, ROLE_PILOT, Snapshot
 
 #: The ``source`` of every pilot command from the station (pilot_commands.jsonl, events).
@@ -96,15 +96,6 @@ def _number(v: Any) -> bool:
     return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
 
 
-def stick_velocity(x: float, y: float, speed_max_mps: float) -> ManualVelocity:
-    """Stick (x east, y north, each in [-1, 1]) -> the paper's v(t), ENU m/s, norm <= max."""
-    e, n = x * speed_max_mps, y * speed_max_mps
-    norm = math.hypot(e, n)
-    if norm > speed_max_mps:
-        e, n = e * speed_max_mps / norm, n * speed_max_mps / norm
-    return ManualVelocity(east_mps=e, north_mps=n, source=SOURCE)
-
-
 def decode(text: Any, view: PageView) -> Decoded:
     """One message from a page -> its effects. Pure: reads ``view``, changes nothing."""
     if not isinstance(text, str) or len(text) > MAX_MESSAGE_CHARS:
@@ -154,7 +145,7 @@ def decode(text: Any, view: PageView) -> Decoded:
         return Decoded(drop="malformed")
     if not view.holds_control:
         return Decoded(error="take manual control first")
-    return Decoded(commands=(stick_velocity(float(x), float(y), view.speed_max_mps),))
+    return Decoded(commands=(stick_velocity(float(x), float(y), view.speed_max_mps, SOURCE),))
 
 
 # ------------------------------------------------------------------------------------------
