@@ -23,17 +23,17 @@ import statistics
 import sys
 import threading
 import time
-import tomllib
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests" / "station"))
 
+from bench_team_size import team  # noqa: E402
 from station_testkit import launch  # noqa: E402
 
 import cosim.scenario as scenario_mod  # noqa: E402
 from cosim.runner import build  # noqa: E402
-from cosim.scenario import builtin_scenarios, load_scenario, parse_scenario  # noqa: E402
+from cosim.scenario import load_scenario  # noqa: E402
 from cosim.station import StationSink  # noqa: E402
 
 VIEWPORT = {"width": 1200, "height": 720}
@@ -117,20 +117,9 @@ def bench_latency(clicks: int, every: float) -> None:
           f"(page, end to end)")
 
 
-def team(n: int, duration: float):
-    data = tomllib.loads(builtin_scenarios()["team-of-5"].read_text(encoding="utf-8"))
-    data.update(fdm="planar", duration=duration, pilot={})
-    data["advisor"] = {**data.get("advisor", {}), "enabled": False}
-    data["formation"]["k_c"] = 0.06 / n
-    data["aircraft"] = [{"id": i + 1, "model": "aerosonde", "east_m": -30.0 * i,
-                         "north_m": 15.0 * (i % 2), "altitude_m": 100.0 + 10.0 * i,
-                         "heading_deg": 90.0} for i in range(n)]
-    return parse_scenario(data, f"team of {n}")
-
-
 def bench_frames(n: int, seconds: float) -> None:
     scenario_mod.ADVISOR_MAX_VEHICLES = max(scenario_mod.ADVISOR_MAX_VEHICLES, n)
-    sc = team(n, seconds + 15)
+    sc = team(n, seconds + 15, advisor={"enabled": False})
 
     def drive(page, sink):
         time.sleep(2)

@@ -20,10 +20,12 @@ from cosim.runner import build
 from cosim.scenario import builtin_scenarios, parse_scenario
 
 
-def team(n: int, duration: float):
+def team(n: int, duration: float, advisor: dict | None = None):
+    """team-of-5's settings for ``n`` UAVs on the planar backend, no pilot; ``advisor``
+    updates its advisor section (default: the advisor inline)."""
     data = tomllib.loads(builtin_scenarios()["team-of-5"].read_text(encoding="utf-8"))
     data.update(fdm="planar", duration=duration, pilot={})
-    data["advisor"] = {**data.get("advisor", {}), "threaded": False}
+    data["advisor"] = {**data.get("advisor", {}), **(advisor or {"threaded": False})}
     data["formation"]["k_c"] = 0.06 / n
     data["aircraft"] = [{"id": i + 1, "model": "aerosonde", "east_m": -30.0 * i,
                          "north_m": 15.0 * (i % 2), "altitude_m": 100.0 + 10.0 * i,
